@@ -1,0 +1,1 @@
+# Benchmarks: built with the project, run by hand (see docs/benchmarks.md for commands and figures).

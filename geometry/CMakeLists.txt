@@ -1,0 +1,13 @@
+xvc_add_library(NAME geometry
+  SRCS
+    arkitscenes.cc
+    embree_scene.cc
+    error.cc
+    file_util.cc
+    image_check.cc
+    mesh.cc
+    pose.cc
+    render.cc
+    synthetic_room.cc
+    visibility.cc
+  DEPS Eigen3::Eigen embree TBB::tbb opencv_core opencv_imgproc opencv_imgcodecs)

@@ -1,0 +1,90 @@
+#include "geometry/file_util.h"
+
+#include <unistd.h>
+
+#include <cerrno>
+#include <cstdio>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+
+#include "geometry/error.h"
+
+namespace xvc {
+
+std::string ReadFileToString(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) throw DataError(path, "", std::string("cannot open file: ") + std::strerror(errno));
+  std::ostringstream buffer;
+  buffer << in.rdbuf();
+  return buffer.str();
+}
+
+void WriteFileAtomically(const std::string& path, const std::string& contents) {
+  const std::filesystem::path target(path);
+  if (target.has_parent_path()) std::filesystem::create_directories(target.parent_path());
+  const std::string temporary = path + ".tmp." + std::to_string(::getpid());
+  {
+    std::ofstream out(temporary, std::ios::binary | std::ios::trunc);
+    if (!out) throw DataError(temporary, "", std::string("cannot create file: ") + std::strerror(errno));
+    out.write(contents.data(), static_cast<std::streamsize>(contents.size()));
+    out.flush();
+    if (!out) throw DataError(temporary, "", "write failed (disk full?)");
+  }
+  std::filesystem::rename(temporary, target);
+}
+
+std::vector<std::string> ReadLines(const std::string& path) {
+  const std::string data = ReadFileToString(path);
+  std::vector<std::string> lines;
+  size_t pos = 0;
+  while (pos < data.size()) {
+    size_t end = data.find('\n', pos);
+    if (end == std::string::npos) end = data.size();
+    std::string line = data.substr(pos, end - pos);
+    if (!line.empty() && line.back() == '\r') line.pop_back();
+    lines.push_back(std::move(line));
+    pos = end + 1;
+  }
+  return lines;
+}
+
+std::vector<std::string> SplitTokens(const std::string& text, const char* separators) {
+  std::vector<std::string> tokens;
+  size_t pos = 0;
+  while (pos < text.size()) {
+    const size_t begin = text.find_first_not_of(separators, pos);
+    if (begin == std::string::npos) break;
+    size_t end = text.find_first_of(separators, begin);
+    if (end == std::string::npos) end = text.size();
+    tokens.push_back(text.substr(begin, end - begin));
+    pos = end;
+  }
+  return tokens;
+}
+
+bool ParseDouble(const std::string& token, double* value) {
+  if (token.empty()) return false;
+  char* end = nullptr;
+  errno = 0;
+  *value = std::strtod(token.c_str(), &end);
+  return end == token.c_str() + token.size();
+}
+
+uint64_t Fnv1a64(const std::string& bytes) {
+  uint64_t hash = 14695981039346656037ull;
+  for (unsigned char c : bytes) {
+    hash ^= c;
+    hash *= 1099511628211ull;
+  }
+  return hash;
+}
+
+std::string HashHex(const std::string& bytes) {
+  char buffer[17];
+  std::snprintf(buffer, sizeof(buffer), "%016llx", static_cast<unsigned long long>(Fnv1a64(bytes)));
+  return buffer;
+}
+
+}  // namespace xvc

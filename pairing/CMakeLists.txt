@@ -1,0 +1,6 @@
+xvc_add_library(NAME pairing
+  SRCS
+    overlap.cc
+    select.cc
+    stats.cc
+  DEPS xvc::geometry TBB::tbb)

@@ -1,0 +1,5 @@
+add_subdirectory(runtime)
+
+foreach(stage ingest merge overlap render report run select visibility)
+  xvc_add_stage(NAME ${stage} SRC ${stage}.cc DEPS xvc::runtime)
+endforeach()

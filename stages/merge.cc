@@ -1,0 +1,22 @@
+// xvc-merge: combines shard catalogues into one, without duplicates.
+#include <spdlog/spdlog.h>
+
+#include "stages/runtime/merge.h"
+#include "stages/runtime/stage.h"
+
+int main(int argc, char** argv) {
+  using namespace xvc;
+  CLI::App app("Merge catalogues: scenes of each input replace the same scenes in the target.", "merge");
+  std::string target, log_level = "info";
+  std::vector<std::string> inputs;
+  app.add_option("--into", target, "Target catalogue (created when missing)")->required();
+  app.add_option("inputs", inputs, "Input catalogues")->required();
+  app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");
+  return StageMain(&app, argc, argv, [&] {
+    SetUpLogging(log_level);
+    const MergeSummary s = MergeCatalogues(target, inputs);
+    SPDLOG_INFO("xvc-merge: {} inputs, {} scenes, {} images, {} pairs, {} stage runs into {}", s.inputs, s.scenes,
+                s.images, s.pairs, s.stage_runs, target);
+    return kExitOk;
+  });
+}

@@ -1,0 +1,36 @@
+// xvc-render: renders procedural rooms (or a PLY mesh) into the ARKitScenes raw layout, with ground truth.
+#include <spdlog/spdlog.h>
+
+#include "stages/runtime/render_stage.h"
+
+int main(int argc, char** argv) {
+  using namespace xvc;
+  CLI::App app("Render ARKitScenes-format scenes with Embree: frames, depth, .pincam, traj and mesh.", "render");
+  RenderStageOptions options;
+  std::string log_level = "info";
+  app.add_option("--root", options.root, "Dataset root to write into (one folder per video id)")->required();
+  app.add_option("--scenes", options.scenes, "Video ids to render")->required();
+  app.add_option("--mesh", options.mesh, "Render this PLY mesh (with vertex colours) instead of a procedural room");
+  app.add_option("--frames", options.frames, "Frames per scene");
+  app.add_option("--fps", options.fps, "Frame rate");
+  app.add_option("--width", options.width, "vga_wide width");
+  app.add_option("--height", options.height, "vga_wide height");
+  app.add_option("--focal-share", options.focal_share, "fx = fy = focal_share * width");
+  app.add_flag("!--no-lowres", options.lowres, "Skip lowres_wide and lowres_depth");
+  app.add_option("--cell-m", options.cell_m, "Room tessellation cell (metres)");
+  app.add_option("--boxes", options.boxes, "Furniture boxes per room");
+  app.add_flag("--dividing-wall", options.dividing_wall, "Split each room by a full wall");
+  app.add_option("--seed", options.seed, "Random seed (mixed with each video id)");
+  app.add_flag("--force", options.force, "Re-render complete scenes");
+  app.add_option("--threads", options.threads, "Worker threads (0 = all cores)");
+  app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");
+  app.add_flag("!--no-progress", options.progress, "No progress display");
+  return StageMain(&app, argc, argv, [&] {
+    SetUpLogging(log_level);
+    if (const std::string problem = options.Check(); !problem.empty()) throw std::invalid_argument(problem);
+    SPDLOG_INFO("xvc-render configuration: {}", options.ToJson().dump());
+    const StageSummary summary = RunRender(options);
+    SPDLOG_INFO("{}", summary.OneLine("render"));
+    return summary.ExitCode();
+  });
+}

@@ -1,0 +1,34 @@
+// xvc-run: executes a declarative workflow (workflows/*.yaml), checking every exit code; rerun to resume.
+#include <spdlog/spdlog.h>
+#include <unistd.h>
+
+#include <filesystem>
+
+#include "stages/runtime/stage.h"
+#include "stages/runtime/workflow.h"
+
+int main(int argc, char** argv) {
+  using namespace xvc;
+  CLI::App app("Run a workflow: stages in order, resumable, with --dry-run, --from and --only.", "run");
+  std::string path, log_level = "info";
+  RunWorkflowOptions options;
+  bool force = false;
+  // The stage binaries sit beside this one by default.
+  options.bin_dir = std::filesystem::canonical("/proc/self/exe").parent_path().string();
+  app.add_option("workflow", path, "The workflow file")->required();
+  app.add_option("--bin-dir", options.bin_dir, "Folder of the xvc-<stage> binaries");
+  app.add_flag("--dry-run", options.dry_run, "Print the plan (commands) without running");
+  app.add_option("--from", options.from, "Start at this step");
+  app.add_option("--only", options.only, "Run only this step");
+  app.add_flag("--force", force, "Pass --force to every catalogue stage");
+  app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");
+  return StageMain(&app, argc, argv, [&] {
+    SetUpLogging(log_level);
+    if (!options.from.empty() && !options.only.empty()) throw std::invalid_argument("give --from or --only, not both");
+    if (force) options.extra_stage_args.push_back("--force");
+    const Workflow workflow = ReadWorkflow(path, options.bin_dir);
+    SPDLOG_INFO("workflow {}: {} steps, workdir {}, catalogue {}", workflow.name, workflow.steps.size(), workflow.workdir,
+                workflow.catalogue);
+    return RunWorkflow(workflow, options);
+  });
+}

@@ -1,0 +1,16 @@
+xvc_add_library(NAME runtime
+  SRCS
+    catalogue.cc
+    ingest_stage.cc
+    manifest.cc
+    merge.cc
+    pairs_stages.cc
+    render_stage.cc
+    report.cc
+    sqlite.cc
+    stage.cc
+    visibility_stage.cc
+    workflow.cc
+    yaml_util.cc
+  DEPS xvc::geometry xvc::pairing SQLite::SQLite3 spdlog::spdlog yaml-cpp nlohmann_json::nlohmann_json CLI11::CLI11)
+target_compile_definitions(xvc_runtime PUBLIC SPDLOG_ACTIVE_LEVEL=SPDLOG_LEVEL_DEBUG)

@@ -1,0 +1,133 @@
+#pragma once
+// The catalogue: one SQLite file per workflow run (or per shard), the public interface of xvc's results.
+// docs/catalogue.md documents every table and column for people who query it with `sqlite3`.
+//
+// WAL journal, foreign keys on, a schema version in `meta` with forward migrations. Work units are scenes,
+// named "<dataset>/<scene>"; a stage writes all its results for one unit and the unit's `stage_runs` row in a
+// single transaction (see stage.h), so a killed process never leaves half a scene.
+
+#include <cstdint>
+#include <map>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "geometry/camera.h"
+#include "geometry/pose.h"
+#include "pairing/overlap.h"
+#include "stages/runtime/sqlite.h"
+
+namespace xvc {
+
+struct DatasetRecord {
+  int64_t dataset_id = 0;
+  std::string name;  // unique within a catalogue, e.g. "arkitscenes-demo"
+  std::string kind;  // arkitscenes | colmap | megadepth | kapture | streetview
+  std::string root;  // absolute path of the dataset root; image paths are relative to it
+};
+
+struct SceneRecord {
+  int64_t scene_id = 0;
+  int64_t dataset_id = 0;
+  std::string dataset;        // the dataset's name (joined)
+  std::string name;           // e.g. the ARKitScenes video id
+  std::string path;           // scene folder relative to the dataset root
+  std::string geometry_path;  // the mesh / model relative to the dataset root ("" when none)
+  std::string status;         // "ok" or "failed"
+  std::string failed_stage;   // the stage that failed it, "" when ok
+  std::string failure_reason; // the error message, "" when ok
+  std::string info;           // JSON with the reader's counts (frames listed, dropped, ...)
+
+  std::string Unit() const { return dataset + "/" + name; }
+};
+
+struct ImageRecord {
+  int64_t image_id = 0;
+  int64_t scene_id = 0;
+  std::string path;               // relative to the dataset root
+  int width = 0, height = 0;      // pixels
+  std::string camera_model = "PINHOLE";
+  std::vector<double> params;     // COLMAP order for the model (PINHOLE: fx fy cx cy)
+  Rigid3d cam_from_world;
+  double timestamp_s = 0;         // capture time when known, else 0
+  std::string session;            // capture session (the scene for ARKitScenes)
+
+  PinholeCamera Pinhole() const;  // fx fy cx cy from params (PINHOLE / SIMPLE_PINHOLE)
+};
+
+struct PairRecord {
+  int64_t pair_id = 0;
+  int64_t scene_id = 0;
+  int64_t image1_id = 0, image2_id = 0;  // image1_id < image2_id
+  double iou = 0, angle_deg = 0, score = 0;
+  bool selected = false;
+};
+
+struct StageRunRecord {
+  int64_t run_id = 0;
+  std::string stage;
+  std::string unit;
+  std::string config_hash;  // hash of the effective configuration and the upstream run it consumed
+  std::string config;       // effective configuration, JSON
+  std::string started, finished;  // ISO 8601 UTC
+  std::string status;       // "done" or "failed"
+  std::string message;      // the failure reason, or a short summary
+};
+
+class Catalogue {
+ public:
+  static constexpr int kSchemaVersion = 1;
+
+  // Opens or creates the catalogue and migrates it to kSchemaVersion. Throws when the file is newer than this
+  // build or is not an xvc catalogue.
+  explicit Catalogue(const std::string& path);
+
+  Database& db() { return db_; }
+  const std::string& path() const { return db_.path(); }
+  int SchemaVersion();
+
+  int64_t UpsertDataset(const std::string& name, const std::string& kind, const std::string& root);
+  std::optional<DatasetRecord> FindDataset(const std::string& name);
+  std::vector<DatasetRecord> Datasets();
+
+  // Creates the scene if needed; updates its path and geometry path; returns its id.
+  int64_t UpsertScene(int64_t dataset_id, const std::string& name, const std::string& path,
+                      const std::string& geometry_path);
+  // Creates the scene when missing; leaves an existing one untouched. Returns its id.
+  int64_t EnsureScene(int64_t dataset_id, const std::string& name, const std::string& path);
+  void SetSceneStatus(int64_t scene_id, const std::string& status, const std::string& failed_stage,
+                      const std::string& reason);
+  void SetSceneInfo(int64_t scene_id, const std::string& info_json);
+  // All scenes (of one dataset when `dataset` is non-empty), ordered by dataset then name.
+  std::vector<SceneRecord> Scenes(const std::string& dataset = "");
+
+  // Replaces the scene's images (their visibility and pairs go with them, by cascade). Ids are assigned in
+  // the given order. Returns the new ids.
+  std::vector<int64_t> ReplaceImages(int64_t scene_id, const std::vector<ImageRecord>& images);
+  std::vector<ImageRecord> Images(int64_t scene_id);
+
+  // Per-image visible point sets, stored as compressed blobs (delta + varint), see docs/catalogue.md.
+  void ReplaceVisibility(int64_t scene_id, const std::vector<std::pair<int64_t, VisibleSet>>& sets);
+  std::map<int64_t, VisibleSet> Visibility(int64_t scene_id);
+
+  void ReplacePairs(int64_t scene_id, const std::vector<PairRecord>& pairs);
+  std::vector<PairRecord> Pairs(int64_t scene_id);
+  // Marks exactly these pairs of the scene as selected (all others 0).
+  void SetSelected(int64_t scene_id, const std::vector<int64_t>& pair_ids);
+
+  std::optional<StageRunRecord> FindStageRun(const std::string& stage, const std::string& unit);
+  void RecordStageRun(const StageRunRecord& run);
+
+ private:
+  void Migrate();
+  Database db_;
+};
+
+// Delta + LEB128 varint coding of a sorted id list (the visibility blobs).
+std::vector<uint8_t> EncodeSortedIds(const VisibleSet& ids);
+VisibleSet DecodeSortedIds(const std::vector<uint8_t>& blob);
+
+// Current UTC time as ISO 8601 with milliseconds.
+std::string NowIso8601();
+
+}  // namespace xvc

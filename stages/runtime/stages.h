@@ -1,0 +1,45 @@
+#pragma once
+// The library functions behind the stage binaries (stages/<verb>.cc are thin mains over these). Each takes
+// its options struct (defaults in the class, Check() naming the field and the rule) and the common options,
+// and returns the stage's summary; tests call them in-process.
+
+#include <string>
+#include <vector>
+
+#include "geometry/arkitscenes.h"
+#include "geometry/visibility.h"
+#include "pairing/overlap.h"
+#include "pairing/select.h"
+#include "stages/runtime/stage.h"
+
+namespace xvc {
+
+// ---- xvc-ingest: dataset manifests -> datasets, scenes, images ----
+struct IngestOptions {
+  std::vector<std::string> manifests;   // data-manifests/*.yaml
+  ArkitScenesOptions arkitscenes;
+
+  std::string Check() const;
+  nlohmann::json ToJson() const;
+};
+StageSummary RunIngest(const IngestOptions& options, const CommonStageOptions& common);
+
+// ---- xvc-visibility: per-image visible point sets ----
+struct VisibilityStageOptions {
+  std::string model = "auto";   // auto (by dataset kind) | mesh
+  MeshVisibilityOptions mesh;
+
+  std::string Check() const;
+  nlohmann::json ToJson() const;
+};
+StageSummary RunVisibility(const VisibilityStageOptions& options, const CommonStageOptions& common);
+
+// ---- xvc-overlap: candidate pairs with IoU, angle and score ----
+StageSummary RunOverlap(const OverlapOptions& options, const CommonStageOptions& common);
+nlohmann::json ToJson(const OverlapOptions& options);
+
+// ---- xvc-select: greedy diverse selection ----
+StageSummary RunSelect(const SelectionOptions& options, const CommonStageOptions& common);
+nlohmann::json ToJson(const SelectionOptions& options);
+
+}  // namespace xvc

@@ -1,0 +1,23 @@
+// xvc-select: CroCo v2's greedy diverse pair selection per scene (writes pairs.selected).
+#include <spdlog/spdlog.h>
+
+#include "stages/runtime/stages.h"
+
+int main(int argc, char** argv) {
+  using namespace xvc;
+  CLI::App app("Greedy diverse selection: best pair first, then drop its images and their IoU > 0.75 neighbours.", "select");
+  CommonStageOptions common;
+  SelectionOptions options;
+  AddCommonOptions(&app, &common);
+  app.add_option("--min-score", options.min_score, "Stop when no remaining pair scores above this");
+  app.add_option("--suppress-iou", options.suppress_iou, "Drop images with IoU above this to a selected image");
+  return StageMain(&app, argc, argv, [&] {
+    SetUpLogging(common.log_level);
+    for (const std::string& problem : {common.Check(), options.Check()})
+      if (!problem.empty()) throw std::invalid_argument(problem);
+    SPDLOG_INFO("xvc-select configuration: {}", ToJson(options).dump());
+    const StageSummary summary = RunSelect(options, common);
+    SPDLOG_INFO("{}", summary.OneLine("select"));
+    return summary.ExitCode();
+  });
+}
