@@ -161,6 +161,14 @@ std::string ArkitScenesOptions::Check() const {
   return "";
 }
 
+DeviceOrientation ArkitDeviceOrientation(const Rigid3d& cam_from_world) {
+  const Eigen::Vector3d sky_in_cam = cam_from_world.rotation * Eigen::Vector3d::UnitZ();
+  const Eigen::Vector3d directions[4] = {{0, -1, 0}, {-1, 0, 0}, {0, 1, 0}, {1, 0, 0}};
+  int best = 0;
+  for (int k = 1; k < 4; ++k) if (directions[k].dot(sky_in_cam) > directions[best].dot(sky_in_cam)) best = k;
+  return static_cast<DeviceOrientation>(best);
+}
+
 std::vector<size_t> SubsampleFrames(const std::vector<Rigid3d>& cam_from_world, const ArkitScenesOptions& options) {
   std::vector<size_t> kept;
   if (cam_from_world.empty()) return kept;

@@ -84,6 +84,13 @@ struct ArkitScene {
 ArkitScene ReadArkitScene(const std::string& scene_dir, const std::string& video_id,
                           const ArkitScenesOptions& options);
 
+// How the device was held, from the pose (ARKitScenes' rectify_im.py `decide_pose`): the world's +z (sky)
+// expressed in the camera frame is compared with the image's up (-y), left (-x), down (+y) and right (+x).
+// 0 upright, 1 left (rotate the image 90 degrees clockwise to make it upright), 2 upside down (180),
+// 3 right (90 counter-clockwise).
+enum class DeviceOrientation { kUpright = 0, kLeft = 1, kUpsideDown = 2, kRight = 3 };
+DeviceOrientation ArkitDeviceOrientation(const Rigid3d& cam_from_world);
+
 // Keeps the indices of poses per `options` (kNone: all; kStride; kMotion), always the first.
 std::vector<size_t> SubsampleFrames(const std::vector<Rigid3d>& cam_from_world, const ArkitScenesOptions& options);
 

@@ -41,6 +41,9 @@ EmbreeScene::EmbreeScene(const TriangleMesh& mesh) : num_triangles_(mesh.faces.s
   RTCDevice device = EmbreeDevice();
   scene_ = rtcNewScene(device);
   rtcSetSceneBuildQuality(scene_, RTC_BUILD_QUALITY_HIGH);
+  // Watertight triangle tests: without this flag a ray that runs exactly through a shared edge (common with
+  // gridded meshes and cameras at grid heights) can miss both triangles and see through a wall.
+  rtcSetSceneFlags(scene_, RTC_SCENE_FLAG_ROBUST);
   RTCGeometry geometry = rtcNewGeometry(device, RTC_GEOMETRY_TYPE_TRIANGLE);
   auto* vertices = static_cast<float*>(rtcSetNewGeometryBuffer(
       geometry, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT3, 3 * sizeof(float), mesh.vertices_in_world.size()));

@@ -1,0 +1,80 @@
+#include "geometry/mesh.h"
+
+#include <gtest/gtest.h>
+
+#include "geometry/error.h"
+#include "geometry/file_util.h"
+#include "tests/test_util.h"
+
+namespace xvc {
+namespace {
+
+TriangleMesh TwoTriangles() {
+  TriangleMesh mesh;
+  mesh.vertices_in_world = {{0, 0, 0}, {1, 0, 0}, {1, 1, 0}, {0, 1, 0.5f}};
+  mesh.colors = {{255, 0, 0}, {0, 255, 0}, {0, 0, 255}, {10, 20, 30}};
+  mesh.faces = {{0, 1, 2}, {0, 2, 3}};
+  return mesh;
+}
+
+// Binary little-endian write then read gives the same vertices, colours and faces.
+TEST(Ply, BinaryRoundTrip) {
+  test::TempDir dir;
+  const TriangleMesh mesh = TwoTriangles();
+  WritePly(dir.File("m.ply"), mesh);
+  const TriangleMesh read = ReadPly(dir.File("m.ply"));
+  ASSERT_EQ(read.NumVertices(), 4u);
+  ASSERT_EQ(read.NumFaces(), 2u);
+  for (size_t v = 0; v < 4; ++v) {
+    EXPECT_EQ(read.vertices_in_world[v], mesh.vertices_in_world[v]);
+    EXPECT_EQ(read.colors[v], mesh.colors[v]);
+  }
+  EXPECT_EQ(read.faces[1], mesh.faces[1]);
+}
+
+// ASCII with extra properties, a quad (fanned into two triangles) and an extra element all parse.
+TEST(Ply, AsciiWithQuadsAndExtraElements) {
+  test::TempDir dir;
+  test::WriteText(dir.File("a.ply"),
+                  "ply\nformat ascii 1.0\ncomment test\nelement vertex 4\nproperty double x\nproperty double y\n"
+                  "property double z\nproperty float nx\nproperty uchar red\nproperty uchar green\nproperty uchar blue\n"
+                  "element face 1\nproperty list uchar int vertex_indices\nelement edge 1\nproperty int a\nproperty int b\n"
+                  "end_header\n0 0 0 1 1 2 3\n1 0 0 1 4 5 6\n1 1 0 1 7 8 9\n0 1 0 1 10 11 12\n4 0 1 2 3\n0 1\n");
+  const TriangleMesh mesh = ReadPly(dir.File("a.ply"));
+  EXPECT_EQ(mesh.NumVertices(), 4u);
+  ASSERT_EQ(mesh.NumFaces(), 2u);
+  EXPECT_EQ(mesh.faces[1], Eigen::Vector3i(0, 2, 3));
+  EXPECT_EQ(mesh.colors[3][2], 12);
+}
+
+// A binary PLY cut short names the byte offset; an out-of-range face index and a missing magic are errors too.
+TEST(Ply, CorruptFilesAreDataErrors) {
+  test::TempDir dir;
+  WritePly(dir.File("m.ply"), TwoTriangles());
+  const std::string bytes = ReadFileToString(dir.File("m.ply"));
+  test::WriteText(dir.File("cut.ply"), bytes.substr(0, bytes.size() - 7));
+  try {
+    ReadPly(dir.File("cut.ply"));
+    FAIL() << "expected a DataError";
+  } catch (const DataError& e) {
+    EXPECT_NE(std::string(e.what()).find("cut.ply:byte "), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("truncated"), std::string::npos) << e.what();
+  }
+  TriangleMesh bad = TwoTriangles();
+  bad.faces[1] = {0, 2, 9};
+  WritePly(dir.File("bad.ply"), bad);
+  try {
+    ReadPly(dir.File("bad.ply"));
+    FAIL() << "expected a DataError";
+  } catch (const DataError& e) {
+    EXPECT_NE(std::string(e.what()).find("references vertex 9"), std::string::npos) << e.what();
+  }
+  test::WriteText(dir.File("not.ply"), "solid stl\n");
+  EXPECT_THROW(ReadPly(dir.File("not.ply")), DataError);
+  test::WriteText(dir.File("hdr.ply"), "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\n");
+  EXPECT_THROW(ReadPly(dir.File("hdr.ply")), DataError);
+  EXPECT_THROW(ReadPly(dir.File("missing.ply")), DataError);
+}
+
+}  // namespace
+}  // namespace xvc

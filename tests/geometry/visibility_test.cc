@@ -1,0 +1,109 @@
+#include "geometry/visibility.h"
+
+#include <gtest/gtest.h>
+
+#include <limits>
+
+#include "geometry/render.h"
+#include "geometry/synthetic_room.h"
+#include "pairing/overlap.h"
+
+namespace xvc {
+namespace {
+
+PinholeCamera SmallCamera() {
+  PinholeCamera camera;
+  camera.width = 160;
+  camera.height = 120;
+  camera.fx = camera.fy = 150;
+  camera.cx = 80;
+  camera.cy = 60;
+  return camera;
+}
+
+// A vertex behind an occluding quad is hidden; the same vertex with the occluder gone is visible.
+TEST(MeshVisibility, OccluderHidesVertexBehindIt) {
+  TriangleMesh mesh;
+  // Occluder quad at z = 2 (world = camera frame here), target vertex at z = 4 behind its centre.
+  mesh.vertices_in_world = {{-0.6f, -0.6f, 2}, {0.6f, -0.6f, 2}, {0.6f, 0.6f, 2}, {-0.6f, 0.6f, 2},
+                            {0, 0, 4},         {3, 0, 4},        {0.6f, -0.3f, 2}};
+  mesh.faces = {{0, 1, 2}, {0, 2, 3}};
+  const EmbreeScene scene(mesh);
+  const FrameView view{SmallCamera(), Rigid3d()};
+  const std::vector<uint32_t> visible = VisibleVertices(scene, mesh.vertices_in_world, view, MeshVisibilityOptions());
+  // The quad's own corners are visible despite their triangles (the tolerance); vertex 4 is hidden; vertex 5 is
+  // outside the image (x/z = 0.75 -> u = 192 > 160).
+  EXPECT_EQ(visible, (std::vector<uint32_t>{0, 1, 2, 3, 6}));
+  TriangleMesh open = mesh;
+  open.faces = {{0, 1, 6}};  // only a triangle that does not cover the line of sight to vertex 4
+  const EmbreeScene open_scene(open);
+  const auto visible_open = VisibleVertices(open_scene, open.vertices_in_world, view, MeshVisibilityOptions());
+  EXPECT_EQ(visible_open, (std::vector<uint32_t>{0, 1, 2, 3, 4, 6}));
+}
+
+// The packet path agrees exactly with a one-ray-at-a-time reference over a whole rendered room.
+TEST(MeshVisibility, PacketsMatchSingleRayReference) {
+  SyntheticRoomOptions room_options;
+  room_options.cell_m = 0.15;
+  const SyntheticScene room = MakeSyntheticRoom(room_options);
+  const EmbreeScene scene(room.mesh);
+  const FrameView view{SmallCamera(), CameraPoseAt(room, CameraPathOptions(), 1.0)};
+  const MeshVisibilityOptions options;
+  const std::vector<uint32_t> visible = VisibleVertices(scene, room.mesh.vertices_in_world, view, options);
+  std::vector<uint32_t> reference;
+  const Eigen::Vector3d center = CameraCenterInWorld(view.cam_from_world);
+  for (uint32_t v = 0; v < room.mesh.NumVertices(); ++v) {
+    const Eigen::Vector3d p = room.mesh.vertices_in_world[v].cast<double>();
+    const Eigen::Vector3d p_cam = view.cam_from_world * p;
+    const auto pixel = view.camera.Project(p_cam, options.min_depth_m);
+    if (!pixel || !view.camera.Contains(*pixel)) continue;
+    const Eigen::Vector3d d = p - center;
+    const double tolerance = std::max(options.tolerance_abs_m, options.tolerance_rel * d.norm());
+    RTCRay ray{};
+    ray.org_x = center.x(); ray.org_y = center.y(); ray.org_z = center.z();
+    ray.dir_x = d.x(); ray.dir_y = d.y(); ray.dir_z = d.z();
+    ray.tnear = 0;
+    ray.tfar = 1.0 - tolerance / d.norm();
+    ray.mask = 0xFFFFFFFFu;
+    if (!scene.Occluded1(&ray)) reference.push_back(v);
+  }
+  ASSERT_GT(reference.size(), 100u);
+  // Float projection vs double projection can differ for a vertex exactly on the image border: allow 0.5 %.
+  std::vector<uint32_t> difference;
+  std::set_symmetric_difference(visible.begin(), visible.end(), reference.begin(), reference.end(),
+                                std::back_inserter(difference));
+  EXPECT_LE(difference.size(), reference.size() / 200) << visible.size() << " vs " << reference.size();
+}
+
+// Two cameras on opposite sides of a full dividing wall, each facing it, share no visible vertex: IoU 0. Two
+// cameras on the same side facing the same wall share many.
+TEST(MeshVisibility, WallBetweenCamerasGivesZeroIou) {
+  SyntheticRoomOptions options;
+  options.dividing_wall = true;
+  options.num_boxes = 0;
+  options.cell_m = 0.1;
+  const SyntheticScene room = MakeSyntheticRoom(options);
+  const EmbreeScene scene(room.mesh);
+  const double w = options.width_m, d = options.depth_m;
+  const Eigen::Vector3d up = Eigen::Vector3d::UnitZ();
+  const Eigen::Vector3d wall_point(w / 2, d / 2, 1.2);
+  const FrameView left{SmallCamera(), LookAt({w / 4, d / 2, 1.4}, wall_point, up)};
+  const FrameView left2{SmallCamera(), LookAt({w / 4, d / 2 + 0.8, 1.4}, wall_point, up)};
+  const FrameView right{SmallCamera(), LookAt({3 * w / 4, d / 2, 1.4}, wall_point, up)};
+  const auto sets = VisibleVerticesPerFrame(scene, room.mesh.vertices_in_world, {left, left2, right}, MeshVisibilityOptions());
+  const std::vector<Eigen::Vector3d> axes = {OpticalAxisInWorld(left.cam_from_world), OpticalAxisInWorld(left2.cam_from_world),
+                                             OpticalAxisInWorld(right.cam_from_world)};
+  OverlapOptions overlap;
+  overlap.min_iou = 0;
+  const auto pairs = ComputeCandidatePairsNaive(sets, axes, overlap);
+  float iou_same_side = 0;
+  for (const auto& p : pairs) {
+    if (p.image1 == 0 && p.image2 == 1) iou_same_side = p.iou;
+    EXPECT_FALSE(p.image2 == 2) << "cameras across the wall share " << p.iou;
+  }
+  EXPECT_GT(iou_same_side, 0.3f);
+  EXPECT_GT(sets[2].size(), 100u);
+}
+
+}  // namespace
+}  // namespace xvc

@@ -1,0 +1,115 @@
+#include "stages/runtime/catalogue.h"
+
+#include <gtest/gtest.h>
+
+#include "tests/test_util.h"
+
+namespace xvc {
+namespace {
+
+ImageRecord Image(const std::string& path) {
+  ImageRecord image;
+  image.path = path;
+  image.width = 640;
+  image.height = 480;
+  image.params = {500, 501, 320, 240};
+  image.cam_from_world = LookAt({1, 2, 3}, {0, 0, 0}, {0, 0, 1});
+  image.timestamp_s = 12.5;
+  image.session = "s";
+  return image;
+}
+
+// A new catalogue has the current schema, WAL journal and foreign keys on.
+TEST(Catalogue, CreatesSchemaWithWalAndForeignKeys) {
+  test::TempDir dir;
+  Catalogue catalogue(dir.File("c.sqlite"));
+  EXPECT_EQ(catalogue.SchemaVersion(), Catalogue::kSchemaVersion);
+  Statement mode = catalogue.db().Prepare("PRAGMA journal_mode");
+  ASSERT_TRUE(mode.Step());
+  EXPECT_EQ(mode.ColumnText(0), "wal");
+  Statement fk = catalogue.db().Prepare("PRAGMA foreign_keys");
+  ASSERT_TRUE(fk.Step());
+  EXPECT_EQ(fk.ColumnInt(0), 1);
+  // Reopening migrates nothing and keeps the version.
+  Catalogue again(dir.File("c.sqlite"));
+  EXPECT_EQ(again.SchemaVersion(), Catalogue::kSchemaVersion);
+}
+
+// A file of a newer schema, or a SQLite file that is not a catalogue, is refused with a clear message.
+TEST(Catalogue, RefusesNewerOrForeignFiles) {
+  test::TempDir dir;
+  {
+    Catalogue catalogue(dir.File("new.sqlite"));
+    catalogue.db().Execute("UPDATE meta SET value = '99' WHERE key = 'schema_version'");
+  }
+  try {
+    Catalogue catalogue(dir.File("new.sqlite"));
+    FAIL();
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find("newer than this build"), std::string::npos) << e.what();
+  }
+  {
+    Database db(dir.File("other.sqlite"), true);
+    db.Execute("CREATE TABLE t (x)");
+  }
+  EXPECT_THROW(Catalogue(dir.File("other.sqlite")), std::runtime_error);
+}
+
+// Images round-trip (pose, intrinsics); replacing a scene's images removes their visibility and pairs.
+TEST(Catalogue, ImagesRoundTripAndCascade) {
+  test::TempDir dir;
+  Catalogue catalogue(dir.File("c.sqlite"));
+  const int64_t dataset = catalogue.UpsertDataset("d", "arkitscenes", "/data");
+  const int64_t scene = catalogue.UpsertScene(dataset, "s1", "s1", "s1/mesh.ply");
+  const std::vector<int64_t> ids = catalogue.ReplaceImages(scene, {Image("a.png"), Image("b.png")});
+  const auto images = catalogue.Images(scene);
+  ASSERT_EQ(images.size(), 2u);
+  EXPECT_EQ(images[1].path, "b.png");
+  EXPECT_EQ(images[0].params, (std::vector<double>{500, 501, 320, 240}));
+  EXPECT_LT((images[0].cam_from_world.RotationMatrix() - Image("a").cam_from_world.RotationMatrix()).norm(), 1e-12);
+  EXPECT_EQ(images[0].Pinhole().fy, 501);
+  catalogue.ReplaceVisibility(scene, {{ids[0], {1, 5, 900000}}, {ids[1], {5}}});
+  EXPECT_EQ(catalogue.Visibility(scene).at(ids[0]), (VisibleSet{1, 5, 900000}));
+  PairRecord pair;
+  pair.image1_id = ids[0];
+  pair.image2_id = ids[1];
+  pair.iou = 0.25;
+  catalogue.ReplacePairs(scene, {pair});
+  catalogue.SetSelected(scene, {catalogue.Pairs(scene)[0].pair_id});
+  EXPECT_TRUE(catalogue.Pairs(scene)[0].selected);
+  // image1 < image2 is enforced by the schema.
+  PairRecord reversed = pair;
+  std::swap(reversed.image1_id, reversed.image2_id);
+  EXPECT_THROW(catalogue.ReplacePairs(scene, {reversed}), std::runtime_error);
+  catalogue.ReplaceImages(scene, {Image("c.png")});
+  EXPECT_TRUE(catalogue.Visibility(scene).empty());
+  EXPECT_TRUE(catalogue.Pairs(scene).empty());
+  // EnsureScene leaves an existing scene alone.
+  catalogue.EnsureScene(dataset, "s1", "other");
+  EXPECT_EQ(catalogue.Scenes()[0].geometry_path, "s1/mesh.ply");
+}
+
+// The visibility blob coding is lossless, including large gaps and an empty set.
+TEST(Catalogue, SortedIdCodingRoundTrips) {
+  std::vector<VisibleSet> cases = {{}, {0}, {0, 1, 2, 3}, {127, 128, 16383, 16384, 4000000000u}};
+  VisibleSet many;
+  for (uint32_t v = 0; v < 100000; v += 1 + v % 7) many.push_back(v);
+  cases.push_back(many);
+  for (const VisibleSet& ids : cases) EXPECT_EQ(DecodeSortedIds(EncodeSortedIds(ids)), ids);
+  EXPECT_LT(EncodeSortedIds(many).size(), many.size() * 2);  // dense sets cost about a byte per id
+  EXPECT_THROW(DecodeSortedIds({0x80}), std::runtime_error);
+}
+
+// A transaction that is not committed leaves nothing behind.
+TEST(Catalogue, UncommittedTransactionRollsBack) {
+  test::TempDir dir;
+  Catalogue catalogue(dir.File("c.sqlite"));
+  {
+    Transaction transaction(&catalogue.db());
+    catalogue.UpsertDataset("d", "arkitscenes", "/data");
+  }
+  EXPECT_TRUE(catalogue.Datasets().empty());
+}
+
+}  // namespace
+}  // namespace xvc
