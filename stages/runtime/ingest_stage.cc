@@ -43,8 +43,9 @@ StageSummary RunIngest(const IngestOptions& options, const CommonStageOptions& c
     {
       Transaction transaction(&catalogue.db());
       const int64_t dataset_id = catalogue.UpsertDataset(manifest.name, manifest.kind, manifest.root);
+      // Only this invocation's units get a row: a shard's catalogue holds its own scenes and no others.
       for (const std::string& scene : manifest.scenes) {
-        catalogue.EnsureScene(dataset_id, scene, scene);
+        if (UnitSelected(common, manifest.name, scene)) catalogue.EnsureScene(dataset_id, scene, scene);
       }
       transaction.Commit();
     }

@@ -24,9 +24,11 @@ MergeSummary MergeCatalogues(const std::string& target, const std::vector<std::s
       db.Execute(
           "INSERT INTO datasets(name, kind, root) SELECT name, kind, root FROM src.datasets WHERE true "
           "ON CONFLICT(name) DO UPDATE SET kind = excluded.kind, root = excluded.root");
-      Statement datasets = db.Prepare("SELECT COUNT(*) FROM src.datasets");
-      datasets.Step();
-      summary.datasets += static_cast<int>(datasets.ColumnInt(0));
+      {
+        Statement datasets = db.Prepare("SELECT COUNT(*) FROM src.datasets");
+        datasets.Step();
+        summary.datasets += static_cast<int>(datasets.ColumnInt(0));
+      }
       // Scene id map: src scene -> target scene (replacing any existing scene of the same name).
       db.Execute("CREATE TEMP TABLE scene_map (src_id INTEGER PRIMARY KEY, dst_id INTEGER)");
       db.Execute("CREATE TEMP TABLE image_map (src_id INTEGER PRIMARY KEY, dst_id INTEGER)");

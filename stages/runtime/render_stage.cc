@@ -119,9 +119,12 @@ StageSummary RunRender(const RenderStageOptions& options) {
       WritePly((dir / (video_id + "_3dod_mesh.ply")).string(), room.mesh);
       // The traj at 3x the frame rate, from before the first to after the last frame: the reader interpolates.
       std::string traj;
+      // Rows are offset from the frames by 12.3 ms and run one step past both ends.
       const double traj_step = 1.0 / (3.0 * options.fps);
-      for (double t = t0 - 0.05; t <= t0 + (options.frames - 1) / options.fps + 0.05; t += traj_step) {
-        traj += FormatTrajRow({t + 0.0123, CameraPoseAt(room, path, t + 0.0123 - t0)}) + "\n";
+      const int traj_rows = 3 * (options.frames - 1) + 3;
+      for (int k = -1; k <= traj_rows; ++k) {
+        const double t = t0 + 0.0123 + k * traj_step;
+        traj += FormatTrajRow({t, CameraPoseAt(room, path, t - t0)}) + "\n";
       }
       WriteFileAtomically((dir / "lowres_wide.traj").string(), traj);
 

@@ -74,19 +74,22 @@ std::string StageSummary::OneLine(const std::string& stage) const {
   return line;
 }
 
+bool UnitSelected(const CommonStageOptions& common, const std::string& dataset, const std::string& scene) {
+  const std::string name = dataset + "/" + scene;
+  if (!common.dataset.empty() && dataset != common.dataset) return false;
+  if (!common.units.empty() && std::find(common.units.begin(), common.units.end(), name) == common.units.end() &&
+      std::find(common.units.begin(), common.units.end(), scene) == common.units.end())
+    return false;
+  return common.shard.empty() || ShardSpec::Parse(common.shard).Contains(name);
+}
+
 std::vector<WorkUnit> SelectUnits(const StageContext& context, const std::vector<SceneRecord>& scenes,
                                   int* not_eligible) {
-  const CommonStageOptions& common = context.common;
-  const std::optional<ShardSpec> shard = common.shard.empty() ? std::nullopt : std::optional(ShardSpec::Parse(common.shard));
   std::vector<WorkUnit> units;
   *not_eligible = 0;
   for (const SceneRecord& scene : scenes) {
     const std::string name = scene.Unit();
-    if (!common.dataset.empty() && scene.dataset != common.dataset) continue;
-    if (!common.units.empty() && std::find(common.units.begin(), common.units.end(), name) == common.units.end() &&
-        std::find(common.units.begin(), common.units.end(), scene.name) == common.units.end())
-      continue;
-    if (shard && !shard->Contains(name)) continue;
+    if (!UnitSelected(context.common, scene.dataset, scene.name)) continue;
     if (scene.status != "ok" && scene.failed_stage != context.stage) {
       ++*not_eligible;
       continue;

@@ -86,6 +86,9 @@ struct StageContext {
   std::function<std::string(const WorkUnit&)> input_fingerprint;
 };
 
+// True when the dataset, unit-list and shard filters of `common` let the unit "<dataset>/<scene>" through.
+bool UnitSelected(const CommonStageOptions& common, const std::string& dataset, const std::string& scene);
+
 // Selects the units of `scenes` this invocation must consider: dataset, unit list and shard filters, and
 // eligibility (scene ok, or failed at this very stage).
 std::vector<WorkUnit> SelectUnits(const StageContext& context, const std::vector<SceneRecord>& scenes,
