@@ -3,8 +3,10 @@
 #include <tbb/blocked_range.h>
 #include <tbb/global_control.h>
 #include <tbb/parallel_for.h>
+#include <tbb/parallel_sort.h>
 #include <tbb/task_arena.h>
 
+#include <algorithm>
 #include <atomic>
 #include <cmath>
 #include <limits>
@@ -30,9 +32,42 @@ std::string MeshVisibilityOptions::Check() const {
   return "";
 }
 
-std::vector<uint32_t> VisibleVertices(const EmbreeScene& scene,
-                                      const std::vector<Eigen::Vector3f>& vertices_in_world,
-                                      const FrameView& view, const MeshVisibilityOptions& options) {
+VertexChunks::VertexChunks(const std::vector<Eigen::Vector3f>& vertices_in_world) {
+  Eigen::AlignedBox3f bounds;
+  for (const auto& v : vertices_in_world) bounds.extend(v);
+  const Eigen::Vector3f extent = bounds.sizes().cwiseMax(1e-6f);
+  // Morton (Z-order) codes of 10-bit quantised coordinates: nearby vertices get nearby positions.
+  auto spread = [](uint32_t x) {
+    x &= 0x3FF;
+    x = (x | (x << 16)) & 0x30000FF;
+    x = (x | (x << 8)) & 0x300F00F;
+    x = (x | (x << 4)) & 0x30C30C3;
+    x = (x | (x << 2)) & 0x9249249;
+    return x;
+  };
+  std::vector<std::pair<uint32_t, uint32_t>> coded(vertices_in_world.size());
+  for (size_t i = 0; i < vertices_in_world.size(); ++i) {
+    const Eigen::Vector3f q = ((vertices_in_world[i] - bounds.min()).cwiseQuotient(extent) * 1023.0f);
+    coded[i] = {spread(static_cast<uint32_t>(q.x())) | (spread(static_cast<uint32_t>(q.y())) << 1) |
+                    (spread(static_cast<uint32_t>(q.z())) << 2),
+                static_cast<uint32_t>(i)};
+  }
+  tbb::parallel_sort(coded.begin(), coded.end());
+  order.resize(coded.size());
+  points.resize(coded.size());
+  for (size_t i = 0; i < coded.size(); ++i) {
+    order[i] = coded[i].second;
+    points[i] = vertices_in_world[coded[i].second];
+  }
+  for (size_t begin = 0; begin < order.size(); begin += kChunkSize) {
+    Eigen::AlignedBox3f box;
+    for (size_t i = begin; i < std::min(order.size(), begin + kChunkSize); ++i) box.extend(points[i]);
+    boxes.push_back(box);
+  }
+}
+
+std::vector<uint32_t> VisibleVertices(const EmbreeScene& scene, const VertexChunks& chunks, const FrameView& view,
+                                      const MeshVisibilityOptions& options) {
   const Eigen::Matrix3f rotation = view.cam_from_world.RotationMatrix().cast<float>();
   const Eigen::Vector3f translation = view.cam_from_world.translation.cast<float>();
   const Eigen::Vector3f center = CameraCenterInWorld(view.cam_from_world).cast<float>();
@@ -44,7 +79,19 @@ std::vector<uint32_t> VisibleVertices(const EmbreeScene& scene,
   const float max_depth = options.max_depth_m > 0 ? options.max_depth_m : std::numeric_limits<float>::infinity();
   const float tol_abs = options.tolerance_abs_m, tol_rel = options.tolerance_rel;
 
-  std::vector<uint32_t> visible;
+  // Visible vertices are marked in a per-thread bitmap over the original indices and read back in order, which
+  // costs far less than sorting the Morton-ordered hits (measured: the sort was a third of the stage's time).
+  thread_local std::vector<uint64_t> bits;
+  if (bits.size() != (chunks.points.size() + 63) / 64) bits.assign((chunks.points.size() + 63) / 64, 0);
+  size_t first_word = bits.size(), last_word = 0;
+  size_t num_visible = 0;
+  auto mark = [&](uint32_t index) {
+    const size_t word = index >> 6;
+    bits[word] |= uint64_t(1) << (index & 63);
+    first_word = std::min(first_word, word);
+    last_word = std::max(last_word, word);
+    ++num_visible;
+  };
   alignas(64) RTCRay16 packet;
   alignas(64) int valid[16];
   uint32_t lane_vertex[16];
@@ -55,49 +102,84 @@ std::vector<uint32_t> VisibleVertices(const EmbreeScene& scene,
     for (int k = lanes; k < 16; ++k) valid[k] = 0;
     scene.Occluded16(valid, &packet);
     for (int k = 0; k < lanes; ++k) {
-      if (packet.tfar[k] >= 0) visible.push_back(lane_vertex[k]);
+      if (packet.tfar[k] >= 0) mark(lane_vertex[k]);
     }
     rays += lanes;
     lanes = 0;
   };
 
-  const size_t n = vertices_in_world.size();
-  for (size_t index = 0; index < n; ++index) {
-    const Eigen::Vector3f& p_world = vertices_in_world[index];
-    const Eigen::Vector3f p_cam = rotation * p_world + translation;
-    if (!(p_cam.z() > min_depth) || p_cam.z() > max_depth) continue;
-    const float inv_z = 1.0f / p_cam.z();
-    const float u = fx * p_cam.x() * inv_z + cx;
-    const float v = fy * p_cam.y() * inv_z + cy;
-    if (!(u >= u_min && u < u_max && v >= v_min && v < v_max)) continue;
-    const Eigen::Vector3f direction = p_world - center;
-    const float distance = direction.norm();
-    const float tolerance = std::max(tol_abs, tol_rel * distance);
-    if (distance <= tolerance) {  // nothing can lie between: visible
-      if (lanes > 0) flush();
-      visible.push_back(static_cast<uint32_t>(index));
-      continue;
+  // A chunk is skipped when all eight corners of its box lie outside one frustum plane. In the camera frame the
+  // planes are z > min_depth, z < max_depth, fx x + (cx - u) z >= 0 for u = u_min (and <= 0 for u_max), same in y.
+  auto outside = [&](const Eigen::AlignedBox3f& box) {
+    int out[6] = {0, 0, 0, 0, 0, 0};
+    for (int c = 0; c < 8; ++c) {
+      const Eigen::Vector3f p = rotation * box.corner(static_cast<Eigen::AlignedBox3f::CornerType>(c)) + translation;
+      out[0] += p.z() <= min_depth;
+      out[1] += p.z() > max_depth;
+      out[2] += fx * p.x() + (cx - u_min) * p.z() < 0;
+      out[3] += fx * p.x() + (cx - u_max) * p.z() >= 0;
+      out[4] += fy * p.y() + (cy - v_min) * p.z() < 0;
+      out[5] += fy * p.y() + (cy - v_max) * p.z() >= 0;
     }
-    packet.org_x[lanes] = center.x();
-    packet.org_y[lanes] = center.y();
-    packet.org_z[lanes] = center.z();
-    packet.dir_x[lanes] = direction.x();
-    packet.dir_y[lanes] = direction.y();
-    packet.dir_z[lanes] = direction.z();
-    packet.tnear[lanes] = 0.0f;
-    packet.tfar[lanes] = 1.0f - tolerance / distance;  // direction is unnormalised: t = 1 at the vertex
-    packet.time[lanes] = 0.0f;
-    packet.mask[lanes] = 0xFFFFFFFFu;
-    packet.id[lanes] = lanes;
-    packet.flags[lanes] = 0;
-    valid[lanes] = -1;
-    lane_vertex[lanes] = static_cast<uint32_t>(index);
-    if (++lanes == 16) flush();
+    for (int k = 0; k < 6; ++k) if (out[k] == 8) return true;
+    return false;
+  };
+
+  for (size_t chunk = 0; chunk < chunks.boxes.size(); ++chunk) {
+    if (outside(chunks.boxes[chunk])) continue;
+    const size_t end = std::min(chunks.points.size(), (chunk + 1) * VertexChunks::kChunkSize);
+    for (size_t slot = chunk * VertexChunks::kChunkSize; slot < end; ++slot) {
+      const Eigen::Vector3f& p_world = chunks.points[slot];
+      const Eigen::Vector3f p_cam = rotation * p_world + translation;
+      if (!(p_cam.z() > min_depth) || p_cam.z() > max_depth) continue;
+      const float inv_z = 1.0f / p_cam.z();
+      const float u = fx * p_cam.x() * inv_z + cx;
+      const float v = fy * p_cam.y() * inv_z + cy;
+      if (!(u >= u_min && u < u_max && v >= v_min && v < v_max)) continue;
+      const Eigen::Vector3f direction = p_world - center;
+      const float distance = direction.norm();
+      const float tolerance = std::max(tol_abs, tol_rel * distance);
+      const uint32_t index = chunks.order[slot];
+      if (distance <= tolerance) {  // nothing can lie between the camera and the vertex
+        mark(index);
+        continue;
+      }
+      packet.org_x[lanes] = center.x();
+      packet.org_y[lanes] = center.y();
+      packet.org_z[lanes] = center.z();
+      packet.dir_x[lanes] = direction.x();
+      packet.dir_y[lanes] = direction.y();
+      packet.dir_z[lanes] = direction.z();
+      packet.tnear[lanes] = 0.0f;
+      packet.tfar[lanes] = 1.0f - tolerance / distance;  // direction is unnormalised: t = 1 at the vertex
+      packet.time[lanes] = 0.0f;
+      packet.mask[lanes] = 0xFFFFFFFFu;
+      packet.id[lanes] = lanes;
+      packet.flags[lanes] = 0;
+      valid[lanes] = -1;
+      lane_vertex[lanes] = index;
+      if (++lanes == 16) flush();
+    }
   }
   if (lanes > 0) flush();
   g_rays_cast.fetch_add(rays, std::memory_order_relaxed);
-  // Lanes are flushed in index order and the direct pushes flush first, so `visible` is sorted.
+  std::vector<uint32_t> visible;
+  visible.reserve(num_visible);
+  for (size_t word = first_word; word <= last_word && word < bits.size(); ++word) {
+    uint64_t w = bits[word];
+    while (w != 0) {
+      visible.push_back(static_cast<uint32_t>(word * 64 + __builtin_ctzll(w)));
+      w &= w - 1;
+    }
+    bits[word] = 0;
+  }
   return visible;
+}
+
+std::vector<uint32_t> VisibleVertices(const EmbreeScene& scene,
+                                      const std::vector<Eigen::Vector3f>& vertices_in_world,
+                                      const FrameView& view, const MeshVisibilityOptions& options) {
+  return VisibleVertices(scene, VertexChunks(vertices_in_world), view, options);
 }
 
 std::vector<std::vector<uint32_t>> VisibleVerticesPerFrame(
@@ -108,9 +190,10 @@ std::vector<std::vector<uint32_t>> VisibleVerticesPerFrame(
   const int threads = options.num_threads > 0 ? options.num_threads : tbb::this_task_arena::max_concurrency();
   tbb::task_arena arena(threads);
   arena.execute([&] {
+    const VertexChunks chunks(vertices_in_world);
     tbb::parallel_for(tbb::blocked_range<size_t>(0, views.size(), 1), [&](const tbb::blocked_range<size_t>& r) {
       for (size_t i = r.begin(); i != r.end(); ++i) {
-        result[i] = VisibleVertices(scene, vertices_in_world, views[i], options);
+        result[i] = VisibleVertices(scene, chunks, views[i], options);
         if (on_frame_done) on_frame_done();
       }
     });

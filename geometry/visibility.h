@@ -9,6 +9,7 @@
 // edge (~5-10 cm), well below the thickness of any wall or furniture part.
 
 #include <cstdint>
+#include <Eigen/Geometry>
 #include <functional>
 #include <string>
 #include <vector>
@@ -36,7 +37,21 @@ struct FrameView {
   Rigid3d cam_from_world;
 };
 
+// The mesh's vertices reordered along a Morton curve and cut into chunks of kChunkSize with their bounding
+// boxes, built once per scene: a frame then skips every chunk whose box lies outside its frustum, instead of
+// projecting every vertex (a frame typically sees a few per cent of a scene).
+struct VertexChunks {
+  static constexpr size_t kChunkSize = 256;
+  explicit VertexChunks(const std::vector<Eigen::Vector3f>& vertices_in_world);
+  std::vector<uint32_t> order;              // original vertex index of each slot
+  std::vector<Eigen::Vector3f> points;      // vertices in slot order
+  std::vector<Eigen::AlignedBox3f> boxes;   // one per chunk
+};
+
 // The sorted indices of the vertices visible in one frame.
+std::vector<uint32_t> VisibleVertices(const EmbreeScene& scene, const VertexChunks& chunks, const FrameView& view,
+                                      const MeshVisibilityOptions& options);
+// The same, building the chunks for this call only.
 std::vector<uint32_t> VisibleVertices(const EmbreeScene& scene,
                                       const std::vector<Eigen::Vector3f>& vertices_in_world,
                                       const FrameView& view, const MeshVisibilityOptions& options);

@@ -3,6 +3,8 @@
 #include <algorithm>
 #include <numeric>
 
+#include <tbb/parallel_sort.h>
+
 #include "geometry/error.h"
 
 namespace xvc {
@@ -15,27 +17,38 @@ bool RanksBefore(const PairCandidate& a, const PairCandidate& b) {
   return a.image2 < b.image2;
 }
 
-// Marks the picked pair's images and their high-IoU neighbours as discarded.
-void Discard(const PairCandidate& picked, const std::vector<std::vector<uint32_t>>& high_iou_neighbours,
-             std::vector<char>* discarded) {
-  for (uint32_t image : {picked.image1, picked.image2}) {
-    (*discarded)[image] = 1;
-    for (uint32_t neighbour : high_iou_neighbours[image]) (*discarded)[neighbour] = 1;
-  }
-}
+// Per-image lists of the images with IoU above the suppression threshold, in CSR form (offsets + ids).
+struct NeighbourLists {
+  std::vector<uint32_t> offsets, ids;
+};
 
-std::vector<std::vector<uint32_t>> HighIouNeighbours(uint32_t num_images, const std::vector<PairCandidate>& pairs,
-                                                     double suppress_iou) {
-  std::vector<std::vector<uint32_t>> neighbours(num_images);
+NeighbourLists HighIouNeighbours(uint32_t num_images, const std::vector<PairCandidate>& pairs, double suppress_iou) {
+  NeighbourLists lists;
+  lists.offsets.assign(static_cast<size_t>(num_images) + 1, 0);
   for (const PairCandidate& p : pairs) {
     XVC_CHECK(p.image1 < num_images && p.image2 < num_images, "pair image index out of range");
     if (p.iou > suppress_iou) {
-      neighbours[p.image1].push_back(p.image2);
-      neighbours[p.image2].push_back(p.image1);
+      ++lists.offsets[p.image1 + 1];
+      ++lists.offsets[p.image2 + 1];
     }
   }
-  return neighbours;
+  for (size_t i = 1; i < lists.offsets.size(); ++i) lists.offsets[i] += lists.offsets[i - 1];
+  lists.ids.resize(lists.offsets.back());
+  std::vector<uint32_t> cursor(lists.offsets.begin(), lists.offsets.end() - 1);
+  for (const PairCandidate& p : pairs) {
+    if (p.iou > suppress_iou) {
+      lists.ids[cursor[p.image1]++] = p.image2;
+      lists.ids[cursor[p.image2]++] = p.image1;
+    }
+  }
+  return lists;
 }
+
+// A compact copy of what ranking needs, so the sort touches 16 contiguous bytes per pair.
+struct RankKey {
+  float score;
+  uint32_t image1, image2, index;
+};
 
 }  // namespace
 
@@ -47,23 +60,37 @@ std::string SelectionOptions::Check() const {
 
 std::vector<size_t> SelectDiversePairs(uint32_t num_images, const std::vector<PairCandidate>& pairs,
                                        const SelectionOptions& options) {
-  const auto neighbours = HighIouNeighbours(num_images, pairs, options.suppress_iou);
-  // Only pairs above the threshold can ever be picked: leave the rest out of the heap.
-  std::vector<size_t> heap;
-  heap.reserve(pairs.size());
-  for (size_t k = 0; k < pairs.size(); ++k) if (pairs[k].score > options.min_score) heap.push_back(k);
-  auto heap_less = [&pairs](size_t a, size_t b) { return RanksBefore(pairs[b], pairs[a]); };
-  std::make_heap(heap.begin(), heap.end(), heap_less);
+  const NeighbourLists neighbours = HighIouNeighbours(num_images, pairs, options.suppress_iou);
+  // Scores never change while selecting, so the order in which a max-heap would pop the pairs is their sorted
+  // order: one (parallel) sort of compact keys, then a single sweep that skips pairs whose image is already
+  // discarded (lazy deletion). Only pairs above the threshold can ever be picked.
+  std::vector<RankKey> keys;
+  keys.reserve(pairs.size());
+  for (size_t k = 0; k < pairs.size(); ++k) {
+    if (pairs[k].score > options.min_score)
+      keys.push_back({pairs[k].score, pairs[k].image1, pairs[k].image2, static_cast<uint32_t>(k)});
+  }
+  XVC_CHECK(pairs.size() < (size_t(1) << 32), "at most 2^32 candidate pairs per scene");
+  tbb::parallel_sort(keys.begin(), keys.end(), [](const RankKey& a, const RankKey& b) {
+    if (a.score != b.score) return a.score > b.score;
+    if (a.image1 != b.image1) return a.image1 < b.image1;
+    return a.image2 < b.image2;
+  });
   std::vector<char> discarded(num_images, 0);
+  uint32_t num_discarded = 0;
+  auto discard = [&](uint32_t image) {
+    num_discarded += !discarded[image];
+    discarded[image] = 1;
+  };
   std::vector<size_t> selected;
-  while (!heap.empty()) {
-    std::pop_heap(heap.begin(), heap.end(), heap_less);
-    const size_t k = heap.back();
-    heap.pop_back();
-    const PairCandidate& p = pairs[k];
-    if (discarded[p.image1] || discarded[p.image2]) continue;  // lazy deletion
-    selected.push_back(k);
-    Discard(p, neighbours, &discarded);
+  for (const RankKey& key : keys) {
+    if (discarded[key.image1] || discarded[key.image2]) continue;  // lazy deletion
+    selected.push_back(key.index);
+    for (uint32_t image : {key.image1, key.image2}) {
+      discard(image);
+      for (uint32_t n = neighbours.offsets[image]; n < neighbours.offsets[image + 1]; ++n) discard(neighbours.ids[n]);
+    }
+    if (num_discarded + 1 >= num_images) break;  // no two images left
   }
   return selected;
 }

@@ -21,8 +21,9 @@ struct SelectionOptions {
 };
 
 // Indices into `pairs` of the selected pairs, in selection order. `num_images` bounds the image indices.
-// A max-heap with lazy deletion: building it is O(P), each pop O(log P), and pairs whose image was discarded
-// are dropped when popped, never rescanned. The suppression uses per-image neighbour lists (the IoU rows).
+// Equivalent to a max-heap with lazy deletion, done as one parallel sort of compact (score, ids) keys and a
+// single sweep: O(P log P), pairs whose image was discarded are skipped when reached, never rescanned. The
+// suppression uses per-image neighbour lists (the IoU > suppress_iou rows, CSR).
 std::vector<size_t> SelectDiversePairs(uint32_t num_images, const std::vector<PairCandidate>& pairs,
                                        const SelectionOptions& options);
 

@@ -12,17 +12,16 @@ namespace xvc {
 
 std::string TorchThreadOptions::Check() const {
   if (intra_op_threads < 0) return "intra_op_threads must be >= 0, got " + std::to_string(intra_op_threads);
-  if (blas_threads < 1) return "blas_threads must be >= 1, got " + std::to_string(blas_threads);
+  if (blas_threads < 0) return "blas_threads must be >= 0, got " + std::to_string(blas_threads);
   return "";
 }
 
 void ConfigureTorchThreads(const TorchThreadOptions& options) {
-  const int threads = options.intra_op_threads > 0 ? options.intra_op_threads
-                                                   : static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
-  torch::set_num_threads(threads);
+  const int cores = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+  torch::set_num_threads(options.intra_op_threads > 0 ? options.intra_op_threads : cores);
   // openblas_set_num_threads exists only when OpenBLAS is the loaded BLAS: look it up instead of linking it.
   using SetThreads = void (*)(int);
-  if (auto set = reinterpret_cast<SetThreads>(dlsym(RTLD_DEFAULT, "openblas_set_num_threads"))) set(options.blas_threads);
+  if (auto set = reinterpret_cast<SetThreads>(dlsym(RTLD_DEFAULT, "openblas_set_num_threads"))) set(options.blas_threads > 0 ? options.blas_threads : cores);
 }
 
 std::string LoadedBlasLibrary() {

@@ -12,7 +12,10 @@ namespace xvc {
 
 struct TorchThreadOptions {
   int intra_op_threads = 0;  // ATen/OpenMP threads; 0 = all cores
-  int blas_threads = 1;      // OpenBLAS's own pool; 1 avoids oversubscribing with OpenMP (measured best)
+  // OpenBLAS's own pool; 0 = all cores. A plain fp32 product runs on these threads only: on 2 cores n=1024
+  // reached 190 GFLOP/s with 2 OpenBLAS threads and 101 with 1 (docs/benchmarks.md). The split that is best
+  // for a whole training step is measured by the trainer's benchmark.
+  int blas_threads = 0;
 
   std::string Check() const;
 };
