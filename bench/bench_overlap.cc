@@ -1,11 +1,13 @@
 // Overlap: inverted index vs naive all-pairs intersection, same visible sets, same run.
 //
-//   build/bench/bench_overlap [--frames 2000] [--points 1000000] [--window 20000] [--naive-frames 2000]
+//   build/bench/bench_overlap [--frames 2000] [--points 1000000] [--window 20000] [--naive-frames
+//   2000]
 //
-// Visible sets are synthetic but shaped like a scan: frame i sees a window of `window` consecutive point ids
-// centred along the sequence (so nearby frames overlap, far ones do not), with 20 % of the ids dropped at random.
-// The naive intersection can be limited to the first --naive-frames frames (its cost grows with frames^2);
-// the time is then also reported scaled to all frames (x (frames/naive_frames)^2).
+// Visible sets are synthetic but shaped like a scan: frame i sees a window of `window` consecutive
+// point ids centred along the sequence (so nearby frames overlap, far ones do not), with 20 % of
+// the ids dropped at random. The naive intersection can be limited to the first --naive-frames
+// frames (its cost grows with frames^2); the time is then also reported scaled to all frames (x
+// (frames/naive_frames)^2).
 #include <CLI/CLI.hpp>
 #include <cstdio>
 #include <random>
@@ -31,9 +33,11 @@ int main(int argc, char** argv) {
   std::vector<Eigen::Vector3d> axes(frames);
   size_t total = 0;
   for (int i = 0; i < frames; ++i) {
-    const double center = (points - window) * (0.5 + 0.5 * std::sin(i * 0.01)) + window / 2.0;  // back and forth
+    const double center =
+        (points - window) * (0.5 + 0.5 * std::sin(i * 0.01)) + window / 2.0;  // back and forth
     const uint32_t begin = static_cast<uint32_t>(center - window / 2.0);
-    for (uint32_t p = begin; p < begin + window && p < points; ++p) if (rng() % 5) sets[i].push_back(p);
+    for (uint32_t p = begin; p < begin + window && p < points; ++p)
+      if (rng() % 5) sets[i].push_back(p);
     const double heading = i * 0.05;
     axes[i] = Eigen::Vector3d(std::cos(heading), std::sin(heading), 0.1).normalized();
     total += sets[i].size();
@@ -44,15 +48,20 @@ int main(int argc, char** argv) {
   const std::vector<VisibleSet> subset(sets.begin(), sets.begin() + naive_frames);
   const std::vector<Eigen::Vector3d> subset_axes(axes.begin(), axes.begin() + naive_frames);
   std::vector<PairCandidate> naive;
-  const double naive_s = bench::Seconds([&] { naive = ComputeCandidatePairsNaive(subset, subset_axes, options); });
-  const double scale = static_cast<double>(frames) * frames / (static_cast<double>(naive_frames) * naive_frames);
+  const double naive_s =
+      bench::Seconds([&] { naive = ComputeCandidatePairsNaive(subset, subset_axes, options); });
+  const double scale =
+      static_cast<double>(frames) * frames / (static_cast<double>(naive_frames) * naive_frames);
   // The inverted index on the same subset, to check equality.
   const auto fast_subset = ComputeCandidatePairs(subset, subset_axes, options);
-  std::printf("{\"bench\": \"overlap\", \"frames\": %d, \"points\": %u, \"mean_visible\": %.0f, \"candidates\": %zu,\n"
-              " \"inverted_index_s\": %.3f, \"naive_frames\": %d, \"naive_s\": %.3f, \"naive_s_scaled_to_all\": %.1f,\n"
-              " \"speedup\": %.1f, \"same_result_on_subset\": %s, \"peak_rss_mib\": %.0f}\n",
-              frames, points, static_cast<double>(total) / frames, fast.size(), fast_s, naive_frames, naive_s,
-              naive_s * scale, naive_s * scale / fast_s, fast_subset.size() == naive.size() ? "true" : "false",
-              bench::PeakRssMiB());
+  std::printf(
+      "{\"bench\": \"overlap\", \"frames\": %d, \"points\": %u, \"mean_visible\": %.0f, "
+      "\"candidates\": %zu,\n"
+      " \"inverted_index_s\": %.3f, \"naive_frames\": %d, \"naive_s\": %.3f, "
+      "\"naive_s_scaled_to_all\": %.1f,\n"
+      " \"speedup\": %.1f, \"same_result_on_subset\": %s, \"peak_rss_mib\": %.0f}\n",
+      frames, points, static_cast<double>(total) / frames, fast.size(), fast_s, naive_frames,
+      naive_s, naive_s * scale, naive_s * scale / fast_s,
+      fast_subset.size() == naive.size() ? "true" : "false", bench::PeakRssMiB());
   return 0;
 }

@@ -1,4 +1,5 @@
-// Greedy diverse selection at 1M and 10M candidate pairs: time should grow about linearly (P log P).
+// Greedy diverse selection at 1M and 10M candidate pairs: time should grow about linearly (P log
+// P).
 //
 //   build/bench/bench_select [--pairs 1000000 --pairs 10000000] [--images-per-pair 0.1]
 #include <CLI/CLI.hpp>
@@ -15,7 +16,8 @@ int main(int argc, char** argv) {
   double images_per_pair = 0.02;
   CLI::App app("Selection benchmark");
   app.add_option("--pairs", sizes);
-  app.add_option("--images-per-pair", images_per_pair, "Images = pairs * this (neighbourhood density)");
+  app.add_option("--images-per-pair", images_per_pair,
+                 "Images = pairs * this (neighbourhood density)");
   CLI11_PARSE(app, argc, argv);
   double first_rate = 0;
   for (long num_pairs : sizes) {
@@ -34,12 +36,16 @@ int main(int argc, char** argv) {
     }
     SelectionOptions options;
     std::vector<size_t> selected;
-    const double seconds = bench::Seconds([&] { selected = SelectDiversePairs(num_images, pairs, options); });
+    const double seconds =
+        bench::Seconds([&] { selected = SelectDiversePairs(num_images, pairs, options); });
     const double rate = num_pairs / seconds;
     if (first_rate == 0) first_rate = rate;
-    std::printf("{\"bench\": \"select\", \"pairs\": %ld, \"images\": %u, \"selected\": %zu, \"seconds\": %.3f, "
-                "\"mpairs_per_s\": %.2f, \"rate_vs_first\": %.2f, \"peak_rss_mib\": %.0f}\n",
-                num_pairs, num_images, selected.size(), seconds, rate / 1e6, rate / first_rate, bench::PeakRssMiB());
+    std::printf(
+        "{\"bench\": \"select\", \"pairs\": %ld, \"images\": %u, \"selected\": %zu, \"seconds\": "
+        "%.3f, "
+        "\"mpairs_per_s\": %.2f, \"rate_vs_first\": %.2f, \"peak_rss_mib\": %.0f}\n",
+        num_pairs, num_images, selected.size(), seconds, rate / 1e6, rate / first_rate,
+        bench::PeakRssMiB());
   }
   return 0;
 }

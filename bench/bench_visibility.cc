@@ -2,10 +2,10 @@
 //
 //   build/bench/bench_visibility [--cell-m 0.016] [--frames 500] [--threads 0]
 //
-// The scene: a procedural room tessellated to >= 1M triangles, 500 frames along the camera path at 640x480.
-// "stage" = VisibleVerticesPerFrame (projection, culling, packet set-up, rtcOccluded16, result lists);
-// "bare" = rtcOccluded16 over precomputed packets of exactly the same rays in the same packing order (nothing
-// else), same threads.
+// The scene: a procedural room tessellated to >= 1M triangles, 500 frames along the camera path at
+// 640x480. "stage" = VisibleVerticesPerFrame (projection, culling, packet set-up, rtcOccluded16,
+// result lists); "bare" = rtcOccluded16 over precomputed packets of exactly the same rays in the
+// same packing order (nothing else), same threads.
 #include <tbb/parallel_for.h>
 #include <tbb/task_arena.h>
 
@@ -40,7 +40,8 @@ int main(int argc, char** argv) {
   CameraPathOptions path;
   path.duration_s = 60;
   std::vector<FrameView> views;
-  for (int i = 0; i < frames; ++i) views.push_back({camera, CameraPoseAt(room, path, 60.0 * i / frames)});
+  for (int i = 0; i < frames; ++i)
+    views.push_back({camera, CameraPoseAt(room, path, 60.0 * i / frames)});
   MeshVisibilityOptions options;
   options.num_threads = threads;
 
@@ -48,24 +49,31 @@ int main(int argc, char** argv) {
   VisibleVerticesPerFrame(scene, room.mesh.vertices_in_world, {views[0]}, options);
   const uint64_t rays_before = VisibilityRaysCast();
   std::vector<std::vector<uint32_t>> sets;
-  const double stage_s = bench::Seconds([&] { sets = VisibleVerticesPerFrame(scene, room.mesh.vertices_in_world, views, options); });
+  const double stage_s = bench::Seconds(
+      [&] { sets = VisibleVerticesPerFrame(scene, room.mesh.vertices_in_world, views, options); });
   const uint64_t rays = VisibilityRaysCast() - rays_before;
 
-  // The per-scene chunk build alone, and the per-frame work alone (chunks prebuilt), to split the stage's cost.
+  // The per-scene chunk build alone, and the per-frame work alone (chunks prebuilt), to split the
+  // stage's cost.
   std::unique_ptr<VertexChunks> chunks;
-  const double chunks_s = bench::Seconds([&] { chunks = std::make_unique<VertexChunks>(room.mesh.vertices_in_world); });
+  const double chunks_s =
+      bench::Seconds([&] { chunks = std::make_unique<VertexChunks>(room.mesh.vertices_in_world); });
   double frames_s = 0;
   {
     tbb::task_arena frames_arena(threads > 0 ? threads : tbb::this_task_arena::max_concurrency());
     frames_s = bench::Seconds([&] {
       frames_arena.execute([&] {
-        tbb::parallel_for(size_t(0), views.size(), [&](size_t f) { VisibleVertices(scene, *chunks, views[f], options); });
+        tbb::parallel_for(size_t(0), views.size(),
+                          [&](size_t f) { VisibleVertices(scene, *chunks, views[f], options); });
       });
     });
   }
 
   // The same rays, precomputed as packets per frame (outside the timed region).
-  struct alignas(64) Packet { RTCRay16 ray; int valid[16]; };
+  struct alignas(64) Packet {
+    RTCRay16 ray;
+    int valid[16];
+  };
   std::vector<std::vector<Packet>> packets(views.size());
   uint64_t bare_rays = 0;
   for (size_t f = 0; f < views.size(); ++f) {
@@ -78,11 +86,13 @@ int main(int argc, char** argv) {
       const Eigen::Vector3f& p = chunks->points[slot];
       const Eigen::Vector3f pc = rotation * p + translation;
       if (!(pc.z() > options.min_depth_m)) continue;
-      const float u = camera.fx * pc.x() / pc.z() + camera.cx, w = camera.fy * pc.y() / pc.z() + camera.cy;
+      const float u = camera.fx * pc.x() / pc.z() + camera.cx,
+                  w = camera.fy * pc.y() / pc.z() + camera.cy;
       if (!(u >= 0 && u < camera.width && w >= 0 && w < camera.height)) continue;
       const Eigen::Vector3f d = p - center;
       const float distance = d.norm();
-      const float tolerance = std::max<float>(options.tolerance_abs_m, options.tolerance_rel * distance);
+      const float tolerance =
+          std::max<float>(options.tolerance_abs_m, options.tolerance_rel * distance);
       if (distance <= tolerance) continue;
       if (lanes == 16) {
         packets[f].emplace_back();
@@ -90,10 +100,18 @@ int main(int argc, char** argv) {
         lanes = 0;
       }
       Packet& packet = packets[f].back();
-      packet.ray.org_x[lanes] = center.x(); packet.ray.org_y[lanes] = center.y(); packet.ray.org_z[lanes] = center.z();
-      packet.ray.dir_x[lanes] = d.x(); packet.ray.dir_y[lanes] = d.y(); packet.ray.dir_z[lanes] = d.z();
-      packet.ray.tnear[lanes] = 0; packet.ray.tfar[lanes] = 1.0f - tolerance / distance; packet.ray.time[lanes] = 0;
-      packet.ray.mask[lanes] = 0xFFFFFFFFu; packet.ray.id[lanes] = lanes; packet.ray.flags[lanes] = 0;
+      packet.ray.org_x[lanes] = center.x();
+      packet.ray.org_y[lanes] = center.y();
+      packet.ray.org_z[lanes] = center.z();
+      packet.ray.dir_x[lanes] = d.x();
+      packet.ray.dir_y[lanes] = d.y();
+      packet.ray.dir_z[lanes] = d.z();
+      packet.ray.tnear[lanes] = 0;
+      packet.ray.tfar[lanes] = 1.0f - tolerance / distance;
+      packet.ray.time[lanes] = 0;
+      packet.ray.mask[lanes] = 0xFFFFFFFFu;
+      packet.ray.id[lanes] = lanes;
+      packet.ray.flags[lanes] = 0;
       packet.valid[lanes] = -1;
       ++lanes;
       ++bare_rays;
@@ -120,14 +138,19 @@ int main(int argc, char** argv) {
   uint64_t stage_visible = 0;
   for (const auto& s : sets) stage_visible += s.size();
 
-  std::printf("{\"bench\": \"visibility\", \"triangles\": %zu, \"vertices\": %zu, \"frames\": %d, \"threads\": %d,\n"
-              " \"stage_rays\": %llu, \"stage_s\": %.3f, \"stage_mrays_per_s\": %.2f,\n"
-              " \"bare_rays\": %llu, \"bare_s\": %.3f, \"bare_mrays_per_s\": %.2f, \"ratio_stage_over_bare\": %.3f,\n"
-              " \"chunk_build_s\": %.3f, \"per_frame_work_s\": %.3f,\n \"visible_stage\": %llu, \"visible_bare\": %llu, \"peak_rss_mib\": %.0f}\n",
-              room.mesh.NumFaces(), room.mesh.NumVertices(), frames, arena_threads,
-              static_cast<unsigned long long>(rays), stage_s, rays / stage_s / 1e6,
-              static_cast<unsigned long long>(bare_rays), bare_s, bare_rays / bare_s / 1e6,
-              (rays / stage_s) / (bare_rays / bare_s), chunks_s, frames_s, static_cast<unsigned long long>(stage_visible),
-              static_cast<unsigned long long>(bare_visible), bench::PeakRssMiB());
+  std::printf(
+      "{\"bench\": \"visibility\", \"triangles\": %zu, \"vertices\": %zu, \"frames\": %d, "
+      "\"threads\": %d,\n"
+      " \"stage_rays\": %llu, \"stage_s\": %.3f, \"stage_mrays_per_s\": %.2f,\n"
+      " \"bare_rays\": %llu, \"bare_s\": %.3f, \"bare_mrays_per_s\": %.2f, "
+      "\"ratio_stage_over_bare\": %.3f,\n"
+      " \"chunk_build_s\": %.3f, \"per_frame_work_s\": %.3f,\n \"visible_stage\": %llu, "
+      "\"visible_bare\": %llu, \"peak_rss_mib\": %.0f}\n",
+      room.mesh.NumFaces(), room.mesh.NumVertices(), frames, arena_threads,
+      static_cast<unsigned long long>(rays), stage_s, rays / stage_s / 1e6,
+      static_cast<unsigned long long>(bare_rays), bare_s, bare_rays / bare_s / 1e6,
+      (rays / stage_s) / (bare_rays / bare_s), chunks_s, frames_s,
+      static_cast<unsigned long long>(stage_visible), static_cast<unsigned long long>(bare_visible),
+      bench::PeakRssMiB());
   return 0;
 }

@@ -1,8 +1,9 @@
 #pragma once
 // Pinhole intrinsics (ARKitScenes' .pincam; COLMAP's PINHOLE).
 //
-// Pixel convention (COLMAP's): the upper-left image corner is (0, 0), so the centre of the upper-left pixel is
-// (0.5, 0.5), and a point in the camera frame projects to u = fx * x / z + cx, v = fy * y / z + cy.
+// Pixel convention (COLMAP's): the upper-left image corner is (0, 0), so the centre of the
+// upper-left pixel is (0.5, 0.5), and a point in the camera frame projects to u = fx * x / z + cx,
+// v = fy * y / z + cy.
 
 #include <Eigen/Core>
 #include <optional>
@@ -10,8 +11,8 @@
 namespace xvc {
 
 struct PinholeCamera {
-  int width = 0;   // pixels
-  int height = 0;  // pixels
+  int width = 0;                          // pixels
+  int height = 0;                         // pixels
   double fx = 0, fy = 0, cx = 0, cy = 0;  // pixels
 
   // Projects a point in the camera frame. Returns nothing behind the camera (z <= min_depth).
@@ -21,7 +22,8 @@ struct PinholeCamera {
     return Eigen::Vector2d(fx * point_in_cam.x() / point_in_cam.z() + cx,
                            fy * point_in_cam.y() / point_in_cam.z() + cy);
   }
-  // True when the pixel position lies inside the image, with `border_px` pixels kept free at each edge.
+  // True when the pixel position lies inside the image, with `border_px` pixels kept free at each
+  // edge.
   bool Contains(const Eigen::Vector2d& pixel, double border_px = 0) const {
     return pixel.x() >= border_px && pixel.y() >= border_px && pixel.x() < width - border_px &&
            pixel.y() < height - border_px;

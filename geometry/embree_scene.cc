@@ -13,7 +13,8 @@ std::string g_last_error;  // guarded by g_error_mutex
 
 void ErrorCallback(void* /*user*/, RTCError code, const char* message) {
   std::lock_guard<std::mutex> lock(g_error_mutex);
-  g_last_error = "Embree error " + std::to_string(static_cast<int>(code)) + ": " + (message ? message : "");
+  g_last_error =
+      "Embree error " + std::to_string(static_cast<int>(code)) + ": " + (message ? message : "");
 }
 
 }  // namespace
@@ -41,14 +42,17 @@ EmbreeScene::EmbreeScene(const TriangleMesh& mesh) : num_triangles_(mesh.faces.s
   RTCDevice device = EmbreeDevice();
   scene_ = rtcNewScene(device);
   rtcSetSceneBuildQuality(scene_, RTC_BUILD_QUALITY_HIGH);
-  // Watertight triangle tests: without this flag a ray that runs exactly through a shared edge (common with
-  // gridded meshes and cameras at grid heights) can miss both triangles and see through a wall.
+  // Watertight triangle tests: without this flag a ray that runs exactly through a shared edge
+  // (common with gridded meshes and cameras at grid heights) can miss both triangles and see
+  // through a wall.
   rtcSetSceneFlags(scene_, RTC_SCENE_FLAG_ROBUST);
   RTCGeometry geometry = rtcNewGeometry(device, RTC_GEOMETRY_TYPE_TRIANGLE);
-  auto* vertices = static_cast<float*>(rtcSetNewGeometryBuffer(
-      geometry, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT3, 3 * sizeof(float), mesh.vertices_in_world.size()));
-  auto* indices = static_cast<unsigned*>(rtcSetNewGeometryBuffer(
-      geometry, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3, 3 * sizeof(unsigned), mesh.faces.size()));
+  auto* vertices = static_cast<float*>(rtcSetNewGeometryBuffer(geometry, RTC_BUFFER_TYPE_VERTEX, 0,
+                                                               RTC_FORMAT_FLOAT3, 3 * sizeof(float),
+                                                               mesh.vertices_in_world.size()));
+  auto* indices = static_cast<unsigned*>(
+      rtcSetNewGeometryBuffer(geometry, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3,
+                              3 * sizeof(unsigned), mesh.faces.size()));
   ThrowIfEmbreeError("EmbreeScene buffers");
   for (size_t v = 0; v < mesh.vertices_in_world.size(); ++v) {
     std::memcpy(vertices + 3 * v, mesh.vertices_in_world[v].data(), 3 * sizeof(float));

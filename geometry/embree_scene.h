@@ -1,6 +1,7 @@
 #pragma once
-// RAII wrappers over Embree 3: one device for the process (with an error callback that turns Embree errors
-// into exceptions at the next check), and a committed, static triangle scene built from a TriangleMesh.
+// RAII wrappers over Embree 3: one device for the process (with an error callback that turns Embree
+// errors into exceptions at the next check), and a committed, static triangle scene built from a
+// TriangleMesh.
 
 #include <embree3/rtcore.h>
 
@@ -10,13 +11,15 @@
 
 namespace xvc {
 
-// The process-wide Embree device. Its error callback records the last error; ThrowIfEmbreeError() raises it.
+// The process-wide Embree device. Its error callback records the last error; ThrowIfEmbreeError()
+// raises it.
 RTCDevice EmbreeDevice();
 void ThrowIfEmbreeError(const char* where);
 
 class EmbreeScene {
  public:
-  // Builds a high-quality BVH over the mesh's triangles. The mesh must outlive nothing: vertices are copied.
+  // Builds a high-quality BVH over the mesh's triangles. The mesh must outlive nothing: vertices
+  // are copied.
   explicit EmbreeScene(const TriangleMesh& mesh);
   ~EmbreeScene();
   EmbreeScene(const EmbreeScene&) = delete;

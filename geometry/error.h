@@ -3,9 +3,10 @@
 //
 // Two kinds of failure, as in COLMAP and abseil:
 //  - Programmer and precondition errors: XVC_CHECK throws std::logic_error with "[file:line]".
-//  - Bad input data (a malformed file, a NaN pose, a truncated image): DataError, which names the file,
-//    the line (or byte offset) when known, and the problem. Stages catch DataError per work unit, record the
-//    unit as failed with that message and go on with the others.
+//  - Bad input data (a malformed file, a NaN pose, a truncated image): DataError, which names the
+//  file,
+//    the line (or byte offset) when known, and the problem. Stages catch DataError per work unit,
+//    record the unit as failed with that message and go on with the others.
 
 #include <cstdint>
 #include <stdexcept>
@@ -42,11 +43,10 @@ namespace internal {
 
 }  // namespace xvc
 
-#define XVC_CHECK(condition, message)                                                \
-  do {                                                                               \
-    if (!(condition)) {                                                              \
-      ::xvc::internal::ThrowCheckFailure(__FILE__, __LINE__,                         \
-                                         std::string("check failed: " #condition ": ") + \
-                                             (message));                             \
-    }                                                                                \
+#define XVC_CHECK(condition, message)                                                     \
+  do {                                                                                    \
+    if (!(condition)) {                                                                   \
+      ::xvc::internal::ThrowCheckFailure(                                                 \
+          __FILE__, __LINE__, std::string("check failed: " #condition ": ") + (message)); \
+    }                                                                                     \
   } while (false)

@@ -27,7 +27,8 @@ void WriteFileAtomically(const std::string& path, const std::string& contents) {
   const std::string temporary = path + ".tmp." + std::to_string(::getpid());
   {
     std::ofstream out(temporary, std::ios::binary | std::ios::trunc);
-    if (!out) throw DataError(temporary, "", std::string("cannot create file: ") + std::strerror(errno));
+    if (!out)
+      throw DataError(temporary, "", std::string("cannot create file: ") + std::strerror(errno));
     out.write(contents.data(), static_cast<std::streamsize>(contents.size()));
     out.flush();
     if (!out) throw DataError(temporary, "", "write failed (disk full?)");

@@ -6,11 +6,13 @@
 
 namespace xvc {
 
-// The whole file as bytes. Throws DataError("cannot open") naming the path when it is missing or unreadable.
+// The whole file as bytes. Throws DataError("cannot open") naming the path when it is missing or
+// unreadable.
 std::string ReadFileToString(const std::string& path);
 
-// Writes `contents` to `path` through a temporary file in the same folder and a rename, so a reader never sees
-// a half-written file and a killed writer leaves at most a stray temporary. Creates parent folders.
+// Writes `contents` to `path` through a temporary file in the same folder and a rename, so a reader
+// never sees a half-written file and a killed writer leaves at most a stray temporary. Creates
+// parent folders.
 void WriteFileAtomically(const std::string& path, const std::string& contents);
 
 // The lines of a text file (without '\n' or a trailing '\r').
@@ -19,7 +21,8 @@ std::vector<std::string> ReadLines(const std::string& path);
 // Splits on any run of the characters in `separators`, dropping empty tokens.
 std::vector<std::string> SplitTokens(const std::string& text, const char* separators = " \t");
 
-// Parses a whole token as a finite or non-finite double; false when the token is not entirely a number.
+// Parses a whole token as a finite or non-finite double; false when the token is not entirely a
+// number.
 bool ParseDouble(const std::string& token, double* value);
 
 // 64-bit FNV-1a of bytes, as 16 hex digits (configuration hashes, shard assignment).

@@ -25,22 +25,27 @@ ImageHeader CheckPng(const std::string& path) {
   const auto* bytes = reinterpret_cast<const unsigned char*>(data.data());
   if (data.size() < 33 || std::memcmp(bytes + 12, "IHDR", 4) != 0)
     throw DataError(path, ByteLocation(8), "PNG has no IHDR chunk (truncated?)");
-  ImageHeader header{static_cast<int>(BigEndian32(bytes + 16)), static_cast<int>(BigEndian32(bytes + 20))};
-  // Walk the chunks: each is length, type, data, CRC. A truncated file ends inside a chunk or before IEND.
+  ImageHeader header{static_cast<int>(BigEndian32(bytes + 16)),
+                     static_cast<int>(BigEndian32(bytes + 20))};
+  // Walk the chunks: each is length, type, data, CRC. A truncated file ends inside a chunk or
+  // before IEND.
   size_t offset = 8;
   while (true) {
     if (offset + 12 > data.size())
-      throw DataError(path, ByteLocation(offset), "PNG is truncated (ends before its IEND chunk; file has " +
-                                                      std::to_string(data.size()) + " bytes)");
+      throw DataError(path, ByteLocation(offset),
+                      "PNG is truncated (ends before its IEND chunk; file has " +
+                          std::to_string(data.size()) + " bytes)");
     const uint32_t length = BigEndian32(bytes + offset);
     const size_t next = offset + 12 + static_cast<size_t>(length);
     if (next > data.size())
-      throw DataError(path, ByteLocation(offset), "PNG is truncated (chunk of " + std::to_string(length) +
-                                                      " bytes runs past the end of the file)");
+      throw DataError(path, ByteLocation(offset),
+                      "PNG is truncated (chunk of " + std::to_string(length) +
+                          " bytes runs past the end of the file)");
     if (std::memcmp(bytes + offset + 4, "IEND", 4) == 0) break;
     offset = next;
   }
-  if (header.width <= 0 || header.height <= 0) throw DataError(path, ByteLocation(16), "PNG has a zero size");
+  if (header.width <= 0 || header.height <= 0)
+    throw DataError(path, ByteLocation(16), "PNG has a zero size");
   return header;
 }
 
@@ -50,21 +55,29 @@ ImageHeader CheckJpeg(const std::string& path) {
   if (data.size() < 4 || bytes[0] != 0xFF || bytes[1] != 0xD8)
     throw DataError(path, ByteLocation(0), "not a JPEG file (no SOI marker)");
   size_t end = data.size();
-  while (end > 2 && (bytes[end - 1] == 0 || bytes[end - 1] == '\n' || bytes[end - 1] == '\r')) --end;  // padding
+  while (end > 2 && (bytes[end - 1] == 0 || bytes[end - 1] == '\n' || bytes[end - 1] == '\r'))
+    --end;  // padding
   if (!(bytes[end - 2] == 0xFF && bytes[end - 1] == 0xD9))
-    throw DataError(path, ByteLocation(data.size()), "JPEG is truncated (no EOI marker at the end)");
+    throw DataError(path, ByteLocation(data.size()),
+                    "JPEG is truncated (no EOI marker at the end)");
   size_t offset = 2;
   while (offset + 4 <= data.size()) {
-    if (bytes[offset] != 0xFF) throw DataError(path, ByteLocation(offset), "corrupt JPEG marker stream");
+    if (bytes[offset] != 0xFF)
+      throw DataError(path, ByteLocation(offset), "corrupt JPEG marker stream");
     const unsigned char marker = bytes[offset + 1];
-    if (marker == 0xD8 || marker == 0x01 || (marker >= 0xD0 && marker <= 0xD7)) { offset += 2; continue; }
+    if (marker == 0xD8 || marker == 0x01 || (marker >= 0xD0 && marker <= 0xD7)) {
+      offset += 2;
+      continue;
+    }
     const size_t length = (size_t(bytes[offset + 2]) << 8) | bytes[offset + 3];
-    const bool is_sof = marker >= 0xC0 && marker <= 0xCF && marker != 0xC4 && marker != 0xC8 && marker != 0xCC;
+    const bool is_sof =
+        marker >= 0xC0 && marker <= 0xCF && marker != 0xC4 && marker != 0xC8 && marker != 0xCC;
     if (is_sof) {
       if (offset + 9 > data.size()) break;
       ImageHeader header{static_cast<int>((bytes[offset + 7] << 8) | bytes[offset + 8]),
                          static_cast<int>((bytes[offset + 5] << 8) | bytes[offset + 6])};
-      if (header.width <= 0 || header.height <= 0) throw DataError(path, ByteLocation(offset), "JPEG has a zero size");
+      if (header.width <= 0 || header.height <= 0)
+        throw DataError(path, ByteLocation(offset), "JPEG has a zero size");
       return header;
     }
     offset += 2 + length;

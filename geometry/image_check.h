@@ -1,6 +1,7 @@
 #pragma once
-// Cheap structural checks of image files, without decoding them: enough to catch a truncated or mislabelled
-// frame at ingest time (a full decode of every frame would cost more than the rest of ingest together).
+// Cheap structural checks of image files, without decoding them: enough to catch a truncated or
+// mislabelled frame at ingest time (a full decode of every frame would cost more than the rest of
+// ingest together).
 
 #include <string>
 
@@ -11,8 +12,8 @@ struct ImageHeader {
   int height = 0;
 };
 
-// Reads a PNG's size from its IHDR chunk and verifies that the file ends with an IEND chunk (a file cut short
-// anywhere fails this). Throws DataError naming the file and the problem.
+// Reads a PNG's size from its IHDR chunk and verifies that the file ends with an IEND chunk (a file
+// cut short anywhere fails this). Throws DataError naming the file and the problem.
 ImageHeader CheckPng(const std::string& path);
 
 // Reads a JPEG's size from its SOF marker and verifies the EOI marker at the end. Throws DataError.

@@ -31,11 +31,11 @@ struct PlyElement {
 
 bool ParseType(const std::string& name, PlyType* type) {
   static const std::pair<const char*, PlyType> kTypes[] = {
-      {"char", PlyType::kInt8},     {"int8", PlyType::kInt8},     {"uchar", PlyType::kUint8},
-      {"uint8", PlyType::kUint8},   {"short", PlyType::kInt16},   {"int16", PlyType::kInt16},
-      {"ushort", PlyType::kUint16}, {"uint16", PlyType::kUint16}, {"int", PlyType::kInt32},
-      {"int32", PlyType::kInt32},   {"uint", PlyType::kUint32},   {"uint32", PlyType::kUint32},
-      {"float", PlyType::kFloat32}, {"float32", PlyType::kFloat32}, {"double", PlyType::kFloat64},
+      {"char", PlyType::kInt8},      {"int8", PlyType::kInt8},       {"uchar", PlyType::kUint8},
+      {"uint8", PlyType::kUint8},    {"short", PlyType::kInt16},     {"int16", PlyType::kInt16},
+      {"ushort", PlyType::kUint16},  {"uint16", PlyType::kUint16},   {"int", PlyType::kInt32},
+      {"int32", PlyType::kInt32},    {"uint", PlyType::kUint32},     {"uint32", PlyType::kUint32},
+      {"float", PlyType::kFloat32},  {"float32", PlyType::kFloat32}, {"double", PlyType::kFloat64},
       {"float64", PlyType::kFloat64}};
   for (const auto& [n, t] : kTypes) {
     if (name == n) {
@@ -49,13 +49,17 @@ bool ParseType(const std::string& name, PlyType* type) {
 size_t TypeSize(PlyType type) {
   switch (type) {
     case PlyType::kInt8:
-    case PlyType::kUint8: return 1;
+    case PlyType::kUint8:
+      return 1;
     case PlyType::kInt16:
-    case PlyType::kUint16: return 2;
+    case PlyType::kUint16:
+      return 2;
     case PlyType::kInt32:
     case PlyType::kUint32:
-    case PlyType::kFloat32: return 4;
-    case PlyType::kFloat64: return 8;
+    case PlyType::kFloat32:
+      return 4;
+    case PlyType::kFloat64:
+      return 8;
   }
   return 0;
 }
@@ -76,18 +80,45 @@ class BodyReader {
     }
     unsigned char bytes[8];
     std::memcpy(bytes, data_.data() + offset_, size);
-    const bool swap = (format_ == PlyFormat::kBinaryBigEndian) == (std::endian::native == std::endian::little);
+    const bool swap =
+        (format_ == PlyFormat::kBinaryBigEndian) == (std::endian::native == std::endian::little);
     if (swap) std::reverse(bytes, bytes + size);
     offset_ += size;
     switch (type) {
-      case PlyType::kInt8: return static_cast<int8_t>(bytes[0]);
-      case PlyType::kUint8: return bytes[0];
-      case PlyType::kInt16: { int16_t v; std::memcpy(&v, bytes, 2); return v; }
-      case PlyType::kUint16: { uint16_t v; std::memcpy(&v, bytes, 2); return v; }
-      case PlyType::kInt32: { int32_t v; std::memcpy(&v, bytes, 4); return v; }
-      case PlyType::kUint32: { uint32_t v; std::memcpy(&v, bytes, 4); return v; }
-      case PlyType::kFloat32: { float v; std::memcpy(&v, bytes, 4); return v; }
-      case PlyType::kFloat64: { double v; std::memcpy(&v, bytes, 8); return v; }
+      case PlyType::kInt8:
+        return static_cast<int8_t>(bytes[0]);
+      case PlyType::kUint8:
+        return bytes[0];
+      case PlyType::kInt16: {
+        int16_t v;
+        std::memcpy(&v, bytes, 2);
+        return v;
+      }
+      case PlyType::kUint16: {
+        uint16_t v;
+        std::memcpy(&v, bytes, 2);
+        return v;
+      }
+      case PlyType::kInt32: {
+        int32_t v;
+        std::memcpy(&v, bytes, 4);
+        return v;
+      }
+      case PlyType::kUint32: {
+        uint32_t v;
+        std::memcpy(&v, bytes, 4);
+        return v;
+      }
+      case PlyType::kFloat32: {
+        float v;
+        std::memcpy(&v, bytes, 4);
+        return v;
+      }
+      case PlyType::kFloat64: {
+        double v;
+        std::memcpy(&v, bytes, 8);
+        return v;
+      }
     }
     return 0;
   }
@@ -95,7 +126,8 @@ class BodyReader {
 
  private:
   double ReadAscii(const char* what) {
-    while (offset_ < data_.size() && std::isspace(static_cast<unsigned char>(data_[offset_]))) ++offset_;
+    while (offset_ < data_.size() && std::isspace(static_cast<unsigned char>(data_[offset_])))
+      ++offset_;
     if (offset_ >= data_.size()) {
       throw DataError(path_, ByteLocation(offset_),
                       std::string("truncated PLY body while reading ") + what);
@@ -136,7 +168,8 @@ TriangleMesh ReadPly(const std::string& path) {
   };
 
   std::string line;
-  if (!next_line(&line) || line != "ply") throw DataError(path, LineLocation(1), "not a PLY file (missing 'ply' magic)");
+  if (!next_line(&line) || line != "ply")
+    throw DataError(path, LineLocation(1), "not a PLY file (missing 'ply' magic)");
   PlyFormat format = PlyFormat::kAscii;
   bool have_format = false;
   std::vector<PlyElement> elements;
@@ -149,10 +182,14 @@ TriangleMesh ReadPly(const std::string& path) {
     if (keyword == "format") {
       std::string name, version;
       tokens >> name >> version;
-      if (name == "ascii") format = PlyFormat::kAscii;
-      else if (name == "binary_little_endian") format = PlyFormat::kBinaryLittleEndian;
-      else if (name == "binary_big_endian") format = PlyFormat::kBinaryBigEndian;
-      else throw DataError(path, LineLocation(line_number), "unknown PLY format '" + name + "'");
+      if (name == "ascii")
+        format = PlyFormat::kAscii;
+      else if (name == "binary_little_endian")
+        format = PlyFormat::kBinaryLittleEndian;
+      else if (name == "binary_big_endian")
+        format = PlyFormat::kBinaryBigEndian;
+      else
+        throw DataError(path, LineLocation(line_number), "unknown PLY format '" + name + "'");
       have_format = true;
     } else if (keyword == "element") {
       PlyElement element;
@@ -161,7 +198,8 @@ TriangleMesh ReadPly(const std::string& path) {
       }
       elements.push_back(element);
     } else if (keyword == "property") {
-      if (elements.empty()) throw DataError(path, LineLocation(line_number), "property before any element");
+      if (elements.empty())
+        throw DataError(path, LineLocation(line_number), "property before any element");
       PlyProperty property;
       std::string type_name;
       tokens >> type_name;
@@ -170,7 +208,8 @@ TriangleMesh ReadPly(const std::string& path) {
         tokens >> count_type >> item_type >> property.name;
         property.is_list = true;
         if (!ParseType(count_type, &property.count_type) || !ParseType(item_type, &property.type)) {
-          throw DataError(path, LineLocation(line_number), "unknown PLY list types in '" + line + "'");
+          throw DataError(path, LineLocation(line_number),
+                          "unknown PLY list types in '" + line + "'");
         }
       } else {
         tokens >> property.name;
@@ -178,7 +217,8 @@ TriangleMesh ReadPly(const std::string& path) {
           throw DataError(path, LineLocation(line_number), "unknown PLY type '" + type_name + "'");
         }
       }
-      if (property.name.empty()) throw DataError(path, LineLocation(line_number), "property without a name");
+      if (property.name.empty())
+        throw DataError(path, LineLocation(line_number), "property without a name");
       elements.back().properties.push_back(property);
     } else if (keyword == "end_header") {
       header_done = true;
@@ -206,7 +246,8 @@ TriangleMesh ReadPly(const std::string& path) {
         if (n == "green" || n == "g") ig = k;
         if (n == "blue" || n == "b") ib = k;
       }
-      if (ix < 0 || iy < 0 || iz < 0) throw DataError(path, "", "PLY vertex element lacks x, y or z");
+      if (ix < 0 || iy < 0 || iz < 0)
+        throw DataError(path, "", "PLY vertex element lacks x, y or z");
       const bool has_color = ir >= 0 && ig >= 0 && ib >= 0;
       mesh.vertices_in_world.resize(element.count);
       if (has_color) mesh.colors.resize(element.count);
@@ -216,7 +257,8 @@ TriangleMesh ReadPly(const std::string& path) {
           const PlyProperty& p = element.properties[k];
           if (p.is_list) {
             const double n = reader.Read(p.count_type, "a vertex list count");
-            for (int64_t q = 0; q < static_cast<int64_t>(n); ++q) reader.Read(p.type, "a vertex list item");
+            for (int64_t q = 0; q < static_cast<int64_t>(n); ++q)
+              reader.Read(p.type, "a vertex list item");
             values[k] = 0;
           } else {
             values[k] = reader.Read(p.type, "a vertex property");
@@ -224,19 +266,23 @@ TriangleMesh ReadPly(const std::string& path) {
         }
         const Eigen::Vector3f xyz(values[ix], values[iy], values[iz]);
         if (!xyz.allFinite()) {
-          throw DataError(path, ByteLocation(reader.offset()), "vertex " + std::to_string(v) + " is not finite");
+          throw DataError(path, ByteLocation(reader.offset()),
+                          "vertex " + std::to_string(v) + " is not finite");
         }
         mesh.vertices_in_world[v] = xyz;
-        if (has_color) mesh.colors[v] = {static_cast<uint8_t>(values[ir]), static_cast<uint8_t>(values[ig]),
-                                         static_cast<uint8_t>(values[ib])};
+        if (has_color)
+          mesh.colors[v] = {static_cast<uint8_t>(values[ir]), static_cast<uint8_t>(values[ig]),
+                            static_cast<uint8_t>(values[ib])};
       }
     } else if (element.name == "face") {
       int index_property = -1;
       for (size_t k = 0; k < element.properties.size(); ++k) {
         const std::string& n = element.properties[k].name;
-        if (element.properties[k].is_list && (n == "vertex_indices" || n == "vertex_index")) index_property = k;
+        if (element.properties[k].is_list && (n == "vertex_indices" || n == "vertex_index"))
+          index_property = k;
       }
-      if (index_property < 0) throw DataError(path, "", "PLY face element lacks a vertex_indices list");
+      if (index_property < 0)
+        throw DataError(path, "", "PLY face element lacks a vertex_indices list");
       mesh.faces.reserve(element.count);
       std::vector<int64_t> polygon;
       for (int64_t f = 0; f < element.count; ++f) {
@@ -249,17 +295,22 @@ TriangleMesh ReadPly(const std::string& path) {
           const size_t count_offset = reader.offset();
           const double n = reader.Read(p.count_type, "a face vertex count");
           if (n < 0 || n > 1000) {
-            throw DataError(path, ByteLocation(count_offset), "face " + std::to_string(f) + " has an implausible vertex count " + std::to_string(n));
+            throw DataError(path, ByteLocation(count_offset),
+                            "face " + std::to_string(f) + " has an implausible vertex count " +
+                                std::to_string(n));
           }
           polygon.resize(static_cast<size_t>(n));
-          for (auto& index : polygon) index = static_cast<int64_t>(reader.Read(p.type, "a face vertex index"));
+          for (auto& index : polygon)
+            index = static_cast<int64_t>(reader.Read(p.type, "a face vertex index"));
           if (static_cast<int>(k) != index_property) continue;
-          if (!have_vertices) throw DataError(path, "", "PLY face element comes before the vertex element");
+          if (!have_vertices)
+            throw DataError(path, "", "PLY face element comes before the vertex element");
           for (int64_t index : polygon) {
             if (index < 0 || index >= static_cast<int64_t>(mesh.vertices_in_world.size())) {
               throw DataError(path, ByteLocation(reader.offset()),
-                              "face " + std::to_string(f) + " references vertex " + std::to_string(index) +
-                                  " but the mesh has " + std::to_string(mesh.vertices_in_world.size()) + " vertices");
+                              "face " + std::to_string(f) + " references vertex " +
+                                  std::to_string(index) + " but the mesh has " +
+                                  std::to_string(mesh.vertices_in_world.size()) + " vertices");
             }
           }
           for (size_t q = 2; q < polygon.size(); ++q) {
@@ -272,7 +323,8 @@ TriangleMesh ReadPly(const std::string& path) {
         for (const PlyProperty& p : element.properties) {
           if (p.is_list) {
             const double n = reader.Read(p.count_type, "a list count");
-            for (int64_t q = 0; q < static_cast<int64_t>(n); ++q) reader.Read(p.type, "a list item");
+            for (int64_t q = 0; q < static_cast<int64_t>(n); ++q)
+              reader.Read(p.type, "a list item");
           } else {
             reader.Read(p.type, "a property");
           }
@@ -285,15 +337,18 @@ TriangleMesh ReadPly(const std::string& path) {
 }
 
 void WritePly(const std::string& path, const TriangleMesh& mesh) {
-  const bool has_color = mesh.colors.size() == mesh.vertices_in_world.size() && !mesh.colors.empty();
+  const bool has_color =
+      mesh.colors.size() == mesh.vertices_in_world.size() && !mesh.colors.empty();
   std::ostringstream out;
   out << "ply\nformat binary_little_endian 1.0\ncomment written by xvc\n";
   out << "element vertex " << mesh.vertices_in_world.size() << "\n";
   out << "property float x\nproperty float y\nproperty float z\n";
   if (has_color) out << "property uchar red\nproperty uchar green\nproperty uchar blue\n";
-  out << "element face " << mesh.faces.size() << "\nproperty list uchar int vertex_indices\nend_header\n";
+  out << "element face " << mesh.faces.size()
+      << "\nproperty list uchar int vertex_indices\nend_header\n";
   std::string body = out.str();
-  static_assert(std::endian::native == std::endian::little, "WritePly assumes a little-endian host");
+  static_assert(std::endian::native == std::endian::little,
+                "WritePly assumes a little-endian host");
   for (size_t v = 0; v < mesh.vertices_in_world.size(); ++v) {
     body.append(reinterpret_cast<const char*>(mesh.vertices_in_world[v].data()), 12);
     if (has_color) body.append(reinterpret_cast<const char*>(mesh.colors[v].data()), 3);

@@ -5,7 +5,8 @@
 
 namespace xvc {
 
-Rigid3d RigidFromAxisAngle(const Eigen::Vector3d& axis_angle_rad, const Eigen::Vector3d& translation) {
+Rigid3d RigidFromAxisAngle(const Eigen::Vector3d& axis_angle_rad,
+                           const Eigen::Vector3d& translation) {
   const double angle = axis_angle_rad.norm();
   if (angle < 1e-15) return Rigid3d(Eigen::Quaterniond::Identity(), translation);
   return Rigid3d(Eigen::Quaterniond(Eigen::AngleAxisd(angle, axis_angle_rad / angle)), translation);
@@ -22,8 +23,10 @@ Eigen::Vector3d AxisAngleFromRotation(const Eigen::Quaterniond& rotation) {
   return axis * angle;
 }
 
-Rigid3d InterpolatePose(const Rigid3d& cam_from_world_a, const Rigid3d& cam_from_world_b, double alpha) {
-  const Eigen::Quaterniond rotation = cam_from_world_a.rotation.slerp(alpha, cam_from_world_b.rotation);
+Rigid3d InterpolatePose(const Rigid3d& cam_from_world_a, const Rigid3d& cam_from_world_b,
+                        double alpha) {
+  const Eigen::Quaterniond rotation =
+      cam_from_world_a.rotation.slerp(alpha, cam_from_world_b.rotation);
   const Eigen::Vector3d center = (1 - alpha) * CameraCenterInWorld(cam_from_world_a) +
                                  alpha * CameraCenterInWorld(cam_from_world_b);
   return Rigid3d(rotation, -(rotation * center));

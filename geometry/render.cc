@@ -14,7 +14,8 @@ SurfaceShader VertexColorShader(const TriangleMesh& mesh) {
   return [&mesh](uint32_t face_id, float u, float v, const Eigen::Vector3f&) -> Eigen::Vector3f {
     if (mesh.colors.empty()) return Eigen::Vector3f::Constant(0.7f);
     const Eigen::Vector3i& f = mesh.faces[face_id];
-    const Eigen::Vector3f c0 = mesh.colors[f[0]].cast<float>(), c1 = mesh.colors[f[1]].cast<float>(),
+    const Eigen::Vector3f c0 = mesh.colors[f[0]].cast<float>(),
+                          c1 = mesh.colors[f[1]].cast<float>(),
                           c2 = mesh.colors[f[2]].cast<float>();
     return ((1 - u - v) * c0 + u * c1 + v * c2) / 255.0f;
   };
@@ -31,71 +32,80 @@ RenderedFrame RenderFrame(const EmbreeScene& scene, const SurfaceShader& shader,
   const Eigen::Vector3f center = CameraCenterInWorld(cam_from_world).cast<float>();
   // Tiles of 4x4 pixels, one Embree packet each.
   const int tiles_x = (camera.width + 3) / 4, tiles_y = (camera.height + 3) / 4;
-  const int threads = options.num_threads > 0 ? options.num_threads : tbb::this_task_arena::max_concurrency();
+  const int threads =
+      options.num_threads > 0 ? options.num_threads : tbb::this_task_arena::max_concurrency();
   tbb::task_arena arena(threads);
   arena.execute([&] {
-    tbb::parallel_for(tbb::blocked_range<int>(0, tiles_y), [&](const tbb::blocked_range<int>& rows) {
-      alignas(64) RTCRayHit16 packet;
-      alignas(64) int valid[16];
-      for (int ty = rows.begin(); ty != rows.end(); ++ty) {
-        for (int tx = 0; tx < tiles_x; ++tx) {
-          for (int k = 0; k < 16; ++k) {
-            const int x = tx * 4 + (k % 4), y = ty * 4 + (k / 4);
-            valid[k] = (x < camera.width && y < camera.height) ? -1 : 0;
-            // Camera-frame direction with z = 1, so the hit distance t is the depth (camera z).
-            const Eigen::Vector3f dir_cam((x + 0.5f - camera.cx) / camera.fx, (y + 0.5f - camera.cy) / camera.fy, 1.0f);
-            const Eigen::Vector3f dir_world = world_from_cam * dir_cam;
-            packet.ray.org_x[k] = center.x();
-            packet.ray.org_y[k] = center.y();
-            packet.ray.org_z[k] = center.z();
-            packet.ray.dir_x[k] = dir_world.x();
-            packet.ray.dir_y[k] = dir_world.y();
-            packet.ray.dir_z[k] = dir_world.z();
-            packet.ray.tnear[k] = 0.0f;
-            packet.ray.tfar[k] = std::numeric_limits<float>::infinity();
-            packet.ray.time[k] = 0.0f;
-            packet.ray.mask[k] = 0xFFFFFFFFu;
-            packet.ray.id[k] = k;
-            packet.ray.flags[k] = 0;
-            packet.hit.geomID[k] = RTC_INVALID_GEOMETRY_ID;
-            packet.hit.instID[0][k] = RTC_INVALID_GEOMETRY_ID;
-          }
-          scene.Intersect16(valid, &packet);
-          for (int k = 0; k < 16; ++k) {
-            const int x = tx * 4 + (k % 4), y = ty * 4 + (k / 4);
-            if (!valid[k]) continue;
-            cv::Vec3b& pixel = frame.bgr.at<cv::Vec3b>(y, x);
-            if (packet.hit.geomID[k] == RTC_INVALID_GEOMETRY_ID) {
-              pixel = cv::Vec3b(0, 0, 0);
-              frame.depth_m.at<float>(y, x) = 0.0f;
-              frame.face_id.at<int32_t>(y, x) = -1;
-              continue;
+    tbb::parallel_for(
+        tbb::blocked_range<int>(0, tiles_y), [&](const tbb::blocked_range<int>& rows) {
+          alignas(64) RTCRayHit16 packet;
+          alignas(64) int valid[16];
+          for (int ty = rows.begin(); ty != rows.end(); ++ty) {
+            for (int tx = 0; tx < tiles_x; ++tx) {
+              for (int k = 0; k < 16; ++k) {
+                const int x = tx * 4 + (k % 4), y = ty * 4 + (k / 4);
+                valid[k] = (x < camera.width && y < camera.height) ? -1 : 0;
+                // Camera-frame direction with z = 1, so the hit distance t is the depth (camera z).
+                const Eigen::Vector3f dir_cam((x + 0.5f - camera.cx) / camera.fx,
+                                              (y + 0.5f - camera.cy) / camera.fy, 1.0f);
+                const Eigen::Vector3f dir_world = world_from_cam * dir_cam;
+                packet.ray.org_x[k] = center.x();
+                packet.ray.org_y[k] = center.y();
+                packet.ray.org_z[k] = center.z();
+                packet.ray.dir_x[k] = dir_world.x();
+                packet.ray.dir_y[k] = dir_world.y();
+                packet.ray.dir_z[k] = dir_world.z();
+                packet.ray.tnear[k] = 0.0f;
+                packet.ray.tfar[k] = std::numeric_limits<float>::infinity();
+                packet.ray.time[k] = 0.0f;
+                packet.ray.mask[k] = 0xFFFFFFFFu;
+                packet.ray.id[k] = k;
+                packet.ray.flags[k] = 0;
+                packet.hit.geomID[k] = RTC_INVALID_GEOMETRY_ID;
+                packet.hit.instID[0][k] = RTC_INVALID_GEOMETRY_ID;
+              }
+              scene.Intersect16(valid, &packet);
+              for (int k = 0; k < 16; ++k) {
+                const int x = tx * 4 + (k % 4), y = ty * 4 + (k / 4);
+                if (!valid[k]) continue;
+                cv::Vec3b& pixel = frame.bgr.at<cv::Vec3b>(y, x);
+                if (packet.hit.geomID[k] == RTC_INVALID_GEOMETRY_ID) {
+                  pixel = cv::Vec3b(0, 0, 0);
+                  frame.depth_m.at<float>(y, x) = 0.0f;
+                  frame.face_id.at<int32_t>(y, x) = -1;
+                  continue;
+                }
+                const float t = packet.ray.tfar[k];
+                const Eigen::Vector3f dir(packet.ray.dir_x[k], packet.ray.dir_y[k],
+                                          packet.ray.dir_z[k]);
+                const Eigen::Vector3f point = center + t * dir;
+                Eigen::Vector3f normal(packet.hit.Ng_x[k], packet.hit.Ng_y[k], packet.hit.Ng_z[k]);
+                normal.normalize();
+                if (normal.dot(dir) > 0) normal = -normal;
+                const Eigen::Vector3f to_light = (options.light_in_world - point).normalized();
+                const float lambert = std::max(0.0f, normal.dot(to_light));
+                const Eigen::Vector3f albedo =
+                    shader(packet.hit.primID[k], packet.hit.u[k], packet.hit.v[k], point);
+                const Eigen::Vector3f rgb =
+                    albedo * (options.ambient + (1.0f - options.ambient) * lambert);
+                auto to_byte = [](float c) {
+                  return static_cast<uint8_t>(std::clamp(c * 255.0f + 0.5f, 0.0f, 255.0f));
+                };
+                pixel = cv::Vec3b(to_byte(rgb.z()), to_byte(rgb.y()), to_byte(rgb.x()));
+                frame.depth_m.at<float>(y, x) = t;
+                frame.face_id.at<int32_t>(y, x) = static_cast<int32_t>(packet.hit.primID[k]);
+              }
             }
-            const float t = packet.ray.tfar[k];
-            const Eigen::Vector3f dir(packet.ray.dir_x[k], packet.ray.dir_y[k], packet.ray.dir_z[k]);
-            const Eigen::Vector3f point = center + t * dir;
-            Eigen::Vector3f normal(packet.hit.Ng_x[k], packet.hit.Ng_y[k], packet.hit.Ng_z[k]);
-            normal.normalize();
-            if (normal.dot(dir) > 0) normal = -normal;
-            const Eigen::Vector3f to_light = (options.light_in_world - point).normalized();
-            const float lambert = std::max(0.0f, normal.dot(to_light));
-            const Eigen::Vector3f albedo = shader(packet.hit.primID[k], packet.hit.u[k], packet.hit.v[k], point);
-            const Eigen::Vector3f rgb = albedo * (options.ambient + (1.0f - options.ambient) * lambert);
-            auto to_byte = [](float c) { return static_cast<uint8_t>(std::clamp(c * 255.0f + 0.5f, 0.0f, 255.0f)); };
-            pixel = cv::Vec3b(to_byte(rgb.z()), to_byte(rgb.y()), to_byte(rgb.x()));
-            frame.depth_m.at<float>(y, x) = t;
-            frame.face_id.at<int32_t>(y, x) = static_cast<int32_t>(packet.hit.primID[k]);
           }
-        }
-      }
-    });
+        });
   });
   ThrowIfEmbreeError("RenderFrame");
   return frame;
 }
 
-double TrueOverlap(const cv::Mat& depth1_m, const PinholeCamera& camera1, const Rigid3d& cam1_from_world,
-                   const cv::Mat& depth2_m, const PinholeCamera& camera2, const Rigid3d& cam2_from_world,
+double TrueOverlap(const cv::Mat& depth1_m, const PinholeCamera& camera1,
+                   const Rigid3d& cam1_from_world, const cv::Mat& depth2_m,
+                   const PinholeCamera& camera2, const Rigid3d& cam2_from_world,
                    double relative_tolerance, int stride) {
   const Rigid3d cam2_from_cam1 = cam2_from_world * cam1_from_world.Inverse();
   const Eigen::Matrix3d rotation = cam2_from_cam1.RotationMatrix();

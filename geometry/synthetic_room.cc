@@ -27,7 +27,9 @@ float ValueNoise(const Eigen::Vector3f& p, uint32_t seed) {
   const Eigen::Vector3f t = p - f;
   const Eigen::Vector3f s = t.array() * t.array() * (3.0f - 2.0f * t.array());
   const int x = static_cast<int>(f.x()), y = static_cast<int>(f.y()), z = static_cast<int>(f.z());
-  auto corner = [&](int dx, int dy, int dz) { return (Hash3(x + dx, y + dy, z + dz, seed) & 0xFFFF) / 65535.0f; };
+  auto corner = [&](int dx, int dy, int dz) {
+    return (Hash3(x + dx, y + dy, z + dz, seed) & 0xFFFF) / 65535.0f;
+  };
   const float c00 = corner(0, 0, 0) * (1 - s.x()) + corner(1, 0, 0) * s.x();
   const float c10 = corner(0, 1, 0) * (1 - s.x()) + corner(1, 1, 0) * s.x();
   const float c01 = corner(0, 0, 1) * (1 - s.x()) + corner(1, 0, 1) * s.x();
@@ -40,12 +42,14 @@ float ValueNoise(const Eigen::Vector3f& p, uint32_t seed) {
 Eigen::Vector3f MaterialAlbedo(const ProceduralMaterial& m, const Eigen::Vector3f& p) {
   float mix = 0.0f;
   if (m.checker_m > 0) {
-    const int parity = static_cast<int>(std::floor(p.x() / m.checker_m) + std::floor(p.y() / m.checker_m) +
-                                        std::floor(p.z() / m.checker_m));
+    const int parity =
+        static_cast<int>(std::floor(p.x() / m.checker_m) + std::floor(p.y() / m.checker_m) +
+                         std::floor(p.z() / m.checker_m));
     mix = (parity & 1) ? 1.0f : 0.0f;
   }
   if (m.stripe_m > 0) {
-    mix = 0.5f + 0.5f * std::sin(2.0f * static_cast<float>(M_PI) * (p.x() + 0.7f * p.y() + 0.3f * p.z()) / m.stripe_m);
+    mix = 0.5f + 0.5f * std::sin(2.0f * static_cast<float>(M_PI) *
+                                 (p.x() + 0.7f * p.y() + 0.3f * p.z()) / m.stripe_m);
   }
   float noise = 0.0f, amplitude = 0.5f, total = 0.0f;
   Eigen::Vector3f q = p / m.noise_m;
@@ -57,19 +61,22 @@ Eigen::Vector3f MaterialAlbedo(const ProceduralMaterial& m, const Eigen::Vector3
   }
   noise /= total;
   const Eigen::Vector3f base = (1 - mix) * m.color_a + mix * m.color_b;
-  return ((1 - m.noise_amount) * base + m.noise_amount * noise * Eigen::Vector3f::Ones()).cwiseMin(1.0f);
+  return ((1 - m.noise_amount) * base + m.noise_amount * noise * Eigen::Vector3f::Ones())
+      .cwiseMin(1.0f);
 }
 
-// Appends one rectangular face split into cells: origin + a*s + b*t for s in [0, |a|], t in [0, |b|].
-void AddQuad(const Eigen::Vector3d& origin, const Eigen::Vector3d& a, const Eigen::Vector3d& b, double cell_m,
-             uint16_t material, SyntheticScene* scene) {
+// Appends one rectangular face split into cells: origin + a*s + b*t for s in [0, |a|], t in [0,
+// |b|].
+void AddQuad(const Eigen::Vector3d& origin, const Eigen::Vector3d& a, const Eigen::Vector3d& b,
+             double cell_m, uint16_t material, SyntheticScene* scene) {
   const int na = std::max(1, static_cast<int>(std::ceil(a.norm() / cell_m - 1e-9)));
   const int nb = std::max(1, static_cast<int>(std::ceil(b.norm() / cell_m - 1e-9)));
   TriangleMesh& mesh = scene->mesh;
   const int base = static_cast<int>(mesh.vertices_in_world.size());
   for (int j = 0; j <= nb; ++j) {
     for (int i = 0; i <= na; ++i) {
-      mesh.vertices_in_world.push_back((origin + a * (double(i) / na) + b * (double(j) / nb)).cast<float>());
+      mesh.vertices_in_world.push_back(
+          (origin + a * (double(i) / na) + b * (double(j) / nb)).cast<float>());
     }
   }
   for (int j = 0; j < nb; ++j) {
@@ -83,14 +90,15 @@ void AddQuad(const Eigen::Vector3d& origin, const Eigen::Vector3d& a, const Eige
   }
 }
 
-void AddBox(const Eigen::AlignedBox3d& box, double cell_m, uint16_t material, bool with_bottom, SyntheticScene* scene) {
+void AddBox(const Eigen::AlignedBox3d& box, double cell_m, uint16_t material, bool with_bottom,
+            SyntheticScene* scene) {
   const Eigen::Vector3d lo = box.min(), size = box.sizes();
   const Eigen::Vector3d ex(size.x(), 0, 0), ey(0, size.y(), 0), ez(0, 0, size.z());
-  AddQuad(lo, ex, ez, cell_m, material, scene);                 // y = min
-  AddQuad(lo + ey, ex, ez, cell_m, material, scene);            // y = max
-  AddQuad(lo, ey, ez, cell_m, material, scene);                 // x = min
-  AddQuad(lo + ex, ey, ez, cell_m, material, scene);            // x = max
-  AddQuad(lo + ez, ex, ey, cell_m, material, scene);            // top
+  AddQuad(lo, ex, ez, cell_m, material, scene);       // y = min
+  AddQuad(lo + ey, ex, ez, cell_m, material, scene);  // y = max
+  AddQuad(lo, ey, ez, cell_m, material, scene);       // x = min
+  AddQuad(lo + ex, ey, ez, cell_m, material, scene);  // x = max
+  AddQuad(lo + ez, ex, ey, cell_m, material, scene);  // top
   if (with_bottom) AddQuad(lo, ex, ey, cell_m, material, scene);
 }
 
@@ -98,20 +106,26 @@ void AddBox(const Eigen::AlignedBox3d& box, double cell_m, uint16_t material, bo
 
 std::string SyntheticRoomOptions::Check() const {
   if (!(width_m >= 1 && depth_m >= 1 && height_m >= 1.5))
-    return "room must be at least 1 x 1 x 1.5 m, got " + std::to_string(width_m) + " x " + std::to_string(depth_m) +
-           " x " + std::to_string(height_m);
-  if (!(cell_m >= 0.002 && cell_m <= 1)) return "cell_m must be in [0.002, 1], got " + std::to_string(cell_m);
-  if (num_boxes < 0 || num_boxes > 64) return "num_boxes must be in [0, 64], got " + std::to_string(num_boxes);
-  if (!(wall_thickness_m > 0.01)) return "wall_thickness_m must exceed 0.01, got " + std::to_string(wall_thickness_m);
+    return "room must be at least 1 x 1 x 1.5 m, got " + std::to_string(width_m) + " x " +
+           std::to_string(depth_m) + " x " + std::to_string(height_m);
+  if (!(cell_m >= 0.002 && cell_m <= 1))
+    return "cell_m must be in [0.002, 1], got " + std::to_string(cell_m);
+  if (num_boxes < 0 || num_boxes > 64)
+    return "num_boxes must be in [0, 64], got " + std::to_string(num_boxes);
+  if (!(wall_thickness_m > 0.01))
+    return "wall_thickness_m must exceed 0.01, got " + std::to_string(wall_thickness_m);
   return "";
 }
 
-Eigen::Vector3f SyntheticScene::Albedo(uint32_t face_id, const Eigen::Vector3f& point_in_world) const {
+Eigen::Vector3f SyntheticScene::Albedo(uint32_t face_id,
+                                       const Eigen::Vector3f& point_in_world) const {
   return MaterialAlbedo(materials[face_material[face_id]], point_in_world);
 }
 
 SurfaceShader SyntheticScene::Shader() const {
-  return [this](uint32_t face_id, float, float, const Eigen::Vector3f& point) { return Albedo(face_id, point); };
+  return [this](uint32_t face_id, float, float, const Eigen::Vector3f& point) {
+    return Albedo(face_id, point);
+  };
 }
 
 SyntheticScene MakeSyntheticRoom(const SyntheticRoomOptions& options) {
@@ -119,7 +133,8 @@ SyntheticScene MakeSyntheticRoom(const SyntheticRoomOptions& options) {
   std::mt19937_64 rng(options.seed);
   std::uniform_real_distribution<double> uniform(0.0, 1.0);
   auto random_color = [&]() {
-    return Eigen::Vector3f(0.15 + 0.8 * uniform(rng), 0.15 + 0.8 * uniform(rng), 0.15 + 0.8 * uniform(rng));
+    return Eigen::Vector3f(0.15 + 0.8 * uniform(rng), 0.15 + 0.8 * uniform(rng),
+                           0.15 + 0.8 * uniform(rng));
   };
   auto add_material = [&](float checker, float stripe, float noise_m) {
     ProceduralMaterial m;
@@ -134,7 +149,8 @@ SyntheticScene MakeSyntheticRoom(const SyntheticRoomOptions& options) {
     return static_cast<uint16_t>(scene.materials.size() - 1);
   };
 
-  const double w = options.width_m, d = options.depth_m, h = options.height_m, cell = options.cell_m;
+  const double w = options.width_m, d = options.depth_m, h = options.height_m,
+               cell = options.cell_m;
   scene.room = Eigen::AlignedBox3d(Eigen::Vector3d::Zero(), Eigen::Vector3d(w, d, h));
   scene.light_in_world = Eigen::Vector3f(w * 0.45, d * 0.55, h - 0.2);
   // Shell: floor, ceiling and four walls, each with its own material.
@@ -147,22 +163,25 @@ SyntheticScene MakeSyntheticRoom(const SyntheticRoomOptions& options) {
 
   if (options.dividing_wall) {
     const double t = options.wall_thickness_m;
-    Eigen::AlignedBox3d wall(Eigen::Vector3d(w / 2 - t / 2, 0, 0), Eigen::Vector3d(w / 2 + t / 2, d, h));
+    Eigen::AlignedBox3d wall(Eigen::Vector3d(w / 2 - t / 2, 0, 0),
+                             Eigen::Vector3d(w / 2 + t / 2, d, h));
     AddBox(wall, cell, add_material(0.25f, 0, 0.18f), /*with_bottom=*/false, &scene);
     scene.boxes.push_back(wall);
   }
 
-  // Furniture along the walls, inside a 1 m band, so that the middle of the room stays free for the camera.
+  // Furniture along the walls, inside a 1 m band, so that the middle of the room stays free for the
+  // camera.
   for (int b = 0; b < options.num_boxes; ++b) {
     for (int attempt = 0; attempt < 50; ++attempt) {
-      const double sx = 0.4 + 0.9 * uniform(rng), sy = 0.3 + 0.5 * uniform(rng), sz = 0.4 + 1.4 * uniform(rng);
+      const double sx = 0.4 + 0.9 * uniform(rng), sy = 0.3 + 0.5 * uniform(rng),
+                   sz = 0.4 + 1.4 * uniform(rng);
       const int wall = static_cast<int>(uniform(rng) * 4);
       Eigen::Vector3d lo;
       Eigen::Vector3d size;
       if (wall < 2) {  // along y = 0 or y = d
         size = {sx, sy, sz};
         lo = {0.05 + uniform(rng) * (w - sx - 0.1), wall == 0 ? 0.02 : d - sy - 0.02, 0};
-      } else {         // along x = 0 or x = w
+      } else {  // along x = 0 or x = w
         size = {sy, sx, sz};
         lo = {wall == 2 ? 0.02 : w - sy - 0.02, 0.05 + uniform(rng) * (d - sx - 0.1), 0};
       }
@@ -171,8 +190,9 @@ SyntheticScene MakeSyntheticRoom(const SyntheticRoomOptions& options) {
       bool overlaps = false;
       for (const auto& other : scene.boxes) overlaps |= box.intersects(other);
       if (overlaps) continue;
-      AddBox(box, cell, add_material(uniform(rng) < 0.5 ? 0.1f + 0.2f * uniform(rng) : 0.0f,
-                                     uniform(rng) < 0.3 ? 0.15f : 0.0f, 0.05f + 0.1f * uniform(rng)),
+      AddBox(box, cell,
+             add_material(uniform(rng) < 0.5 ? 0.1f + 0.2f * uniform(rng) : 0.0f,
+                          uniform(rng) < 0.3 ? 0.15f : 0.0f, 0.05f + 0.1f * uniform(rng)),
              /*with_bottom=*/false, &scene);
       scene.boxes.push_back(box);
       break;
@@ -183,11 +203,13 @@ SyntheticScene MakeSyntheticRoom(const SyntheticRoomOptions& options) {
   TriangleMesh& mesh = scene.mesh;
   std::vector<int> vertex_face(mesh.vertices_in_world.size(), -1);
   for (size_t f = 0; f < mesh.faces.size(); ++f) {
-    for (int k = 0; k < 3; ++k) if (vertex_face[mesh.faces[f][k]] < 0) vertex_face[mesh.faces[f][k]] = f;
+    for (int k = 0; k < 3; ++k)
+      if (vertex_face[mesh.faces[f][k]] < 0) vertex_face[mesh.faces[f][k]] = f;
   }
   mesh.colors.resize(mesh.vertices_in_world.size());
   for (size_t v = 0; v < mesh.vertices_in_world.size(); ++v) {
-    const Eigen::Vector3f albedo = scene.Albedo(std::max(0, vertex_face[v]), mesh.vertices_in_world[v]);
+    const Eigen::Vector3f albedo =
+        scene.Albedo(std::max(0, vertex_face[v]), mesh.vertices_in_world[v]);
     mesh.colors[v] = (albedo * 255.0f).cwiseMax(0.0f).cwiseMin(255.0f).cast<uint8_t>();
   }
   return scene;
@@ -198,12 +220,14 @@ Rigid3d CameraPoseAt(const SyntheticScene& scene, const CameraPathOptions& optio
   const Eigen::Vector3d half = scene.room.sizes() / 2;
   const double phase = 2 * M_PI * std::fmod(time_s / options.duration_s, 1.0);
   const double jitter = 0.05 * static_cast<double>(options.seed % 7);
-  const Eigen::Vector3d position(center.x() + options.loop_share * half.x() * std::cos(phase + jitter),
-                                 center.y() + options.loop_share * half.y() * std::sin(phase + jitter),
-                                 options.height_m + options.height_amplitude_m * std::sin(3 * phase));
+  const Eigen::Vector3d position(
+      center.x() + options.loop_share * half.x() * std::cos(phase + jitter),
+      center.y() + options.loop_share * half.y() * std::sin(phase + jitter),
+      options.height_m + options.height_amplitude_m * std::sin(3 * phase));
   const double swing = options.look_swing_deg * M_PI / 180.0 * std::sin(2 * phase + 0.5);
   const double heading = phase + jitter + swing;
-  const Eigen::Vector3d direction(std::cos(heading), std::sin(heading), -0.15 + 0.2 * std::sin(5 * phase));
+  const Eigen::Vector3d direction(std::cos(heading), std::sin(heading),
+                                  -0.15 + 0.2 * std::sin(5 * phase));
   return LookAt(position, position + direction, Eigen::Vector3d::UnitZ());
 }
 

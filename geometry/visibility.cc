@@ -20,11 +20,13 @@ std::atomic<uint64_t> g_rays_cast{0};
 }  // namespace
 
 std::string MeshVisibilityOptions::Check() const {
-  if (!(tolerance_abs_m >= 0)) return "tolerance_abs_m must be >= 0, got " + std::to_string(tolerance_abs_m);
+  if (!(tolerance_abs_m >= 0))
+    return "tolerance_abs_m must be >= 0, got " + std::to_string(tolerance_abs_m);
   if (!(tolerance_rel >= 0 && tolerance_rel < 0.5))
     return "tolerance_rel must be in [0, 0.5), got " + std::to_string(tolerance_rel);
   if (!(min_depth_m >= 0)) return "min_depth_m must be >= 0, got " + std::to_string(min_depth_m);
-  if (!(max_depth_m >= 0)) return "max_depth_m must be >= 0 (0 = no limit), got " + std::to_string(max_depth_m);
+  if (!(max_depth_m >= 0))
+    return "max_depth_m must be >= 0 (0 = no limit), got " + std::to_string(max_depth_m);
   if (max_depth_m > 0 && max_depth_m <= min_depth_m)
     return "max_depth_m must exceed min_depth_m, got " + std::to_string(max_depth_m);
   if (!(border_px >= 0)) return "border_px must be >= 0, got " + std::to_string(border_px);
@@ -47,7 +49,8 @@ VertexChunks::VertexChunks(const std::vector<Eigen::Vector3f>& vertices_in_world
   };
   std::vector<std::pair<uint32_t, uint32_t>> coded(vertices_in_world.size());
   for (size_t i = 0; i < vertices_in_world.size(); ++i) {
-    const Eigen::Vector3f q = ((vertices_in_world[i] - bounds.min()).cwiseQuotient(extent) * 1023.0f);
+    const Eigen::Vector3f q =
+        ((vertices_in_world[i] - bounds.min()).cwiseQuotient(extent) * 1023.0f);
     coded[i] = {spread(static_cast<uint32_t>(q.x())) | (spread(static_cast<uint32_t>(q.y())) << 1) |
                     (spread(static_cast<uint32_t>(q.z())) << 2),
                 static_cast<uint32_t>(i)};
@@ -61,13 +64,14 @@ VertexChunks::VertexChunks(const std::vector<Eigen::Vector3f>& vertices_in_world
   }
   for (size_t begin = 0; begin < order.size(); begin += kChunkSize) {
     Eigen::AlignedBox3f box;
-    for (size_t i = begin; i < std::min(order.size(), begin + kChunkSize); ++i) box.extend(points[i]);
+    for (size_t i = begin; i < std::min(order.size(), begin + kChunkSize); ++i)
+      box.extend(points[i]);
     boxes.push_back(box);
   }
 }
 
-std::vector<uint32_t> VisibleVertices(const EmbreeScene& scene, const VertexChunks& chunks, const FrameView& view,
-                                      const MeshVisibilityOptions& options) {
+std::vector<uint32_t> VisibleVertices(const EmbreeScene& scene, const VertexChunks& chunks,
+                                      const FrameView& view, const MeshVisibilityOptions& options) {
   const Eigen::Matrix3f rotation = view.cam_from_world.RotationMatrix().cast<float>();
   const Eigen::Vector3f translation = view.cam_from_world.translation.cast<float>();
   const Eigen::Vector3f center = CameraCenterInWorld(view.cam_from_world).cast<float>();
@@ -76,13 +80,16 @@ std::vector<uint32_t> VisibleVertices(const EmbreeScene& scene, const VertexChun
   const float u_min = options.border_px, v_min = options.border_px;
   const float u_max = camera.width - options.border_px, v_max = camera.height - options.border_px;
   const float min_depth = std::max(options.min_depth_m, 1e-6);
-  const float max_depth = options.max_depth_m > 0 ? options.max_depth_m : std::numeric_limits<float>::infinity();
+  const float max_depth =
+      options.max_depth_m > 0 ? options.max_depth_m : std::numeric_limits<float>::infinity();
   const float tol_abs = options.tolerance_abs_m, tol_rel = options.tolerance_rel;
 
-  // Visible vertices are marked in a per-thread bitmap over the original indices and read back in order, which
-  // costs far less than sorting the Morton-ordered hits (measured: the sort was a third of the stage's time).
+  // Visible vertices are marked in a per-thread bitmap over the original indices and read back in
+  // order, which costs far less than sorting the Morton-ordered hits (measured: the sort was a
+  // third of the stage's time).
   thread_local std::vector<uint64_t> bits;
-  if (bits.size() != (chunks.points.size() + 63) / 64) bits.assign((chunks.points.size() + 63) / 64, 0);
+  if (bits.size() != (chunks.points.size() + 63) / 64)
+    bits.assign((chunks.points.size() + 63) / 64, 0);
   size_t first_word = bits.size(), last_word = 0;
   size_t num_visible = 0;
   auto mark = [&](uint32_t index) {
@@ -108,12 +115,14 @@ std::vector<uint32_t> VisibleVertices(const EmbreeScene& scene, const VertexChun
     lanes = 0;
   };
 
-  // A chunk is skipped when all eight corners of its box lie outside one frustum plane. In the camera frame the
-  // planes are z > min_depth, z < max_depth, fx x + (cx - u) z >= 0 for u = u_min (and <= 0 for u_max), same in y.
+  // A chunk is skipped when all eight corners of its box lie outside one frustum plane. In the
+  // camera frame the planes are z > min_depth, z < max_depth, fx x + (cx - u) z >= 0 for u = u_min
+  // (and <= 0 for u_max), same in y.
   auto outside = [&](const Eigen::AlignedBox3f& box) {
     int out[6] = {0, 0, 0, 0, 0, 0};
     for (int c = 0; c < 8; ++c) {
-      const Eigen::Vector3f p = rotation * box.corner(static_cast<Eigen::AlignedBox3f::CornerType>(c)) + translation;
+      const Eigen::Vector3f p =
+          rotation * box.corner(static_cast<Eigen::AlignedBox3f::CornerType>(c)) + translation;
       out[0] += p.z() <= min_depth;
       out[1] += p.z() > max_depth;
       out[2] += fx * p.x() + (cx - u_min) * p.z() < 0;
@@ -121,7 +130,8 @@ std::vector<uint32_t> VisibleVertices(const EmbreeScene& scene, const VertexChun
       out[4] += fy * p.y() + (cy - v_min) * p.z() < 0;
       out[5] += fy * p.y() + (cy - v_max) * p.z() >= 0;
     }
-    for (int k = 0; k < 6; ++k) if (out[k] == 8) return true;
+    for (int k = 0; k < 6; ++k)
+      if (out[k] == 8) return true;
     return false;
   };
 
@@ -151,7 +161,8 @@ std::vector<uint32_t> VisibleVertices(const EmbreeScene& scene, const VertexChun
       packet.dir_y[lanes] = direction.y();
       packet.dir_z[lanes] = direction.z();
       packet.tnear[lanes] = 0.0f;
-      packet.tfar[lanes] = 1.0f - tolerance / distance;  // direction is unnormalised: t = 1 at the vertex
+      packet.tfar[lanes] =
+          1.0f - tolerance / distance;  // direction is unnormalised: t = 1 at the vertex
       packet.time[lanes] = 0.0f;
       packet.mask[lanes] = 0xFFFFFFFFu;
       packet.id[lanes] = lanes;
@@ -187,16 +198,18 @@ std::vector<std::vector<uint32_t>> VisibleVerticesPerFrame(
     const std::vector<FrameView>& views, const MeshVisibilityOptions& options,
     const std::function<void()>& on_frame_done) {
   std::vector<std::vector<uint32_t>> result(views.size());
-  const int threads = options.num_threads > 0 ? options.num_threads : tbb::this_task_arena::max_concurrency();
+  const int threads =
+      options.num_threads > 0 ? options.num_threads : tbb::this_task_arena::max_concurrency();
   tbb::task_arena arena(threads);
   arena.execute([&] {
     const VertexChunks chunks(vertices_in_world);
-    tbb::parallel_for(tbb::blocked_range<size_t>(0, views.size(), 1), [&](const tbb::blocked_range<size_t>& r) {
-      for (size_t i = r.begin(); i != r.end(); ++i) {
-        result[i] = VisibleVertices(scene, chunks, views[i], options);
-        if (on_frame_done) on_frame_done();
-      }
-    });
+    tbb::parallel_for(tbb::blocked_range<size_t>(0, views.size(), 1),
+                      [&](const tbb::blocked_range<size_t>& r) {
+                        for (size_t i = r.begin(); i != r.end(); ++i) {
+                          result[i] = VisibleVertices(scene, chunks, views[i], options);
+                          if (on_frame_done) on_frame_done();
+                        }
+                      });
   });
   ThrowIfEmbreeError("VisibleVerticesPerFrame");
   return result;

@@ -17,7 +17,8 @@ PairCandidate MakeCandidate(uint32_t i, uint32_t j, uint32_t shared, size_t size
   PairCandidate c;
   c.image1 = i;
   c.image2 = j;
-  c.iou = static_cast<float>(static_cast<double>(shared) / static_cast<double>(size_i + size_j - shared));
+  c.iou = static_cast<float>(static_cast<double>(shared) /
+                             static_cast<double>(size_i + size_j - shared));
   const double cosine = std::clamp(axes[i].dot(axes[j]), -1.0, 1.0);
   c.angle_deg = static_cast<float>(std::acos(cosine) * 180.0 / M_PI);
   c.score = static_cast<float>(c.iou * 4.0 * cosine * (1.0 - cosine));
@@ -27,7 +28,8 @@ PairCandidate MakeCandidate(uint32_t i, uint32_t j, uint32_t shared, size_t size
 }  // namespace
 
 std::string OverlapOptions::Check() const {
-  if (!(min_iou >= 0 && min_iou <= 1)) return "min_iou must be in [0, 1], got " + std::to_string(min_iou);
+  if (!(min_iou >= 0 && min_iou <= 1))
+    return "min_iou must be in [0, 1], got " + std::to_string(min_iou);
   if (min_shared < 1) return "min_shared must be >= 1, got " + std::to_string(min_shared);
   if (num_threads < 0) return "num_threads must be >= 0, got " + std::to_string(num_threads);
   return "";
@@ -38,54 +40,60 @@ double CrocoScore(double iou, double angle_deg) {
   return iou * 4.0 * c * (1.0 - c);
 }
 
-std::vector<PairCandidate> ComputeCandidatePairs(const std::vector<VisibleSet>& visible,
-                                                 const std::vector<Eigen::Vector3d>& optical_axes_in_world,
-                                                 const OverlapOptions& options,
-                                                 const std::function<void()>& on_image_done) {
+std::vector<PairCandidate> ComputeCandidatePairs(
+    const std::vector<VisibleSet>& visible,
+    const std::vector<Eigen::Vector3d>& optical_axes_in_world, const OverlapOptions& options,
+    const std::function<void()>& on_image_done) {
   XVC_CHECK(visible.size() == optical_axes_in_world.size(), "one optical axis per image");
   const uint32_t num_images = static_cast<uint32_t>(visible.size());
   uint32_t max_point = 0;
-  for (const VisibleSet& set : visible) if (!set.empty()) max_point = std::max(max_point, set.back());
+  for (const VisibleSet& set : visible)
+    if (!set.empty()) max_point = std::max(max_point, set.back());
 
   // Inverted index in CSR form: for every point, the images that see it, in increasing image order.
   std::vector<uint32_t> offsets(static_cast<size_t>(max_point) + 2, 0);
-  for (const VisibleSet& set : visible) for (uint32_t p : set) ++offsets[p + 1];
+  for (const VisibleSet& set : visible)
+    for (uint32_t p : set) ++offsets[p + 1];
   for (size_t p = 1; p < offsets.size(); ++p) offsets[p] += offsets[p - 1];
   std::vector<uint32_t> images_of_point(offsets.back());
   {
     std::vector<uint32_t> cursor(offsets.begin(), offsets.end() - 1);
-    for (uint32_t i = 0; i < num_images; ++i) for (uint32_t p : visible[i]) images_of_point[cursor[p]++] = i;
+    for (uint32_t i = 0; i < num_images; ++i)
+      for (uint32_t p : visible[i]) images_of_point[cursor[p]++] = i;
   }
 
   std::vector<std::vector<PairCandidate>> per_image(num_images);
-  const int threads = options.num_threads > 0 ? options.num_threads : tbb::this_task_arena::max_concurrency();
+  const int threads =
+      options.num_threads > 0 ? options.num_threads : tbb::this_task_arena::max_concurrency();
   tbb::task_arena arena(threads);
   arena.execute([&] {
-    tbb::parallel_for(tbb::blocked_range<uint32_t>(0, num_images, 4), [&](const tbb::blocked_range<uint32_t>& r) {
-      std::vector<uint32_t> shared(num_images, 0);
-      std::vector<uint32_t> touched;
-      for (uint32_t i = r.begin(); i != r.end(); ++i) {
-        touched.clear();
-        for (uint32_t p : visible[i]) {
-          const uint32_t* begin = images_of_point.data() + offsets[p];
-          const uint32_t* end = images_of_point.data() + offsets[p + 1];
-          // Images are sorted within the list: skip to those after i.
-          const uint32_t* first = std::upper_bound(begin, end, i);
-          for (const uint32_t* j = first; j != end; ++j) {
-            if (shared[*j]++ == 0) touched.push_back(*j);
+    tbb::parallel_for(
+        tbb::blocked_range<uint32_t>(0, num_images, 4), [&](const tbb::blocked_range<uint32_t>& r) {
+          std::vector<uint32_t> shared(num_images, 0);
+          std::vector<uint32_t> touched;
+          for (uint32_t i = r.begin(); i != r.end(); ++i) {
+            touched.clear();
+            for (uint32_t p : visible[i]) {
+              const uint32_t* begin = images_of_point.data() + offsets[p];
+              const uint32_t* end = images_of_point.data() + offsets[p + 1];
+              // Images are sorted within the list: skip to those after i.
+              const uint32_t* first = std::upper_bound(begin, end, i);
+              for (const uint32_t* j = first; j != end; ++j) {
+                if (shared[*j]++ == 0) touched.push_back(*j);
+              }
+            }
+            std::sort(touched.begin(), touched.end());
+            for (uint32_t j : touched) {
+              const uint32_t count = shared[j];
+              shared[j] = 0;
+              if (count < options.min_shared) continue;
+              const PairCandidate c = MakeCandidate(i, j, count, visible[i].size(),
+                                                    visible[j].size(), optical_axes_in_world);
+              if (c.iou >= options.min_iou) per_image[i].push_back(c);
+            }
+            if (on_image_done) on_image_done();
           }
-        }
-        std::sort(touched.begin(), touched.end());
-        for (uint32_t j : touched) {
-          const uint32_t count = shared[j];
-          shared[j] = 0;
-          if (count < options.min_shared) continue;
-          const PairCandidate c = MakeCandidate(i, j, count, visible[i].size(), visible[j].size(), optical_axes_in_world);
-          if (c.iou >= options.min_iou) per_image[i].push_back(c);
-        }
-        if (on_image_done) on_image_done();
-      }
-    });
+        });
   });
   std::vector<PairCandidate> pairs;
   size_t total = 0;
@@ -95,9 +103,9 @@ std::vector<PairCandidate> ComputeCandidatePairs(const std::vector<VisibleSet>& 
   return pairs;
 }
 
-std::vector<PairCandidate> ComputeCandidatePairsNaive(const std::vector<VisibleSet>& visible,
-                                                      const std::vector<Eigen::Vector3d>& optical_axes_in_world,
-                                                      const OverlapOptions& options) {
+std::vector<PairCandidate> ComputeCandidatePairsNaive(
+    const std::vector<VisibleSet>& visible,
+    const std::vector<Eigen::Vector3d>& optical_axes_in_world, const OverlapOptions& options) {
   XVC_CHECK(visible.size() == optical_axes_in_world.size(), "one optical axis per image");
   std::vector<PairCandidate> pairs;
   const uint32_t n = static_cast<uint32_t>(visible.size());
@@ -108,12 +116,19 @@ std::vector<PairCandidate> ComputeCandidatePairsNaive(const std::vector<VisibleS
       uint32_t shared = 0;
       size_t x = 0, y = 0;
       while (x < a.size() && y < b.size()) {
-        if (a[x] < b[y]) ++x;
-        else if (b[y] < a[x]) ++y;
-        else { ++shared; ++x; ++y; }
+        if (a[x] < b[y])
+          ++x;
+        else if (b[y] < a[x])
+          ++y;
+        else {
+          ++shared;
+          ++x;
+          ++y;
+        }
       }
       if (shared < options.min_shared) continue;
-      const PairCandidate c = MakeCandidate(i, j, shared, a.size(), b.size(), optical_axes_in_world);
+      const PairCandidate c =
+          MakeCandidate(i, j, shared, a.size(), b.size(), optical_axes_in_world);
       if (c.iou >= options.min_iou) pairs.push_back(c);
     }
   }

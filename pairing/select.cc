@@ -1,9 +1,9 @@
 #include "pairing/select.h"
 
+#include <tbb/parallel_sort.h>
+
 #include <algorithm>
 #include <numeric>
-
-#include <tbb/parallel_sort.h>
 
 #include "geometry/error.h"
 
@@ -17,12 +17,14 @@ bool RanksBefore(const PairCandidate& a, const PairCandidate& b) {
   return a.image2 < b.image2;
 }
 
-// Per-image lists of the images with IoU above the suppression threshold, in CSR form (offsets + ids).
+// Per-image lists of the images with IoU above the suppression threshold, in CSR form (offsets +
+// ids).
 struct NeighbourLists {
   std::vector<uint32_t> offsets, ids;
 };
 
-NeighbourLists HighIouNeighbours(uint32_t num_images, const std::vector<PairCandidate>& pairs, double suppress_iou) {
+NeighbourLists HighIouNeighbours(uint32_t num_images, const std::vector<PairCandidate>& pairs,
+                                 double suppress_iou) {
   NeighbourLists lists;
   lists.offsets.assign(static_cast<size_t>(num_images) + 1, 0);
   for (const PairCandidate& p : pairs) {
@@ -53,17 +55,20 @@ struct RankKey {
 }  // namespace
 
 std::string SelectionOptions::Check() const {
-  if (!(suppress_iou >= 0 && suppress_iou <= 1)) return "suppress_iou must be in [0, 1], got " + std::to_string(suppress_iou);
-  if (!(min_score >= -1 && min_score <= 1)) return "min_score must be in [-1, 1], got " + std::to_string(min_score);
+  if (!(suppress_iou >= 0 && suppress_iou <= 1))
+    return "suppress_iou must be in [0, 1], got " + std::to_string(suppress_iou);
+  if (!(min_score >= -1 && min_score <= 1))
+    return "min_score must be in [-1, 1], got " + std::to_string(min_score);
   return "";
 }
 
 std::vector<size_t> SelectDiversePairs(uint32_t num_images, const std::vector<PairCandidate>& pairs,
                                        const SelectionOptions& options) {
   const NeighbourLists neighbours = HighIouNeighbours(num_images, pairs, options.suppress_iou);
-  // Scores never change while selecting, so the order in which a max-heap would pop the pairs is their sorted
-  // order: one (parallel) sort of compact keys, then a single sweep that skips pairs whose image is already
-  // discarded (lazy deletion). Only pairs above the threshold can ever be picked.
+  // Scores never change while selecting, so the order in which a max-heap would pop the pairs is
+  // their sorted order: one (parallel) sort of compact keys, then a single sweep that skips pairs
+  // whose image is already discarded (lazy deletion). Only pairs above the threshold can ever be
+  // picked.
   std::vector<RankKey> keys;
   keys.reserve(pairs.size());
   for (size_t k = 0; k < pairs.size(); ++k) {
@@ -88,14 +93,16 @@ std::vector<size_t> SelectDiversePairs(uint32_t num_images, const std::vector<Pa
     selected.push_back(key.index);
     for (uint32_t image : {key.image1, key.image2}) {
       discard(image);
-      for (uint32_t n = neighbours.offsets[image]; n < neighbours.offsets[image + 1]; ++n) discard(neighbours.ids[n]);
+      for (uint32_t n = neighbours.offsets[image]; n < neighbours.offsets[image + 1]; ++n)
+        discard(neighbours.ids[n]);
     }
     if (num_discarded + 1 >= num_images) break;  // no two images left
   }
   return selected;
 }
 
-std::vector<size_t> SelectDiversePairsBruteForce(uint32_t num_images, const std::vector<PairCandidate>& pairs,
+std::vector<size_t> SelectDiversePairsBruteForce(uint32_t num_images,
+                                                 const std::vector<PairCandidate>& pairs,
                                                  const SelectionOptions& options) {
   std::vector<char> discarded(num_images, 0);
   std::vector<size_t> selected;

@@ -5,8 +5,8 @@
 
 namespace xvc {
 
-// Spearman's rank correlation (Pearson on average ranks, ties averaged). 0 for fewer than 2 values or
-// a constant input.
+// Spearman's rank correlation (Pearson on average ranks, ties averaged). 0 for fewer than 2 values
+// or a constant input.
 double SpearmanCorrelation(const std::vector<double>& a, const std::vector<double>& b);
 
 // Average ranks (1-based), ties share the mean of their ranks.

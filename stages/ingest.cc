@@ -5,23 +5,34 @@
 
 int main(int argc, char** argv) {
   using namespace xvc;
-  CLI::App app("Read dataset manifests (data-manifests/*.yaml) into the catalogue: one work unit per scene.", "ingest");
+  CLI::App app(
+      "Read dataset manifests (data-manifests/*.yaml) into the catalogue: one work unit per scene.",
+      "ingest");
   CommonStageOptions common;
   IngestOptions options;
   std::string subsampling = ToString(options.arkitscenes.subsampling);
   AddCommonOptions(&app, &common);
   app.add_option("--manifest", options.manifests, "Dataset manifest(s)")->required();
-  app.add_option("--frames-asset", options.arkitscenes.frames_asset, "ARKitScenes frame folder: vga_wide, lowres_wide, ultrawide, wide");
-  app.add_option("--subsampling", subsampling, "Frame subsampling: none, stride or motion (default)");
-  app.add_option("--stride", options.arkitscenes.stride, "Keep every N-th posed frame (subsampling=stride)");
-  app.add_option("--min-translation-m", options.arkitscenes.min_translation_m, "Motion subsampling: metres moved since the last kept frame");
-  app.add_option("--min-rotation-deg", options.arkitscenes.min_rotation_deg, "Motion subsampling: degrees turned since the last kept frame");
-  app.add_option("--max-pose-gap-s", options.arkitscenes.max_pose_gap_s, "Frames between traj rows farther apart than this have no pose");
-  app.add_flag("!--no-check-images", options.arkitscenes.check_images, "Do not verify the PNG files of kept frames");
+  app.add_option("--frames-asset", options.arkitscenes.frames_asset,
+                 "ARKitScenes frame folder: vga_wide, lowres_wide, ultrawide, wide");
+  app.add_option("--subsampling", subsampling,
+                 "Frame subsampling: none, stride or motion (default)");
+  app.add_option("--stride", options.arkitscenes.stride,
+                 "Keep every N-th posed frame (subsampling=stride)");
+  app.add_option("--min-translation-m", options.arkitscenes.min_translation_m,
+                 "Motion subsampling: metres moved since the last kept frame");
+  app.add_option("--min-rotation-deg", options.arkitscenes.min_rotation_deg,
+                 "Motion subsampling: degrees turned since the last kept frame");
+  app.add_option("--max-pose-gap-s", options.arkitscenes.max_pose_gap_s,
+                 "Frames between traj rows farther apart than this have no pose");
+  app.add_flag("!--no-check-images", options.arkitscenes.check_images,
+               "Do not verify the PNG files of kept frames");
   return StageMain(&app, argc, argv, [&] {
     SetUpLogging(common.log_level);
     const auto parsed = FrameSubsamplingFromString(subsampling);
-    if (!parsed) throw std::invalid_argument("--subsampling must be none, stride or motion, got '" + subsampling + "'");
+    if (!parsed)
+      throw std::invalid_argument("--subsampling must be none, stride or motion, got '" +
+                                  subsampling + "'");
     options.arkitscenes.subsampling = *parsed;
     for (const std::string& problem : {common.Check(), options.Check()})
       if (!problem.empty()) throw std::invalid_argument(problem);

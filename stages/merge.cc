@@ -1,12 +1,14 @@
 // xvc-merge: combines shard catalogues into one, without duplicates.
+#include "stages/runtime/merge.h"
+
 #include <spdlog/spdlog.h>
 
-#include "stages/runtime/merge.h"
 #include "stages/runtime/stage.h"
 
 int main(int argc, char** argv) {
   using namespace xvc;
-  CLI::App app("Merge catalogues: scenes of each input replace the same scenes in the target.", "merge");
+  CLI::App app("Merge catalogues: scenes of each input replace the same scenes in the target.",
+               "merge");
   std::string target, log_level = "info";
   std::vector<std::string> inputs;
   app.add_option("--into", target, "Target catalogue (created when missing)")->required();
@@ -15,8 +17,8 @@ int main(int argc, char** argv) {
   return StageMain(&app, argc, argv, [&] {
     SetUpLogging(log_level);
     const MergeSummary s = MergeCatalogues(target, inputs);
-    SPDLOG_INFO("xvc-merge: {} inputs, {} scenes, {} images, {} pairs, {} stage runs into {}", s.inputs, s.scenes,
-                s.images, s.pairs, s.stage_runs, target);
+    SPDLOG_INFO("xvc-merge: {} inputs, {} scenes, {} images, {} pairs, {} stage runs into {}",
+                s.inputs, s.scenes, s.images, s.pairs, s.stage_runs, target);
     return kExitOk;
   });
 }

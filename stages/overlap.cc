@@ -1,11 +1,13 @@
-// xvc-overlap: candidate pairs per scene with IoU of visible sets, viewpoint angle and CroCo v2 score.
+// xvc-overlap: candidate pairs per scene with IoU of visible sets, viewpoint angle and CroCo v2
+// score.
 #include <spdlog/spdlog.h>
 
 #include "stages/runtime/stages.h"
 
 int main(int argc, char** argv) {
   using namespace xvc;
-  CLI::App app("Candidate pairs per scene: IoU of visible sets (inverted index), angle, score.", "overlap");
+  CLI::App app("Candidate pairs per scene: IoU of visible sets (inverted index), angle, score.",
+               "overlap");
   CommonStageOptions common;
   OverlapOptions options;
   AddCommonOptions(&app, &common);

@@ -1,16 +1,21 @@
-// xvc-render: renders procedural rooms (or a PLY mesh) into the ARKitScenes raw layout, with ground truth.
+// xvc-render: renders procedural rooms (or a PLY mesh) into the ARKitScenes raw layout, with ground
+// truth.
 #include <spdlog/spdlog.h>
 
 #include "stages/runtime/render_stage.h"
 
 int main(int argc, char** argv) {
   using namespace xvc;
-  CLI::App app("Render ARKitScenes-format scenes with Embree: frames, depth, .pincam, traj and mesh.", "render");
+  CLI::App app(
+      "Render ARKitScenes-format scenes with Embree: frames, depth, .pincam, traj and mesh.",
+      "render");
   RenderStageOptions options;
   std::string log_level = "info";
-  app.add_option("--root", options.root, "Dataset root to write into (one folder per video id)")->required();
+  app.add_option("--root", options.root, "Dataset root to write into (one folder per video id)")
+      ->required();
   app.add_option("--scenes", options.scenes, "Video ids to render")->required();
-  app.add_option("--mesh", options.mesh, "Render this PLY mesh (with vertex colours) instead of a procedural room");
+  app.add_option("--mesh", options.mesh,
+                 "Render this PLY mesh (with vertex colours) instead of a procedural room");
   app.add_option("--frames", options.frames, "Frames per scene");
   app.add_option("--fps", options.fps, "Frame rate");
   app.add_option("--width", options.width, "vga_wide width");
@@ -27,7 +32,8 @@ int main(int argc, char** argv) {
   app.add_flag("!--no-progress", options.progress, "No progress display");
   return StageMain(&app, argc, argv, [&] {
     SetUpLogging(log_level);
-    if (const std::string problem = options.Check(); !problem.empty()) throw std::invalid_argument(problem);
+    if (const std::string problem = options.Check(); !problem.empty())
+      throw std::invalid_argument(problem);
     SPDLOG_INFO("xvc-render configuration: {}", options.ToJson().dump());
     const StageSummary summary = RunRender(options);
     SPDLOG_INFO("{}", summary.OneLine("render"));

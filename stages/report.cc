@@ -1,14 +1,16 @@
 // xvc-report: statistics of a catalogue as an HTML page with plots and the same figures as JSON.
+#include "stages/runtime/report.h"
+
 #include <spdlog/spdlog.h>
 
 #include <filesystem>
 
-#include "stages/runtime/report.h"
 #include "stages/runtime/stage.h"
 
 int main(int argc, char** argv) {
   using namespace xvc;
-  CLI::App app("Write the statistics report (HTML with SVG plots, plus JSON) of a catalogue.", "report");
+  CLI::App app("Write the statistics report (HTML with SVG plots, plus JSON) of a catalogue.",
+               "report");
   std::string catalogue_path, log_level = "info";
   ReportOptions options;
   app.add_option("--catalogue", catalogue_path, "The catalogue SQLite file")->required();
@@ -17,9 +19,13 @@ int main(int argc, char** argv) {
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");
   return StageMain(&app, argc, argv, [&] {
     SetUpLogging(log_level);
-    if (options.html_path.empty()) options.html_path = (std::filesystem::path(catalogue_path).parent_path() / "report.html").string();
-    if (const std::string problem = options.Check(); !problem.empty()) throw std::invalid_argument(problem);
-    if (!std::filesystem::exists(catalogue_path)) throw std::invalid_argument(catalogue_path + ": catalogue does not exist");
+    if (options.html_path.empty())
+      options.html_path =
+          (std::filesystem::path(catalogue_path).parent_path() / "report.html").string();
+    if (const std::string problem = options.Check(); !problem.empty())
+      throw std::invalid_argument(problem);
+    if (!std::filesystem::exists(catalogue_path))
+      throw std::invalid_argument(catalogue_path + ": catalogue does not exist");
     Catalogue catalogue(catalogue_path);
     const std::string json_path = WriteReport(&catalogue, options);
     SPDLOG_INFO("xvc-report: wrote {} and {}", options.html_path, json_path);

@@ -1,4 +1,5 @@
-// xvc-run: executes a declarative workflow (workflows/*.yaml), checking every exit code; rerun to resume.
+// xvc-run: executes a declarative workflow (workflows/*.yaml), checking every exit code; rerun to
+// resume.
 #include <spdlog/spdlog.h>
 #include <unistd.h>
 
@@ -9,7 +10,8 @@
 
 int main(int argc, char** argv) {
   using namespace xvc;
-  CLI::App app("Run a workflow: stages in order, resumable, with --dry-run, --from and --only.", "run");
+  CLI::App app("Run a workflow: stages in order, resumable, with --dry-run, --from and --only.",
+               "run");
   std::string path, log_level = "info";
   RunWorkflowOptions options;
   bool force = false;
@@ -24,11 +26,12 @@ int main(int argc, char** argv) {
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");
   return StageMain(&app, argc, argv, [&] {
     SetUpLogging(log_level);
-    if (!options.from.empty() && !options.only.empty()) throw std::invalid_argument("give --from or --only, not both");
+    if (!options.from.empty() && !options.only.empty())
+      throw std::invalid_argument("give --from or --only, not both");
     if (force) options.extra_stage_args.push_back("--force");
     const Workflow workflow = ReadWorkflow(path, options.bin_dir);
-    SPDLOG_INFO("workflow {}: {} steps, workdir {}, catalogue {}", workflow.name, workflow.steps.size(), workflow.workdir,
-                workflow.catalogue);
+    SPDLOG_INFO("workflow {}: {} steps, workdir {}, catalogue {}", workflow.name,
+                workflow.steps.size(), workflow.workdir, workflow.catalogue);
     return RunWorkflow(workflow, options);
   });
 }

@@ -5,12 +5,16 @@
 
 int main(int argc, char** argv) {
   using namespace xvc;
-  CLI::App app("Greedy diverse selection: best pair first, then drop its images and their IoU > 0.75 neighbours.", "select");
+  CLI::App app(
+      "Greedy diverse selection: best pair first, then drop its images and their IoU > 0.75 "
+      "neighbours.",
+      "select");
   CommonStageOptions common;
   SelectionOptions options;
   AddCommonOptions(&app, &common);
   app.add_option("--min-score", options.min_score, "Stop when no remaining pair scores above this");
-  app.add_option("--suppress-iou", options.suppress_iou, "Drop images with IoU above this to a selected image");
+  app.add_option("--suppress-iou", options.suppress_iou,
+                 "Drop images with IoU above this to a selected image");
   return StageMain(&app, argc, argv, [&] {
     SetUpLogging(common.log_level);
     for (const std::string& problem : {common.Check(), options.Check()})

@@ -1,19 +1,25 @@
-// xvc-visibility: the visible point set of every image (mesh vertices by Embree ray casts for ARKitScenes).
+// xvc-visibility: the visible point set of every image (mesh vertices by Embree ray casts for
+// ARKitScenes).
 #include <spdlog/spdlog.h>
 
 #include "stages/runtime/stages.h"
 
 int main(int argc, char** argv) {
   using namespace xvc;
-  CLI::App app("Per-image visible sets: mesh vertices inside the image and not occluded (Embree).", "visibility");
+  CLI::App app("Per-image visible sets: mesh vertices inside the image and not occluded (Embree).",
+               "visibility");
   CommonStageOptions common;
   VisibilityStageOptions options;
   AddCommonOptions(&app, &common);
   app.add_option("--model", options.model, "Visibility model: auto (by dataset kind) or mesh");
-  app.add_option("--tolerance-abs-m", options.mesh.tolerance_abs_m, "Occlusion ray stops this many metres short of the vertex (at least)");
-  app.add_option("--tolerance-rel", options.mesh.tolerance_rel, "... or this share of the distance, whichever is larger");
-  app.add_option("--min-depth-m", options.mesh.min_depth_m, "Ignore vertices closer than this (camera z)");
-  app.add_option("--max-depth-m", options.mesh.max_depth_m, "Ignore vertices farther than this (0 = no limit)");
+  app.add_option("--tolerance-abs-m", options.mesh.tolerance_abs_m,
+                 "Occlusion ray stops this many metres short of the vertex (at least)");
+  app.add_option("--tolerance-rel", options.mesh.tolerance_rel,
+                 "... or this share of the distance, whichever is larger");
+  app.add_option("--min-depth-m", options.mesh.min_depth_m,
+                 "Ignore vertices closer than this (camera z)");
+  app.add_option("--max-depth-m", options.mesh.max_depth_m,
+                 "Ignore vertices farther than this (0 = no limit)");
   app.add_option("--border-px", options.mesh.border_px, "Pixels kept free at each image edge");
   return StageMain(&app, argc, argv, [&] {
     SetUpLogging(common.log_level);

@@ -1,5 +1,5 @@
-// The gtest main of every xvc test: quiet logging and a fresh, fixed seed before each test, so a test's
-// randomness never depends on which tests ran before it.
+// The gtest main of every xvc test: quiet logging and a fresh, fixed seed before each test, so a
+// test's randomness never depends on which tests ran before it.
 #include <gtest/gtest.h>
 #include <spdlog/spdlog.h>
 

@@ -7,7 +7,8 @@
 
 namespace xvc::test {
 
-// A fresh folder under the system temp dir, removed when the object dies (kept when XVC_KEEP_TEST_DIRS is set).
+// A fresh folder under the system temp dir, removed when the object dies (kept when
+// XVC_KEEP_TEST_DIRS is set).
 class TempDir {
  public:
   TempDir();

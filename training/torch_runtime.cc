@@ -11,7 +11,8 @@
 namespace xvc {
 
 std::string TorchThreadOptions::Check() const {
-  if (intra_op_threads < 0) return "intra_op_threads must be >= 0, got " + std::to_string(intra_op_threads);
+  if (intra_op_threads < 0)
+    return "intra_op_threads must be >= 0, got " + std::to_string(intra_op_threads);
   if (blas_threads < 0) return "blas_threads must be >= 0, got " + std::to_string(blas_threads);
   return "";
 }
@@ -19,9 +20,11 @@ std::string TorchThreadOptions::Check() const {
 void ConfigureTorchThreads(const TorchThreadOptions& options) {
   const int cores = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
   torch::set_num_threads(options.intra_op_threads > 0 ? options.intra_op_threads : cores);
-  // openblas_set_num_threads exists only when OpenBLAS is the loaded BLAS: look it up instead of linking it.
+  // openblas_set_num_threads exists only when OpenBLAS is the loaded BLAS: look it up instead of
+  // linking it.
   using SetThreads = void (*)(int);
-  if (auto set = reinterpret_cast<SetThreads>(dlsym(RTLD_DEFAULT, "openblas_set_num_threads"))) set(options.blas_threads > 0 ? options.blas_threads : cores);
+  if (auto set = reinterpret_cast<SetThreads>(dlsym(RTLD_DEFAULT, "openblas_set_num_threads")))
+    set(options.blas_threads > 0 ? options.blas_threads : cores);
 }
 
 std::string LoadedBlasLibrary() {
@@ -32,8 +35,8 @@ std::string LoadedBlasLibrary() {
     if (slash == std::string::npos) continue;
     const std::string path = line.substr(slash);
     const std::string name = std::filesystem::path(path).filename().string();
-    if (name.rfind("libblas", 0) == 0 || name.rfind("libopenblas", 0) == 0 || name.rfind("libtatlas", 0) == 0 ||
-        name.rfind("libsatlas", 0) == 0) {
+    if (name.rfind("libblas", 0) == 0 || name.rfind("libopenblas", 0) == 0 ||
+        name.rfind("libtatlas", 0) == 0 || name.rfind("libsatlas", 0) == 0) {
       std::error_code error;
       const auto real = std::filesystem::canonical(path, error);
       return error ? path : real.string();
@@ -59,7 +62,8 @@ double MeasureMatmulGflops(int n, int repeats) {
   for (int r = 0; r < repeats; ++r) {
     const auto start = std::chrono::steady_clock::now();
     c = torch::mm(a, b);
-    best = std::min(best, std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count());
+    best = std::min(
+        best, std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count());
   }
   return 2.0 * n * n * static_cast<double>(n) / best / 1e9;
 }

@@ -12,5 +12,5 @@ xvc_add_library(NAME runtime
     visibility_stage.cc
     workflow.cc
     yaml_util.cc
-  DEPS xvc::geometry xvc::pairing SQLite::SQLite3 spdlog::spdlog yaml-cpp nlohmann_json::nlohmann_json CLI11::CLI11)
+  DEPS xvc::geometry xvc::pairing SQLite::SQLite3 spdlog::spdlog yaml-cpp nlohmann_json::nlohmann_json CLI11::CLI11 TBB::tbb)
 target_compile_definitions(xvc_runtime PUBLIC SPDLOG_ACTIVE_LEVEL=SPDLOG_LEVEL_DEBUG)

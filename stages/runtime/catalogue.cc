@@ -85,9 +85,14 @@ PinholeCamera ImageRecord::Pinhole() const {
   camera.width = width;
   camera.height = height;
   if (camera_model == "PINHOLE" && params.size() == 4) {
-    camera.fx = params[0]; camera.fy = params[1]; camera.cx = params[2]; camera.cy = params[3];
+    camera.fx = params[0];
+    camera.fy = params[1];
+    camera.cx = params[2];
+    camera.cy = params[3];
   } else if (camera_model == "SIMPLE_PINHOLE" && params.size() == 3) {
-    camera.fx = camera.fy = params[0]; camera.cx = params[1]; camera.cy = params[2];
+    camera.fx = camera.fy = params[0];
+    camera.cx = params[1];
+    camera.cy = params[2];
   } else {
     XVC_CHECK(false, "image " + path + ": camera model " + camera_model + " is not a pinhole");
   }
@@ -97,12 +102,13 @@ PinholeCamera ImageRecord::Pinhole() const {
 std::string NowIso8601() {
   const auto now = std::chrono::system_clock::now();
   const std::time_t seconds = std::chrono::system_clock::to_time_t(now);
-  const int millis = static_cast<int>(std::chrono::duration_cast<std::chrono::milliseconds>(now.time_since_epoch()).count() % 1000);
+  const int millis = static_cast<int>(
+      std::chrono::duration_cast<std::chrono::milliseconds>(now.time_since_epoch()).count() % 1000);
   std::tm utc{};
   gmtime_r(&seconds, &utc);
-  char buffer[40];
-  std::snprintf(buffer, sizeof(buffer), "%04d-%02d-%02dT%02d:%02d:%02d.%03dZ", utc.tm_year + 1900, utc.tm_mon + 1,
-                utc.tm_mday, utc.tm_hour, utc.tm_min, utc.tm_sec, millis);
+  char buffer[64];
+  std::snprintf(buffer, sizeof(buffer), "%04d-%02d-%02dT%02d:%02d:%02d.%03dZ", utc.tm_year + 1900,
+                utc.tm_mon + 1, utc.tm_mday, utc.tm_hour, utc.tm_min, utc.tm_sec, millis);
   return buffer;
 }
 
@@ -156,13 +162,16 @@ int Catalogue::SchemaVersion() {
 void Catalogue::Migrate() {
   Transaction transaction(&db_);
   {
-    Statement tables = db_.Prepare("SELECT COUNT(*) FROM sqlite_master WHERE type = 'table' AND name NOT LIKE 'sqlite_%'");
+    Statement tables = db_.Prepare(
+        "SELECT COUNT(*) FROM sqlite_master WHERE type = 'table' AND name NOT LIKE 'sqlite_%'");
     tables.Step();
     const int64_t num_tables = tables.ColumnInt(0);
-    Statement has_meta = db_.Prepare("SELECT COUNT(*) FROM sqlite_master WHERE type = 'table' AND name = 'meta'");
+    Statement has_meta =
+        db_.Prepare("SELECT COUNT(*) FROM sqlite_master WHERE type = 'table' AND name = 'meta'");
     has_meta.Step();
     if (has_meta.ColumnInt(0) == 0) {
-      if (num_tables > 0) throw std::runtime_error(path() + ": not an xvc catalogue (tables but no meta table)");
+      if (num_tables > 0)
+        throw std::runtime_error(path() + ": not an xvc catalogue (tables but no meta table)");
       db_.Execute("CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)");
       db_.Execute("INSERT INTO meta VALUES ('schema_version', '0'), ('created_by', 'xvc')");
     }
@@ -175,12 +184,14 @@ void Catalogue::Migrate() {
   const char* migrations[] = {kMigrationV1};
   for (; version < kSchemaVersion; ++version) {
     db_.Execute(migrations[version]);
-    db_.Execute("UPDATE meta SET value = '" + std::to_string(version + 1) + "' WHERE key = 'schema_version'");
+    db_.Execute("UPDATE meta SET value = '" + std::to_string(version + 1) +
+                "' WHERE key = 'schema_version'");
   }
   transaction.Commit();
 }
 
-int64_t Catalogue::UpsertDataset(const std::string& name, const std::string& kind, const std::string& root) {
+int64_t Catalogue::UpsertDataset(const std::string& name, const std::string& kind,
+                                 const std::string& root) {
   Statement s = db_.Prepare(
       "INSERT INTO datasets(name, kind, root) VALUES (?1, ?2, ?3) "
       "ON CONFLICT(name) DO UPDATE SET kind = excluded.kind, root = excluded.root");
@@ -198,7 +209,8 @@ std::optional<DatasetRecord> Catalogue::FindDataset(const std::string& name) {
 std::vector<DatasetRecord> Catalogue::Datasets() {
   std::vector<DatasetRecord> result;
   Statement s = db_.Prepare("SELECT dataset_id, name, kind, root FROM datasets ORDER BY name");
-  while (s.Step()) result.push_back({s.ColumnInt(0), s.ColumnText(1), s.ColumnText(2), s.ColumnText(3)});
+  while (s.Step())
+    result.push_back({s.ColumnInt(0), s.ColumnText(1), s.ColumnText(2), s.ColumnText(3)});
   return result;
 }
 
@@ -206,7 +218,8 @@ int64_t Catalogue::UpsertScene(int64_t dataset_id, const std::string& name, cons
                                const std::string& geometry_path) {
   Statement s = db_.Prepare(
       "INSERT INTO scenes(dataset_id, name, path, geometry_path) VALUES (?1, ?2, ?3, ?4) "
-      "ON CONFLICT(dataset_id, name) DO UPDATE SET path = excluded.path, geometry_path = excluded.geometry_path");
+      "ON CONFLICT(dataset_id, name) DO UPDATE SET path = excluded.path, geometry_path = "
+      "excluded.geometry_path");
   s.Bind(1, dataset_id).Bind(2, name).Bind(3, path).Bind(4, geometry_path).Run();
   Statement q = db_.Prepare("SELECT scene_id FROM scenes WHERE dataset_id = ?1 AND name = ?2");
   q.Bind(1, dataset_id).Bind(2, name);
@@ -214,28 +227,44 @@ int64_t Catalogue::UpsertScene(int64_t dataset_id, const std::string& name, cons
   return q.ColumnInt(0);
 }
 
-int64_t Catalogue::EnsureScene(int64_t dataset_id, const std::string& name, const std::string& path) {
-  db_.Prepare("INSERT INTO scenes(dataset_id, name, path) VALUES (?1, ?2, ?3) ON CONFLICT(dataset_id, name) DO NOTHING")
-      .Bind(1, dataset_id).Bind(2, name).Bind(3, path).Run();
+int64_t Catalogue::EnsureScene(int64_t dataset_id, const std::string& name,
+                               const std::string& path) {
+  db_.Prepare(
+         "INSERT INTO scenes(dataset_id, name, path) VALUES (?1, ?2, ?3) ON CONFLICT(dataset_id, "
+         "name) DO NOTHING")
+      .Bind(1, dataset_id)
+      .Bind(2, name)
+      .Bind(3, path)
+      .Run();
   Statement q = db_.Prepare("SELECT scene_id FROM scenes WHERE dataset_id = ?1 AND name = ?2");
   q.Bind(1, dataset_id).Bind(2, name);
   q.Step();
   return q.ColumnInt(0);
 }
 
-void Catalogue::SetSceneStatus(int64_t scene_id, const std::string& status, const std::string& failed_stage,
-                               const std::string& reason) {
-  db_.Prepare("UPDATE scenes SET status = ?2, failed_stage = ?3, failure_reason = ?4 WHERE scene_id = ?1")
-      .Bind(1, scene_id).Bind(2, status).Bind(3, failed_stage).Bind(4, reason).Run();
+void Catalogue::SetSceneStatus(int64_t scene_id, const std::string& status,
+                               const std::string& failed_stage, const std::string& reason) {
+  db_.Prepare(
+         "UPDATE scenes SET status = ?2, failed_stage = ?3, failure_reason = ?4 WHERE scene_id = "
+         "?1")
+      .Bind(1, scene_id)
+      .Bind(2, status)
+      .Bind(3, failed_stage)
+      .Bind(4, reason)
+      .Run();
 }
 
 void Catalogue::SetSceneInfo(int64_t scene_id, const std::string& info_json) {
-  db_.Prepare("UPDATE scenes SET info = ?2 WHERE scene_id = ?1").Bind(1, scene_id).Bind(2, info_json).Run();
+  db_.Prepare("UPDATE scenes SET info = ?2 WHERE scene_id = ?1")
+      .Bind(1, scene_id)
+      .Bind(2, info_json)
+      .Run();
 }
 
 std::vector<SceneRecord> Catalogue::Scenes(const std::string& dataset) {
   Statement s = db_.Prepare(
-      "SELECT s.scene_id, s.dataset_id, d.name, s.name, s.path, s.geometry_path, s.status, s.failed_stage, "
+      "SELECT s.scene_id, s.dataset_id, d.name, s.name, s.path, s.geometry_path, s.status, "
+      "s.failed_stage, "
       "s.failure_reason, s.info FROM scenes s JOIN datasets d USING (dataset_id) "
       "WHERE ?1 = '' OR d.name = ?1 ORDER BY d.name, s.name");
   s.Bind(1, dataset);
@@ -257,21 +286,34 @@ std::vector<SceneRecord> Catalogue::Scenes(const std::string& dataset) {
   return result;
 }
 
-std::vector<int64_t> Catalogue::ReplaceImages(int64_t scene_id, const std::vector<ImageRecord>& images) {
+std::vector<int64_t> Catalogue::ReplaceImages(int64_t scene_id,
+                                              const std::vector<ImageRecord>& images) {
   db_.Prepare("DELETE FROM images WHERE scene_id = ?1").Bind(1, scene_id).Run();
   Statement insert = db_.Prepare(
-      "INSERT INTO images(scene_id, path, width, height, camera_model, params, qw, qx, qy, qz, tx, ty, tz, "
-      "timestamp, session) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15)");
+      "INSERT INTO images(scene_id, path, width, height, camera_model, params, qw, qx, qy, qz, tx, "
+      "ty, tz, "
+      "timestamp, session) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, "
+      "?15)");
   std::vector<int64_t> ids;
   ids.reserve(images.size());
   for (const ImageRecord& image : images) {
     const Eigen::Quaterniond& q = image.cam_from_world.rotation;
     const Eigen::Vector3d& t = image.cam_from_world.translation;
-    insert.Bind(1, scene_id).Bind(2, image.path).Bind(3, image.width).Bind(4, image.height)
-        .Bind(5, image.camera_model).Bind(6, nlohmann::json(image.params).dump())
-        .Bind(7, q.w()).Bind(8, q.x()).Bind(9, q.y()).Bind(10, q.z())
-        .Bind(11, t.x()).Bind(12, t.y()).Bind(13, t.z())
-        .Bind(14, image.timestamp_s).Bind(15, image.session);
+    insert.Bind(1, scene_id)
+        .Bind(2, image.path)
+        .Bind(3, image.width)
+        .Bind(4, image.height)
+        .Bind(5, image.camera_model)
+        .Bind(6, nlohmann::json(image.params).dump())
+        .Bind(7, q.w())
+        .Bind(8, q.x())
+        .Bind(9, q.y())
+        .Bind(10, q.z())
+        .Bind(11, t.x())
+        .Bind(12, t.y())
+        .Bind(13, t.z())
+        .Bind(14, image.timestamp_s)
+        .Bind(15, image.session);
     insert.Run();
     ids.push_back(db_.LastInsertRowId());
   }
@@ -280,7 +322,8 @@ std::vector<int64_t> Catalogue::ReplaceImages(int64_t scene_id, const std::vecto
 
 std::vector<ImageRecord> Catalogue::Images(int64_t scene_id) {
   Statement s = db_.Prepare(
-      "SELECT image_id, scene_id, path, width, height, camera_model, params, qw, qx, qy, qz, tx, ty, tz, "
+      "SELECT image_id, scene_id, path, width, height, camera_model, params, qw, qx, qy, qz, tx, "
+      "ty, tz, "
       "timestamp, session FROM images WHERE scene_id = ?1 ORDER BY image_id");
   s.Bind(1, scene_id);
   std::vector<ImageRecord> result;
@@ -293,8 +336,10 @@ std::vector<ImageRecord> Catalogue::Images(int64_t scene_id) {
     r.height = static_cast<int>(s.ColumnInt(4));
     r.camera_model = s.ColumnText(5);
     r.params = nlohmann::json::parse(s.ColumnText(6)).get<std::vector<double>>();
-    r.cam_from_world = Rigid3d(Eigen::Quaterniond(s.ColumnDouble(7), s.ColumnDouble(8), s.ColumnDouble(9), s.ColumnDouble(10)),
-                               Eigen::Vector3d(s.ColumnDouble(11), s.ColumnDouble(12), s.ColumnDouble(13)));
+    r.cam_from_world =
+        Rigid3d(Eigen::Quaterniond(s.ColumnDouble(7), s.ColumnDouble(8), s.ColumnDouble(9),
+                                   s.ColumnDouble(10)),
+                Eigen::Vector3d(s.ColumnDouble(11), s.ColumnDouble(12), s.ColumnDouble(13)));
     r.timestamp_s = s.ColumnDouble(14);
     r.session = s.ColumnText(15);
     result.push_back(std::move(r));
@@ -302,28 +347,37 @@ std::vector<ImageRecord> Catalogue::Images(int64_t scene_id) {
   return result;
 }
 
-void Catalogue::ReplaceVisibility(int64_t scene_id, const std::vector<std::pair<int64_t, VisibleSet>>& sets) {
-  db_.Prepare("DELETE FROM visibility WHERE image_id IN (SELECT image_id FROM images WHERE scene_id = ?1)")
-      .Bind(1, scene_id).Run();
-  Statement insert = db_.Prepare("INSERT INTO visibility(image_id, num_visible, point_ids) VALUES (?1, ?2, ?3)");
+void Catalogue::ReplaceVisibility(int64_t scene_id,
+                                  const std::vector<std::pair<int64_t, VisibleSet>>& sets) {
+  db_.Prepare(
+         "DELETE FROM visibility WHERE image_id IN (SELECT image_id FROM images WHERE scene_id = "
+         "?1)")
+      .Bind(1, scene_id)
+      .Run();
+  Statement insert =
+      db_.Prepare("INSERT INTO visibility(image_id, num_visible, point_ids) VALUES (?1, ?2, ?3)");
   for (const auto& [image_id, ids] : sets) {
     const std::vector<uint8_t> blob = EncodeSortedIds(ids);
-    insert.Bind(1, image_id).Bind(2, static_cast<int64_t>(ids.size())).BindBlob(3, blob.data(), blob.size());
+    insert.Bind(1, image_id)
+        .Bind(2, static_cast<int64_t>(ids.size()))
+        .BindBlob(3, blob.data(), blob.size());
     insert.Run();
   }
 }
 
 std::map<int64_t, VisibleSet> Catalogue::Visibility(int64_t scene_id) {
   Statement s = db_.Prepare(
-      "SELECT v.image_id, v.num_visible, v.point_ids FROM visibility v JOIN images i USING (image_id) "
+      "SELECT v.image_id, v.num_visible, v.point_ids FROM visibility v JOIN images i USING "
+      "(image_id) "
       "WHERE i.scene_id = ?1");
   s.Bind(1, scene_id);
   std::map<int64_t, VisibleSet> result;
   while (s.Step()) {
     VisibleSet ids = DecodeSortedIds(s.ColumnBlob(2));
     if (static_cast<int64_t>(ids.size()) != s.ColumnInt(1)) {
-      throw std::runtime_error(path() + ": visibility blob of image " + std::to_string(s.ColumnInt(0)) +
-                               " holds " + std::to_string(ids.size()) + " ids, expected " + std::to_string(s.ColumnInt(1)));
+      throw std::runtime_error(
+          path() + ": visibility blob of image " + std::to_string(s.ColumnInt(0)) + " holds " +
+          std::to_string(ids.size()) + " ids, expected " + std::to_string(s.ColumnInt(1)));
     }
     result.emplace(s.ColumnInt(0), std::move(ids));
   }
@@ -336,8 +390,13 @@ void Catalogue::ReplacePairs(int64_t scene_id, const std::vector<PairRecord>& pa
       "INSERT INTO pairs(scene_id, image1_id, image2_id, iou, angle_deg, score, selected) "
       "VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)");
   for (const PairRecord& p : pairs) {
-    insert.Bind(1, scene_id).Bind(2, p.image1_id).Bind(3, p.image2_id).Bind(4, p.iou).Bind(5, p.angle_deg)
-        .Bind(6, p.score).Bind(7, p.selected ? 1 : 0);
+    insert.Bind(1, scene_id)
+        .Bind(2, p.image1_id)
+        .Bind(3, p.image2_id)
+        .Bind(4, p.iou)
+        .Bind(5, p.angle_deg)
+        .Bind(6, p.score)
+        .Bind(7, p.selected ? 1 : 0);
     insert.Run();
   }
 }
@@ -349,36 +408,52 @@ std::vector<PairRecord> Catalogue::Pairs(int64_t scene_id) {
   s.Bind(1, scene_id);
   std::vector<PairRecord> result;
   while (s.Step()) {
-    result.push_back({s.ColumnInt(0), s.ColumnInt(1), s.ColumnInt(2), s.ColumnInt(3), s.ColumnDouble(4),
-                      s.ColumnDouble(5), s.ColumnDouble(6), s.ColumnInt(7) != 0});
+    result.push_back({s.ColumnInt(0), s.ColumnInt(1), s.ColumnInt(2), s.ColumnInt(3),
+                      s.ColumnDouble(4), s.ColumnDouble(5), s.ColumnDouble(6),
+                      s.ColumnInt(7) != 0});
   }
   return result;
 }
 
 void Catalogue::SetSelected(int64_t scene_id, const std::vector<int64_t>& pair_ids) {
   db_.Prepare("UPDATE pairs SET selected = 0 WHERE scene_id = ?1").Bind(1, scene_id).Run();
-  Statement update = db_.Prepare("UPDATE pairs SET selected = 1 WHERE pair_id = ?1 AND scene_id = ?2");
+  Statement update =
+      db_.Prepare("UPDATE pairs SET selected = 1 WHERE pair_id = ?1 AND scene_id = ?2");
   for (int64_t id : pair_ids) update.Bind(1, id).Bind(2, scene_id).Run();
 }
 
-std::optional<StageRunRecord> Catalogue::FindStageRun(const std::string& stage, const std::string& unit) {
+std::optional<StageRunRecord> Catalogue::FindStageRun(const std::string& stage,
+                                                      const std::string& unit) {
   Statement s = db_.Prepare(
-      "SELECT run_id, stage, unit, config_hash, config, started, finished, status, message FROM stage_runs "
+      "SELECT run_id, stage, unit, config_hash, config, started, finished, status, message FROM "
+      "stage_runs "
       "WHERE stage = ?1 AND unit = ?2");
   s.Bind(1, stage).Bind(2, unit);
   if (!s.Step()) return std::nullopt;
-  return StageRunRecord{s.ColumnInt(0), s.ColumnText(1), s.ColumnText(2), s.ColumnText(3), s.ColumnText(4),
-                        s.ColumnText(5), s.ColumnText(6), s.ColumnText(7), s.ColumnText(8)};
+  return StageRunRecord{s.ColumnInt(0),  s.ColumnText(1), s.ColumnText(2),
+                        s.ColumnText(3), s.ColumnText(4), s.ColumnText(5),
+                        s.ColumnText(6), s.ColumnText(7), s.ColumnText(8)};
 }
 
 void Catalogue::RecordStageRun(const StageRunRecord& run) {
   // A new row (new run_id) each time, so downstream stages see that their input changed.
-  db_.Prepare("DELETE FROM stage_runs WHERE stage = ?1 AND unit = ?2").Bind(1, run.stage).Bind(2, run.unit).Run();
+  db_.Prepare("DELETE FROM stage_runs WHERE stage = ?1 AND unit = ?2")
+      .Bind(1, run.stage)
+      .Bind(2, run.unit)
+      .Run();
   db_.Prepare(
-         "INSERT INTO stage_runs(stage, unit, config_hash, config, started, finished, status, message) "
+         "INSERT INTO stage_runs(stage, unit, config_hash, config, started, finished, status, "
+         "message) "
          "VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)")
-      .Bind(1, run.stage).Bind(2, run.unit).Bind(3, run.config_hash).Bind(4, run.config).Bind(5, run.started)
-      .Bind(6, run.finished).Bind(7, run.status).Bind(8, run.message).Run();
+      .Bind(1, run.stage)
+      .Bind(2, run.unit)
+      .Bind(3, run.config_hash)
+      .Bind(4, run.config)
+      .Bind(5, run.started)
+      .Bind(6, run.finished)
+      .Bind(7, run.status)
+      .Bind(8, run.message)
+      .Run();
 }
 
 }  // namespace xvc

@@ -1,10 +1,12 @@
 #pragma once
-// The catalogue: one SQLite file per workflow run (or per shard), the public interface of xvc's results.
-// docs/catalogue.md documents every table and column for people who query it with `sqlite3`.
+// The catalogue: one SQLite file per workflow run (or per shard), the public interface of xvc's
+// results. docs/catalogue.md documents every table and column for people who query it with
+// `sqlite3`.
 //
-// WAL journal, foreign keys on, a schema version in `meta` with forward migrations. Work units are scenes,
-// named "<dataset>/<scene>"; a stage writes all its results for one unit and the unit's `stage_runs` row in a
-// single transaction (see stage.h), so a killed process never leaves half a scene.
+// WAL journal, foreign keys on, a schema version in `meta` with forward migrations. Work units are
+// scenes, named "<dataset>/<scene>"; a stage writes all its results for one unit and the unit's
+// `stage_runs` row in a single transaction (see stage.h), so a killed process never leaves half a
+// scene.
 
 #include <cstdint>
 #include <map>
@@ -29,14 +31,14 @@ struct DatasetRecord {
 struct SceneRecord {
   int64_t scene_id = 0;
   int64_t dataset_id = 0;
-  std::string dataset;        // the dataset's name (joined)
-  std::string name;           // e.g. the ARKitScenes video id
-  std::string path;           // scene folder relative to the dataset root
-  std::string geometry_path;  // the mesh / model relative to the dataset root ("" when none)
-  std::string status;         // "ok" or "failed"
-  std::string failed_stage;   // the stage that failed it, "" when ok
-  std::string failure_reason; // the error message, "" when ok
-  std::string info;           // JSON with the reader's counts (frames listed, dropped, ...)
+  std::string dataset;         // the dataset's name (joined)
+  std::string name;            // e.g. the ARKitScenes video id
+  std::string path;            // scene folder relative to the dataset root
+  std::string geometry_path;   // the mesh / model relative to the dataset root ("" when none)
+  std::string status;          // "ok" or "failed"
+  std::string failed_stage;    // the stage that failed it, "" when ok
+  std::string failure_reason;  // the error message, "" when ok
+  std::string info;            // JSON with the reader's counts (frames listed, dropped, ...)
 
   std::string Unit() const { return dataset + "/" + name; }
 };
@@ -44,13 +46,13 @@ struct SceneRecord {
 struct ImageRecord {
   int64_t image_id = 0;
   int64_t scene_id = 0;
-  std::string path;               // relative to the dataset root
-  int width = 0, height = 0;      // pixels
+  std::string path;           // relative to the dataset root
+  int width = 0, height = 0;  // pixels
   std::string camera_model = "PINHOLE";
-  std::vector<double> params;     // COLMAP order for the model (PINHOLE: fx fy cx cy)
+  std::vector<double> params;  // COLMAP order for the model (PINHOLE: fx fy cx cy)
   Rigid3d cam_from_world;
-  double timestamp_s = 0;         // capture time when known, else 0
-  std::string session;            // capture session (the scene for ARKitScenes)
+  double timestamp_s = 0;  // capture time when known, else 0
+  std::string session;     // capture session (the scene for ARKitScenes)
 
   PinholeCamera Pinhole() const;  // fx fy cx cy from params (PINHOLE / SIMPLE_PINHOLE)
 };
@@ -70,16 +72,16 @@ struct StageRunRecord {
   std::string config_hash;  // hash of the effective configuration and the upstream run it consumed
   std::string config;       // effective configuration, JSON
   std::string started, finished;  // ISO 8601 UTC
-  std::string status;       // "done" or "failed"
-  std::string message;      // the failure reason, or a short summary
+  std::string status;             // "done" or "failed"
+  std::string message;            // the failure reason, or a short summary
 };
 
 class Catalogue {
  public:
   static constexpr int kSchemaVersion = 1;
 
-  // Opens or creates the catalogue and migrates it to kSchemaVersion. Throws when the file is newer than this
-  // build or is not an xvc catalogue.
+  // Opens or creates the catalogue and migrates it to kSchemaVersion. Throws when the file is newer
+  // than this build or is not an xvc catalogue.
   explicit Catalogue(const std::string& path);
 
   Database& db() { return db_; }
@@ -101,12 +103,13 @@ class Catalogue {
   // All scenes (of one dataset when `dataset` is non-empty), ordered by dataset then name.
   std::vector<SceneRecord> Scenes(const std::string& dataset = "");
 
-  // Replaces the scene's images (their visibility and pairs go with them, by cascade). Ids are assigned in
-  // the given order. Returns the new ids.
+  // Replaces the scene's images (their visibility and pairs go with them, by cascade). Ids are
+  // assigned in the given order. Returns the new ids.
   std::vector<int64_t> ReplaceImages(int64_t scene_id, const std::vector<ImageRecord>& images);
   std::vector<ImageRecord> Images(int64_t scene_id);
 
-  // Per-image visible point sets, stored as compressed blobs (delta + varint), see docs/catalogue.md.
+  // Per-image visible point sets, stored as compressed blobs (delta + varint), see
+  // docs/catalogue.md.
   void ReplaceVisibility(int64_t scene_id, const std::vector<std::pair<int64_t, VisibleSet>>& sets);
   std::map<int64_t, VisibleSet> Visibility(int64_t scene_id);
 

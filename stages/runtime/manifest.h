@@ -14,17 +14,17 @@
 namespace xvc {
 
 struct DatasetManifest {
-  std::string path;        // the manifest file
+  std::string path;  // the manifest file
   std::string name;
   std::string kind;
-  std::string root;        // absolute
+  std::string root;                 // absolute
   std::vector<std::string> scenes;  // resolved list, sorted (glob) or as given (list)
   std::string description;
 };
 
-// Reads and validates a manifest; lists the scenes (the glob is expanded against the root). Throws DataError
-// naming the file, line and key: unknown keys, wrong types, an unknown kind, a root that does not exist,
-// both `scenes` and `scene_glob`, or a glob matching nothing.
+// Reads and validates a manifest; lists the scenes (the glob is expanded against the root). Throws
+// DataError naming the file, line and key: unknown keys, wrong types, an unknown kind, a root that
+// does not exist, both `scenes` and `scene_glob`, or a glob matching nothing.
 DatasetManifest ReadManifest(const std::string& path);
 
 }  // namespace xvc

@@ -12,17 +12,21 @@ MergeSummary MergeCatalogues(const std::string& target, const std::vector<std::s
   Catalogue catalogue(target);
   Database& db = catalogue.db();
   for (const std::string& input : inputs) {
-    if (!std::filesystem::exists(input)) throw std::runtime_error(input + ": input catalogue does not exist");
-    if (std::filesystem::equivalent(input, target)) throw std::runtime_error(input + ": cannot merge a catalogue into itself");
+    if (!std::filesystem::exists(input))
+      throw std::runtime_error(input + ": input catalogue does not exist");
+    if (std::filesystem::equivalent(input, target))
+      throw std::runtime_error(input + ": cannot merge a catalogue into itself");
     {
       Catalogue check(input);  // validates (and migrates) the input's schema
-      if (check.SchemaVersion() != Catalogue::kSchemaVersion) throw std::runtime_error(input + ": schema mismatch");
+      if (check.SchemaVersion() != Catalogue::kSchemaVersion)
+        throw std::runtime_error(input + ": schema mismatch");
     }
     db.Prepare("ATTACH DATABASE ?1 AS src").Bind(1, input).Run();
     try {
       Transaction transaction(&db);
       db.Execute(
-          "INSERT INTO datasets(name, kind, root) SELECT name, kind, root FROM src.datasets WHERE true "
+          "INSERT INTO datasets(name, kind, root) SELECT name, kind, root FROM src.datasets WHERE "
+          "true "
           "ON CONFLICT(name) DO UPDATE SET kind = excluded.kind, root = excluded.root");
       {
         Statement datasets = db.Prepare("SELECT COUNT(*) FROM src.datasets");
@@ -34,41 +38,57 @@ MergeSummary MergeCatalogues(const std::string& target, const std::vector<std::s
       db.Execute("CREATE TEMP TABLE image_map (src_id INTEGER PRIMARY KEY, dst_id INTEGER)");
       db.Execute(
           "DELETE FROM main.scenes WHERE scene_id IN (SELECT m.scene_id FROM main.scenes m "
-          "JOIN main.datasets md ON md.dataset_id = m.dataset_id JOIN src.scenes s ON s.name = m.name "
+          "JOIN main.datasets md ON md.dataset_id = m.dataset_id JOIN src.scenes s ON s.name = "
+          "m.name "
           "JOIN src.datasets sd ON sd.dataset_id = s.dataset_id AND sd.name = md.name)");
       db.Execute(
-          "DELETE FROM main.stage_runs WHERE unit IN (SELECT sd.name || '/' || s.name FROM src.scenes s "
+          "DELETE FROM main.stage_runs WHERE unit IN (SELECT sd.name || '/' || s.name FROM "
+          "src.scenes s "
           "JOIN src.datasets sd USING (dataset_id))");
       db.Execute(
-          "INSERT INTO main.scenes(dataset_id, name, path, geometry_path, status, failed_stage, failure_reason, info) "
-          "SELECT md.dataset_id, s.name, s.path, s.geometry_path, s.status, s.failed_stage, s.failure_reason, s.info "
-          "FROM src.scenes s JOIN src.datasets sd USING (dataset_id) JOIN main.datasets md ON md.name = sd.name "
+          "INSERT INTO main.scenes(dataset_id, name, path, geometry_path, status, failed_stage, "
+          "failure_reason, info) "
+          "SELECT md.dataset_id, s.name, s.path, s.geometry_path, s.status, s.failed_stage, "
+          "s.failure_reason, s.info "
+          "FROM src.scenes s JOIN src.datasets sd USING (dataset_id) JOIN main.datasets md ON "
+          "md.name = sd.name "
           "ORDER BY sd.name, s.name");
       db.Execute(
-          "INSERT INTO scene_map SELECT s.scene_id, m.scene_id FROM src.scenes s JOIN src.datasets sd USING (dataset_id) "
-          "JOIN main.datasets md ON md.name = sd.name JOIN main.scenes m ON m.dataset_id = md.dataset_id AND m.name = s.name");
+          "INSERT INTO scene_map SELECT s.scene_id, m.scene_id FROM src.scenes s JOIN src.datasets "
+          "sd USING (dataset_id) "
+          "JOIN main.datasets md ON md.name = sd.name JOIN main.scenes m ON m.dataset_id = "
+          "md.dataset_id AND m.name = s.name");
       summary.scenes += db.Changes();
       db.Execute(
-          "INSERT INTO main.images(scene_id, path, width, height, camera_model, params, qw, qx, qy, qz, tx, ty, tz, "
-          "timestamp, session) SELECT sm.dst_id, i.path, i.width, i.height, i.camera_model, i.params, i.qw, i.qx, "
-          "i.qy, i.qz, i.tx, i.ty, i.tz, i.timestamp, i.session FROM src.images i JOIN scene_map sm ON sm.src_id = i.scene_id "
+          "INSERT INTO main.images(scene_id, path, width, height, camera_model, params, qw, qx, "
+          "qy, qz, tx, ty, tz, "
+          "timestamp, session) SELECT sm.dst_id, i.path, i.width, i.height, i.camera_model, "
+          "i.params, i.qw, i.qx, "
+          "i.qy, i.qz, i.tx, i.ty, i.tz, i.timestamp, i.session FROM src.images i JOIN scene_map "
+          "sm ON sm.src_id = i.scene_id "
           "ORDER BY i.image_id");
       summary.images += db.Changes();
       db.Execute(
-          "INSERT INTO image_map SELECT i.image_id, m.image_id FROM src.images i JOIN scene_map sm ON sm.src_id = i.scene_id "
+          "INSERT INTO image_map SELECT i.image_id, m.image_id FROM src.images i JOIN scene_map sm "
+          "ON sm.src_id = i.scene_id "
           "JOIN main.images m ON m.scene_id = sm.dst_id AND m.path = i.path");
       db.Execute(
-          "INSERT INTO main.visibility(image_id, num_visible, point_ids) SELECT im.dst_id, v.num_visible, v.point_ids "
+          "INSERT INTO main.visibility(image_id, num_visible, point_ids) SELECT im.dst_id, "
+          "v.num_visible, v.point_ids "
           "FROM src.visibility v JOIN image_map im ON im.src_id = v.image_id");
       db.Execute(
           "INSERT INTO main.pairs(scene_id, image1_id, image2_id, iou, angle_deg, score, selected) "
-          "SELECT sm.dst_id, m1.dst_id, m2.dst_id, p.iou, p.angle_deg, p.score, p.selected FROM src.pairs p "
-          "JOIN scene_map sm ON sm.src_id = p.scene_id JOIN image_map m1 ON m1.src_id = p.image1_id "
+          "SELECT sm.dst_id, m1.dst_id, m2.dst_id, p.iou, p.angle_deg, p.score, p.selected FROM "
+          "src.pairs p "
+          "JOIN scene_map sm ON sm.src_id = p.scene_id JOIN image_map m1 ON m1.src_id = "
+          "p.image1_id "
           "JOIN image_map m2 ON m2.src_id = p.image2_id ORDER BY p.pair_id");
       summary.pairs += db.Changes();
       db.Execute(
-          "INSERT INTO main.stage_runs(stage, unit, config_hash, config, started, finished, status, message) "
-          "SELECT stage, unit, config_hash, config, started, finished, status, message FROM src.stage_runs ORDER BY run_id");
+          "INSERT INTO main.stage_runs(stage, unit, config_hash, config, started, finished, "
+          "status, message) "
+          "SELECT stage, unit, config_hash, config, started, finished, status, message FROM "
+          "src.stage_runs ORDER BY run_id");
       summary.stage_runs += db.Changes();
       db.Execute("DROP TABLE temp.scene_map");
       db.Execute("DROP TABLE temp.image_map");

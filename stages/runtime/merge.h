@@ -1,9 +1,10 @@
 #pragma once
 // xvc-merge: combines catalogues (shards) into one without duplicates.
 //
-// Datasets are matched by name, scenes by (dataset, scene name), images by (scene, path). A scene present in
-// an input replaces the same scene in the target entirely (images, visibility, pairs and the stage_runs rows
-// of its unit), so merging the same shard twice changes nothing and shards never need a shared id space.
+// Datasets are matched by name, scenes by (dataset, scene name), images by (scene, path). A scene
+// present in an input replaces the same scene in the target entirely (images, visibility, pairs and
+// the stage_runs rows of its unit), so merging the same shard twice changes nothing and shards
+// never need a shared id space.
 
 #include <string>
 #include <vector>

@@ -1,4 +1,5 @@
-// xvc-overlap and xvc-select: both read a scene's rows, compute, and replace the scene's pairs or flags.
+// xvc-overlap and xvc-select: both read a scene's rows, compute, and replace the scene's pairs or
+// flags.
 #include <spdlog/spdlog.h>
 
 #include <unordered_map>
@@ -17,81 +18,95 @@ nlohmann::json ToJson(const SelectionOptions& options) {
 
 StageSummary RunOverlap(const OverlapOptions& options, const CommonStageOptions& common) {
   Catalogue catalogue(common.catalogue);
-  StageContext context{"overlap", "visibility", ToJson(options), common};
+  StageContext context{"overlap", "visibility", ToJson(options), common, {}};
   int not_eligible = 0;
-  const std::vector<WorkUnit> units = SelectUnits(context, catalogue.Scenes(common.dataset), &not_eligible);
-  StageSummary summary = RunUnits(context, &catalogue, units, [&](const WorkUnit& unit) -> UnitWriter {
-    const std::vector<ImageRecord> images = catalogue.Images(unit.scene_id);
-    std::map<int64_t, VisibleSet> visibility = catalogue.Visibility(unit.scene_id);
-    std::vector<VisibleSet> sets;
-    std::vector<Eigen::Vector3d> axes;
-    for (const ImageRecord& image : images) {
-      auto it = visibility.find(image.image_id);
-      if (it == visibility.end()) throw std::runtime_error("image " + image.path + " has no visibility row (run xvc-visibility)");
-      sets.push_back(std::move(it->second));
-      axes.push_back(OpticalAxisInWorld(image.cam_from_world));
-    }
-    OverlapOptions run_options = options;
-    run_options.num_threads = common.threads;
-    Progress progress("overlap " + unit.name + " images", static_cast<int64_t>(images.size()), common.progress);
-    const std::vector<PairCandidate> candidates =
-        ComputeCandidatePairs(sets, axes, run_options, [&progress] { progress.Tick(); });
-    progress.Finish();
-    std::vector<PairRecord> pairs;
-    pairs.reserve(candidates.size());
-    for (const PairCandidate& c : candidates) {
-      PairRecord p;
-      p.scene_id = unit.scene_id;
-      p.image1_id = images[c.image1].image_id;
-      p.image2_id = images[c.image2].image_id;
-      p.iou = c.iou;
-      p.angle_deg = c.angle_deg;
-      p.score = c.score;
-      pairs.push_back(p);
-    }
-    const std::string text = std::to_string(pairs.size()) + " candidate pairs among " + std::to_string(images.size()) +
-                             " images (IoU >= " + std::to_string(options.min_iou) + ")";
-    return [pairs = std::move(pairs), text, scene_id = unit.scene_id](Catalogue& c) {
-      c.ReplacePairs(scene_id, pairs);
-      return text;
-    };
-  });
+  const std::vector<WorkUnit> units =
+      SelectUnits(context, catalogue.Scenes(common.dataset), &not_eligible);
+  StageSummary summary =
+      RunUnits(context, &catalogue, units, [&](const WorkUnit& unit) -> UnitWriter {
+        const std::vector<ImageRecord> images = catalogue.Images(unit.scene_id);
+        std::map<int64_t, VisibleSet> visibility = catalogue.Visibility(unit.scene_id);
+        std::vector<VisibleSet> sets;
+        std::vector<Eigen::Vector3d> axes;
+        for (const ImageRecord& image : images) {
+          auto it = visibility.find(image.image_id);
+          if (it == visibility.end())
+            throw std::runtime_error("image " + image.path +
+                                     " has no visibility row (run xvc-visibility)");
+          sets.push_back(std::move(it->second));
+          axes.push_back(OpticalAxisInWorld(image.cam_from_world));
+        }
+        OverlapOptions run_options = options;
+        run_options.num_threads = common.threads;
+        Progress progress("overlap " + unit.name + " images", static_cast<int64_t>(images.size()),
+                          common.progress);
+        const std::vector<PairCandidate> candidates =
+            ComputeCandidatePairs(sets, axes, run_options, [&progress] { progress.Tick(); });
+        progress.Finish();
+        std::vector<PairRecord> pairs;
+        pairs.reserve(candidates.size());
+        for (const PairCandidate& c : candidates) {
+          PairRecord p;
+          p.scene_id = unit.scene_id;
+          p.image1_id = images[c.image1].image_id;
+          p.image2_id = images[c.image2].image_id;
+          p.iou = c.iou;
+          p.angle_deg = c.angle_deg;
+          p.score = c.score;
+          pairs.push_back(p);
+        }
+        const std::string text = std::to_string(pairs.size()) + " candidate pairs among " +
+                                 std::to_string(images.size()) +
+                                 " images (IoU >= " + std::to_string(options.min_iou) + ")";
+        return [pairs = std::move(pairs), text, scene_id = unit.scene_id](Catalogue& c) {
+          c.ReplacePairs(scene_id, pairs);
+          return text;
+        };
+      });
   summary.not_eligible = not_eligible;
   return summary;
 }
 
 StageSummary RunSelect(const SelectionOptions& options, const CommonStageOptions& common) {
   Catalogue catalogue(common.catalogue);
-  StageContext context{"select", "overlap", ToJson(options), common};
+  StageContext context{"select", "overlap", ToJson(options), common, {}};
   int not_eligible = 0;
-  const std::vector<WorkUnit> units = SelectUnits(context, catalogue.Scenes(common.dataset), &not_eligible);
-  StageSummary summary = RunUnits(context, &catalogue, units, [&](const WorkUnit& unit) -> UnitWriter {
-    const std::vector<PairRecord> pairs = catalogue.Pairs(unit.scene_id);
-    std::unordered_map<int64_t, uint32_t> index_of_image;
-    std::vector<PairCandidate> candidates;
-    candidates.reserve(pairs.size());
-    auto index = [&index_of_image](int64_t image_id) {
-      return index_of_image.emplace(image_id, static_cast<uint32_t>(index_of_image.size())).first->second;
-    };
-    // Image indices must follow image ids so that ties break by (image1_id, image2_id).
-    std::vector<int64_t> image_ids;
-    for (const PairRecord& p : pairs) { image_ids.push_back(p.image1_id); image_ids.push_back(p.image2_id); }
-    std::sort(image_ids.begin(), image_ids.end());
-    for (int64_t id : image_ids) index(id);
-    for (const PairRecord& p : pairs) {
-      candidates.push_back({index(p.image1_id), index(p.image2_id), static_cast<float>(p.iou),
-                            static_cast<float>(p.angle_deg), static_cast<float>(p.score)});
-    }
-    const std::vector<size_t> selected =
-        SelectDiversePairs(static_cast<uint32_t>(index_of_image.size()), candidates, options);
-    std::vector<int64_t> selected_ids;
-    for (size_t k : selected) selected_ids.push_back(pairs[k].pair_id);
-    const std::string text = std::to_string(selected_ids.size()) + " pairs selected of " + std::to_string(pairs.size());
-    return [selected_ids = std::move(selected_ids), text, scene_id = unit.scene_id](Catalogue& c) {
-      c.SetSelected(scene_id, selected_ids);
-      return text;
-    };
-  });
+  const std::vector<WorkUnit> units =
+      SelectUnits(context, catalogue.Scenes(common.dataset), &not_eligible);
+  StageSummary summary =
+      RunUnits(context, &catalogue, units, [&](const WorkUnit& unit) -> UnitWriter {
+        const std::vector<PairRecord> pairs = catalogue.Pairs(unit.scene_id);
+        std::unordered_map<int64_t, uint32_t> index_of_image;
+        std::vector<PairCandidate> candidates;
+        candidates.reserve(pairs.size());
+        auto index = [&index_of_image](int64_t image_id) {
+          return index_of_image.emplace(image_id, static_cast<uint32_t>(index_of_image.size()))
+              .first->second;
+        };
+        // Image indices must follow image ids so that ties break by (image1_id, image2_id).
+        std::vector<int64_t> image_ids;
+        for (const PairRecord& p : pairs) {
+          image_ids.push_back(p.image1_id);
+          image_ids.push_back(p.image2_id);
+        }
+        std::sort(image_ids.begin(), image_ids.end());
+        for (int64_t id : image_ids) index(id);
+        for (const PairRecord& p : pairs) {
+          candidates.push_back({index(p.image1_id), index(p.image2_id), static_cast<float>(p.iou),
+                                static_cast<float>(p.angle_deg), static_cast<float>(p.score)});
+        }
+        const std::vector<size_t> selected =
+            SelectDiversePairs(static_cast<uint32_t>(index_of_image.size()), candidates, options);
+        std::vector<int64_t> selected_ids;
+        for (size_t k : selected) selected_ids.push_back(pairs[k].pair_id);
+        const std::string text = std::to_string(selected_ids.size()) + " pairs selected of " +
+                                 std::to_string(pairs.size());
+        return
+            [selected_ids = std::move(selected_ids), text, scene_id = unit.scene_id](Catalogue& c) {
+              c.SetSelected(scene_id, selected_ids);
+              return text;
+            };
+      });
   summary.not_eligible = not_eligible;
   return summary;
 }

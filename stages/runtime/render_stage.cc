@@ -19,7 +19,8 @@ namespace {
 
 void WriteImage(const fs::path& path, const cv::Mat& image) {
   std::vector<uchar> bytes;
-  if (!cv::imencode(".png", image, bytes)) throw std::runtime_error(path.string() + ": PNG encoding failed");
+  if (!cv::imencode(".png", image, bytes))
+    throw std::runtime_error(path.string() + ": PNG encoding failed");
   WriteFileAtomically(path.string(), std::string(bytes.begin(), bytes.end()));
 }
 
@@ -27,7 +28,8 @@ cv::Mat DepthToMillimetres(const cv::Mat& depth_m) {
   cv::Mat mm(depth_m.size(), CV_16U);
   for (int y = 0; y < depth_m.rows; ++y)
     for (int x = 0; x < depth_m.cols; ++x)
-      mm.at<uint16_t>(y, x) = static_cast<uint16_t>(std::clamp(std::lround(depth_m.at<float>(y, x) * 1000.0f), 0L, 65535L));
+      mm.at<uint16_t>(y, x) = static_cast<uint16_t>(
+          std::clamp(std::lround(depth_m.at<float>(y, x) * 1000.0f), 0L, 65535L));
   return mm;
 }
 
@@ -48,12 +50,15 @@ std::string RenderStageOptions::Check() const {
 }
 
 nlohmann::json RenderStageOptions::ToJson() const {
-  return {{"root", root}, {"scenes", scenes}, {"mesh", mesh}, {"frames", frames}, {"fps", fps},
-          {"width", width}, {"height", height}, {"focal_share", focal_share}, {"lowres", lowres},
-          {"cell_m", cell_m}, {"boxes", boxes}, {"dividing_wall", dividing_wall}, {"seed", seed}};
+  return {
+      {"root", root},     {"scenes", scenes}, {"mesh", mesh},     {"frames", frames},
+      {"fps", fps},       {"width", width},   {"height", height}, {"focal_share", focal_share},
+      {"lowres", lowres}, {"cell_m", cell_m}, {"boxes", boxes},   {"dividing_wall", dividing_wall},
+      {"seed", seed}};
 }
 
-SyntheticRoomOptions RoomOptionsFor(const RenderStageOptions& options, const std::string& video_id) {
+SyntheticRoomOptions RoomOptionsFor(const RenderStageOptions& options,
+                                    const std::string& video_id) {
   const uint64_t h = Fnv1a64(video_id + "#" + std::to_string(options.seed));
   SyntheticRoomOptions room;
   room.width_m = 5.0 + 2.0 * ((h & 0xFF) / 255.0);
@@ -87,7 +92,8 @@ StageSummary RunRender(const RenderStageOptions& options) {
     const fs::path marker = dir / ".xvc-render.json";
     if (!options.force && fs::exists(marker)) {
       try {
-        if (nlohmann::json::parse(ReadFileToString(marker.string())).value("config_hash", "") == config_hash) {
+        if (nlohmann::json::parse(ReadFileToString(marker.string())).value("config_hash", "") ==
+            config_hash) {
           ++summary.skipped;
           continue;
         }
@@ -105,9 +111,11 @@ StageSummary RunRender(const RenderStageOptions& options) {
         Eigen::AlignedBox3d box;
         for (const auto& v : room.mesh.vertices_in_world) box.extend(v.cast<double>());
         room.room = box;
-        room.light_in_world = box.center().cast<float>() + Eigen::Vector3f(0, 0, 0.4f * box.sizes().z());
+        room.light_in_world =
+            box.center().cast<float>() + Eigen::Vector3f(0, 0, 0.4f * box.sizes().z());
       }
-      const SurfaceShader shader = options.mesh.empty() ? room.Shader() : VertexColorShader(room.mesh);
+      const SurfaceShader shader =
+          options.mesh.empty() ? room.Shader() : VertexColorShader(room.mesh);
       const EmbreeScene scene(room.mesh);
       const CameraPathOptions path = PathOptionsFor(options, video_id);
       const double t0 = FirstTimestampFor(video_id);
@@ -117,7 +125,8 @@ StageSummary RunRender(const RenderStageOptions& options) {
 
       fs::create_directories(dir);
       WritePly((dir / (video_id + "_3dod_mesh.ply")).string(), room.mesh);
-      // The traj at 3x the frame rate, from before the first to after the last frame: the reader interpolates.
+      // The traj at 3x the frame rate, from before the first to after the last frame: the reader
+      // interpolates.
       std::string traj;
       // Rows are offset from the frames by 12.3 ms and run one step past both ends.
       const double traj_step = 1.0 / (3.0 * options.fps);
@@ -138,7 +147,10 @@ StageSummary RunRender(const RenderStageOptions& options) {
       const double scale = 256.0 / options.width;
       lowres.width = 256;
       lowres.height = static_cast<int>(std::lround(options.height * scale));
-      lowres.fx *= scale; lowres.fy *= scale; lowres.cx *= scale; lowres.cy *= scale;
+      lowres.fx *= scale;
+      lowres.fy *= scale;
+      lowres.cx *= scale;
+      lowres.cy *= scale;
 
       Progress progress("render " + video_id + " frames", options.frames, options.progress);
       for (int i = 0; i < options.frames; ++i) {
@@ -149,12 +161,14 @@ StageSummary RunRender(const RenderStageOptions& options) {
         const std::string pincam_stem = ArkitFrameStem(video_id, i % 5 == 3 ? t + 0.001 : t);
         const RenderedFrame frame = RenderFrame(scene, shader, vga, pose, render_options);
         WriteImage(dir / "vga_wide" / (stem + ".png"), frame.bgr);
-        WriteFileAtomically((dir / "vga_wide_intrinsics" / (pincam_stem + ".pincam")).string(), FormatPincam(vga));
+        WriteFileAtomically((dir / "vga_wide_intrinsics" / (pincam_stem + ".pincam")).string(),
+                            FormatPincam(vga));
         if (options.lowres) {
           const RenderedFrame small = RenderFrame(scene, shader, lowres, pose, render_options);
           WriteImage(dir / "lowres_wide" / (stem + ".png"), small.bgr);
           WriteImage(dir / "lowres_depth" / (stem + ".png"), DepthToMillimetres(small.depth_m));
-          WriteFileAtomically((dir / "lowres_wide_intrinsics" / (pincam_stem + ".pincam")).string(), FormatPincam(lowres));
+          WriteFileAtomically((dir / "lowres_wide_intrinsics" / (pincam_stem + ".pincam")).string(),
+                              FormatPincam(lowres));
         }
         progress.Tick();
       }
@@ -164,8 +178,8 @@ StageSummary RunRender(const RenderStageOptions& options) {
       done["vertices"] = room.mesh.NumVertices();
       done["faces"] = room.mesh.NumFaces();
       WriteFileAtomically(marker.string(), done.dump(2));
-      SPDLOG_INFO("{}: {} frames, mesh of {} vertices / {} faces", video_id, options.frames, room.mesh.NumVertices(),
-                  room.mesh.NumFaces());
+      SPDLOG_INFO("{}: {} frames, mesh of {} vertices / {} faces", video_id, options.frames,
+                  room.mesh.NumVertices(), room.mesh.NumFaces());
       ++summary.done;
     } catch (const std::exception& error) {
       SPDLOG_ERROR("{}: failed: {}", video_id, error.what());

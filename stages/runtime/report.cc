@@ -13,7 +13,8 @@ namespace {
 struct Histogram {
   double lo, hi;
   std::vector<int64_t> candidates, selected;
-  Histogram(double lo_in, double hi_in, int bins) : lo(lo_in), hi(hi_in), candidates(bins, 0), selected(bins, 0) {}
+  Histogram(double lo_in, double hi_in, int bins)
+      : lo(lo_in), hi(hi_in), candidates(bins, 0), selected(bins, 0) {}
   void Add(double value, bool is_selected) {
     const int bins = static_cast<int>(candidates.size());
     int b = static_cast<int>(std::floor((value - lo) / (hi - lo) * bins));
@@ -21,58 +22,86 @@ struct Histogram {
     ++candidates[b];
     if (is_selected) ++selected[b];
   }
-  nlohmann::json ToJson() const { return {{"lo", lo}, {"hi", hi}, {"candidates", candidates}, {"selected", selected}}; }
+  nlohmann::json ToJson() const {
+    return {{"lo", lo}, {"hi", hi}, {"candidates", candidates}, {"selected", selected}};
+  }
 };
 
 std::string Escape(const std::string& text) {
   std::string out;
   for (char c : text) {
     switch (c) {
-      case '<': out += "&lt;"; break;
-      case '>': out += "&gt;"; break;
-      case '&': out += "&amp;"; break;
-      case '"': out += "&quot;"; break;
-      default: out += c;
+      case '<':
+        out += "&lt;";
+        break;
+      case '>':
+        out += "&gt;";
+        break;
+      case '&':
+        out += "&amp;";
+        break;
+      case '"':
+        out += "&quot;";
+        break;
+      default:
+        out += c;
     }
   }
   return out;
 }
 
-// A bar chart of candidates (grey) with selected pairs (blue) in front, normalised separately so both shapes
-// show; axis labels at both ends and the middle.
+// A bar chart of candidates (grey) with selected pairs (blue) in front, normalised separately so
+// both shapes show; axis labels at both ends and the middle.
 std::string HistogramSvg(const nlohmann::json& h, const std::string& title) {
   const std::vector<int64_t> candidates = h["candidates"].get<std::vector<int64_t>>();
   const std::vector<int64_t> selected = h["selected"].get<std::vector<int64_t>>();
   const double lo = h["lo"], hi = h["hi"];
-  const int width = 360, height = 170, left = 40, bottom = 30, top = 22;
+  const int width = 420, height = 180, left = 46, bottom = 30, top = 30;
   const int plot_w = width - left - 10, plot_h = height - bottom - top;
   int64_t max_c = 1, max_s = 1, total_c = 0, total_s = 0;
-  for (auto v : candidates) { max_c = std::max(max_c, v); total_c += v; }
-  for (auto v : selected) { max_s = std::max(max_s, v); total_s += v; }
+  for (auto v : candidates) {
+    max_c = std::max(max_c, v);
+    total_c += v;
+  }
+  for (auto v : selected) {
+    max_s = std::max(max_s, v);
+    total_s += v;
+  }
   std::ostringstream svg;
   svg << "<svg xmlns='http://www.w3.org/2000/svg' width='" << width << "' height='" << height
       << "' role='img' aria-label='" << Escape(title) << "'>";
-  svg << "<text x='" << left << "' y='14' font-size='12' font-family='sans-serif'>" << Escape(title) << " (candidates "
-      << total_c << ", selected " << total_s << ")</text>";
+  svg << "<text x='4' y='14' font-size='12' font-family='sans-serif'>" << Escape(title)
+      << " (candidates " << total_c << ", selected " << total_s << ")</text>";
   const double bar = static_cast<double>(plot_w) / candidates.size();
   for (size_t b = 0; b < candidates.size(); ++b) {
     const double hc = plot_h * static_cast<double>(candidates[b]) / max_c;
     const double hs = plot_h * static_cast<double>(selected[b]) / max_s;
     char rect[256];
-    std::snprintf(rect, sizeof(rect), "<rect x='%.1f' y='%.1f' width='%.1f' height='%.1f' fill='#bbb'><title>%lld</title></rect>",
-                  left + b * bar, top + plot_h - hc, bar * 0.95, hc, static_cast<long long>(candidates[b]));
+    std::snprintf(
+        rect, sizeof(rect),
+        "<rect x='%.1f' y='%.1f' width='%.1f' height='%.1f' fill='#bbb'><title>%lld</title></rect>",
+        left + b * bar, top + plot_h - hc, bar * 0.95, hc, static_cast<long long>(candidates[b]));
     svg << rect;
-    std::snprintf(rect, sizeof(rect), "<rect x='%.1f' y='%.1f' width='%.1f' height='%.1f' fill='#2a6fdb' opacity='0.8'><title>%lld selected</title></rect>",
-                  left + b * bar + bar * 0.25, top + plot_h - hs, bar * 0.45, hs, static_cast<long long>(selected[b]));
+    std::snprintf(rect, sizeof(rect),
+                  "<rect x='%.1f' y='%.1f' width='%.1f' height='%.1f' fill='#2a6fdb' "
+                  "opacity='0.8'><title>%lld selected</title></rect>",
+                  left + b * bar + bar * 0.25, top + plot_h - hs, bar * 0.45, hs,
+                  static_cast<long long>(selected[b]));
     svg << rect;
   }
-  svg << "<line x1='" << left << "' y1='" << top + plot_h << "' x2='" << left + plot_w << "' y2='" << top + plot_h
-      << "' stroke='black'/>";
+  svg << "<text x='" << left - 4 << "' y='" << top + 9
+      << "' font-size='10' text-anchor='end' fill='#777' "
+         "font-family='sans-serif'>"
+      << max_c << "</text><text x='" << left - 4 << "' y='" << top + 21
+      << "' font-size='10' text-anchor='end' fill='#2a6fdb' font-family='sans-serif'>" << max_s
+      << "</text>";
+  svg << "<line x1='" << left << "' y1='" << top + plot_h << "' x2='" << left + plot_w << "' y2='"
+      << top + plot_h << "' stroke='black'/>";
   for (int k = 0; k <= 2; ++k) {
     char label[64];
     std::snprintf(label, sizeof(label), "%g", lo + (hi - lo) * k / 2.0);
-    svg << "<text x='" << left + plot_w * k / 2 << "' y='" << height - 10 << "' font-size='11' text-anchor='middle' font-family='sans-serif'>"
-        << label << "</text>";
+    svg << "<text x='" << left + plot_w * k / 2 << "' y='" << height - 10
+        << "' font-size='11' text-anchor='middle' font-family='sans-serif'>" << label << "</text>";
   }
   svg << "</svg>";
   return svg.str();
@@ -97,12 +126,14 @@ nlohmann::json BuildReport(Catalogue* catalogue, const ReportOptions& options) {
     nlohmann::json scenes = nlohmann::json::array();
     int64_t images_total = 0, candidates_total = 0, selected_total = 0, failed = 0;
     for (const SceneRecord& scene : catalogue->Scenes(dataset.name)) {
-      Statement count_images = catalogue->db().Prepare("SELECT COUNT(*) FROM images WHERE scene_id = ?1");
+      Statement count_images =
+          catalogue->db().Prepare("SELECT COUNT(*) FROM images WHERE scene_id = ?1");
       count_images.Bind(1, scene.scene_id);
       count_images.Step();
       const int64_t num_images = count_images.ColumnInt(0);
       int64_t num_candidates = 0, num_selected = 0;
-      Statement pairs = catalogue->db().Prepare("SELECT iou, angle_deg, score, selected FROM pairs WHERE scene_id = ?1");
+      Statement pairs = catalogue->db().Prepare(
+          "SELECT iou, angle_deg, score, selected FROM pairs WHERE scene_id = ?1");
       pairs.Bind(1, scene.scene_id);
       while (pairs.Step()) {
         const bool selected = pairs.ColumnInt(3) != 0;
@@ -113,28 +144,43 @@ nlohmann::json BuildReport(Catalogue* catalogue, const ReportOptions& options) {
         num_selected += selected;
       }
       nlohmann::json info = nlohmann::json::parse(scene.info, nullptr, false);
-      scenes.push_back({{"name", scene.name}, {"status", scene.status}, {"failed_stage", scene.failed_stage},
-                        {"failure_reason", scene.failure_reason}, {"images", num_images},
-                        {"candidate_pairs", num_candidates}, {"selected_pairs", num_selected},
+      scenes.push_back({{"name", scene.name},
+                        {"status", scene.status},
+                        {"failed_stage", scene.failed_stage},
+                        {"failure_reason", scene.failure_reason},
+                        {"images", num_images},
+                        {"candidate_pairs", num_candidates},
+                        {"selected_pairs", num_selected},
                         {"ingest", info.is_discarded() ? nlohmann::json::object() : info}});
       images_total += num_images;
       candidates_total += num_candidates;
       selected_total += num_selected;
       failed += scene.status != "ok";
     }
-    datasets.push_back({{"name", dataset.name}, {"kind", dataset.kind}, {"root", dataset.root},
-                        {"scenes", scenes}, {"num_scenes", scenes.size()}, {"failed_scenes", failed},
-                        {"images", images_total}, {"candidate_pairs", candidates_total},
-                        {"selected_pairs", selected_total},
-                        {"histograms", {{"iou", iou.ToJson()}, {"angle_deg", angle.ToJson()}, {"score", score.ToJson()}}}});
+    datasets.push_back(
+        {{"name", dataset.name},
+         {"kind", dataset.kind},
+         {"root", dataset.root},
+         {"scenes", scenes},
+         {"num_scenes", scenes.size()},
+         {"failed_scenes", failed},
+         {"images", images_total},
+         {"candidate_pairs", candidates_total},
+         {"selected_pairs", selected_total},
+         {"histograms",
+          {{"iou", iou.ToJson()}, {"angle_deg", angle.ToJson()}, {"score", score.ToJson()}}}});
   }
   report["datasets"] = datasets;
   nlohmann::json stages = nlohmann::json::array();
   Statement runs = catalogue->db().Prepare(
-      "SELECT stage, status, COUNT(*), MIN(started), MAX(finished) FROM stage_runs GROUP BY stage, status ORDER BY stage, status");
+      "SELECT stage, status, COUNT(*), MIN(started), MAX(finished) FROM stage_runs GROUP BY stage, "
+      "status ORDER BY stage, status");
   while (runs.Step()) {
-    stages.push_back({{"stage", runs.ColumnText(0)}, {"status", runs.ColumnText(1)}, {"units", runs.ColumnInt(2)},
-                      {"first_started", runs.ColumnText(3)}, {"last_finished", runs.ColumnText(4)}});
+    stages.push_back({{"stage", runs.ColumnText(0)},
+                      {"status", runs.ColumnText(1)},
+                      {"units", runs.ColumnInt(2)},
+                      {"first_started", runs.ColumnText(3)},
+                      {"last_finished", runs.ColumnText(4)}});
   }
   report["stage_runs"] = stages;
   return report;
@@ -142,52 +188,70 @@ nlohmann::json BuildReport(Catalogue* catalogue, const ReportOptions& options) {
 
 std::string RenderReportHtml(const nlohmann::json& report) {
   std::ostringstream html;
-  html << "<!DOCTYPE html>\n<html lang='en'><head><meta charset='utf-8'><title>xvc report</title><style>"
-          "body{font-family:sans-serif;margin:2em;max-width:1200px}table{border-collapse:collapse;margin:1em 0}"
-          "td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}th{background:#eee}td.l,th.l{text-align:left}"
-          "tr.failed td{background:#fde}.plots{display:flex;flex-wrap:wrap;gap:1em}</style></head><body>\n";
-  html << "<h1>xvc pair-mining report</h1><p>Catalogue <code>" << Escape(report["catalogue"]) << "</code>, generated "
-       << Escape(report["generated"]) << ", schema version " << report["schema_version"] << ".</p>\n";
-  html << "<h2>Datasets</h2><table><tr><th class='l'>dataset</th><th class='l'>kind</th><th>scenes</th><th>failed</th>"
+  html << "<!DOCTYPE html>\n<html lang='en'><head><meta charset='utf-8'><title>xvc "
+          "report</title><style>"
+          "body{font-family:sans-serif;margin:2em;max-width:1200px}table{border-collapse:collapse;"
+          "margin:1em 0}"
+          "td,th{border:1px solid #ccc;padding:3px "
+          "8px;text-align:right}th{background:#eee}td.l,th.l{text-align:left}"
+          "tr.failed "
+          "td{background:#fde}.plots{display:flex;flex-wrap:wrap;gap:1em}</style></head><body>\n";
+  html << "<h1>xvc pair-mining report</h1><p>Catalogue <code>" << Escape(report["catalogue"])
+       << "</code>, generated " << Escape(report["generated"]) << ", schema version "
+       << report["schema_version"] << ".</p>\n";
+  html << "<h2>Datasets</h2><table><tr><th class='l'>dataset</th><th "
+          "class='l'>kind</th><th>scenes</th><th>failed</th>"
           "<th>images</th><th>candidate pairs</th><th>selected pairs</th></tr>\n";
   for (const auto& d : report["datasets"]) {
-    html << "<tr><td class='l'>" << Escape(d["name"]) << "</td><td class='l'>" << Escape(d["kind"]) << "</td><td>"
-         << d["num_scenes"] << "</td><td>" << d["failed_scenes"] << "</td><td>" << d["images"] << "</td><td>"
-         << d["candidate_pairs"] << "</td><td>" << d["selected_pairs"] << "</td></tr>\n";
+    html << "<tr><td class='l'>" << Escape(d["name"]) << "</td><td class='l'>" << Escape(d["kind"])
+         << "</td><td>" << d["num_scenes"] << "</td><td>" << d["failed_scenes"] << "</td><td>"
+         << d["images"] << "</td><td>" << d["candidate_pairs"] << "</td><td>" << d["selected_pairs"]
+         << "</td></tr>\n";
   }
   html << "</table>\n";
   for (const auto& d : report["datasets"]) {
     html << "<h2>" << Escape(d["name"]) << "</h2><div class='plots'>"
-         << HistogramSvg(d["histograms"]["iou"], "IoU") << HistogramSvg(d["histograms"]["angle_deg"], "viewpoint angle (deg)")
+         << HistogramSvg(d["histograms"]["iou"], "IoU")
+         << HistogramSvg(d["histograms"]["angle_deg"], "viewpoint angle (deg)")
          << HistogramSvg(d["histograms"]["score"], "score") << "</div>\n";
-    html << "<table><tr><th class='l'>scene</th><th class='l'>status</th><th>images</th><th>candidates</th>"
-            "<th>selected</th><th>frames listed</th><th>without pose</th><th class='l'>failure</th></tr>\n";
+    html << "<table><tr><th class='l'>scene</th><th "
+            "class='l'>status</th><th>images</th><th>candidates</th>"
+            "<th>selected</th><th>frames listed</th><th>without pose</th><th "
+            "class='l'>failure</th></tr>\n";
     for (const auto& s : d["scenes"]) {
       const bool failed = s["status"] != "ok";
-      html << "<tr" << (failed ? " class='failed'" : "") << "><td class='l'>" << Escape(s["name"]) << "</td><td class='l'>"
-           << Escape(s["status"]) << "</td><td>" << s["images"] << "</td><td>" << s["candidate_pairs"] << "</td><td>"
-           << s["selected_pairs"] << "</td><td>" << s["ingest"].value("frames_listed", 0) << "</td><td>"
+      html << "<tr" << (failed ? " class='failed'" : "") << "><td class='l'>" << Escape(s["name"])
+           << "</td><td class='l'>" << Escape(s["status"]) << "</td><td>" << s["images"]
+           << "</td><td>" << s["candidate_pairs"] << "</td><td>" << s["selected_pairs"]
+           << "</td><td>" << s["ingest"].value("frames_listed", 0) << "</td><td>"
            << s["ingest"].value("frames_without_pose", 0) << "</td><td class='l'>"
-           << (failed ? Escape(s["failed_stage"].get<std::string>() + ": " + s["failure_reason"].get<std::string>()) : "")
+           << (failed ? Escape(s["failed_stage"].get<std::string>() + ": " +
+                               s["failure_reason"].get<std::string>())
+                      : "")
            << "</td></tr>\n";
     }
     html << "</table>\n";
   }
-  html << "<h2>Stage runs</h2><table><tr><th class='l'>stage</th><th class='l'>status</th><th>units</th>"
+  html << "<h2>Stage runs</h2><table><tr><th class='l'>stage</th><th "
+          "class='l'>status</th><th>units</th>"
           "<th class='l'>first started</th><th class='l'>last finished</th></tr>\n";
   for (const auto& r : report["stage_runs"]) {
-    html << "<tr><td class='l'>" << Escape(r["stage"]) << "</td><td class='l'>" << Escape(r["status"]) << "</td><td>"
-         << r["units"] << "</td><td class='l'>" << Escape(r["first_started"]) << "</td><td class='l'>"
-         << Escape(r["last_finished"]) << "</td></tr>\n";
+    html << "<tr><td class='l'>" << Escape(r["stage"]) << "</td><td class='l'>"
+         << Escape(r["status"]) << "</td><td>" << r["units"] << "</td><td class='l'>"
+         << Escape(r["first_started"]) << "</td><td class='l'>" << Escape(r["last_finished"])
+         << "</td></tr>\n";
   }
-  html << "</table>\n<p>Figures as JSON beside this page. Grey: candidate pairs; blue: selected pairs (each "
-          "normalised to its own maximum).</p></body></html>\n";
+  html << "</table>\n<p>Figures as JSON beside this page. Grey: candidate pairs; blue: selected "
+          "pairs (each "
+          "normalised to its own maximum, written at the left of each plot's "
+          "top).</p></body></html>\n";
   return html.str();
 }
 
 std::string WriteReport(Catalogue* catalogue, const ReportOptions& options) {
   const nlohmann::json report = BuildReport(catalogue, options);
-  const std::string json_path = std::filesystem::path(options.html_path).replace_extension(".json").string();
+  const std::string json_path =
+      std::filesystem::path(options.html_path).replace_extension(".json").string();
   WriteFileAtomically(json_path, report.dump(2));
   WriteFileAtomically(options.html_path, RenderReportHtml(report));
   return json_path;

@@ -1,9 +1,9 @@
 #pragma once
-// xvc-report: statistics of a catalogue, as a self-contained HTML page (inline SVG plots, no scripts or
-// downloads) and the same figures as JSON.
+// xvc-report: statistics of a catalogue, as a self-contained HTML page (inline SVG plots, no
+// scripts or downloads) and the same figures as JSON.
 //
-// Per dataset and scene: images, candidate and selected pairs, status and failure reason; histograms of IoU,
-// viewpoint angle and score, for candidates and for selected pairs.
+// Per dataset and scene: images, candidate and selected pairs, status and failure reason;
+// histograms of IoU, viewpoint angle and score, for candidates and for selected pairs.
 
 #include <nlohmann/json.hpp>
 #include <string>
@@ -13,8 +13,8 @@
 namespace xvc {
 
 struct ReportOptions {
-  std::string html_path;   // the page; the JSON goes beside it with the extension .json
-  int bins = 20;           // histogram bins for IoU and score; the angle uses 5-degree bins to 180
+  std::string html_path;  // the page; the JSON goes beside it with the extension .json
+  int bins = 20;          // histogram bins for IoU and score; the angle uses 5-degree bins to 180
 
   std::string Check() const;
 };

@@ -29,7 +29,8 @@ void Database::Execute(const std::string& sql) {
   if (sqlite3_exec(db_, sql.c_str(), nullptr, nullptr, &error) != SQLITE_OK) {
     const std::string message = error ? error : "unknown error";
     sqlite3_free(error);
-    throw std::runtime_error(path_ + ": SQLite error: " + message + " (in: " + sql.substr(0, 200) + ")");
+    throw std::runtime_error(path_ + ": SQLite error: " + message + " (in: " + sql.substr(0, 200) +
+                             ")");
   }
 }
 
@@ -45,7 +46,8 @@ Statement::~Statement() {
   if (statement_) sqlite3_finalize(statement_);
 }
 
-Statement::Statement(Statement&& other) noexcept : db_(other.db_), statement_(other.statement_), sql_(std::move(other.sql_)) {
+Statement::Statement(Statement&& other) noexcept
+    : db_(other.db_), statement_(other.statement_), sql_(std::move(other.sql_)) {
   other.statement_ = nullptr;
 }
 
@@ -58,12 +60,14 @@ Statement& Statement::Bind(int index, double value) {
   return *this;
 }
 Statement& Statement::Bind(int index, const std::string& value) {
-  if (sqlite3_bind_text(statement_, index, value.data(), static_cast<int>(value.size()), SQLITE_TRANSIENT) != SQLITE_OK)
+  if (sqlite3_bind_text(statement_, index, value.data(), static_cast<int>(value.size()),
+                        SQLITE_TRANSIENT) != SQLITE_OK)
     db_->Fail("bind");
   return *this;
 }
 Statement& Statement::BindBlob(int index, const void* data, size_t size) {
-  if (sqlite3_bind_blob64(statement_, index, data, size, SQLITE_TRANSIENT) != SQLITE_OK) db_->Fail("bind");
+  if (sqlite3_bind_blob64(statement_, index, data, size, SQLITE_TRANSIENT) != SQLITE_OK)
+    db_->Fail("bind");
   return *this;
 }
 Statement& Statement::BindNull(int index) {
@@ -91,7 +95,9 @@ void Statement::Reset() {
 
 std::string Statement::ColumnText(int column) const {
   const auto* text = sqlite3_column_text(statement_, column);
-  return text ? std::string(reinterpret_cast<const char*>(text), sqlite3_column_bytes(statement_, column)) : std::string();
+  return text ? std::string(reinterpret_cast<const char*>(text),
+                            sqlite3_column_bytes(statement_, column))
+              : std::string();
 }
 
 std::vector<uint8_t> Statement::ColumnBlob(int column) const {

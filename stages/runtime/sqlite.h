@@ -1,6 +1,6 @@
 #pragma once
-// RAII over the SQLite C API: a connection, prepared statements and transactions. Every failure throws
-// std::runtime_error with SQLite's message and the database path.
+// RAII over the SQLite C API: a connection, prepared statements and transactions. Every failure
+// throws std::runtime_error with SQLite's message and the database path.
 
 #include <sqlite3.h>
 
@@ -15,8 +15,8 @@ class Statement;
 
 class Database {
  public:
-  // Opens (creating when `create` is true) the database at `path`, with foreign keys on and a 60 s busy
-  // timeout (shards written by other processes may hold locks briefly).
+  // Opens (creating when `create` is true) the database at `path`, with foreign keys on and a 60 s
+  // busy timeout (shards written by other processes may hold locks briefly).
   Database(const std::string& path, bool create);
   ~Database();
   Database(const Database&) = delete;
@@ -65,7 +65,9 @@ class Statement {
   int64_t ColumnInt(int column) const { return sqlite3_column_int64(statement_, column); }
   double ColumnDouble(int column) const { return sqlite3_column_double(statement_, column); }
   std::string ColumnText(int column) const;
-  bool ColumnIsNull(int column) const { return sqlite3_column_type(statement_, column) == SQLITE_NULL; }
+  bool ColumnIsNull(int column) const {
+    return sqlite3_column_type(statement_, column) == SQLITE_NULL;
+  }
   std::vector<uint8_t> ColumnBlob(int column) const;
 
  private:

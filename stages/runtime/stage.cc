@@ -2,6 +2,7 @@
 
 #include <spdlog/sinks/stdout_color_sinks.h>
 #include <spdlog/spdlog.h>
+#include <tbb/global_control.h>
 #include <unistd.h>
 
 #include <cstdio>
@@ -49,14 +50,15 @@ std::string CommonStageOptions::Check() const {
 }
 
 nlohmann::json CommonStageOptions::ToJson() const {
-  return {{"catalogue", catalogue}, {"force", force}, {"shard", shard}, {"units", units},
-          {"dataset", dataset},     {"threads", threads}};
+  return {{"catalogue", catalogue}, {"force", force},     {"shard", shard},
+          {"units", units},         {"dataset", dataset}, {"threads", threads}};
 }
 
 void AddCommonOptions(CLI::App* app, CommonStageOptions* options, bool catalogue_required) {
   auto* catalogue = app->add_option("--catalogue", options->catalogue, "The catalogue SQLite file");
   if (catalogue_required) catalogue->required();
-  app->add_flag("--force", options->force, "Redo units that are already done with the same configuration");
+  app->add_flag("--force", options->force,
+                "Redo units that are already done with the same configuration");
   app->add_option("--shard", options->shard, "Only the units of shard K of N (0-based), e.g. 0/4");
   app->add_option("--units", options->units, "Only these units: <dataset>/<scene> or <scene>");
   app->add_option("--dataset", options->dataset, "Only the scenes of this dataset");
@@ -67,24 +69,28 @@ void AddCommonOptions(CLI::App* app, CommonStageOptions* options, bool catalogue
 
 std::string StageSummary::OneLine(const std::string& stage) const {
   char buffer[256];
-  std::snprintf(buffer, sizeof(buffer), "xvc-%s: %d units: %d done, %d skipped, %d failed, %d not eligible; %.1f s",
+  std::snprintf(buffer, sizeof(buffer),
+                "xvc-%s: %d units: %d done, %d skipped, %d failed, %d not eligible; %.1f s",
                 stage.c_str(), units, done, skipped, failed, not_eligible, seconds);
   std::string line = buffer;
-  for (const auto& [reason, count] : failure_reasons) line += "\n  failed x" + std::to_string(count) + ": " + reason;
+  for (const auto& [reason, count] : failure_reasons)
+    line += "\n  failed x" + std::to_string(count) + ": " + reason;
   return line;
 }
 
-bool UnitSelected(const CommonStageOptions& common, const std::string& dataset, const std::string& scene) {
+bool UnitSelected(const CommonStageOptions& common, const std::string& dataset,
+                  const std::string& scene) {
   const std::string name = dataset + "/" + scene;
   if (!common.dataset.empty() && dataset != common.dataset) return false;
-  if (!common.units.empty() && std::find(common.units.begin(), common.units.end(), name) == common.units.end() &&
+  if (!common.units.empty() &&
+      std::find(common.units.begin(), common.units.end(), name) == common.units.end() &&
       std::find(common.units.begin(), common.units.end(), scene) == common.units.end())
     return false;
   return common.shard.empty() || ShardSpec::Parse(common.shard).Contains(name);
 }
 
-std::vector<WorkUnit> SelectUnits(const StageContext& context, const std::vector<SceneRecord>& scenes,
-                                  int* not_eligible) {
+std::vector<WorkUnit> SelectUnits(const StageContext& context,
+                                  const std::vector<SceneRecord>& scenes, int* not_eligible) {
   std::vector<WorkUnit> units;
   *not_eligible = 0;
   for (const SceneRecord& scene : scenes) {
@@ -109,36 +115,48 @@ std::string FilesFingerprint(const std::vector<std::string>& paths) {
       continue;
     }
     const auto mtime = std::filesystem::last_write_time(path, error).time_since_epoch().count();
-    const auto size = std::filesystem::is_regular_file(status) ? std::filesystem::file_size(path, error) : 0;
+    const auto size =
+        std::filesystem::is_regular_file(status) ? std::filesystem::file_size(path, error) : 0;
     text += path + "=" + std::to_string(size) + ":" + std::to_string(mtime) + ";";
   }
   return text;
 }
 
-std::string UnitConfigHash(const StageContext& context, Catalogue* catalogue, const WorkUnit& work_unit) {
+std::string UnitConfigHash(const StageContext& context, Catalogue* catalogue,
+                           const WorkUnit& work_unit) {
   const std::string& unit = work_unit.name;
   std::string material = context.stage + "\n" + context.config.dump();
   if (context.input_fingerprint) material += "\n" + context.input_fingerprint(work_unit);
   if (!context.upstream_stage.empty()) {
     const auto upstream = catalogue->FindStageRun(context.upstream_stage, unit);
-    // The upstream row's hash and finish time identify the data consumed; both survive xvc-merge, unlike the
-    // row id.
-    material += "\n" + (upstream && upstream->status == "done" ? upstream->config_hash + "@" + upstream->finished : "none");
+    // The upstream row's hash and finish time identify the data consumed; both survive xvc-merge,
+    // unlike the row id.
+    material += "\n" + (upstream && upstream->status == "done"
+                            ? upstream->config_hash + "@" + upstream->finished
+                            : "none");
   }
   return HashHex(material);
 }
 
-StageSummary RunUnits(const StageContext& context, Catalogue* catalogue, const std::vector<WorkUnit>& units,
-                      const UnitComputer& compute) {
+StageSummary RunUnits(const StageContext& context, Catalogue* catalogue,
+                      const std::vector<WorkUnit>& units, const UnitComputer& compute) {
   StageSummary summary;
   summary.units = static_cast<int>(units.size());
+  // --threads caps every TBB parallel region of the units (kernels that take an explicit count get
+  // it too).
+  std::optional<tbb::global_control> thread_cap;
+  if (context.common.threads > 0) {
+    thread_cap.emplace(tbb::global_control::max_allowed_parallelism,
+                       static_cast<size_t>(context.common.threads));
+  }
   const auto start = std::chrono::steady_clock::now();
   const std::string config_text = context.config.dump();
   for (size_t k = 0; k < units.size(); ++k) {
     const WorkUnit& unit = units[k];
     const std::string hash = UnitConfigHash(context, catalogue, unit);
     const auto previous = catalogue->FindStageRun(context.stage, unit.name);
-    if (!context.common.force && previous && previous->status == "done" && previous->config_hash == hash) {
+    if (!context.common.force && previous && previous->status == "done" &&
+        previous->config_hash == hash) {
       ++summary.skipped;
       SPDLOG_DEBUG("{}: skipped (done with the same configuration)", unit.name);
       continue;
@@ -172,7 +190,8 @@ StageSummary RunUnits(const StageContext& context, Catalogue* catalogue, const s
       run.message = reason;
       Transaction transaction(&catalogue->db());
       catalogue->RecordStageRun(run);
-      if (unit.scene_id > 0) catalogue->SetSceneStatus(unit.scene_id, "failed", context.stage, reason);
+      if (unit.scene_id > 0)
+        catalogue->SetSceneStatus(unit.scene_id, "failed", context.stage, reason);
       transaction.Commit();
     }
   }
@@ -181,8 +200,12 @@ StageSummary RunUnits(const StageContext& context, Catalogue* catalogue, const s
 }
 
 Progress::Progress(std::string label, int64_t total, bool enabled)
-    : label_(std::move(label)), total_(total), enabled_(enabled), is_tty_(::isatty(STDERR_FILENO) != 0),
-      start_(std::chrono::steady_clock::now()), last_print_(start_) {}
+    : label_(std::move(label)),
+      total_(total),
+      enabled_(enabled),
+      is_tty_(::isatty(STDERR_FILENO) != 0),
+      start_(std::chrono::steady_clock::now()),
+      last_print_(start_) {}
 
 Progress::~Progress() { Finish(); }
 
@@ -205,7 +228,8 @@ void Progress::Finish() {
 }
 
 void Progress::Print(bool final) {
-  const double elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count();
+  const double elapsed =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count();
   const double rate = elapsed > 0 ? done_ / elapsed : 0;
   const double eta = rate > 0 ? (total_ - done_) / rate : 0;
   char buffer[256];
@@ -223,7 +247,8 @@ void Progress::Print(bool final) {
 void SetUpLogging(const std::string& level) {
   const auto parsed = spdlog::level::from_str(level);
   if (parsed == spdlog::level::off && level != "off")
-    throw std::invalid_argument("--log-level must be trace, debug, info, warn, error or off, got '" + level + "'");
+    throw std::invalid_argument(
+        "--log-level must be trace, debug, info, warn, error or off, got '" + level + "'");
   auto logger = spdlog::stderr_color_mt("xvc");
   spdlog::set_default_logger(logger);
   spdlog::set_pattern("%Y-%m-%d %H:%M:%S.%e %^%l%$ %v");
@@ -232,14 +257,15 @@ void SetUpLogging(const std::string& level) {
 
 int StageMain(CLI::App* app, int argc, char** argv, const std::function<int()>& run) {
   bool describe = false;
-  app->add_flag("--describe-options", describe, "Print the options as JSON and exit (used by xvc-run)");
+  app->add_flag("--describe-options", describe,
+                "Print the options as JSON and exit (used by xvc-run)");
   try {
     app->parse(argc, argv);
   } catch (const CLI::CallForHelp& e) {
     return app->exit(e);
   } catch (const CLI::ParseError& e) {
-    if (describe) { /* fall through to describe even with missing required options */ }
-    else {
+    if (describe) { /* fall through to describe even with missing required options */
+    } else {
       app->exit(e);
       return kExitCouldNotRun;
     }
@@ -250,10 +276,11 @@ int StageMain(CLI::App* app, int argc, char** argv, const std::function<int()>& 
       if (option->get_lnames().empty()) continue;
       const std::string name = option->get_lnames().front();
       if (name == "help" || name == "describe-options") continue;
-      options.push_back({{"name", name},
-                         {"type", option->get_type_name()},
-                         {"flag", option->get_expected_min() == 0},
-                         {"multiple", option->get_expected_max() > 1 || option->get_items_expected_max() > 1}});
+      options.push_back(
+          {{"name", name},
+           {"type", option->get_type_name()},
+           {"flag", option->get_expected_min() == 0},
+           {"multiple", option->get_expected_max() > 1 || option->get_items_expected_max() > 1}});
     }
     std::cout << options.dump(2) << std::endl;
     return kExitOk;
@@ -261,7 +288,8 @@ int StageMain(CLI::App* app, int argc, char** argv, const std::function<int()>& 
   try {
     return run();
   } catch (const std::exception& error) {
-    if (spdlog::default_logger()) SPDLOG_CRITICAL("xvc-{}: cannot run: {}", app->get_name(), error.what());
+    if (spdlog::default_logger())
+      SPDLOG_CRITICAL("xvc-{}: cannot run: {}", app->get_name(), error.what());
     std::fprintf(stderr, "xvc-%s: error: %s\n", app->get_name().c_str(), error.what());
     return kExitCouldNotRun;
   }

@@ -1,15 +1,15 @@
 #pragma once
 // The stage runtime: what every xvc-<stage> binary shares.
 //
-// A stage works per work unit (a scene, named "<dataset>/<scene>"). For each unit it computes outside any
-// transaction, then writes the unit's results and its `stage_runs` row in one transaction. On rerun a unit is
-// skipped when its `stage_runs` row is "done" with the same configuration hash, unless --force; the hash
-// covers the effective configuration and the upstream stage's run of the same unit, so redoing an upstream
-// unit makes the downstream one stale. A unit that throws is recorded as failed with its reason (in its own
-// transaction) and the others go on.
+// A stage works per work unit (a scene, named "<dataset>/<scene>"). For each unit it computes
+// outside any transaction, then writes the unit's results and its `stage_runs` row in one
+// transaction. On rerun a unit is skipped when its `stage_runs` row is "done" with the same
+// configuration hash, unless --force; the hash covers the effective configuration and the upstream
+// stage's run of the same unit, so redoing an upstream unit makes the downstream one stale. A unit
+// that throws is recorded as failed with its reason (in its own transaction) and the others go on.
 //
-// Exit codes (documented in docs/stages.md): 0 all units succeeded or were skipped; 3 some units failed;
-// 2 the stage could not run (bad arguments, unreadable catalogue or manifest).
+// Exit codes (documented in docs/stages.md): 0 all units succeeded or were skipped; 3 some units
+// failed; 2 the stage could not run (bad arguments, unreadable catalogue or manifest).
 
 #include <CLI/CLI.hpp>
 #include <chrono>
@@ -34,36 +34,37 @@ struct ShardSpec {
   int count = 1;
   // "K/N" with 0 <= K < N. Throws std::invalid_argument with the rule.
   static ShardSpec Parse(const std::string& text);
-  // Units are assigned by a hash of their name, so the assignment does not depend on the list's order or on
-  // which other units exist.
+  // Units are assigned by a hash of their name, so the assignment does not depend on the list's
+  // order or on which other units exist.
   bool Contains(const std::string& unit) const;
 };
 
 struct CommonStageOptions {
-  std::string catalogue;              // the catalogue file (created when missing)
-  bool force = false;                 // redo units even when done with the same configuration
-  std::string shard;                  // "K/N": only this shard's units
-  std::vector<std::string> units;     // only these units ("<dataset>/<scene>" or "<scene>")
-  std::string dataset;                // only this dataset's scenes
-  int threads = 0;                    // worker threads, 0 = all cores
+  std::string catalogue;           // the catalogue file (created when missing)
+  bool force = false;              // redo units even when done with the same configuration
+  std::string shard;               // "K/N": only this shard's units
+  std::vector<std::string> units;  // only these units ("<dataset>/<scene>" or "<scene>")
+  std::string dataset;             // only this dataset's scenes
+  int threads = 0;                 // worker threads, 0 = all cores
   std::string log_level = "info";
-  bool progress = true;               // progress display on stderr
+  bool progress = true;  // progress display on stderr
 
   std::string Check() const;
-  nlohmann::json ToJson() const;      // the options that change results are not here: only selection
+  nlohmann::json ToJson() const;  // the options that change results are not here: only selection
 };
 
 // Adds --catalogue, --force, --shard, --units, --dataset, --threads, --log-level, --no-progress.
 void AddCommonOptions(CLI::App* app, CommonStageOptions* options, bool catalogue_required = true);
 
 struct WorkUnit {
-  std::string name;         // "<dataset>/<scene>"
-  int64_t scene_id = 0;     // 0 before ingest
+  std::string name;      // "<dataset>/<scene>"
+  int64_t scene_id = 0;  // 0 before ingest
   std::string dataset;
   std::string scene;
 };
 
-// Writes a unit's results inside the runner's transaction and returns a one-line summary of the unit.
+// Writes a unit's results inside the runner's transaction and returns a one-line summary of the
+// unit.
 using UnitWriter = std::function<std::string(Catalogue&)>;
 // Computes a unit (outside any transaction) and returns its writer. Throws on failure.
 using UnitComputer = std::function<UnitWriter(const WorkUnit&)>;
@@ -77,26 +78,28 @@ struct StageSummary {
 };
 
 struct StageContext {
-  std::string stage;            // e.g. "visibility"
-  std::string upstream_stage;   // e.g. "ingest"; "" for none
-  nlohmann::json config;        // effective configuration of the options that change results
+  std::string stage;           // e.g. "visibility"
+  std::string upstream_stage;  // e.g. "ingest"; "" for none
+  nlohmann::json config;       // effective configuration of the options that change results
   CommonStageOptions common;
-  // Optional: a fingerprint of a unit's input files (sizes, mtimes), folded into the unit's hash so that a
-  // unit whose files changed on disk is redone.
+  // Optional: a fingerprint of a unit's input files (sizes, mtimes), folded into the unit's hash so
+  // that a unit whose files changed on disk is redone.
   std::function<std::string(const WorkUnit&)> input_fingerprint;
 };
 
-// True when the dataset, unit-list and shard filters of `common` let the unit "<dataset>/<scene>" through.
-bool UnitSelected(const CommonStageOptions& common, const std::string& dataset, const std::string& scene);
+// True when the dataset, unit-list and shard filters of `common` let the unit "<dataset>/<scene>"
+// through.
+bool UnitSelected(const CommonStageOptions& common, const std::string& dataset,
+                  const std::string& scene);
 
-// Selects the units of `scenes` this invocation must consider: dataset, unit list and shard filters, and
-// eligibility (scene ok, or failed at this very stage).
-std::vector<WorkUnit> SelectUnits(const StageContext& context, const std::vector<SceneRecord>& scenes,
-                                  int* not_eligible);
+// Selects the units of `scenes` this invocation must consider: dataset, unit list and shard
+// filters, and eligibility (scene ok, or failed at this very stage).
+std::vector<WorkUnit> SelectUnits(const StageContext& context,
+                                  const std::vector<SceneRecord>& scenes, int* not_eligible);
 
 // Runs every unit per the rules above and logs the one-line summary.
-StageSummary RunUnits(const StageContext& context, Catalogue* catalogue, const std::vector<WorkUnit>& units,
-                      const UnitComputer& compute);
+StageSummary RunUnits(const StageContext& context, Catalogue* catalogue,
+                      const std::vector<WorkUnit>& units, const UnitComputer& compute);
 
 // The hash a unit's stage_runs row carries: the configuration plus the upstream run it consumed.
 std::string UnitConfigHash(const StageContext& context, Catalogue* catalogue, const WorkUnit& unit);
@@ -123,12 +126,13 @@ class Progress {
   bool finished_ = false;
 };
 
-// Sets up spdlog on stderr with the given level ("trace".."off"). Throws std::invalid_argument for others.
+// Sets up spdlog on stderr with the given level ("trace".."off"). Throws std::invalid_argument for
+// others.
 void SetUpLogging(const std::string& level);
 
-// The shared skeleton of a stage's main: parses (printing --help), handles --describe-options (a JSON list
-// of the options, used by xvc-run to validate workflow files), sets up logging, calls `run`, and maps
-// exceptions to kExitCouldNotRun with a clear message.
+// The shared skeleton of a stage's main: parses (printing --help), handles --describe-options (a
+// JSON list of the options, used by xvc-run to validate workflow files), sets up logging, calls
+// `run`, and maps exceptions to kExitCouldNotRun with a clear message.
 int StageMain(CLI::App* app, int argc, char** argv, const std::function<int()>& run);
 
 }  // namespace xvc

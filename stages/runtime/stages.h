@@ -1,7 +1,7 @@
 #pragma once
-// The library functions behind the stage binaries (stages/<verb>.cc are thin mains over these). Each takes
-// its options struct (defaults in the class, Check() naming the field and the rule) and the common options,
-// and returns the stage's summary; tests call them in-process.
+// The library functions behind the stage binaries (stages/<verb>.cc are thin mains over these).
+// Each takes its options struct (defaults in the class, Check() naming the field and the rule) and
+// the common options, and returns the stage's summary; tests call them in-process.
 
 #include <string>
 #include <vector>
@@ -16,7 +16,7 @@ namespace xvc {
 
 // ---- xvc-ingest: dataset manifests -> datasets, scenes, images ----
 struct IngestOptions {
-  std::vector<std::string> manifests;   // data-manifests/*.yaml
+  std::vector<std::string> manifests;  // data-manifests/*.yaml
   ArkitScenesOptions arkitscenes;
 
   std::string Check() const;
@@ -26,7 +26,7 @@ StageSummary RunIngest(const IngestOptions& options, const CommonStageOptions& c
 
 // ---- xvc-visibility: per-image visible point sets ----
 struct VisibilityStageOptions {
-  std::string model = "auto";   // auto (by dataset kind) | mesh
+  std::string model = "auto";  // auto (by dataset kind) | mesh
   MeshVisibilityOptions mesh;
 
   std::string Check() const;

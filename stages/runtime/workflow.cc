@@ -44,17 +44,21 @@ void AppendArgument(const std::string& path, const std::string& key, const YAML:
   const std::string type = option.value("type", "");
   const int line = YamlLine(value);
   auto check_scalar = [&](const YAML::Node& v) {
-    if (!v.IsScalar()) throw DataError(path, LineLocation(YamlLine(v)), "key '" + key + "': expected a single value");
+    if (!v.IsScalar())
+      throw DataError(path, LineLocation(YamlLine(v)),
+                      "key '" + key + "': expected a single value");
     const std::string text = v.as<std::string>();
     double number = 0;
     if (type == "INT" || type == "UINT") {
       char* end = nullptr;
       std::strtoll(text.c_str(), &end, 10);
       if (text.empty() || *end != '\0')
-        throw DataError(path, LineLocation(YamlLine(v)), "key '" + key + "': expected an integer, got '" + text + "'");
+        throw DataError(path, LineLocation(YamlLine(v)),
+                        "key '" + key + "': expected an integer, got '" + text + "'");
     } else if (type == "FLOAT") {
       if (!ParseDouble(text, &number))
-        throw DataError(path, LineLocation(YamlLine(v)), "key '" + key + "': expected a number, got '" + text + "'");
+        throw DataError(path, LineLocation(YamlLine(v)),
+                        "key '" + key + "': expected a number, got '" + text + "'");
     }
     return text;
   };
@@ -81,7 +85,8 @@ void AppendArgument(const std::string& path, const std::string& key, const YAML:
 
 bool StageUsesCatalogue(const std::string& stage) { return stage != "render"; }
 
-int RunProcess(const std::string& program, const std::vector<std::string>& arguments, const std::string& cwd) {
+int RunProcess(const std::string& program, const std::vector<std::string>& arguments,
+               const std::string& cwd) {
   const pid_t pid = fork();
   if (pid < 0) throw std::runtime_error(std::string("fork failed: ") + std::strerror(errno));
   if (pid == 0) {
@@ -94,7 +99,8 @@ int RunProcess(const std::string& program, const std::vector<std::string>& argum
   return WaitFor(pid);
 }
 
-int RunProcessCapture(const std::string& program, const std::vector<std::string>& arguments, std::string* output) {
+int RunProcessCapture(const std::string& program, const std::vector<std::string>& arguments,
+                      std::string* output) {
   int fds[2];
   if (pipe(fds) != 0) throw std::runtime_error("pipe failed");
   const pid_t pid = fork();
@@ -118,26 +124,32 @@ int RunProcessCapture(const std::string& program, const std::vector<std::string>
 
 Workflow ReadWorkflow(const std::string& path, const std::string& bin_dir) {
   const YAML::Node root = LoadYamlFile(path);
-  CheckYamlKeys(path, root, {"workflow", "description", "workdir", "catalogue", "datasets", "on_unit_failure", "steps"},
-                "a workflow");
+  CheckYamlKeys(
+      path, root,
+      {"workflow", "description", "workdir", "catalogue", "datasets", "on_unit_failure", "steps"},
+      "a workflow");
   Workflow workflow;
   workflow.path = path;
   const std::string base = fs::absolute(fs::path(path)).parent_path().string();
   workflow.name = YamlString(path, root, "workflow", true);
   workflow.description = YamlString(path, root, "description", false);
-  workflow.workdir = ResolvePath(path, YamlLine(root), YamlString(path, root, "workdir", true), base);
-  workflow.catalogue = ResolvePath(path, YamlLine(root), YamlString(path, root, "catalogue", false, "catalogue.sqlite"),
-                                   workflow.workdir);
+  workflow.workdir =
+      ResolvePath(path, YamlLine(root), YamlString(path, root, "workdir", true), base);
+  workflow.catalogue =
+      ResolvePath(path, YamlLine(root),
+                  YamlString(path, root, "catalogue", false, "catalogue.sqlite"), workflow.workdir);
   for (const std::string& m : YamlStringList(path, root, "datasets")) {
     workflow.manifests.push_back(ResolvePath(path, YamlLine(root["datasets"]), m, base));
   }
   const std::string on_failure = YamlString(path, root, "on_unit_failure", false, "continue");
   if (on_failure != "continue" && on_failure != "stop")
-    throw DataError(path, LineLocation(YamlLine(root["on_unit_failure"])), "key 'on_unit_failure': expected continue or stop, got '" + on_failure + "'");
+    throw DataError(path, LineLocation(YamlLine(root["on_unit_failure"])),
+                    "key 'on_unit_failure': expected continue or stop, got '" + on_failure + "'");
   workflow.stop_on_unit_failure = on_failure == "stop";
   const YAML::Node steps = root["steps"];
   if (!steps || !steps.IsSequence() || steps.size() == 0)
-    throw DataError(path, LineLocation(YamlLine(steps ? steps : root)), "key 'steps': expected a non-empty list of steps");
+    throw DataError(path, LineLocation(YamlLine(steps ? steps : root)),
+                    "key 'steps': expected a non-empty list of steps");
 
   std::map<std::string, nlohmann::json> described;  // stage -> options by name
   for (const YAML::Node& node : steps) {
@@ -147,28 +159,36 @@ Workflow ReadWorkflow(const std::string& path, const std::string& bin_dir) {
     step.stage = YamlString(path, node, "stage", true);
     step.name = YamlString(path, node, "name", false, step.stage);
     for (const WorkflowStep& other : workflow.steps) {
-      if (other.name == step.name) throw DataError(path, LineLocation(step.line), "step name '" + step.name + "' is used twice");
+      if (other.name == step.name)
+        throw DataError(path, LineLocation(step.line),
+                        "step name '" + step.name + "' is used twice");
     }
     const std::string binary = (fs::path(bin_dir) / ("xvc-" + step.stage)).string();
     if (!described.count(step.stage)) {
       if (!fs::exists(binary))
-        throw DataError(path, LineLocation(YamlLine(node["stage"])), "key 'stage': unknown stage '" + step.stage + "' (no " + binary + ")");
+        throw DataError(path, LineLocation(YamlLine(node["stage"])),
+                        "key 'stage': unknown stage '" + step.stage + "' (no " + binary + ")");
       std::string text;
       if (RunProcessCapture(binary, {"--describe-options"}, &text) != 0)
         throw std::runtime_error(binary + " --describe-options failed");
       nlohmann::json by_name = nlohmann::json::object();
-      for (const auto& option : nlohmann::json::parse(text)) by_name[option["name"].get<std::string>()] = option;
+      for (const auto& option : nlohmann::json::parse(text))
+        by_name[option["name"].get<std::string>()] = option;
       described[step.stage] = by_name;
     }
     const nlohmann::json& options = described[step.stage];
     const YAML::Node args = node["args"];
     if (args) {
-      if (!args.IsMap()) throw DataError(path, LineLocation(YamlLine(args)), "key 'args': expected a mapping");
+      if (!args.IsMap())
+        throw DataError(path, LineLocation(YamlLine(args)), "key 'args': expected a mapping");
       for (auto it = args.begin(); it != args.end(); ++it) {
         const std::string key = it->first.as<std::string>();
-        if (!options.contains(key) || key == "catalogue" || (key == "manifest" && !workflow.manifests.empty())) {
-          const std::string why = options.contains(key) ? " (set by the workflow itself)" : " (see xvc-" + step.stage + " --help)";
-          throw DataError(path, LineLocation(YamlLine(it->first)), "unknown key '" + key + "' for stage " + step.stage + why);
+        if (!options.contains(key) || key == "catalogue" ||
+            (key == "manifest" && !workflow.manifests.empty())) {
+          const std::string why = options.contains(key) ? " (set by the workflow itself)"
+                                                        : " (see xvc-" + step.stage + " --help)";
+          throw DataError(path, LineLocation(YamlLine(it->first)),
+                          "unknown key '" + key + "' for stage " + step.stage + why);
         }
         AppendArgument(path, key, it->second, options[key], &step.arguments);
       }
@@ -186,7 +206,9 @@ Workflow ReadWorkflow(const std::string& path, const std::string& bin_dir) {
   }
   // Manifests are validated now, not halfway through the chain.
   for (const std::string& m : workflow.manifests) {
-    if (!fs::exists(m)) throw DataError(path, LineLocation(YamlLine(root["datasets"])), "key 'datasets': manifest " + m + " does not exist");
+    if (!fs::exists(m))
+      throw DataError(path, LineLocation(YamlLine(root["datasets"])),
+                      "key 'datasets': manifest " + m + " does not exist");
   }
   return workflow;
 }
@@ -194,7 +216,8 @@ Workflow ReadWorkflow(const std::string& path, const std::string& bin_dir) {
 int RunWorkflow(const Workflow& workflow, const RunWorkflowOptions& options) {
   size_t first = 0, last = workflow.steps.size();
   auto find = [&](const std::string& name) {
-    for (size_t k = 0; k < workflow.steps.size(); ++k) if (workflow.steps[k].name == name) return k;
+    for (size_t k = 0; k < workflow.steps.size(); ++k)
+      if (workflow.steps[k].name == name) return k;
     throw std::invalid_argument("no step named '" + name + "' in " + workflow.path);
   };
   if (!options.from.empty()) first = find(options.from);
@@ -207,26 +230,31 @@ int RunWorkflow(const Workflow& workflow, const RunWorkflowOptions& options) {
   for (size_t k = first; k < last; ++k) {
     const WorkflowStep& step = workflow.steps[k];
     std::vector<std::string> arguments = step.arguments;
-    if (StageUsesCatalogue(step.stage)) arguments.insert(arguments.end(), options.extra_stage_args.begin(), options.extra_stage_args.end());
+    if (StageUsesCatalogue(step.stage))
+      arguments.insert(arguments.end(), options.extra_stage_args.begin(),
+                       options.extra_stage_args.end());
     const std::string binary = (fs::path(options.bin_dir) / ("xvc-" + step.stage)).string();
     std::string command = binary;
     for (const auto& a : arguments) command += " " + a;
     if (options.dry_run) {
-      std::printf("step %zu/%zu %s: (cd %s && %s)\n", k + 1, workflow.steps.size(), step.name.c_str(),
-                  workflow.workdir.c_str(), command.c_str());
+      std::printf("step %zu/%zu %s: (cd %s && %s)\n", k + 1, workflow.steps.size(),
+                  step.name.c_str(), workflow.workdir.c_str(), command.c_str());
       continue;
     }
     SPDLOG_INFO("step {}/{} {}: {}", k + 1, workflow.steps.size(), step.name, command);
     const auto start = std::chrono::steady_clock::now();
     const int code = RunProcess(binary, arguments, workflow.workdir);
-    const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    const double seconds =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
     if (code == kExitOk) {
       SPDLOG_INFO("step {} done in {:.1f} s", step.name, seconds);
     } else if (code == kExitUnitsFailed && !workflow.stop_on_unit_failure) {
-      SPDLOG_WARN("step {}: some units failed (exit 3); continuing, later stages skip them", step.name);
+      SPDLOG_WARN("step {}: some units failed (exit 3); continuing, later stages skip them",
+                  step.name);
       result = kExitUnitsFailed;
     } else {
-      SPDLOG_ERROR("step {} failed with exit code {} after {:.1f} s; stopping. Rerun to resume.", step.name, code, seconds);
+      SPDLOG_ERROR("step {} failed with exit code {} after {:.1f} s; stopping. Rerun to resume.",
+                   step.name, code, seconds);
       return kExitCouldNotRun;
     }
   }

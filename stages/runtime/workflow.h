@@ -5,17 +5,17 @@
 //   description: free text
 //   workdir: ../demo-output           # relative to this file; stages run with it as current folder
 //   catalogue: catalogue.sqlite       # relative to workdir; passed to every catalogue stage
-//   datasets: [../data-manifests/demo.yaml]   # relative to this file; passed to ingest as --manifest
-//   on_unit_failure: continue         # continue (default) | stop, when a stage exits 3 (some units failed)
-//   steps:
+//   datasets: [../data-manifests/demo.yaml]   # relative to this file; passed to ingest as
+//   --manifest on_unit_failure: continue         # continue (default) | stop, when a stage exits 3
+//   (some units failed) steps:
 //     - stage: render                 # runs <bin-dir>/xvc-render
 //       name: render                  # optional, defaults to the stage; used by --from / --only
 //       args: {root: arkitscenes, frames: 120, scenes: [42000001]}
 //
-// Every step's args are checked against the stage's own option list (xvc-<stage> --describe-options) before
-// anything runs: an unknown key or a value of the wrong type is an error with file, line and key. Each exit code
-// is checked; the chain stops on a failure (exit 2, a crash, or 3 with on_unit_failure: stop). Rerunning
-// resumes: every stage skips its done units.
+// Every step's args are checked against the stage's own option list (xvc-<stage>
+// --describe-options) before anything runs: an unknown key or a value of the wrong type is an error
+// with file, line and key. Each exit code is checked; the chain stops on a failure (exit 2, a
+// crash, or 3 with on_unit_failure: stop). Rerunning resumes: every stage skips its done units.
 
 #include <nlohmann/json.hpp>
 #include <string>
@@ -33,8 +33,8 @@ struct WorkflowStep {
 struct Workflow {
   std::string path;
   std::string name, description;
-  std::string workdir;     // absolute
-  std::string catalogue;   // absolute
+  std::string workdir;                 // absolute
+  std::string catalogue;               // absolute
   std::vector<std::string> manifests;  // absolute
   bool stop_on_unit_failure = false;
   std::vector<WorkflowStep> steps;
@@ -43,25 +43,28 @@ struct Workflow {
 // Stages that take --catalogue / --manifest from the workflow.
 bool StageUsesCatalogue(const std::string& stage);
 
-// Parses and validates a workflow file against the stage binaries in `bin_dir` (their --describe-options).
-// Throws DataError naming the file, line and key.
+// Parses and validates a workflow file against the stage binaries in `bin_dir` (their
+// --describe-options). Throws DataError naming the file, line and key.
 Workflow ReadWorkflow(const std::string& path, const std::string& bin_dir);
 
 struct RunWorkflowOptions {
   std::string bin_dir;
   bool dry_run = false;
-  std::string from;   // start at this step
-  std::string only;   // run only this step
+  std::string from;                           // start at this step
+  std::string only;                           // run only this step
   std::vector<std::string> extra_stage_args;  // appended to every catalogue stage (e.g. --force)
 };
 
-// Runs the steps; returns 0 when every step succeeded, 3 when some units failed but the chain completed,
-// 2 when a step could not run or the workflow stopped.
+// Runs the steps; returns 0 when every step succeeded, 3 when some units failed but the chain
+// completed, 2 when a step could not run or the workflow stopped.
 int RunWorkflow(const Workflow& workflow, const RunWorkflowOptions& options);
 
-// Runs a program with arguments (no shell) in `cwd`; returns its exit code, or 128 + signal when killed.
-int RunProcess(const std::string& program, const std::vector<std::string>& arguments, const std::string& cwd);
+// Runs a program with arguments (no shell) in `cwd`; returns its exit code, or 128 + signal when
+// killed.
+int RunProcess(const std::string& program, const std::vector<std::string>& arguments,
+               const std::string& cwd);
 // The same, capturing standard output.
-int RunProcessCapture(const std::string& program, const std::vector<std::string>& arguments, std::string* output);
+int RunProcessCapture(const std::string& program, const std::vector<std::string>& arguments,
+                      std::string* output);
 
 }  // namespace xvc

@@ -16,9 +16,11 @@ YAML::Node LoadYamlFile(const std::string& path) {
   }
 }
 
-void CheckYamlKeys(const std::string& path, const YAML::Node& map, const std::set<std::string>& allowed,
-                   const std::string& where) {
-  if (!map.IsMap()) throw DataError(path, LineLocation(YamlLine(map)), where + " must be a mapping of keys to values");
+void CheckYamlKeys(const std::string& path, const YAML::Node& map,
+                   const std::set<std::string>& allowed, const std::string& where) {
+  if (!map.IsMap())
+    throw DataError(path, LineLocation(YamlLine(map)),
+                    where + " must be a mapping of keys to values");
   for (auto it = map.begin(); it != map.end(); ++it) {
     const std::string key = it->first.as<std::string>();
     if (!allowed.count(key)) {
@@ -30,40 +32,49 @@ void CheckYamlKeys(const std::string& path, const YAML::Node& map, const std::se
   }
 }
 
-std::string YamlString(const std::string& path, const YAML::Node& map, const std::string& key, bool required,
-                       const std::string& fallback) {
+std::string YamlString(const std::string& path, const YAML::Node& map, const std::string& key,
+                       bool required, const std::string& fallback) {
   const YAML::Node node = map[key];
   if (!node) {
-    if (required) throw DataError(path, LineLocation(YamlLine(map)), "missing required key '" + key + "'");
+    if (required)
+      throw DataError(path, LineLocation(YamlLine(map)), "missing required key '" + key + "'");
     return fallback;
   }
-  if (!node.IsScalar()) throw DataError(path, LineLocation(YamlLine(node)), "key '" + key + "': expected a string");
+  if (!node.IsScalar())
+    throw DataError(path, LineLocation(YamlLine(node)), "key '" + key + "': expected a string");
   return node.as<std::string>();
 }
 
-std::vector<std::string> YamlStringList(const std::string& path, const YAML::Node& map, const std::string& key) {
+std::vector<std::string> YamlStringList(const std::string& path, const YAML::Node& map,
+                                        const std::string& key) {
   const YAML::Node node = map[key];
   std::vector<std::string> values;
   if (!node) return values;
   if (!node.IsSequence())
-    throw DataError(path, LineLocation(YamlLine(node)), "key '" + key + "': expected a list of strings");
+    throw DataError(path, LineLocation(YamlLine(node)),
+                    "key '" + key + "': expected a list of strings");
   for (const YAML::Node& item : node) {
     if (!item.IsScalar())
-      throw DataError(path, LineLocation(YamlLine(item)), "key '" + key + "': every item must be a string");
+      throw DataError(path, LineLocation(YamlLine(item)),
+                      "key '" + key + "': every item must be a string");
     values.push_back(item.as<std::string>());
   }
   return values;
 }
 
-std::string ResolvePath(const std::string& path, int line, const std::string& value, const std::string& base_dir) {
+std::string ResolvePath(const std::string& path, int line, const std::string& value,
+                        const std::string& base_dir) {
   std::string expanded;
   for (size_t i = 0; i < value.size(); ++i) {
     if (value[i] == '$' && i + 1 < value.size() && value[i + 1] == '{') {
       const size_t end = value.find('}', i);
-      if (end == std::string::npos) throw DataError(path, LineLocation(line), "unterminated ${ in '" + value + "'");
+      if (end == std::string::npos)
+        throw DataError(path, LineLocation(line), "unterminated ${ in '" + value + "'");
       const std::string name = value.substr(i + 2, end - i - 2);
       const char* env = std::getenv(name.c_str());
-      if (!env) throw DataError(path, LineLocation(line), "environment variable " + name + " (used in '" + value + "') is not set");
+      if (!env)
+        throw DataError(path, LineLocation(line),
+                        "environment variable " + name + " (used in '" + value + "') is not set");
       expanded += env;
       i = end;
     } else {

@@ -1,6 +1,6 @@
 #pragma once
-// Strict reading of xvc's YAML files (workflows, dataset manifests): every unknown key and every value of the
-// wrong type is an error naming the file, the line and the key.
+// Strict reading of xvc's YAML files (workflows, dataset manifests): every unknown key and every
+// value of the wrong type is an error naming the file, the line and the key.
 
 #include <yaml-cpp/yaml.h>
 
@@ -18,18 +18,21 @@ YAML::Node LoadYamlFile(const std::string& path);
 // 1-based line of a node, for messages.
 inline int YamlLine(const YAML::Node& node) { return node.Mark().line + 1; }
 
-// Throws DataError for any key of `map` not in `allowed` (listing the allowed keys), or when `map` is not a map.
-void CheckYamlKeys(const std::string& path, const YAML::Node& map, const std::set<std::string>& allowed,
-                   const std::string& where);
+// Throws DataError for any key of `map` not in `allowed` (listing the allowed keys), or when `map`
+// is not a map.
+void CheckYamlKeys(const std::string& path, const YAML::Node& map,
+                   const std::set<std::string>& allowed, const std::string& where);
 
-// Typed getters: DataError(path, line, "key 'k': expected <type>, got '<value>'") on a wrong type; `required`
-// keys that are missing are errors too.
-std::string YamlString(const std::string& path, const YAML::Node& map, const std::string& key, bool required,
-                       const std::string& fallback = "");
-std::vector<std::string> YamlStringList(const std::string& path, const YAML::Node& map, const std::string& key);
+// Typed getters: DataError(path, line, "key 'k': expected <type>, got '<value>'") on a wrong type;
+// `required` keys that are missing are errors too.
+std::string YamlString(const std::string& path, const YAML::Node& map, const std::string& key,
+                       bool required, const std::string& fallback = "");
+std::vector<std::string> YamlStringList(const std::string& path, const YAML::Node& map,
+                                        const std::string& key);
 
-// Expands ${NAME} from the environment (an unset variable is a DataError) and resolves a relative path
-// against `base_dir`.
-std::string ResolvePath(const std::string& path, int line, const std::string& value, const std::string& base_dir);
+// Expands ${NAME} from the environment (an unset variable is a DataError) and resolves a relative
+// path against `base_dir`.
+std::string ResolvePath(const std::string& path, int line, const std::string& value,
+                        const std::string& base_dir);
 
 }  // namespace xvc

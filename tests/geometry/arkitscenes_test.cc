@@ -14,9 +14,11 @@ namespace {
 
 // The two real traj lines of apple/ARKitScenes' rectify_im.py (datasets.md §1.3).
 const char* kRealLine1 =
-    "1627.68140546 -1.5545600446434271 1.532901960141653 0.883467254271724 0.0450016 0.0506107 -0.000194237";
+    "1627.68140546 -1.5545600446434271 1.532901960141653 0.883467254271724 0.0450016 0.0506107 "
+    "-0.000194237";
 const char* kRealLine2 =
-    "803.47236621 1.6851560664954446 -1.7402208764128138 -0.8469396625258023 0.0404551 0.0562208 -0.00155703";
+    "803.47236621 1.6851560664954446 -1.7402208764128138 -0.8469396625258023 0.0404551 0.0562208 "
+    "-0.00155703";
 
 std::string ExpectDataError(const std::function<void()>& f) {
   try {
@@ -28,8 +30,9 @@ std::string ExpectDataError(const std::function<void()>& f) {
   return "";
 }
 
-// The real lines parse to world->camera poses whose orientation matches ARKitScenes' own decide_pose results:
-// scene 41048143 is upside down (index 2), scene 41048169 is held "left" (index 1).
+// The real lines parse to world->camera poses whose orientation matches ARKitScenes' own
+// decide_pose results: scene 41048143 is upside down (index 2), scene 41048169 is held "left"
+// (index 1).
 TEST(Traj, RealLinesGiveArkitScenesOrientations) {
   const TrajRow row1 = ParseTrajLine(kRealLine1, "lowres_wide.traj", 1);
   const TrajRow row2 = ParseTrajLine(kRealLine2, "lowres_wide.traj", 1);
@@ -40,15 +43,19 @@ TEST(Traj, RealLinesGiveArkitScenesOrientations) {
   const Eigen::Vector3d aa(-1.5545600446434271, 1.532901960141653, 0.883467254271724);
   const Eigen::Matrix3d expected = Eigen::AngleAxisd(aa.norm(), aa.normalized()).toRotationMatrix();
   EXPECT_LT((row1.cam_from_world.RotationMatrix() - expected).norm(), 1e-12);
-  EXPECT_LT((row1.cam_from_world.translation - Eigen::Vector3d(0.0450016, 0.0506107, -0.000194237)).norm(), 1e-15);
+  EXPECT_LT((row1.cam_from_world.translation - Eigen::Vector3d(0.0450016, 0.0506107, -0.000194237))
+                .norm(),
+            1e-15);
 }
 
-// Formatting then parsing gives back the same pose (the renderer writes traj files with FormatTrajRow).
+// Formatting then parsing gives back the same pose (the renderer writes traj files with
+// FormatTrajRow).
 TEST(Traj, FormatRoundTrips) {
   const TrajRow row = ParseTrajLine(kRealLine2, "x", 1);
   const TrajRow again = ParseTrajLine(FormatTrajRow(row), "x", 1);
   EXPECT_NEAR(again.timestamp_s, row.timestamp_s, 1e-8);
-  EXPECT_LT((again.cam_from_world.RotationMatrix() - row.cam_from_world.RotationMatrix()).norm(), 1e-12);
+  EXPECT_LT((again.cam_from_world.RotationMatrix() - row.cam_from_world.RotationMatrix()).norm(),
+            1e-12);
   EXPECT_LT((again.cam_from_world.translation - row.cam_from_world.translation).norm(), 1e-8);
 }
 
@@ -113,7 +120,8 @@ TEST(Pincam, ParsesSixNumbersAndRejectsOthers) {
   EXPECT_NE(ExpectDataError([&] { ReadPincam(path); }).find("integers"), std::string::npos);
 }
 
-// Interpolation: slerp + linear centre between bracketing rows; nothing in a tracking gap or far outside.
+// Interpolation: slerp + linear centre between bracketing rows; nothing in a tracking gap or far
+// outside.
 TEST(Traj, InterpolatesBetweenRows) {
   std::vector<TrajRow> rows;
   rows.push_back({10.0, LookAt({0, 0, 0}, {1, 0, 0}, {0, 0, 1})});
@@ -123,9 +131,9 @@ TEST(Traj, InterpolatesBetweenRows) {
   ASSERT_TRUE(mid);
   EXPECT_LT((CameraCenterInWorld(*mid) - Eigen::Vector3d(0.5, 0, 0)).norm(), 1e-12);
   EXPECT_NEAR(ViewingAngleDeg(*mid, rows[0].cam_from_world), 45.0, 1e-9);
-  EXPECT_FALSE(InterpolateTraj(rows, 15.0, 0.25, 0.02));    // gap of 9.9 s
-  EXPECT_FALSE(InterpolateTraj(rows, 9.9, 0.25, 0.02));     // before the start
-  EXPECT_TRUE(InterpolateTraj(rows, 9.99, 0.25, 0.02));     // within the extrapolation slack
+  EXPECT_FALSE(InterpolateTraj(rows, 15.0, 0.25, 0.02));  // gap of 9.9 s
+  EXPECT_FALSE(InterpolateTraj(rows, 9.9, 0.25, 0.02));   // before the start
+  EXPECT_TRUE(InterpolateTraj(rows, 9.99, 0.25, 0.02));   // within the extrapolation slack
   const auto exact = InterpolateTraj(rows, 10.1, 0.25, 0.02);
   EXPECT_LT((CameraCenterInWorld(*exact) - Eigen::Vector3d(1, 0, 0)).norm(), 1e-12);
 }
@@ -140,7 +148,8 @@ TEST(FrameNames, ParseAndFormatTimestamps) {
 // Motion subsampling keeps a frame once the camera moved or turned enough since the last kept one.
 TEST(Subsampling, MotionAndStride) {
   std::vector<Rigid3d> poses;
-  for (int i = 0; i < 10; ++i) poses.push_back(LookAt({0.04 * i, 0, 0}, {0.04 * i, 1, 0}, {0, 0, 1}));
+  for (int i = 0; i < 10; ++i)
+    poses.push_back(LookAt({0.04 * i, 0, 0}, {0.04 * i, 1, 0}, {0, 0, 1}));
   ArkitScenesOptions options;
   options.min_translation_m = 0.1;
   options.min_rotation_deg = 10;
@@ -157,10 +166,11 @@ TEST(ImageCheck, TruncatedPngIsAnError) {
   test::TempDir dir;
   // A 2x1 PNG made by hand: signature, IHDR, IDAT (zlib of two filtered rows), IEND.
   const unsigned char png[] = {
-      0x89, 0x50, 0x4E, 0x47, 0x0D, 0x0A, 0x1A, 0x0A, 0x00, 0x00, 0x00, 0x0D, 0x49, 0x48, 0x44, 0x52, 0x00, 0x00,
-      0x00, 0x02, 0x00, 0x00, 0x00, 0x01, 0x08, 0x00, 0x00, 0x00, 0x00, 0xDF, 0xE1, 0x4F, 0xE0, 0x00, 0x00, 0x00,
-      0x0B, 0x49, 0x44, 0x41, 0x54, 0x78, 0x9C, 0x63, 0x60, 0x60, 0x00, 0x00, 0x00, 0x03, 0x00, 0x01, 0x61, 0x6F,
-      0x41, 0x8D, 0x00, 0x00, 0x00, 0x00, 0x49, 0x45, 0x4E, 0x44, 0xAE, 0x42, 0x60, 0x82};
+      0x89, 0x50, 0x4E, 0x47, 0x0D, 0x0A, 0x1A, 0x0A, 0x00, 0x00, 0x00, 0x0D, 0x49, 0x48,
+      0x44, 0x52, 0x00, 0x00, 0x00, 0x02, 0x00, 0x00, 0x00, 0x01, 0x08, 0x00, 0x00, 0x00,
+      0x00, 0xDF, 0xE1, 0x4F, 0xE0, 0x00, 0x00, 0x00, 0x0B, 0x49, 0x44, 0x41, 0x54, 0x78,
+      0x9C, 0x63, 0x60, 0x60, 0x00, 0x00, 0x00, 0x03, 0x00, 0x01, 0x61, 0x6F, 0x41, 0x8D,
+      0x00, 0x00, 0x00, 0x00, 0x49, 0x45, 0x4E, 0x44, 0xAE, 0x42, 0x60, 0x82};
   const std::string full(reinterpret_cast<const char*>(png), sizeof(png));
   test::WriteText(dir.File("ok.png"), full);
   const ImageHeader header = CheckPng(dir.File("ok.png"));
@@ -170,7 +180,8 @@ TEST(ImageCheck, TruncatedPngIsAnError) {
     test::WriteText(dir.File("cut.png"), full.substr(0, cut));
     const std::string message = ExpectDataError([&] { CheckPng(dir.File("cut.png")); });
     EXPECT_NE(message.find("cut.png"), std::string::npos);
-    EXPECT_TRUE(message.find("truncated") != std::string::npos || message.find("signature") != std::string::npos)
+    EXPECT_TRUE(message.find("truncated") != std::string::npos ||
+                message.find("signature") != std::string::npos)
         << message;
   }
 }

@@ -36,10 +36,14 @@ TEST(Ply, BinaryRoundTrip) {
 TEST(Ply, AsciiWithQuadsAndExtraElements) {
   test::TempDir dir;
   test::WriteText(dir.File("a.ply"),
-                  "ply\nformat ascii 1.0\ncomment test\nelement vertex 4\nproperty double x\nproperty double y\n"
-                  "property double z\nproperty float nx\nproperty uchar red\nproperty uchar green\nproperty uchar blue\n"
-                  "element face 1\nproperty list uchar int vertex_indices\nelement edge 1\nproperty int a\nproperty int b\n"
-                  "end_header\n0 0 0 1 1 2 3\n1 0 0 1 4 5 6\n1 1 0 1 7 8 9\n0 1 0 1 10 11 12\n4 0 1 2 3\n0 1\n");
+                  "ply\nformat ascii 1.0\ncomment test\nelement vertex 4\nproperty double "
+                  "x\nproperty double y\n"
+                  "property double z\nproperty float nx\nproperty uchar red\nproperty uchar "
+                  "green\nproperty uchar blue\n"
+                  "element face 1\nproperty list uchar int vertex_indices\nelement edge "
+                  "1\nproperty int a\nproperty int b\n"
+                  "end_header\n0 0 0 1 1 2 3\n1 0 0 1 4 5 6\n1 1 0 1 7 8 9\n0 1 0 1 10 11 12\n4 0 "
+                  "1 2 3\n0 1\n");
   const TriangleMesh mesh = ReadPly(dir.File("a.ply"));
   EXPECT_EQ(mesh.NumVertices(), 4u);
   ASSERT_EQ(mesh.NumFaces(), 2u);
@@ -47,7 +51,8 @@ TEST(Ply, AsciiWithQuadsAndExtraElements) {
   EXPECT_EQ(mesh.colors[3][2], 12);
 }
 
-// A binary PLY cut short names the byte offset; an out-of-range face index and a missing magic are errors too.
+// A binary PLY cut short names the byte offset; an out-of-range face index and a missing magic are
+// errors too.
 TEST(Ply, CorruptFilesAreDataErrors) {
   test::TempDir dir;
   WritePly(dir.File("m.ply"), TwoTriangles());
@@ -71,7 +76,8 @@ TEST(Ply, CorruptFilesAreDataErrors) {
   }
   test::WriteText(dir.File("not.ply"), "solid stl\n");
   EXPECT_THROW(ReadPly(dir.File("not.ply")), DataError);
-  test::WriteText(dir.File("hdr.ply"), "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\n");
+  test::WriteText(dir.File("hdr.ply"),
+                  "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\n");
   EXPECT_THROW(ReadPly(dir.File("hdr.ply")), DataError);
   EXPECT_THROW(ReadPly(dir.File("missing.ply")), DataError);
 }

@@ -30,14 +30,16 @@ TEST(MeshVisibility, OccluderHidesVertexBehindIt) {
   mesh.faces = {{0, 1, 2}, {0, 2, 3}};
   const EmbreeScene scene(mesh);
   const FrameView view{SmallCamera(), Rigid3d()};
-  const std::vector<uint32_t> visible = VisibleVertices(scene, mesh.vertices_in_world, view, MeshVisibilityOptions());
-  // The quad's own corners are visible despite their triangles (the tolerance); vertex 4 is hidden; vertex 5 is
-  // outside the image (x/z = 0.75 -> u = 192 > 160).
+  const std::vector<uint32_t> visible =
+      VisibleVertices(scene, mesh.vertices_in_world, view, MeshVisibilityOptions());
+  // The quad's own corners are visible despite their triangles (the tolerance); vertex 4 is hidden;
+  // vertex 5 is outside the image (x/z = 0.75 -> u = 192 > 160).
   EXPECT_EQ(visible, (std::vector<uint32_t>{0, 1, 2, 3, 6}));
   TriangleMesh open = mesh;
   open.faces = {{0, 1, 6}};  // only a triangle that does not cover the line of sight to vertex 4
   const EmbreeScene open_scene(open);
-  const auto visible_open = VisibleVertices(open_scene, open.vertices_in_world, view, MeshVisibilityOptions());
+  const auto visible_open =
+      VisibleVertices(open_scene, open.vertices_in_world, view, MeshVisibilityOptions());
   EXPECT_EQ(visible_open, (std::vector<uint32_t>{0, 1, 2, 3, 4, 6}));
 }
 
@@ -49,7 +51,8 @@ TEST(MeshVisibility, PacketsMatchSingleRayReference) {
   const EmbreeScene scene(room.mesh);
   const FrameView view{SmallCamera(), CameraPoseAt(room, CameraPathOptions(), 1.0)};
   const MeshVisibilityOptions options;
-  const std::vector<uint32_t> visible = VisibleVertices(scene, room.mesh.vertices_in_world, view, options);
+  const std::vector<uint32_t> visible =
+      VisibleVertices(scene, room.mesh.vertices_in_world, view, options);
   std::vector<uint32_t> reference;
   const Eigen::Vector3d center = CameraCenterInWorld(view.cam_from_world);
   for (uint32_t v = 0; v < room.mesh.NumVertices(); ++v) {
@@ -60,23 +63,29 @@ TEST(MeshVisibility, PacketsMatchSingleRayReference) {
     const Eigen::Vector3d d = p - center;
     const double tolerance = std::max(options.tolerance_abs_m, options.tolerance_rel * d.norm());
     RTCRay ray{};
-    ray.org_x = center.x(); ray.org_y = center.y(); ray.org_z = center.z();
-    ray.dir_x = d.x(); ray.dir_y = d.y(); ray.dir_z = d.z();
+    ray.org_x = center.x();
+    ray.org_y = center.y();
+    ray.org_z = center.z();
+    ray.dir_x = d.x();
+    ray.dir_y = d.y();
+    ray.dir_z = d.z();
     ray.tnear = 0;
     ray.tfar = 1.0 - tolerance / d.norm();
     ray.mask = 0xFFFFFFFFu;
     if (!scene.Occluded1(&ray)) reference.push_back(v);
   }
   ASSERT_GT(reference.size(), 100u);
-  // Float projection vs double projection can differ for a vertex exactly on the image border: allow 0.5 %.
+  // Float projection vs double projection can differ for a vertex exactly on the image border:
+  // allow 0.5 %.
   std::vector<uint32_t> difference;
   std::set_symmetric_difference(visible.begin(), visible.end(), reference.begin(), reference.end(),
                                 std::back_inserter(difference));
-  EXPECT_LE(difference.size(), reference.size() / 200) << visible.size() << " vs " << reference.size();
+  EXPECT_LE(difference.size(), reference.size() / 200)
+      << visible.size() << " vs " << reference.size();
 }
 
-// Two cameras on opposite sides of a full dividing wall, each facing it, share no visible vertex: IoU 0. Two
-// cameras on the same side facing the same wall share many.
+// Two cameras on opposite sides of a full dividing wall, each facing it, share no visible vertex:
+// IoU 0. Two cameras on the same side facing the same wall share many.
 TEST(MeshVisibility, WallBetweenCamerasGivesZeroIou) {
   SyntheticRoomOptions options;
   options.dividing_wall = true;
@@ -90,8 +99,10 @@ TEST(MeshVisibility, WallBetweenCamerasGivesZeroIou) {
   const FrameView left{SmallCamera(), LookAt({w / 4, d / 2, 1.4}, wall_point, up)};
   const FrameView left2{SmallCamera(), LookAt({w / 4, d / 2 + 0.8, 1.4}, wall_point, up)};
   const FrameView right{SmallCamera(), LookAt({3 * w / 4, d / 2, 1.4}, wall_point, up)};
-  const auto sets = VisibleVerticesPerFrame(scene, room.mesh.vertices_in_world, {left, left2, right}, MeshVisibilityOptions());
-  const std::vector<Eigen::Vector3d> axes = {OpticalAxisInWorld(left.cam_from_world), OpticalAxisInWorld(left2.cam_from_world),
+  const auto sets = VisibleVerticesPerFrame(scene, room.mesh.vertices_in_world,
+                                            {left, left2, right}, MeshVisibilityOptions());
+  const std::vector<Eigen::Vector3d> axes = {OpticalAxisInWorld(left.cam_from_world),
+                                             OpticalAxisInWorld(left2.cam_from_world),
                                              OpticalAxisInWorld(right.cam_from_world)};
   OverlapOptions overlap;
   overlap.min_iou = 0;

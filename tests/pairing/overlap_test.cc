@@ -13,13 +13,15 @@
 namespace xvc {
 namespace {
 
-// The score is IoU * 4 cos(a)(1 - cos(a)): 0 for identical viewpoints, the IoU itself at 60 degrees, 0 at 90.
+// The score is IoU * 4 cos(a)(1 - cos(a)): 0 for identical viewpoints, the IoU itself at 60
+// degrees, 0 at 90.
 TEST(CrocoScore, MatchesThePaperFormula) {
   EXPECT_NEAR(CrocoScore(0.8, 0.0), 0.0, 1e-12);
   EXPECT_NEAR(CrocoScore(0.8, 60.0), 0.8, 1e-12);
   EXPECT_NEAR(CrocoScore(0.8, 90.0), 0.0, 1e-12);
   EXPECT_LT(CrocoScore(0.8, 120.0), 0.0);
-  EXPECT_NEAR(CrocoScore(0.5, 30.0), 0.5 * 4 * std::cos(M_PI / 6) * (1 - std::cos(M_PI / 6)), 1e-12);
+  EXPECT_NEAR(CrocoScore(0.5, 30.0), 0.5 * 4 * std::cos(M_PI / 6) * (1 - std::cos(M_PI / 6)),
+              1e-12);
 }
 
 // The inverted index gives exactly the pairs, IoUs and scores of the all-pairs intersection.
@@ -33,7 +35,8 @@ TEST(CandidatePairs, InvertedIndexEqualsNaive) {
     for (int i = 0; i < num_images; ++i) {
       // Points in a random window, so that images overlap in structured ways.
       const uint32_t begin = rng() % num_points, length = rng() % (num_points / 2 + 1);
-      for (uint32_t p = begin; p < std::min(num_points, begin + length); ++p) if (rng() % 3) sets[i].push_back(p);
+      for (uint32_t p = begin; p < std::min(num_points, begin + length); ++p)
+        if (rng() % 3) sets[i].push_back(p);
       axes.push_back(Eigen::Vector3d::Random().normalized());
     }
     OverlapOptions options;
@@ -51,9 +54,9 @@ TEST(CandidatePairs, InvertedIndexEqualsNaive) {
   }
 }
 
-// Ground truth: on a rendered room, the mesh-vertex IoU of every candidate pair ranks pairs like the true
-// overlap does (share of pixels of one frame that reproject into the other with consistent depth, averaged
-// over both directions): Spearman >= 0.9.
+// Ground truth: on a rendered room, the mesh-vertex IoU of every candidate pair ranks pairs like
+// the true overlap does (share of pixels of one frame that reproject into the other with consistent
+// depth, averaged over both directions): Spearman >= 0.9.
 TEST(CandidatePairs, MeshIouRanksLikeTrueOverlap) {
   SyntheticRoomOptions room_options;
   room_options.cell_m = 0.05;
@@ -74,24 +77,29 @@ TEST(CandidatePairs, MeshIouRanksLikeTrueOverlap) {
   render_options.light_in_world = room.light_in_world;
   for (int i = 0; i < 60; ++i) {
     views.push_back({camera, CameraPoseAt(room, path, 0.2 * i)});
-    frames.push_back(RenderFrame(scene, room.Shader(), camera, views.back().cam_from_world, render_options));
+    frames.push_back(
+        RenderFrame(scene, room.Shader(), camera, views.back().cam_from_world, render_options));
   }
-  const auto sets = VisibleVerticesPerFrame(scene, room.mesh.vertices_in_world, views, MeshVisibilityOptions());
+  const auto sets =
+      VisibleVerticesPerFrame(scene, room.mesh.vertices_in_world, views, MeshVisibilityOptions());
   std::vector<Eigen::Vector3d> axes;
   for (const auto& v : views) axes.push_back(OpticalAxisInWorld(v.cam_from_world));
   const auto pairs = ComputeCandidatePairs(sets, axes, OverlapOptions());
   ASSERT_GT(pairs.size(), 100u);
   std::vector<double> iou, truth;
   for (const PairCandidate& p : pairs) {
-    const double o12 = TrueOverlap(frames[p.image1].depth_m, camera, views[p.image1].cam_from_world,
-                                   frames[p.image2].depth_m, camera, views[p.image2].cam_from_world);
-    const double o21 = TrueOverlap(frames[p.image2].depth_m, camera, views[p.image2].cam_from_world,
-                                   frames[p.image1].depth_m, camera, views[p.image1].cam_from_world);
+    const double o12 =
+        TrueOverlap(frames[p.image1].depth_m, camera, views[p.image1].cam_from_world,
+                    frames[p.image2].depth_m, camera, views[p.image2].cam_from_world);
+    const double o21 =
+        TrueOverlap(frames[p.image2].depth_m, camera, views[p.image2].cam_from_world,
+                    frames[p.image1].depth_m, camera, views[p.image1].cam_from_world);
     iou.push_back(p.iou);
     truth.push_back(0.5 * (o12 + o21));
   }
   const double rho = SpearmanCorrelation(iou, truth);
-  std::printf("mesh IoU vs true overlap over %zu candidate pairs: Spearman %.3f\n", pairs.size(), rho);
+  std::printf("mesh IoU vs true overlap over %zu candidate pairs: Spearman %.3f\n", pairs.size(),
+              rho);
   EXPECT_GE(rho, 0.9);
 }
 

@@ -12,12 +12,13 @@ namespace {
 
 PairCandidate P(uint32_t i, uint32_t j, float iou, float score) { return {i, j, iou, 0.0f, score}; }
 
-// A hand-checked instance: the best pair (0,1) goes first; image 2 has IoU 0.8 with image 1, so it is discarded
-// and pair (2,3) cannot be taken although it scores next; (4,5) follows; (3,5) cannot (5 is used); (1,2) and
-// (6,7) are not above the threshold.
+// A hand-checked instance: the best pair (0,1) goes first; image 2 has IoU 0.8 with image 1, so it
+// is discarded and pair (2,3) cannot be taken although it scores next; (4,5) follows; (3,5) cannot
+// (5 is used); (1,2) and (6,7) are not above the threshold.
 TEST(GreedySelection, HandCheckedInstance) {
-  const std::vector<PairCandidate> pairs = {P(0, 1, 0.5f, 0.9f), P(1, 2, 0.8f, 0.1f), P(2, 3, 0.4f, 0.8f),
-                                            P(4, 5, 0.3f, 0.6f), P(3, 5, 0.3f, 0.5f), P(6, 7, 0.2f, 0.05f)};
+  const std::vector<PairCandidate> pairs = {P(0, 1, 0.5f, 0.9f), P(1, 2, 0.8f, 0.1f),
+                                            P(2, 3, 0.4f, 0.8f), P(4, 5, 0.3f, 0.6f),
+                                            P(3, 5, 0.3f, 0.5f), P(6, 7, 0.2f, 0.05f)};
   SelectionOptions options;
   options.min_score = 0.1;
   EXPECT_EQ(SelectDiversePairs(8, pairs, options), (std::vector<size_t>{0, 3}));
@@ -25,8 +26,8 @@ TEST(GreedySelection, HandCheckedInstance) {
   EXPECT_EQ(SelectDiversePairs(8, pairs, options), (std::vector<size_t>{0, 2, 3}));
 }
 
-// The heap with lazy deletion selects exactly what the literal definition (rescan after every pick) selects,
-// on random instances with many ties, several thresholds and suppression levels.
+// The heap with lazy deletion selects exactly what the literal definition (rescan after every pick)
+// selects, on random instances with many ties, several thresholds and suppression levels.
 TEST(GreedySelection, MatchesBruteForceOnRandomInstances) {
   std::mt19937_64& rng = test::Rng();
   for (int trial = 0; trial < 300; ++trial) {
@@ -40,7 +41,8 @@ TEST(GreedySelection, MatchesBruteForceOnRandomInstances) {
       if (i > j) std::swap(i, j);
       if (!used.insert({i, j}).second) continue;
       // Scores on a coarse grid make ties common.
-      pairs.push_back(P(i, j, static_cast<float>(rng() % 11) / 10.0f, static_cast<float>(rng() % 8) / 8.0f - 0.1f));
+      pairs.push_back(P(i, j, static_cast<float>(rng() % 11) / 10.0f,
+                        static_cast<float>(rng() % 8) / 8.0f - 0.1f));
     }
     SelectionOptions options;
     options.min_score = (trial % 4) * 0.1;

@@ -35,7 +35,8 @@ TEST(Catalogue, CreatesSchemaWithWalAndForeignKeys) {
   EXPECT_EQ(again.SchemaVersion(), Catalogue::kSchemaVersion);
 }
 
-// A file of a newer schema, or a SQLite file that is not a catalogue, is refused with a clear message.
+// A file of a newer schema, or a SQLite file that is not a catalogue, is refused with a clear
+// message.
 TEST(Catalogue, RefusesNewerOrForeignFiles) {
   test::TempDir dir;
   {
@@ -55,7 +56,8 @@ TEST(Catalogue, RefusesNewerOrForeignFiles) {
   EXPECT_THROW(Catalogue(dir.File("other.sqlite")), std::runtime_error);
 }
 
-// Images round-trip (pose, intrinsics); replacing a scene's images removes their visibility and pairs.
+// Images round-trip (pose, intrinsics); replacing a scene's images removes their visibility and
+// pairs.
 TEST(Catalogue, ImagesRoundTripAndCascade) {
   test::TempDir dir;
   Catalogue catalogue(dir.File("c.sqlite"));
@@ -66,7 +68,9 @@ TEST(Catalogue, ImagesRoundTripAndCascade) {
   ASSERT_EQ(images.size(), 2u);
   EXPECT_EQ(images[1].path, "b.png");
   EXPECT_EQ(images[0].params, (std::vector<double>{500, 501, 320, 240}));
-  EXPECT_LT((images[0].cam_from_world.RotationMatrix() - Image("a").cam_from_world.RotationMatrix()).norm(), 1e-12);
+  EXPECT_LT((images[0].cam_from_world.RotationMatrix() - Image("a").cam_from_world.RotationMatrix())
+                .norm(),
+            1e-12);
   EXPECT_EQ(images[0].Pinhole().fy, 501);
   catalogue.ReplaceVisibility(scene, {{ids[0], {1, 5, 900000}}, {ids[1], {5}}});
   EXPECT_EQ(catalogue.Visibility(scene).at(ids[0]), (VisibleSet{1, 5, 900000}));

@@ -19,16 +19,21 @@ std::string ErrorOf(const std::string& path) {
   return "";
 }
 
-// A manifest lists scenes explicitly or by glob; paths resolve relative to the manifest and through ${ENV}.
+// A manifest lists scenes explicitly or by glob; paths resolve relative to the manifest and through
+// ${ENV}.
 TEST(Manifest, ReadsListsAndGlobs) {
   test::TempDir dir;
-  for (const char* s : {"41000001", "41000002", "52000001"}) std::filesystem::create_directories(dir.path() / "raw" / s);
-  test::WriteText(dir.File("m/a.yaml"), "name: a\nkind: arkitscenes\nroot: ../raw\nscene_glob: \"41*\"\n");
+  for (const char* s : {"41000001", "41000002", "52000001"})
+    std::filesystem::create_directories(dir.path() / "raw" / s);
+  test::WriteText(dir.File("m/a.yaml"),
+                  "name: a\nkind: arkitscenes\nroot: ../raw\nscene_glob: \"41*\"\n");
   DatasetManifest m = ReadManifest(dir.File("m/a.yaml"));
   EXPECT_EQ(m.root, (dir.path() / "raw").string());
   EXPECT_EQ(m.scenes, (std::vector<std::string>{"41000001", "41000002"}));
   setenv("XVC_TEST_ROOT", dir.path().c_str(), 1);
-  test::WriteText(dir.File("m/b.yaml"), "name: b\nkind: arkitscenes\nroot: ${XVC_TEST_ROOT}/raw\nscenes: [\"52000001\"]\n");
+  test::WriteText(
+      dir.File("m/b.yaml"),
+      "name: b\nkind: arkitscenes\nroot: ${XVC_TEST_ROOT}/raw\nscenes: [\"52000001\"]\n");
   m = ReadManifest(dir.File("m/b.yaml"));
   EXPECT_EQ(m.scenes, (std::vector<std::string>{"52000001"}));
 }

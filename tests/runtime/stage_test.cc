@@ -41,17 +41,19 @@ class RunUnitsTest : public testing::Test {
     for (const char* name : {"a", "b", "c"}) catalogue_->UpsertScene(dataset, name, name, "");
   }
   StageContext Context(const std::string& stage, const std::string& upstream, int value) {
-    StageContext context{stage, upstream, {{"value", value}}, CommonStageOptions()};
+    StageContext context{stage, upstream, {{"value", value}}, CommonStageOptions(), {}};
     context.common.catalogue = dir_.File("c.sqlite");
     context.common.progress = false;
     return context;
   }
-  StageSummary Run(const StageContext& context, std::vector<std::string>* computed, const std::string& fail_on = "") {
+  StageSummary Run(const StageContext& context, std::vector<std::string>* computed,
+                   const std::string& fail_on = "") {
     int not_eligible = 0;
     const auto units = SelectUnits(context, catalogue_->Scenes(), &not_eligible);
     return RunUnits(context, catalogue_.get(), units, [&](const WorkUnit& unit) -> UnitWriter {
       computed->push_back(unit.scene);
-      if (unit.scene == fail_on) throw DataError("/data/" + unit.scene + "/x.traj", "line 3", "NaN");
+      if (unit.scene == fail_on)
+        throw DataError("/data/" + unit.scene + "/x.traj", "line 3", "NaN");
       return [](Catalogue&) { return std::string("ok"); };
     });
   }
@@ -59,8 +61,8 @@ class RunUnitsTest : public testing::Test {
   std::unique_ptr<Catalogue> catalogue_;
 };
 
-// Done units are skipped on rerun; a configuration change or --force redoes them; a failure is recorded with
-// its reason, marks the scene failed, and the other units complete.
+// Done units are skipped on rerun; a configuration change or --force redoes them; a failure is
+// recorded with its reason, marks the scene failed, and the other units complete.
 TEST_F(RunUnitsTest, SkipsDoneUnitsAndRecordsFailures) {
   std::vector<std::string> computed;
   StageSummary s = Run(Context("visibility", "", 1), &computed, "b");
@@ -91,7 +93,8 @@ TEST_F(RunUnitsTest, SkipsDoneUnitsAndRecordsFailures) {
   EXPECT_EQ(computed.size(), 3u);
 }
 
-// Redoing an upstream unit makes the downstream unit stale; a scene failed upstream is not eligible downstream.
+// Redoing an upstream unit makes the downstream unit stale; a scene failed upstream is not eligible
+// downstream.
 TEST_F(RunUnitsTest, UpstreamRerunInvalidatesDownstream) {
   std::vector<std::string> computed;
   Run(Context("ingest", "", 1), &computed);
@@ -112,7 +115,8 @@ TEST_F(RunUnitsTest, UpstreamRerunInvalidatesDownstream) {
   ingest_force.common.force = true;
   Run(ingest_force, &computed, "c");
   int not_eligible = 0;
-  const auto units = SelectUnits(Context("visibility", "ingest", 1), catalogue_->Scenes(), &not_eligible);
+  const auto units =
+      SelectUnits(Context("visibility", "ingest", 1), catalogue_->Scenes(), &not_eligible);
   EXPECT_EQ(units.size(), 2u);
   EXPECT_EQ(not_eligible, 1);
 }
@@ -130,7 +134,8 @@ TEST_F(RunUnitsTest, FiltersUnits) {
   for (int k = 0; k < 2; ++k) {
     StageContext shard = Context("x", "", 1);
     shard.common.shard = std::to_string(k) + "/2";
-    for (const auto& u : SelectUnits(shard, catalogue_->Scenes(), &not_eligible)) EXPECT_TRUE(seen.insert(u.name).second);
+    for (const auto& u : SelectUnits(shard, catalogue_->Scenes(), &not_eligible))
+      EXPECT_TRUE(seen.insert(u.name).second);
   }
   EXPECT_EQ(seen.size(), 3u);
 }

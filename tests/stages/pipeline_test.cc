@@ -1,5 +1,5 @@
-// End-to-end tests through the stage binaries, as a user runs them: a batch with broken scenes, resume after
-// kill -9, shards merged, workflow validation.
+// End-to-end tests through the stage binaries, as a user runs them: a batch with broken scenes,
+// resume after kill -9, shards merged, workflow validation.
 #include <gtest/gtest.h>
 #include <signal.h>
 #include <sys/wait.h>
@@ -30,14 +30,16 @@ std::string FirstDifference(const std::string& a, const std::string& b) {
     const bool more_a = static_cast<bool>(std::getline(sa, la));
     const bool more_b = static_cast<bool>(std::getline(sb, lb));
     if (!more_a && !more_b) return "";
-    if (la != lb || more_a != more_b) return "line " + std::to_string(line) + ":\n  got      " + la + "\n  expected " + lb;
+    if (la != lb || more_a != more_b)
+      return "line " + std::to_string(line) + ":\n  got      " + la + "\n  expected " + lb;
   }
 }
 
 std::string Manifest(const test::TempDir& dir, const std::vector<std::string>& scenes) {
   std::string list;
   for (const auto& s : scenes) list += (list.empty() ? "\"" : ", \"") + s + "\"";
-  test::WriteText(dir.File("manifest.yaml"), "name: synth\nkind: arkitscenes\nroot: raw\nscenes: [" + list + "]\n");
+  test::WriteText(dir.File("manifest.yaml"),
+                  "name: synth\nkind: arkitscenes\nroot: raw\nscenes: [" + list + "]\n");
   return dir.File("manifest.yaml");
 }
 
@@ -48,25 +50,28 @@ std::string FirstFile(const fs::path& folder) {
   return names.front();
 }
 
-// Broken scenes in a batch: each fails alone with a message naming the file and the problem; the others go
-// through every stage; the report lists the failures; the exit codes say "some units failed" (3).
+// Broken scenes in a batch: each fails alone with a message naming the file and the problem; the
+// others go through every stage; the report lists the failures; the exit codes say "some units
+// failed" (3).
 TEST(Pipeline, BrokenScenesFailAloneWithClearReasons) {
   test::TempDir dir;
   const fs::path raw = dir.path() / "raw";
   const std::vector<std::string> ids = {"1001", "1002", "1003", "1004", "1005", "1006", "1007"};
   test::RenderSmallScenes(raw.string(), ids);
-  fs::remove(raw / "1002" / "1002_3dod_mesh.ply");                                       // no mesh
-  std::ofstream(raw / "1003" / "lowres_wide.traj", std::ios::app) << "1010.5 nan 0 0 0 0 0\n";  // NaN pose
-  const std::string png = FirstFile(raw / "1004" / "vga_wide");                           // truncated PNG
+  fs::remove(raw / "1002" / "1002_3dod_mesh.ply");  // no mesh
+  std::ofstream(raw / "1003" / "lowres_wide.traj", std::ios::app)
+      << "1010.5 nan 0 0 0 0 0\n";                               // NaN pose
+  const std::string png = FirstFile(raw / "1004" / "vga_wide");  // truncated PNG
   fs::resize_file(png, fs::file_size(png) / 2);
-  const std::string pincam = FirstFile(raw / "1005" / "vga_wide_intrinsics");             // 5 numbers
+  const std::string pincam = FirstFile(raw / "1005" / "vga_wide_intrinsics");  // 5 numbers
   test::WriteText(pincam, "160 120 147.2 147.2 80\n");
-  const std::string mesh = (raw / "1006" / "1006_3dod_mesh.ply").string();                // corrupt PLY
+  const std::string mesh = (raw / "1006" / "1006_3dod_mesh.ply").string();  // corrupt PLY
   fs::resize_file(mesh, fs::file_size(mesh) - 100);
-  fs::remove_all(raw / "1007");                                                           // missing scene folder
+  fs::remove_all(raw / "1007");  // missing scene folder
 
   const std::string catalogue = dir.File("c.sqlite");
-  const std::string manifest = Manifest(dir, {"1001", "1002", "1003", "1004", "1005", "1006", "1007"});
+  const std::string manifest =
+      Manifest(dir, {"1001", "1002", "1003", "1004", "1005", "1006", "1007"});
   test::CommandResult r = RunStage("ingest", {"--catalogue", catalogue, "--manifest", manifest});
   EXPECT_EQ(r.exit_code, 3) << r.output;
   EXPECT_NE(r.output.find("2 done, 0 skipped, 5 failed"), std::string::npos) << r.output;
@@ -80,11 +85,13 @@ TEST(Pipeline, BrokenScenesFailAloneWithClearReasons) {
   Catalogue c(catalogue);
   std::map<std::string, SceneRecord> scenes;
   for (const auto& s : c.Scenes()) scenes[s.name] = s;
-  auto expect_failed = [&](const std::string& id, const std::string& stage, const std::vector<std::string>& words) {
+  auto expect_failed = [&](const std::string& id, const std::string& stage,
+                           const std::vector<std::string>& words) {
     const SceneRecord& s = scenes.at(id);
     EXPECT_EQ(s.status, "failed") << id;
     EXPECT_EQ(s.failed_stage, stage) << id;
-    for (const auto& w : words) EXPECT_NE(s.failure_reason.find(w), std::string::npos) << id << ": " << s.failure_reason;
+    for (const auto& w : words)
+      EXPECT_NE(s.failure_reason.find(w), std::string::npos) << id << ": " << s.failure_reason;
   };
   expect_failed("1002", "ingest", {"1002_3dod_mesh.ply", "no mesh"});
   expect_failed("1003", "ingest", {"lowres_wide.traj:line ", "not finite"});
@@ -95,7 +102,8 @@ TEST(Pipeline, BrokenScenesFailAloneWithClearReasons) {
   EXPECT_EQ(scenes.at("1001").status, "ok");
   EXPECT_GT(c.Pairs(scenes.at("1001").scene_id).size(), 10u);
   const auto pairs = c.Pairs(scenes.at("1001").scene_id);
-  EXPECT_GT(std::count_if(pairs.begin(), pairs.end(), [](const PairRecord& p) { return p.selected; }), 0);
+  EXPECT_GT(
+      std::count_if(pairs.begin(), pairs.end(), [](const PairRecord& p) { return p.selected; }), 0);
 
   const auto report = nlohmann::json::parse(ReadFileToString(dir.File("report.json")));
   EXPECT_EQ(report["datasets"][0]["failed_scenes"], 6);  // five at ingest, one at visibility
@@ -106,30 +114,40 @@ TEST(Pipeline, BrokenScenesFailAloneWithClearReasons) {
 TEST(Pipeline, ManifestPointingNowhereIsAnError) {
   test::TempDir dir;
   test::WriteText(dir.File("m.yaml"), "name: x\nkind: arkitscenes\nroot: /nonexistent/raw\n");
-  const test::CommandResult r = RunStage("ingest", {"--catalogue", dir.File("c.sqlite"), "--manifest", dir.File("m.yaml")});
+  const test::CommandResult r =
+      RunStage("ingest", {"--catalogue", dir.File("c.sqlite"), "--manifest", dir.File("m.yaml")});
   EXPECT_EQ(r.exit_code, 2);
-  EXPECT_NE(r.output.find(dir.File("m.yaml") + ":line 3: key 'root'"), std::string::npos) << r.output;
-  EXPECT_EQ(RunStage("overlap", {"--catalogue", dir.File("c.sqlite"), "--min-iou", "3"}).exit_code, 2);
+  EXPECT_NE(r.output.find(dir.File("m.yaml") + ":line 3: key 'root'"), std::string::npos)
+      << r.output;
+  EXPECT_EQ(RunStage("overlap", {"--catalogue", dir.File("c.sqlite"), "--min-iou", "3"}).exit_code,
+            2);
   EXPECT_EQ(RunStage("overlap", {"--bogus"}).exit_code, 2);
   EXPECT_EQ(RunStage("overlap", {"--help"}).exit_code, 0);
 }
 
-std::string WriteWorkflow(const test::TempDir& dir, const std::vector<std::string>& ids, const std::string& extra = "") {
+std::string WriteWorkflow(const test::TempDir& dir, const std::vector<std::string>& ids,
+                          const std::string& extra = "") {
   std::string list;
   for (const auto& s : ids) list += (list.empty() ? "\"" : ", \"") + s + "\"";
   Manifest(dir, ids);
-  test::WriteText(dir.File("wf.yaml"),
-                  "workflow: test\nworkdir: work\ncatalogue: c.sqlite\ndatasets: [manifest.yaml]\nsteps:\n"
-                  "  - stage: render\n    args: {root: ../raw, frames: 24, fps: 2, width: 160, height: 120, no-lowres: true,"
-                  " cell-m: 0.08, no-progress: true, scenes: [" + list + "]}\n"
-                  "  - stage: ingest\n    args: {no-progress: true}\n  - stage: visibility\n    args: {no-progress: true}\n"
-                  "  - stage: overlap\n    args: {no-progress: true, min-iou: 0.05}\n"
-                  "  - stage: select\n    args: {no-progress: true}\n" + extra);
+  test::WriteText(
+      dir.File("wf.yaml"),
+      "workflow: test\nworkdir: work\ncatalogue: c.sqlite\ndatasets: [manifest.yaml]\nsteps:\n"
+      "  - stage: render\n    args: {root: ../raw, frames: 24, fps: 2, width: 160, height: 120, "
+      "no-lowres: true,"
+      " cell-m: 0.08, no-progress: true, scenes: [" +
+          list +
+          "]}\n"
+          "  - stage: ingest\n    args: {no-progress: true}\n  - stage: visibility\n    args: "
+          "{no-progress: true}\n"
+          "  - stage: overlap\n    args: {no-progress: true, min-iou: 0.05}\n"
+          "  - stage: select\n    args: {no-progress: true}\n" +
+          extra);
   return dir.File("wf.yaml");
 }
 
-// kill -9 at many moments of a workflow run (runner and its stage child together), then rerun: the catalogue
-// ends up exactly as after an uninterrupted run.
+// kill -9 at many moments of a workflow run (runner and its stage child together), then rerun: the
+// catalogue ends up exactly as after an uninterrupted run.
 TEST(Pipeline, KillNineThenRerunGivesTheSameCatalogue) {
   const std::vector<std::string> ids = {"2001", "2002", "2003", "2004"};
   test::TempDir reference_dir;
@@ -137,7 +155,8 @@ TEST(Pipeline, KillNineThenRerunGivesTheSameCatalogue) {
   const auto start = std::chrono::steady_clock::now();
   test::CommandResult r = RunStage("run", {workflow, "--log-level", "warn"});
   ASSERT_EQ(r.exit_code, 0) << r.output;
-  const double full_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  const double full_seconds =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   const std::string reference = test::DumpCatalogue(reference_dir.File("work/c.sqlite"));
   ASSERT_NE(reference.find("pair|"), std::string::npos);
 
@@ -150,7 +169,8 @@ TEST(Pipeline, KillNineThenRerunGivesTheSameCatalogue) {
     if (pid == 0) {
       setpgid(0, 0);
       const std::string binary = test::BinDir() + "/xvc-run";
-      execl(binary.c_str(), binary.c_str(), wf.c_str(), "--log-level", "off", static_cast<char*>(nullptr));
+      execl(binary.c_str(), binary.c_str(), wf.c_str(), "--log-level", "off",
+            static_cast<char*>(nullptr));
       _exit(127);
     }
     setpgid(pid, pid);
@@ -169,7 +189,8 @@ TEST(Pipeline, KillNineThenRerunGivesTheSameCatalogue) {
   EXPECT_GE(interrupted, 4) << "the kills should land while the workflow runs";
 }
 
-// Shards run into their own catalogues and merged give the single-run catalogue; merging again changes nothing.
+// Shards run into their own catalogues and merged give the single-run catalogue; merging again
+// changes nothing.
 TEST(Pipeline, ShardsMergeIntoTheSingleRunCatalogue) {
   const std::vector<std::string> ids = {"3001", "3002", "3003", "3004", "3005"};
   test::TempDir dir;
@@ -190,7 +211,8 @@ TEST(Pipeline, ShardsMergeIntoTheSingleRunCatalogue) {
   Catalogue shard0(dir.File("shard0.sqlite"));
   EXPECT_LT(shard0.Scenes().size(), ids.size());
   EXPECT_GT(shard0.Scenes().size(), 0u);
-  auto r = RunStage("merge", {"--into", dir.File("merged.sqlite"), dir.File("shard0.sqlite"), dir.File("shard1.sqlite")});
+  auto r = RunStage("merge", {"--into", dir.File("merged.sqlite"), dir.File("shard0.sqlite"),
+                              dir.File("shard1.sqlite")});
   ASSERT_EQ(r.exit_code, 0) << r.output;
   const std::string single = test::DumpCatalogue(dir.File("single.sqlite"));
   EXPECT_EQ(FirstDifference(test::DumpCatalogue(dir.File("merged.sqlite")), single), "");
@@ -202,19 +224,24 @@ TEST(Pipeline, ShardsMergeIntoTheSingleRunCatalogue) {
   EXPECT_NE(r.output.find("0 done, 5 skipped"), std::string::npos) << r.output;
 }
 
-// Workflow files: unknown keys and wrong types name file, line and key before anything runs; --dry-run prints
-// the plan; --only runs one step.
+// Workflow files: unknown keys and wrong types name file, line and key before anything runs;
+// --dry-run prints the plan; --only runs one step.
 TEST(Workflow, ValidatesAndPlans) {
   test::TempDir dir;
-  std::string wf = WriteWorkflow(dir, {"4001"}, "  - stage: report\n    args: {out: r.html, min-iuo: 3}\n");
+  std::string wf =
+      WriteWorkflow(dir, {"4001"}, "  - stage: report\n    args: {out: r.html, min-iuo: 3}\n");
   test::CommandResult r = RunStage("run", {wf});
   EXPECT_EQ(r.exit_code, 2);
-  EXPECT_NE(r.output.find(wf + ":line 17: unknown key 'min-iuo' for stage report"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find(wf + ":line 17: unknown key 'min-iuo' for stage report"),
+            std::string::npos)
+      << r.output;
   EXPECT_FALSE(fs::exists(dir.File("work")));
   wf = WriteWorkflow(dir, {"4001"}, "  - stage: report\n    args: {bins: many}\n");
   r = RunStage("run", {wf});
   EXPECT_EQ(r.exit_code, 2);
-  EXPECT_NE(r.output.find(":line 17: key 'bins': expected an integer, got 'many'"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find(":line 17: key 'bins': expected an integer, got 'many'"),
+            std::string::npos)
+      << r.output;
   wf = WriteWorkflow(dir, {"4001"}, "  - stage: reprot\n");
   r = RunStage("run", {wf});
   EXPECT_NE(r.output.find("unknown stage 'reprot'"), std::string::npos) << r.output;
@@ -226,14 +253,18 @@ TEST(Workflow, ValidatesAndPlans) {
   r = RunStage("run", {wf, "--dry-run"});
   EXPECT_EQ(r.exit_code, 0) << r.output;
   EXPECT_NE(r.output.find("step 6/6 report"), std::string::npos) << r.output;
-  EXPECT_NE(r.output.find("xvc-overlap --catalogue " + (fs::path(dir.path()) / "work" / "c.sqlite").string() +
-                          " --no-progress --min-iou 0.05"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("xvc-overlap --catalogue " +
+                          (fs::path(dir.path()) / "work" / "c.sqlite").string() +
+                          " --no-progress --min-iou 0.05"),
+            std::string::npos)
+      << r.output;
   EXPECT_FALSE(fs::exists(dir.File("work/c.sqlite")));
   r = RunStage("run", {wf, "--only", "render"});
   EXPECT_EQ(r.exit_code, 0) << r.output;
   EXPECT_TRUE(fs::exists(dir.File("raw/4001/.xvc-render.json")));
   EXPECT_FALSE(fs::exists(dir.File("work/c.sqlite")));
-  r = RunStage("run", {wf, "--from", "overlap"});  // nothing ingested yet: overlap has no units, select neither
+  r = RunStage("run", {wf, "--from",
+                       "overlap"});  // nothing ingested yet: overlap has no units, select neither
   EXPECT_EQ(r.exit_code, 0) << r.output;
   r = RunStage("run", {wf});
   EXPECT_EQ(r.exit_code, 0) << r.output;
@@ -243,6 +274,28 @@ TEST(Workflow, ValidatesAndPlans) {
   r = RunStage("run", {wf});
   EXPECT_EQ(r.exit_code, 2) << r.output;
   EXPECT_NE(r.output.find("step report failed with exit code 2"), std::string::npos) << r.output;
+}
+
+// xvc-render --mesh renders any coloured PLY (here the mesh of a rendered room) into the same
+// layout, and the result ingests.
+TEST(Pipeline, RendersAGivenMesh) {
+  test::TempDir dir;
+  test::RenderSmallScenes(dir.File("raw"), {"5001"}, 4);
+  const test::CommandResult r =
+      RunStage("render", {"--root", dir.File("raw"), "--scenes", "5002", "--mesh",
+                          dir.File("raw/5001/5001_3dod_mesh.ply"), "--frames", "6", "--fps", "2",
+                          "--width", "96", "--height", "72", "--no-lowres"});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_EQ(std::distance(fs::directory_iterator(dir.File("raw/5002/vga_wide")),
+                          fs::directory_iterator()),
+            6);
+  const std::string manifest = Manifest(dir, {"5002"});
+  EXPECT_EQ(RunStage("ingest", {"--catalogue", dir.File("c.sqlite"), "--manifest", manifest,
+                                "--subsampling", "none"})
+                .exit_code,
+            0);
+  Catalogue c(dir.File("c.sqlite"));
+  EXPECT_EQ(c.Images(c.Scenes()[0].scene_id).size(), 6u);
 }
 
 }  // namespace

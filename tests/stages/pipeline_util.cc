@@ -25,7 +25,8 @@ CommandResult RunCommand(const std::string& command) {
 
 CommandResult RunStage(const std::string& stage, const std::vector<std::string>& args) {
   std::string command = "'" + BinDir() + "/xvc-" + stage + "' --no-progress";
-  if (stage == "run" || stage == "merge" || stage == "report") command = "'" + BinDir() + "/xvc-" + stage + "'";
+  if (stage == "run" || stage == "merge" || stage == "report")
+    command = "'" + BinDir() + "/xvc-" + stage + "'";
   for (const std::string& a : args) command += " '" + a + "'";
   return RunCommand(command);
 }
@@ -41,27 +42,44 @@ std::string DumpCatalogue(const std::string& path) {
     }
   };
   // The root is absolute and differs between test folders: only its last component is compared.
-  dump("SELECT 'dataset|' || name || '|' || kind || '|' || replace(root, rtrim(root, replace(root, '/', '')), '') FROM datasets ORDER BY name");
-  dump("SELECT 'scene|' || d.name || '|' || s.name || '|' || s.path || '|' || s.geometry_path || '|' || s.status || '|' || "
-       "s.failed_stage || '|' || s.failure_reason || '|' || s.info FROM scenes s JOIN datasets d USING (dataset_id) "
-       "ORDER BY d.name, s.name");
-  dump("SELECT 'image|' || s.name || '|' || i.path || '|' || i.width || 'x' || i.height || '|' || i.params || '|' || "
-       "printf('%.12f %.12f %.12f %.12f %.12f %.12f %.12f %.6f', i.qw, i.qx, i.qy, i.qz, i.tx, i.ty, i.tz, i.timestamp) "
-       "FROM images i JOIN scenes s USING (scene_id) ORDER BY s.name, i.path");
-  dump("SELECT 'visibility|' || s.name || '|' || i.path || '|' || v.num_visible || '|' || hex(v.point_ids) FROM visibility v "
-       "JOIN images i USING (image_id) JOIN scenes s USING (scene_id) ORDER BY s.name, i.path");
-  dump("SELECT 'pair|' || s.name || '|' || a.path || '|' || b.path || '|' || printf('%.9f %.6f %.9f', p.iou, p.angle_deg, p.score) "
-       "|| '|' || p.selected FROM pairs p JOIN scenes s USING (scene_id) JOIN images a ON a.image_id = p.image1_id "
-       "JOIN images b ON b.image_id = p.image2_id ORDER BY s.name, a.path, b.path");
-  // The hash covers the upstream run's finish time and messages carry timings, so both differ between two runs of
-  // the same work: left out.
-  dump("SELECT 'run|' || stage || '|' || unit || '|' || status FROM stage_runs ORDER BY stage, unit");
+  dump(
+      "SELECT 'dataset|' || name || '|' || kind || '|' || replace(root, rtrim(root, replace(root, "
+      "'/', '')), '') FROM datasets ORDER BY name");
+  dump(
+      "SELECT 'scene|' || d.name || '|' || s.name || '|' || s.path || '|' || s.geometry_path || "
+      "'|' || s.status || '|' || "
+      "s.failed_stage || '|' || s.failure_reason || '|' || s.info FROM scenes s JOIN datasets d "
+      "USING (dataset_id) "
+      "ORDER BY d.name, s.name");
+  dump(
+      "SELECT 'image|' || s.name || '|' || i.path || '|' || i.width || 'x' || i.height || '|' || "
+      "i.params || '|' || "
+      "printf('%.12f %.12f %.12f %.12f %.12f %.12f %.12f %.6f', i.qw, i.qx, i.qy, i.qz, i.tx, "
+      "i.ty, i.tz, i.timestamp) "
+      "FROM images i JOIN scenes s USING (scene_id) ORDER BY s.name, i.path");
+  dump(
+      "SELECT 'visibility|' || s.name || '|' || i.path || '|' || v.num_visible || '|' || "
+      "hex(v.point_ids) FROM visibility v "
+      "JOIN images i USING (image_id) JOIN scenes s USING (scene_id) ORDER BY s.name, i.path");
+  dump(
+      "SELECT 'pair|' || s.name || '|' || a.path || '|' || b.path || '|' || printf('%.9f %.6f "
+      "%.9f', p.iou, p.angle_deg, p.score) "
+      "|| '|' || p.selected FROM pairs p JOIN scenes s USING (scene_id) JOIN images a ON "
+      "a.image_id = p.image1_id "
+      "JOIN images b ON b.image_id = p.image2_id ORDER BY s.name, a.path, b.path");
+  // The hash covers the upstream run's finish time and messages carry timings, so both differ
+  // between two runs of the same work: left out.
+  dump(
+      "SELECT 'run|' || stage || '|' || unit || '|' || status FROM stage_runs ORDER BY stage, "
+      "unit");
   return out.str();
 }
 
 void RenderSmallScenes(const std::string& root, const std::vector<std::string>& ids, int frames) {
-  std::vector<std::string> args = {"--root", root, "--frames", std::to_string(frames), "--fps", "2", "--width", "160",
-                                   "--height", "120", "--no-lowres", "--cell-m", "0.1", "--log-level", "warn", "--scenes"};
+  std::vector<std::string> args = {"--root",   root,          "--frames",    std::to_string(frames),
+                                   "--fps",    "2",           "--width",     "160",
+                                   "--height", "120",         "--no-lowres", "--cell-m",
+                                   "0.1",      "--log-level", "warn",        "--scenes"};
   args.insert(args.end(), ids.begin(), ids.end());
   const CommandResult r = RunStage("render", args);
   if (r.exit_code != 0) throw std::runtime_error("xvc-render failed: " + r.output);

@@ -17,11 +17,13 @@ CommandResult RunCommand(const std::string& command);
 // `<bin>/xvc-<stage> args...` (arguments are shell-quoted).
 CommandResult RunStage(const std::string& stage, const std::vector<std::string>& args);
 
-// A canonical text dump of a catalogue by natural keys (dataset, scene and image names), leaving out row ids and
-// timestamps: two catalogues with the same content dump the same, whatever order their rows were written in.
+// A canonical text dump of a catalogue by natural keys (dataset, scene and image names), leaving
+// out row ids and timestamps: two catalogues with the same content dump the same, whatever order
+// their rows were written in.
 std::string DumpCatalogue(const std::string& path);
 
 // Renders small ARKitScenes-format rooms (160x120, few frames) into root for the given video ids.
-void RenderSmallScenes(const std::string& root, const std::vector<std::string>& ids, int frames = 24);
+void RenderSmallScenes(const std::string& root, const std::vector<std::string>& ids,
+                       int frames = 24);
 
 }  // namespace xvc::test
