@@ -1,10 +1,13 @@
 xvc_add_library(NAME geometry
   SRCS
     arkitscenes.cc
+    camera_models.cc
+    colmap.cc
     embree_scene.cc
     error.cc
     file_util.cc
     image_check.cc
+    kapture.cc
     mesh.cc
     pose.cc
     render.cc

@@ -1,0 +1,163 @@
+#include "geometry/colmap.h"
+
+#include <gtest/gtest.h>
+
+#include <filesystem>
+
+#include "geometry/error.h"
+#include "geometry/file_util.h"
+#include "tests/stages/pipeline_util.h"
+#include "tests/test_util.h"
+
+namespace xvc {
+namespace {
+namespace fs = std::filesystem;
+
+std::string Maupertuis() {
+  return test::SharedDir() + "/fixtures/kapture/samples/maupertuis/colmap/reconstruction";
+}
+
+std::string ErrorOf(const std::function<void()>& f) {
+  try {
+    f();
+  } catch (const DataError& e) {
+    return e.what();
+  }
+  return "";
+}
+
+void ExpectSameModel(const ColmapModel& a, const ColmapModel& b) {
+  ASSERT_EQ(a.cameras.size(), b.cameras.size());
+  ASSERT_EQ(a.images.size(), b.images.size());
+  ASSERT_EQ(a.points.size(), b.points.size());
+  for (const auto& [id, camera] : a.cameras) {
+    EXPECT_EQ(camera.intrinsics.model, b.cameras.at(id).intrinsics.model);
+    EXPECT_EQ(camera.intrinsics.params, b.cameras.at(id).intrinsics.params);
+  }
+  for (const auto& [id, image] : a.images) {
+    const ColmapImage& other = b.images.at(id);
+    EXPECT_EQ(image.name, other.name);
+    EXPECT_LT((image.cam_from_world.translation - other.cam_from_world.translation).norm(), 1e-9);
+    EXPECT_LT(image.cam_from_world.rotation.angularDistance(other.cam_from_world.rotation), 1e-9);
+    EXPECT_EQ(image.point3d_ids, other.point3d_ids);
+  }
+  for (const auto& [id, point] : a.points) {
+    EXPECT_LT((point.xyz - b.points.at(id).xyz).norm(), 1e-9);
+    EXPECT_EQ(point.track, b.points.at(id).track);
+  }
+}
+
+// The real maupertuis text model (kapture's sample) reads: 1 SIMPLE_PINHOLE camera, 4 images, 1,039
+// points.
+TEST(Colmap, ReadsMaupertuisText) {
+  const ColmapModel model = ReadColmapModel(Maupertuis());
+  ASSERT_EQ(model.cameras.size(), 1u);
+  EXPECT_EQ(model.cameras.at(1).intrinsics.model, "SIMPLE_PINHOLE");
+  EXPECT_EQ(model.cameras.at(1).intrinsics.params, (std::vector<double>{1847.53, 959.5, 539.5}));
+  ASSERT_EQ(model.images.size(), 4u);
+  EXPECT_EQ(model.images.at(4).name, "03.jpg");
+  EXPECT_NEAR(model.images.at(4).cam_from_world.rotation.w(),
+              0.860298 / std::sqrt(0.860298 * 0.860298 + 0.0113506 * 0.0113506 +
+                                   0.344769 * 0.344769 + 0.375358 * 0.375358),
+              1e-12);
+  EXPECT_EQ(model.points.size(), 1039u);
+  EXPECT_EQ(model.points.at(708).track.size(), 4u);
+}
+
+// Our binary writer and reader agree with the text model, and with COLMAP's own model_converter
+// both ways.
+TEST(Colmap, BinaryRoundTripAndColmapCrossCheck) {
+  test::TempDir dir;
+  const ColmapModel text = ReadColmapText(Maupertuis());
+  WriteColmapBinary(dir.File("ours_bin"), text);
+  ExpectSameModel(ReadColmapBinary(dir.File("ours_bin")), text);
+  WriteColmapText(dir.File("ours_txt"), text);
+  ExpectSameModel(ReadColmapText(dir.File("ours_txt")), text);
+  // COLMAP converts its text model to binary: our binary reader reads that; and converts our binary
+  // back to text.
+  fs::create_directories(dir.File("colmap_bin"));
+  fs::create_directories(dir.File("colmap_txt"));
+  auto r = test::RunCommand("QT_QPA_PLATFORM=offscreen colmap model_converter --input_path '" +
+                            Maupertuis() + "' --output_path '" + dir.File("colmap_bin") +
+                            "' --output_type BIN");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  ExpectSameModel(ReadColmapBinary(dir.File("colmap_bin")), text);
+  r = test::RunCommand("QT_QPA_PLATFORM=offscreen colmap model_converter --input_path '" +
+                       dir.File("ours_bin") + "' --output_path '" + dir.File("colmap_txt") +
+                       "' --output_type TXT");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  ExpectSameModel(ReadColmapText(dir.File("colmap_txt")), text);
+}
+
+// Every camera model survives a binary round trip; an image line with no points (empty second line)
+// parses.
+TEST(Colmap, AllCameraModelsAndEmptyPointLines) {
+  test::TempDir dir;
+  ColmapModel model;
+  uint32_t id = 1;
+  for (const CameraModelInfo& info : AllCameraModels()) {
+    ColmapCamera camera;
+    camera.camera_id = id;
+    camera.intrinsics = {info.name, 640, 480, std::vector<double>(info.num_params, 0.01)};
+    camera.intrinsics.params[0] = 500;
+    if (info.num_params > 3) camera.intrinsics.params[1] = 500;
+    model.cameras[id] = camera;
+    ColmapImage image;
+    image.image_id = id;
+    image.camera_id = id;
+    image.name = "img" + std::to_string(id) + ".jpg";
+    model.images[id] = image;
+    ++id;
+  }
+  WriteColmapBinary(dir.File("bin"), model);
+  const ColmapModel read = ReadColmapBinary(dir.File("bin"));
+  ExpectSameModel(read, model);
+  WriteColmapText(dir.File("txt"), model);
+  ExpectSameModel(ReadColmapText(dir.File("txt")), model);
+  EXPECT_EQ(ReadColmapText(dir.File("txt")).images.at(3).points2d.size(), 0u);
+}
+
+// Malformed models name the file and the line or byte offset.
+TEST(Colmap, MalformedModelsAreDataErrors) {
+  test::TempDir dir;
+  const ColmapModel text = ReadColmapText(Maupertuis());
+  WriteColmapBinary(dir.File("bin"), text);
+  const std::string points = ReadFileToString(dir.File("bin/points3D.bin"));
+  test::WriteText(dir.File("bin/points3D.bin"), points.substr(0, points.size() - 5));
+  std::string e = ErrorOf([&] { ReadColmapBinary(dir.File("bin")); });
+  EXPECT_NE(e.find("points3D.bin:byte "), std::string::npos) << e;
+  EXPECT_TRUE(e.find("truncated") != std::string::npos ||
+              e.find("disagrees with the file size") != std::string::npos)
+      << e;
+  // A count that promises more than the file holds.
+  std::string images = ReadFileToString(dir.File("bin/images.bin"));
+  images[5] = 1;  // 2^40 images
+  test::WriteText(dir.File("bin/images.bin"), images);
+  e = ErrorOf([&] { ReadColmapBinary(dir.File("bin")); });
+  EXPECT_NE(e.find("disagrees with the file size"), std::string::npos) << e;
+  // Text: a point id that the model does not have, and a quaternion of norm 0.
+  fs::create_directories(dir.File("txt"));
+  test::WriteText(dir.File("txt/cameras.txt"), "1 PINHOLE 100 100 50 50 50 50\n");
+  test::WriteText(dir.File("txt/points3D.txt"), "# none\n");
+  test::WriteText(dir.File("txt/images.txt"), "1 1 0 0 0 0 0 0 1 a.jpg\n10 20 7\n");
+  e = ErrorOf([&] { ReadColmapText(dir.File("txt")); });
+  EXPECT_NE(e.find("observes point3D 7"), std::string::npos) << e;
+  test::WriteText(dir.File("txt/images.txt"), "1 0 0 0 0 0 0 0 1 a.jpg\n\n");
+  e = ErrorOf([&] { ReadColmapText(dir.File("txt")); });
+  EXPECT_NE(e.find("images.txt:line 1: quaternion has norm 0"), std::string::npos) << e;
+  test::WriteText(dir.File("txt/images.txt"), "1 1 0 0 0 0 0 0 2 a.jpg\n\n");
+  EXPECT_NE(ErrorOf([&] { ReadColmapText(dir.File("txt")); }).find("uses camera 2"),
+            std::string::npos);
+  test::WriteText(dir.File("txt/cameras.txt"), "1 PINHOLE 100 100 50 50 50\n");
+  e = ErrorOf([&] { ReadColmapText(dir.File("txt")); });
+  EXPECT_NE(e.find("cameras.txt:line 1: PINHOLE takes 4 parameters, got 3"), std::string::npos)
+      << e;
+  test::WriteText(dir.File("txt/cameras.txt"), "1 PINHOL 100 100 50 50 50 50\n");
+  EXPECT_NE(ErrorOf([&] { ReadColmapText(dir.File("txt")); }).find("unknown camera model 'PINHOL'"),
+            std::string::npos);
+  EXPECT_NE(ErrorOf([&] { ReadColmapModel(dir.File("nothing")); }).find("does not exist"),
+            std::string::npos);
+}
+
+}  // namespace
+}  // namespace xvc

@@ -1,0 +1,120 @@
+#include "geometry/kapture.h"
+
+#include <gtest/gtest.h>
+
+#include "geometry/colmap.h"
+#include "geometry/error.h"
+#include "tests/test_util.h"
+
+namespace xvc {
+namespace {
+
+std::string Samples() { return test::SharedDir() + "/fixtures/kapture/samples"; }
+
+std::string ErrorOf(const std::string& root) {
+  try {
+    ReadKapture(root);
+  } catch (const DataError& e) {
+    return e.what();
+  }
+  return "";
+}
+
+// maupertuis in kapture and in COLMAP give the same camera centres (within 1e-6) for the same
+// images.
+TEST(Kapture, MaupertuisMatchesItsColmapTwin) {
+  const KaptureDataset kapture = ReadKapture(Samples() + "/maupertuis/kapture");
+  const ColmapModel colmap = ReadColmapModel(Samples() + "/maupertuis/colmap/reconstruction");
+  ASSERT_EQ(kapture.images.size(), 4u);
+  EXPECT_EQ(kapture.points3d.size(), 1039u);
+  EXPECT_EQ(kapture.sensors.at("cam_00001").camera->model, "SIMPLE_PINHOLE");
+  int compared = 0;
+  for (const KaptureImageRecord& record : kapture.images) {
+    const auto pose = kapture.SensorFromWorld(record.timestamp, record.device_id);
+    ASSERT_TRUE(pose) << record.image_path;
+    for (const auto& [id, image] : colmap.images) {
+      if (image.name != record.image_path) continue;
+      EXPECT_LT((CameraCenterInWorld(*pose) - CameraCenterInWorld(image.cam_from_world)).norm(),
+                1e-6)
+          << image.name;
+      ++compared;
+    }
+  }
+  EXPECT_EQ(compared, 4);
+}
+
+// berlin's device id has spaces and a '/': it parses whole, and its records find their poses.
+TEST(Kapture, BerlinDeviceIdWithSpaces) {
+  const KaptureDataset berlin = ReadKapture(Samples() + "/berlin/kapture");
+  const std::string id = "v2 apple iphone 4s back camera 4.28mm f/2.4 3264 2448 perspective 0.9722";
+  ASSERT_TRUE(berlin.sensors.count(id));
+  EXPECT_EQ(berlin.sensors.at(id).camera->model, "RADIAL");
+  EXPECT_EQ(berlin.sensors.at(id).camera->width, 3264);
+  ASSERT_EQ(berlin.images.size(), 3u);
+  EXPECT_EQ(berlin.images[0].device_id, id);
+  for (const auto& record : berlin.images)
+    EXPECT_TRUE(berlin.SensorFromWorld(record.timestamp, record.device_id));
+  EXPECT_EQ(berlin.sensors.at("GPS_" + id).type, "gnss");
+}
+
+// m1x: rig poses compose with sensor_from_rig: cam_from_world = cam_from_rig * rig_from_world.
+TEST(Kapture, M1xRigComposes) {
+  const KaptureDataset m1x = ReadKapture(Samples() + "/m1x");
+  ASSERT_TRUE(m1x.rigs.count("rig"));
+  const Rigid3d& cam_from_rig = m1x.rigs.at("rig").at("22970285");
+  int composed = 0;
+  for (const KaptureImageRecord& record : m1x.images) {
+    if (record.device_id != "22970285") continue;
+    const auto pose = m1x.SensorFromWorld(record.timestamp, record.device_id);
+    if (!m1x.trajectories.count({record.timestamp, "rig"})) {
+      EXPECT_FALSE(pose) << "no rig row at " << record.timestamp << ": no pose";
+      continue;
+    }
+    ASSERT_TRUE(pose);
+    const Rigid3d& rig_from_world = m1x.trajectories.at({record.timestamp, "rig"});
+    const Rigid3d expected = cam_from_rig * rig_from_world;
+    EXPECT_LT((pose->translation - expected.translation).norm(), 1e-12);
+    // The camera sits where the rig frame puts it: C_cam = world_from_rig * (rig position of the
+    // camera).
+    const Eigen::Vector3d in_rig = cam_from_rig.Inverse().translation;
+    EXPECT_LT((CameraCenterInWorld(*pose) - rig_from_world.Inverse() * in_rig).norm(), 1e-9);
+    ++composed;
+  }
+  EXPECT_GT(composed, 0);
+  EXPECT_EQ(m1x.sensors.at("22970285").camera->model, "FULL_OPENCV");
+  EXPECT_EQ(SplitKaptureLine(" a , b/c d ,, e "),
+            (std::vector<std::string>{"a", "b/c d", "", "e"}));
+}
+
+// Wrong version header, wrong column count, norm-0 quaternion, rig id = sensor id: errors with file
+// and line.
+TEST(Kapture, MalformedFilesAreDataErrors) {
+  test::TempDir dir;
+  const std::string sensors = dir.File("k/sensors/sensors.txt");
+  test::WriteText(sensors, "# kapture format: 2.0\ncam, , camera, PINHOLE, 10, 10, 5, 5, 5, 5\n");
+  EXPECT_NE(
+      ErrorOf(dir.File("k")).find("sensors.txt:line 1: unsupported kapture format version 2.0"),
+      std::string::npos);
+  test::WriteText(sensors, "cam, , camera, PINHOLE, 10, 10, 5, 5, 5, 5\n");
+  EXPECT_NE(ErrorOf(dir.File("k")).find("missing the '# kapture format: 1.x' header"),
+            std::string::npos);
+  test::WriteText(sensors, "# kapture format: 1.1\ncam, , camera, PINHOLE, 10, 10, 5, 5, 5\n");
+  EXPECT_NE(ErrorOf(dir.File("k")).find("line 2: sensor 'cam': PINHOLE takes 4 parameters"),
+            std::string::npos);
+  test::WriteText(sensors, "# kapture format: 1.1\ncam, , camera, PINHOLE, 10, 10, 5, 5, 5, 5\n");
+  test::WriteText(dir.File("k/sensors/trajectories.txt"),
+                  "# kapture format: 1.1\n1, cam, 0, 0, 0, 0, 1, 2, 3\n");
+  EXPECT_NE(ErrorOf(dir.File("k")).find("trajectories.txt:line 2: quaternion has norm 0"),
+            std::string::npos);
+  test::WriteText(dir.File("k/sensors/trajectories.txt"), "1, cam, 1, 0, 0, 0, 1, 2\n");
+  EXPECT_NE(ErrorOf(dir.File("k")).find("expected 9 fields"), std::string::npos);
+  // Empty pose fields mean "unknown": no pose, no error.
+  test::WriteText(dir.File("k/sensors/trajectories.txt"), "1, cam, , , , , , , \n");
+  EXPECT_FALSE(ReadKapture(dir.File("k")).SensorFromWorld(1, "cam"));
+  test::WriteText(dir.File("k/sensors/rigs.txt"), "cam, cam, 1, 0, 0, 0, 0, 0, 0\n");
+  EXPECT_NE(ErrorOf(dir.File("k")).find("rig id 'cam' is also a sensor id"), std::string::npos);
+  EXPECT_NE(ErrorOf(dir.File("none")).find("not a kapture dataset"), std::string::npos);
+}
+
+}  // namespace
+}  // namespace xvc
