@@ -25,8 +25,10 @@ int main(int argc, char** argv) {
                  "Motion subsampling: degrees turned since the last kept frame");
   app.add_option("--max-pose-gap-s", options.arkitscenes.max_pose_gap_s,
                  "Frames between traj rows farther apart than this have no pose");
+  app.add_option("--session-gap-s", options.sfm.session_gap_s,
+                 "kapture: a longer gap between consecutive images starts a new capture session");
   app.add_flag("!--no-check-images", options.arkitscenes.check_images,
-               "Do not verify the PNG files of kept frames");
+               "Do not verify image files (structure, and size against the camera)");
   return StageMain(&app, argc, argv, [&] {
     SetUpLogging(common.log_level);
     const auto parsed = FrameSubsamplingFromString(subsampling);
@@ -34,6 +36,7 @@ int main(int argc, char** argv) {
       throw std::invalid_argument("--subsampling must be none, stride or motion, got '" +
                                   subsampling + "'");
     options.arkitscenes.subsampling = *parsed;
+    options.sfm.check_images = options.arkitscenes.check_images;
     for (const std::string& problem : {common.Check(), options.Check()})
       if (!problem.empty()) throw std::invalid_argument(problem);
     SPDLOG_INFO("xvc-ingest configuration: {}", options.ToJson().dump());

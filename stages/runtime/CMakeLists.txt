@@ -7,6 +7,7 @@ xvc_add_library(NAME runtime
     pairs_stages.cc
     render_stage.cc
     report.cc
+    sfm_ingest.cc
     sqlite.cc
     stage.cc
     visibility_stage.cc

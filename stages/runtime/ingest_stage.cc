@@ -4,13 +4,86 @@
 
 #include "geometry/error.h"
 #include "stages/runtime/manifest.h"
+#include "stages/runtime/sfm_ingest.h"
 #include "stages/runtime/stages.h"
 
 namespace xvc {
 namespace fs = std::filesystem;
+namespace {
+
+// One work unit of a manifest: its scene name, folder and (SfM kinds) model.
+struct IngestUnit {
+  std::string scene;
+  SfmUnit sfm;  // unused for arkitscenes
+};
+
+std::vector<IngestUnit> ExpandManifest(const DatasetManifest& manifest) {
+  std::vector<IngestUnit> units;
+  for (const std::string& folder : manifest.scenes) {
+    if (manifest.kind == "arkitscenes") {
+      units.push_back({folder, {}});
+    } else {
+      for (const SfmUnit& u : ExpandSfmScene(manifest, folder)) units.push_back({u.scene, u});
+    }
+  }
+  return units;
+}
+
+// Reads an ARKitScenes video folder into image records.
+UnitWriter ArkitScenesUnit(const DatasetManifest& manifest, const WorkUnit& unit,
+                           const ArkitScenesOptions& options) {
+  const std::string scene_dir = (fs::path(manifest.root) / unit.scene).string();
+  const ArkitScene scene = ReadArkitScene(scene_dir, unit.scene, options);
+  std::vector<ImageRecord> images;
+  for (const ArkitFrame& frame : scene.frames) {
+    ImageRecord image;
+    image.path = unit.scene + "/" + frame.image_path;
+    image.width = frame.camera.width;
+    image.height = frame.camera.height;
+    image.camera_model = "PINHOLE";
+    image.params = {frame.camera.fx, frame.camera.fy, frame.camera.cx, frame.camera.cy};
+    image.cam_from_world = frame.cam_from_world;
+    image.timestamp_s = frame.timestamp_s;
+    image.session = unit.scene;
+    images.push_back(image);
+  }
+  const nlohmann::json info = {{"frames_listed", scene.frames_listed},
+                               {"frames_without_pose", scene.frames_without_pose},
+                               {"frames_without_intrinsics", scene.frames_without_intrinsics},
+                               {"frames_subsampled_away", scene.frames_subsampled_away},
+                               {"frames_kept", scene.frames.size()}};
+  const std::string geometry = unit.scene + "/" + scene.mesh_path;
+  const std::string message =
+      std::to_string(images.size()) + " frames kept of " + std::to_string(scene.frames_listed) +
+      " (" + std::to_string(scene.frames_without_pose) + " without pose, " +
+      std::to_string(scene.frames_without_intrinsics) + " without intrinsics, " +
+      std::to_string(scene.frames_subsampled_away) + " subsampled away)";
+  return [=, name = manifest.name](Catalogue& c) {
+    c.UpsertScene(c.FindDataset(name)->dataset_id, unit.scene, unit.scene, geometry);
+    c.ReplaceImages(unit.scene_id, images);
+    c.SetSceneInfo(unit.scene_id, info.dump());
+    return message;
+  };
+}
+
+UnitWriter SfmUnitWriter(const DatasetManifest& manifest, const WorkUnit& unit, const SfmUnit& sfm,
+                         const SfmIngestOptions& options) {
+  IngestedScene scene = ReadSfmUnit(manifest, sfm, options);
+  const std::string message =
+      std::to_string(scene.images.size()) + " images from " + sfm.model_path;
+  return [=, name = manifest.name, scene = std::move(scene)](Catalogue& c) {
+    c.UpsertScene(c.FindDataset(name)->dataset_id, unit.scene, sfm.scene_path, sfm.model_path);
+    c.ReplaceImages(unit.scene_id, scene.images);
+    c.SetSceneInfo(unit.scene_id, scene.info.dump());
+    return message;
+  };
+}
+
+}  // namespace
 
 std::string IngestOptions::Check() const {
   if (manifests.empty()) return "at least one --manifest is required";
+  if (const std::string problem = sfm.Check(); !problem.empty()) return problem;
   return arkitscenes.Check();
 }
 
@@ -24,7 +97,8 @@ nlohmann::json IngestOptions::ToJson() const {
             {"min_rotation_deg", a.min_rotation_deg},
             {"max_pose_gap_s", a.max_pose_gap_s},
             {"max_extrapolation_s", a.max_extrapolation_s},
-            {"check_images", a.check_images}}}};
+            {"check_images", a.check_images}}},
+          {"sfm", {{"check_images", sfm.check_images}, {"session_gap_s", sfm.session_gap_s}}}};
 }
 
 StageSummary RunIngest(const IngestOptions& options, const CommonStageOptions& common) {
@@ -38,70 +112,55 @@ StageSummary RunIngest(const IngestOptions& options, const CommonStageOptions& c
     StageContext context{"ingest", "", options.ToJson(), common, {}};
     context.config["dataset"] = {
         {"name", manifest.name}, {"kind", manifest.kind}, {"root", manifest.root}};
+    const std::vector<IngestUnit> expanded = ExpandManifest(manifest);
+    std::map<std::string, SfmUnit> sfm_units;
+    for (const IngestUnit& u : expanded) sfm_units[u.scene] = u.sfm;
     context.input_fingerprint = [&](const WorkUnit& unit) {
-      const fs::path dir = fs::path(manifest.root) / unit.scene;
-      return FilesFingerprint(
-          {(dir / "lowres_wide.traj").string(), (dir / (unit.scene + "_3dod_mesh.ply")).string(),
-           (dir / options.arkitscenes.frames_asset).string(),
-           (dir / (options.arkitscenes.frames_asset + "_intrinsics")).string()});
+      const fs::path root(manifest.root);
+      if (manifest.kind == "arkitscenes") {
+        const fs::path dir = root / unit.scene;
+        return FilesFingerprint(
+            {(dir / "lowres_wide.traj").string(), (dir / (unit.scene + "_3dod_mesh.ply")).string(),
+             (dir / options.arkitscenes.frames_asset).string(),
+             (dir / (options.arkitscenes.frames_asset + "_intrinsics")).string()});
+      }
+      const SfmUnit& sfm = sfm_units.at(unit.scene);
+      const fs::path model = root / sfm.model_path;
+      if (manifest.kind == "kapture")
+        return FilesFingerprint({(model / "sensors" / "sensors.txt").string(),
+                                 (model / "sensors" / "rigs.txt").string(),
+                                 (model / "sensors" / "trajectories.txt").string(),
+                                 (model / "sensors" / "records_camera.txt").string()});
+      return FilesFingerprint({(model / "cameras.bin").string(), (model / "images.bin").string(),
+                               (model / "cameras.txt").string(), (model / "images.txt").string(),
+                               (root / sfm.images_path).string()});
     };
-    std::vector<SceneRecord> scenes;
     {
       Transaction transaction(&catalogue.db());
       const int64_t dataset_id =
           catalogue.UpsertDataset(manifest.name, manifest.kind, manifest.root);
       // Only this invocation's units get a row: a shard's catalogue holds its own scenes and no
       // others.
-      for (const std::string& scene : manifest.scenes) {
-        if (UnitSelected(common, manifest.name, scene))
-          catalogue.EnsureScene(dataset_id, scene, scene);
+      for (const IngestUnit& u : expanded) {
+        if (UnitSelected(common, manifest.name, u.scene))
+          catalogue.EnsureScene(dataset_id, u.scene, u.scene);
       }
       transaction.Commit();
     }
-    for (const SceneRecord& scene : catalogue.Scenes(manifest.name)) {
-      if (std::find(manifest.scenes.begin(), manifest.scenes.end(), scene.name) !=
-          manifest.scenes.end())
-        scenes.push_back(scene);
+    std::vector<SceneRecord> scenes;
+    for (SceneRecord& scene : catalogue.Scenes(manifest.name)) {
+      if (!sfm_units.count(scene.name)) continue;
+      // Ingest reconsiders every scene of the manifest, failed ones included.
+      scene.failed_stage = scene.status == "ok" ? "" : "ingest";
+      scenes.push_back(scene);
     }
-    // Ingest reconsiders every scene of the manifest, failed ones included.
-    for (SceneRecord& scene : scenes) scene.failed_stage = scene.status == "ok" ? "" : "ingest";
     int not_eligible = 0;
     const std::vector<WorkUnit> units = SelectUnits(context, scenes, &not_eligible);
     const StageSummary summary =
         RunUnits(context, &catalogue, units, [&](const WorkUnit& unit) -> UnitWriter {
-          const std::string scene_dir = (fs::path(manifest.root) / unit.scene).string();
-          const ArkitScene scene = ReadArkitScene(scene_dir, unit.scene, options.arkitscenes);
-          std::vector<ImageRecord> images;
-          for (const ArkitFrame& frame : scene.frames) {
-            ImageRecord image;
-            image.path = unit.scene + "/" + frame.image_path;
-            image.width = frame.camera.width;
-            image.height = frame.camera.height;
-            image.camera_model = "PINHOLE";
-            image.params = {frame.camera.fx, frame.camera.fy, frame.camera.cx, frame.camera.cy};
-            image.cam_from_world = frame.cam_from_world;
-            image.timestamp_s = frame.timestamp_s;
-            image.session = unit.scene;
-            images.push_back(image);
-          }
-          const nlohmann::json info = {
-              {"frames_listed", scene.frames_listed},
-              {"frames_without_pose", scene.frames_without_pose},
-              {"frames_without_intrinsics", scene.frames_without_intrinsics},
-              {"frames_subsampled_away", scene.frames_subsampled_away},
-              {"frames_kept", scene.frames.size()}};
-          const std::string geometry = unit.scene + "/" + scene.mesh_path;
-          return [=, &manifest](Catalogue& c) {
-            const int64_t dataset_id = c.FindDataset(manifest.name)->dataset_id;
-            c.UpsertScene(dataset_id, unit.scene, unit.scene, geometry);
-            c.ReplaceImages(unit.scene_id, images);
-            c.SetSceneInfo(unit.scene_id, info.dump());
-            return std::to_string(images.size()) + " frames kept of " +
-                   std::to_string(scene.frames_listed) + " (" +
-                   std::to_string(scene.frames_without_pose) + " without pose, " +
-                   std::to_string(scene.frames_without_intrinsics) + " without intrinsics, " +
-                   std::to_string(scene.frames_subsampled_away) + " subsampled away)";
-          };
+          if (manifest.kind == "arkitscenes")
+            return ArkitScenesUnit(manifest, unit, options.arkitscenes);
+          return SfmUnitWriter(manifest, unit, sfm_units.at(unit.scene), options.sfm);
         });
     total.units += summary.units;
     total.done += summary.done;

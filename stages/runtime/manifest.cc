@@ -19,11 +19,11 @@ DatasetManifest ReadManifest(const std::string& path) {
   manifest.name = YamlString(path, root, "name", true);
   manifest.kind = YamlString(path, root, "kind", true);
   manifest.description = YamlString(path, root, "description", false);
-  static const std::vector<std::string> kKinds = {"arkitscenes"};
+  static const std::vector<std::string> kKinds = {"arkitscenes", "colmap", "megadepth", "kapture"};
   if (std::find(kKinds.begin(), kKinds.end(), manifest.kind) == kKinds.end()) {
-    throw DataError(
-        path, LineLocation(YamlLine(root["kind"])),
-        "key 'kind': unknown dataset kind '" + manifest.kind + "' (supported: arkitscenes)");
+    throw DataError(path, LineLocation(YamlLine(root["kind"])),
+                    "key 'kind': unknown dataset kind '" + manifest.kind +
+                        "' (supported: arkitscenes, colmap, megadepth, kapture)");
   }
   const std::string base = fs::absolute(fs::path(path)).parent_path().string();
   manifest.root = ResolvePath(path, YamlLine(root), YamlString(path, root, "root", true), base);

@@ -10,6 +10,7 @@
 #include "geometry/visibility.h"
 #include "pairing/overlap.h"
 #include "pairing/select.h"
+#include "stages/runtime/sfm_ingest.h"
 #include "stages/runtime/stage.h"
 
 namespace xvc {
@@ -18,6 +19,7 @@ namespace xvc {
 struct IngestOptions {
   std::vector<std::string> manifests;  // data-manifests/*.yaml
   ArkitScenesOptions arkitscenes;
+  SfmIngestOptions sfm;  // colmap, megadepth, kapture
 
   std::string Check() const;
   nlohmann::json ToJson() const;

@@ -12,6 +12,7 @@
 #include <sstream>
 #include <thread>
 
+#include "geometry/colmap.h"
 #include "geometry/file_util.h"
 #include "stages/runtime/catalogue.h"
 #include "tests/stages/pipeline_util.h"
@@ -296,6 +297,87 @@ TEST(Pipeline, RendersAGivenMesh) {
             0);
   Catalogue c(dir.File("c.sqlite"));
   EXPECT_EQ(c.Images(c.Scenes()[0].scene_id).size(), 6u);
+}
+
+}  // namespace
+}  // namespace xvc
+
+namespace xvc {
+namespace {
+
+// SfM kinds through xvc-ingest on the real kapture samples: maupertuis laid out as MegaDepth (a
+// text sub-model and a binary copy written by xvc), as kapture, plus berlin and m1x; the two
+// maupertuis forms give the same camera centres; a scene folder without a model fails alone.
+TEST(Pipeline, IngestsMegaDepthColmapAndKaptureLayouts) {
+  test::TempDir dir;
+  const fs::path samples = fs::path(test::SharedDir()) / "fixtures" / "kapture" / "samples";
+  const fs::path mega = dir.path() / "MegaDepth_v1_SfM";
+  fs::create_directories(mega / "0000" / "sparse" / "manhattan");
+  fs::copy(samples / "maupertuis" / "colmap" / "images", mega / "0000" / "images",
+           fs::copy_options::recursive);
+  fs::copy(samples / "maupertuis" / "colmap" / "reconstruction",
+           mega / "0000" / "sparse" / "manhattan" / "0", fs::copy_options::recursive);
+  WriteColmapBinary((mega / "0000" / "sparse" / "manhattan" / "1").string(),
+                    ReadColmapText((mega / "0000" / "sparse" / "manhattan" / "0").string()));
+  fs::create_directories(mega / "0001" / "images");  // no model
+  test::WriteText(dir.File("mega.yaml"),
+                  "name: megadepth\nkind: megadepth\nroot: MegaDepth_v1_SfM\n");
+  const fs::path kap = dir.path() / "kapture";
+  fs::create_directories(kap);
+  for (const char* s : {"maupertuis", "berlin"})
+    fs::copy(samples / s / "kapture", kap / s, fs::copy_options::recursive);
+  test::WriteText(dir.File("kapture.yaml"), "name: indoor\nkind: kapture\nroot: kapture\n");
+  fs::create_directories(dir.path() / "m1x");
+  fs::copy(samples / "m1x", dir.path() / "m1x" / "m1x", fs::copy_options::recursive);
+  test::WriteText(dir.File("m1x.yaml"), "name: m1x\nkind: kapture\nroot: m1x\n");
+
+  const std::string catalogue = dir.File("c.sqlite");
+  test::CommandResult r =
+      RunStage("ingest", {"--catalogue", catalogue, "--manifest", dir.File("mega.yaml"),
+                          "--manifest", dir.File("kapture.yaml")});
+  EXPECT_EQ(r.exit_code, 3) << r.output;  // 0001 has no model
+  // m1x ships 0-byte placeholder images: they are read only without image checks.
+  r = RunStage("ingest", {"--catalogue", catalogue, "--manifest", dir.File("m1x.yaml")});
+  EXPECT_EQ(r.exit_code, 3) << r.output;
+  EXPECT_NE(r.output.find("neither a PNG nor a JPEG"), std::string::npos) << r.output;
+  r = RunStage("ingest",
+               {"--catalogue", catalogue, "--manifest", dir.File("m1x.yaml"), "--no-check-images"});
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+
+  Catalogue c(catalogue);
+  std::map<std::string, SceneRecord> scenes;
+  for (const SceneRecord& s : c.Scenes()) scenes[s.dataset + "/" + s.name] = s;
+  ASSERT_TRUE(scenes.count("megadepth/0000/0") && scenes.count("megadepth/0000/1") &&
+              scenes.count("megadepth/0001"));
+  EXPECT_EQ(scenes.at("megadepth/0001").status, "failed");
+  EXPECT_NE(scenes.at("megadepth/0001").failure_reason.find("no megadepth model"),
+            std::string::npos);
+  EXPECT_EQ(scenes.at("megadepth/0000/0").geometry_path, "0000/sparse/manhattan/0");
+  auto centres = [&](const std::string& key) {
+    std::map<std::string, Eigen::Vector3d> by_name;
+    for (const ImageRecord& image : c.Images(scenes.at(key).scene_id))
+      by_name[fs::path(image.path).filename().string()] = CameraCenterInWorld(image.cam_from_world);
+    return by_name;
+  };
+  const auto text = centres("megadepth/0000/0"), binary = centres("megadepth/0000/1"),
+             kapture = centres("indoor/maupertuis");
+  ASSERT_EQ(text.size(), 4u);
+  ASSERT_EQ(kapture.size(), 4u);
+  for (const auto& [name, centre] : text) {
+    EXPECT_LT((centre - binary.at(name)).norm(), 1e-9) << name;
+    EXPECT_LT((centre - kapture.at(name)).norm(), 1e-6) << name;
+  }
+  const auto images = c.Images(scenes.at("megadepth/0000/0").scene_id);
+  EXPECT_EQ(images[0].camera_model, "SIMPLE_PINHOLE");
+  EXPECT_EQ(images[0].path.rfind("0000/images/", 0), 0u);
+  EXPECT_EQ(c.Images(scenes.at("indoor/berlin").scene_id).size(), 3u);
+  EXPECT_EQ(c.Images(scenes.at("indoor/berlin").scene_id)[0].camera_model, "RADIAL");
+  // m1x: the rig-posed cameras with a rig row at their timestamp; NAVER's microsecond timestamps
+  // become seconds.
+  const auto m1x = c.Images(scenes.at("m1x/m1x").scene_id);
+  EXPECT_GT(m1x.size(), 2u);
+  EXPECT_NEAR(m1x[0].timestamp_s, 1555399760.151, 1.0);
+  EXPECT_EQ(m1x[0].session, "m1x#0");
 }
 
 }  // namespace
