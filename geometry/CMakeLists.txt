@@ -1,6 +1,7 @@
 xvc_add_library(NAME geometry
   SRCS
     arkitscenes.cc
+    ball_visibility.cc
     camera_models.cc
     colmap.cc
     embree_scene.cc
@@ -13,4 +14,6 @@ xvc_add_library(NAME geometry
     render.cc
     synthetic_room.cc
     visibility.cc
-  DEPS Eigen3::Eigen embree TBB::tbb opencv_core opencv_imgproc opencv_imgcodecs)
+  DEPS Eigen3::Eigen embree TBB::tbb opencv_core opencv_imgproc opencv_imgcodecs ${PCL_LIBRARIES})
+target_include_directories(xvc_geometry SYSTEM PUBLIC ${PCL_INCLUDE_DIRS})
+target_compile_definitions(xvc_geometry PUBLIC ${PCL_DEFINITIONS})

@@ -11,7 +11,15 @@ int main(int argc, char** argv) {
   CommonStageOptions common;
   VisibilityStageOptions options;
   AddCommonOptions(&app, &common);
-  app.add_option("--model", options.model, "Visibility model: auto (by dataset kind) or mesh");
+  app.add_option(
+      "--model", options.model,
+      "Visibility model: auto (by dataset kind), mesh (ARKitScenes) or balls (SfM points)");
+  app.add_option("--ball-radius-m", options.balls.radius_m,
+                 "Balls: absolute radius (0 = relative)");
+  app.add_option("--ball-radius-nn", options.balls.radius_nn,
+                 "Balls: radius as a multiple of the median nearest-neighbour distance");
+  app.add_option("--ball-margin-radii", options.balls.margin_radii,
+                 "Balls: the occlusion ray stops this many radii before the point's own ball");
   app.add_option("--tolerance-abs-m", options.mesh.tolerance_abs_m,
                  "Occlusion ray stops this many metres short of the vertex (at least)");
   app.add_option("--tolerance-rel", options.mesh.tolerance_rel,

@@ -15,6 +15,7 @@
 #include <vector>
 
 #include "geometry/camera.h"
+#include "geometry/camera_models.h"
 #include "geometry/pose.h"
 #include "pairing/overlap.h"
 #include "stages/runtime/sqlite.h"
@@ -55,6 +56,7 @@ struct ImageRecord {
   std::string session;     // capture session (the scene for ARKitScenes)
 
   PinholeCamera Pinhole() const;  // fx fy cx cy from params (PINHOLE / SIMPLE_PINHOLE)
+  CameraIntrinsics Intrinsics() const { return {camera_model, width, height, params}; }
 };
 
 struct PairRecord {

@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "geometry/arkitscenes.h"
+#include "geometry/ball_visibility.h"
 #include "geometry/visibility.h"
 #include "pairing/overlap.h"
 #include "pairing/select.h"
@@ -28,8 +29,12 @@ StageSummary RunIngest(const IngestOptions& options, const CommonStageOptions& c
 
 // ---- xvc-visibility: per-image visible point sets ----
 struct VisibilityStageOptions {
-  std::string model = "auto";  // auto (by dataset kind) | mesh
+  // auto picks by dataset kind: arkitscenes -> mesh; colmap, megadepth -> balls; kapture needs the
+  // frustum model of the paper (not implemented yet) and fails unless balls are asked for
+  // explicitly.
+  std::string model = "auto";  // auto | mesh | balls
   MeshVisibilityOptions mesh;
+  BallVisibilityOptions balls;
 
   std::string Check() const;
   nlohmann::json ToJson() const;

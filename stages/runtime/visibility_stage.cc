@@ -3,17 +3,52 @@
 #include <chrono>
 #include <filesystem>
 
+#include "geometry/colmap.h"
 #include "geometry/embree_scene.h"
 #include "geometry/error.h"
+#include "geometry/kapture.h"
 #include "geometry/mesh.h"
 #include "stages/runtime/stages.h"
 
 namespace xvc {
 namespace fs = std::filesystem;
+namespace {
+
+std::string ModelFor(const std::string& requested, const std::string& kind) {
+  if (requested != "auto") return requested;
+  if (kind == "arkitscenes") return "mesh";
+  if (kind == "colmap" || kind == "megadepth") return "balls";
+  throw std::runtime_error(
+      "dataset kind '" + kind +
+      "' uses the frustum-intersection model of the paper, which is not implemented yet; pass "
+      "--model balls to use the reconstruction's 3D points instead");
+}
+
+// The 3D points of an SfM scene: COLMAP points in increasing POINT3D_ID order, or kapture's
+// points3d.txt rows.
+std::vector<Eigen::Vector3f> LoadScenePoints(const DatasetRecord& dataset,
+                                             const SceneRecord& scene) {
+  const std::string path = (fs::path(dataset.root) / scene.geometry_path).string();
+  std::vector<Eigen::Vector3f> points;
+  if (dataset.kind == "kapture") {
+    for (const auto& p : ReadKapture(path).points3d) points.push_back(p.cast<float>());
+  } else if (dataset.kind == "colmap" || dataset.kind == "megadepth") {
+    for (const auto& [id, p] : ReadColmapModel(path).points) points.push_back(p.xyz.cast<float>());
+  } else {
+    throw std::runtime_error("dataset kind '" + dataset.kind +
+                             "' has no 3D points for --model balls");
+  }
+  if (points.size() < 2)
+    throw DataError(path, "", "fewer than two 3D points: nothing to build balls from");
+  return points;
+}
+
+}  // namespace
 
 std::string VisibilityStageOptions::Check() const {
-  if (model != "auto" && model != "mesh")
-    return "--model must be auto or mesh, got '" + model + "'";
+  if (model != "auto" && model != "mesh" && model != "balls")
+    return "--model must be auto, mesh or balls, got '" + model + "'";
+  if (const std::string problem = balls.Check(); !problem.empty()) return problem;
   return mesh.Check();
 }
 
@@ -24,7 +59,13 @@ nlohmann::json VisibilityStageOptions::ToJson() const {
             {"tolerance_rel", mesh.tolerance_rel},
             {"min_depth_m", mesh.min_depth_m},
             {"max_depth_m", mesh.max_depth_m},
-            {"border_px", mesh.border_px}}}};
+            {"border_px", mesh.border_px}}},
+          {"balls",
+           {{"radius_m", balls.radius_m},
+            {"radius_nn", balls.radius_nn},
+            {"margin_radii", balls.margin_radii},
+            {"min_depth", balls.min_depth},
+            {"border_px", balls.border_px}}}};
 }
 
 StageSummary RunVisibility(const VisibilityStageOptions& options,
@@ -43,33 +84,51 @@ StageSummary RunVisibility(const VisibilityStageOptions& options,
       RunUnits(context, &catalogue, units, [&](const WorkUnit& unit) -> UnitWriter {
         const DatasetRecord& dataset = datasets.at(unit.dataset);
         const SceneRecord& scene = scenes.at(unit.scene_id);
-        const std::string model =
-            options.model == "auto" ? "mesh" : options.model;  // arkitscenes -> mesh
-        if (model == "mesh" && dataset.kind != "arkitscenes") {
+        const std::string model = ModelFor(options.model, dataset.kind);
+        if (model == "mesh" && dataset.kind != "arkitscenes")
           throw std::runtime_error("dataset kind '" + dataset.kind +
                                    "' has no mesh for --model mesh");
-        }
         if (scene.geometry_path.empty())
-          throw std::runtime_error("scene has no mesh recorded (was it ingested?)");
+          throw std::runtime_error("scene has no geometry recorded (was it ingested?)");
         const auto start = std::chrono::steady_clock::now();
-        const TriangleMesh mesh = ReadPly((fs::path(dataset.root) / scene.geometry_path).string());
-        if (mesh.faces.empty())
-          throw DataError((fs::path(dataset.root) / scene.geometry_path).string(), "",
-                          "mesh has no faces");
-        const EmbreeScene embree(mesh);
         const std::vector<ImageRecord> images = catalogue.Images(unit.scene_id);
-        std::vector<FrameView> views;
-        for (const ImageRecord& image : images)
-          views.push_back({image.Pinhole(), image.cam_from_world});
-        MeshVisibilityOptions mesh_options = options.mesh;
-        mesh_options.num_threads = common.threads;
+        Progress progress("visibility " + unit.name + " images",
+                          static_cast<int64_t>(images.size()), common.progress);
         const uint64_t rays_before = VisibilityRaysCast();
-        Progress progress("visibility " + unit.name + " frames", static_cast<int64_t>(views.size()),
-                          common.progress);
-        const auto sets = VisibleVerticesPerFrame(embree, mesh.vertices_in_world, views,
-                                                  mesh_options, [&progress] { progress.Tick(); });
+        std::vector<std::vector<uint32_t>> sets;
+        size_t num_points = 0;
+        std::string details;
+        if (model == "mesh") {
+          const std::string path = (fs::path(dataset.root) / scene.geometry_path).string();
+          const TriangleMesh mesh = ReadPly(path);
+          if (mesh.faces.empty()) throw DataError(path, "", "mesh has no faces");
+          const EmbreeScene embree(mesh);
+          std::vector<FrameView> views;
+          for (const ImageRecord& image : images)
+            views.push_back({image.Pinhole(), image.cam_from_world});
+          MeshVisibilityOptions mesh_options = options.mesh;
+          mesh_options.num_threads = common.threads;
+          sets = VisibleVerticesPerFrame(embree, mesh.vertices_in_world, views, mesh_options,
+                                         [&progress] { progress.Tick(); });
+          num_points = mesh.NumVertices();
+          details = std::to_string((VisibilityRaysCast() - rays_before) / 1000) + " k rays";
+        } else {
+          const std::vector<Eigen::Vector3f> points = LoadScenePoints(dataset, scene);
+          BallVisibilityOptions ball_options = options.balls;
+          ball_options.num_threads = common.threads;
+          const double radius = BallRadius(points, ball_options);
+          const BallScene balls(points, radius);
+          std::vector<CameraView> views;
+          for (const ImageRecord& image : images)
+            views.push_back({image.Intrinsics(), image.cam_from_world});
+          sets = VisiblePointsPerView(balls, points, views, ball_options,
+                                      [&progress] { progress.Tick(); });
+          num_points = points.size();
+          char text[64];
+          std::snprintf(text, sizeof(text), "ball radius %.4g", radius);
+          details = text;
+        }
         progress.Finish();
-        const uint64_t rays = VisibilityRaysCast() - rays_before;
         const double seconds =
             std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
         std::vector<std::pair<int64_t, VisibleSet>> rows;
@@ -80,12 +139,12 @@ StageSummary RunVisibility(const VisibilityStageOptions& options,
         }
         char message[256];
         std::snprintf(message, sizeof(message),
-                      "%zu frames, %zu vertices, %.0f visible per frame, %.2f M rays, %.1f s",
-                      images.size(), mesh.NumVertices(),
-                      images.empty() ? 0.0 : double(total_visible) / images.size(), rays / 1e6,
+                      "%s model: %zu images, %zu points, %.0f visible per image, %s, %.1f s",
+                      model.c_str(), images.size(), num_points,
+                      images.empty() ? 0.0 : double(total_visible) / images.size(), details.c_str(),
                       seconds);
-        const std::string text = message;
-        return [rows = std::move(rows), text, scene_id = unit.scene_id](Catalogue& c) {
+        return [rows = std::move(rows), text = std::string(message),
+                scene_id = unit.scene_id](Catalogue& c) {
           c.ReplaceVisibility(scene_id, rows);
           return text;
         };

@@ -378,6 +378,43 @@ TEST(Pipeline, IngestsMegaDepthColmapAndKaptureLayouts) {
   EXPECT_GT(m1x.size(), 2u);
   EXPECT_NEAR(m1x[0].timestamp_s, 1555399760.151, 1.0);
   EXPECT_EQ(m1x[0].session, "m1x#0");
+
+  // Ball-occlusion visibility (auto for MegaDepth), then pairs. kapture scenes need the frustum
+  // model: they fail with that reason under auto, and run with --model balls.
+  r = RunStage("visibility", {"--catalogue", catalogue});
+  EXPECT_EQ(r.exit_code, 3) << r.output;
+  EXPECT_NE(r.output.find("frustum-intersection model"), std::string::npos) << r.output;
+  r = RunStage("visibility", {"--catalogue", catalogue, "--dataset", "indoor", "--model", "balls"});
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_EQ(RunStage("overlap", {"--catalogue", catalogue}).exit_code, 0);
+  EXPECT_EQ(RunStage("select", {"--catalogue", catalogue, "--dataset", "megadepth"}).exit_code, 0);
+  Catalogue after(catalogue);
+  const int64_t scene0 = scenes.at("megadepth/0000/0").scene_id;
+  const auto visibility = after.Visibility(scene0);
+  ASSERT_EQ(visibility.size(), 4u);
+  // Real-data sanity check: most points an image observed in SfM are ball-visible in it.
+  const ColmapModel model = ReadColmapText((mega / "0000" / "sparse" / "manhattan" / "0").string());
+  std::map<int64_t, uint32_t> index_of_point;
+  for (const auto& [id, p] : model.points)
+    index_of_point.emplace(static_cast<int64_t>(id), index_of_point.size());
+  for (const ImageRecord& image : after.Images(scene0)) {
+    const std::string name = fs::path(image.path).filename().string();
+    for (const auto& [id, colmap_image] : model.images) {
+      if (colmap_image.name != name) continue;
+      const VisibleSet& visible = visibility.at(image.image_id);
+      int observed = 0, seen = 0;
+      for (int64_t point : colmap_image.point3d_ids) {
+        if (point < 0) continue;
+        ++observed;
+        seen += std::binary_search(visible.begin(), visible.end(), index_of_point.at(point));
+      }
+      std::printf("%s: %d of %d SfM-observed points ball-visible\n", name.c_str(), seen, observed);
+      EXPECT_GT(observed, 100);
+      EXPECT_GE(seen, 0.8 * observed)
+          << name << ": " << seen << " of " << observed << " observed points ball-visible";
+    }
+  }
+  EXPECT_GT(after.Pairs(scene0).size(), 0u);
 }
 
 }  // namespace
