@@ -74,6 +74,7 @@ CREATE TABLE stage_runs (
   finished TEXT NOT NULL,
   status TEXT NOT NULL CHECK (status IN ('done', 'failed')),
   message TEXT NOT NULL DEFAULT '',
+  run_token TEXT NOT NULL,
   UNIQUE (stage, unit)
 );
 )sql";
@@ -425,26 +426,24 @@ void Catalogue::SetSelected(int64_t scene_id, const std::vector<int64_t>& pair_i
 std::optional<StageRunRecord> Catalogue::FindStageRun(const std::string& stage,
                                                       const std::string& unit) {
   Statement s = db_.Prepare(
-      "SELECT run_id, stage, unit, config_hash, config, started, finished, status, message FROM "
-      "stage_runs "
-      "WHERE stage = ?1 AND unit = ?2");
+      "SELECT run_id, stage, unit, config_hash, config, started, finished, status, message, "
+      "run_token FROM stage_runs WHERE stage = ?1 AND unit = ?2");
   s.Bind(1, stage).Bind(2, unit);
   if (!s.Step()) return std::nullopt;
-  return StageRunRecord{s.ColumnInt(0),  s.ColumnText(1), s.ColumnText(2),
-                        s.ColumnText(3), s.ColumnText(4), s.ColumnText(5),
-                        s.ColumnText(6), s.ColumnText(7), s.ColumnText(8)};
+  return StageRunRecord{s.ColumnInt(0),  s.ColumnText(1), s.ColumnText(2), s.ColumnText(3),
+                        s.ColumnText(4), s.ColumnText(5), s.ColumnText(6), s.ColumnText(7),
+                        s.ColumnText(8), s.ColumnText(9)};
 }
 
 void Catalogue::RecordStageRun(const StageRunRecord& run) {
-  // A new row (new run_id) each time, so downstream stages see that their input changed.
+  // A new row each time; its run_token tells downstream stages that their input changed.
   db_.Prepare("DELETE FROM stage_runs WHERE stage = ?1 AND unit = ?2")
       .Bind(1, run.stage)
       .Bind(2, run.unit)
       .Run();
   db_.Prepare(
          "INSERT INTO stage_runs(stage, unit, config_hash, config, started, finished, status, "
-         "message) "
-         "VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)")
+         "message, run_token) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)")
       .Bind(1, run.stage)
       .Bind(2, run.unit)
       .Bind(3, run.config_hash)
@@ -453,6 +452,7 @@ void Catalogue::RecordStageRun(const StageRunRecord& run) {
       .Bind(6, run.finished)
       .Bind(7, run.status)
       .Bind(8, run.message)
+      .Bind(9, run.run_token)
       .Run();
 }
 

@@ -76,6 +76,7 @@ struct StageRunRecord {
   std::string started, finished;  // ISO 8601 UTC
   std::string status;             // "done" or "failed"
   std::string message;            // the failure reason, or a short summary
+  std::string run_token;  // random, unique per run: what downstream unit hashes record as input
 };
 
 class Catalogue {

@@ -86,8 +86,9 @@ MergeSummary MergeCatalogues(const std::string& target, const std::vector<std::s
       summary.pairs += db.Changes();
       db.Execute(
           "INSERT INTO main.stage_runs(stage, unit, config_hash, config, started, finished, "
-          "status, message) "
-          "SELECT stage, unit, config_hash, config, started, finished, status, message FROM "
+          "status, message, run_token) "
+          "SELECT stage, unit, config_hash, config, started, finished, status, message, run_token "
+          "FROM "
           "src.stage_runs ORDER BY run_id");
       summary.stage_runs += db.Changes();
       db.Execute("DROP TABLE temp.scene_map");

@@ -8,6 +8,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <iostream>
+#include <random>
 
 #include "geometry/error.h"
 #include "geometry/file_util.h"
@@ -131,11 +132,21 @@ std::string UnitConfigHash(const StageContext& context, Catalogue* catalogue,
     const auto upstream = catalogue->FindStageRun(context.upstream_stage, unit);
     // The upstream row's hash and finish time identify the data consumed; both survive xvc-merge,
     // unlike the row id.
-    material += "\n" + (upstream && upstream->status == "done"
-                            ? upstream->config_hash + "@" + upstream->finished
-                            : "none");
+    material += "\n" + (upstream && upstream->status == "done" ? upstream->run_token : "none");
   }
   return HashHex(material);
+}
+
+std::string NewRunToken() {
+  static std::random_device device;
+  static std::mutex mutex;
+  std::lock_guard<std::mutex> lock(mutex);
+  const uint64_t a = (uint64_t(device()) << 32) ^ device(),
+                 b = (uint64_t(device()) << 32) ^ device();
+  char text[33];
+  std::snprintf(text, sizeof(text), "%016llx%016llx", static_cast<unsigned long long>(a),
+                static_cast<unsigned long long>(b));
+  return text;
 }
 
 StageSummary RunUnits(const StageContext& context, Catalogue* catalogue,
@@ -168,6 +179,7 @@ StageSummary RunUnits(const StageContext& context, Catalogue* catalogue,
     run.config_hash = hash;
     run.config = config_text;
     run.started = NowIso8601();
+    run.run_token = NewRunToken();
     try {
       UnitWriter writer = compute(unit);
       Transaction transaction(&catalogue->db());

@@ -101,6 +101,9 @@ std::vector<WorkUnit> SelectUnits(const StageContext& context,
 StageSummary RunUnits(const StageContext& context, Catalogue* catalogue,
                       const std::vector<WorkUnit>& units, const UnitComputer& compute);
 
+// A random 128-bit token, hex.
+std::string NewRunToken();
+
 // The hash a unit's stage_runs row carries: the configuration plus the upstream run it consumed.
 std::string UnitConfigHash(const StageContext& context, Catalogue* catalogue, const WorkUnit& unit);
 

@@ -2,6 +2,7 @@
 // resume after kill -9, shards merged, workflow validation.
 #include <gtest/gtest.h>
 #include <signal.h>
+#include <sqlite3.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -147,22 +148,63 @@ std::string WriteWorkflow(const test::TempDir& dir, const std::vector<std::strin
   return dir.File("wf.yaml");
 }
 
-// kill -9 at many moments of a workflow run (runner and its stage child together), then rerun: the
-// catalogue ends up exactly as after an uninterrupted run.
+// Rows of `stage` in a catalogue's stage_runs, read through a read-only connection while another
+// process writes it (WAL); -1 while the file or table does not exist yet.
+int StageRows(const std::string& catalogue, const std::string& stage) {
+  if (!fs::exists(catalogue)) return -1;
+  sqlite3* db = nullptr;
+  if (sqlite3_open_v2(catalogue.c_str(), &db, SQLITE_OPEN_READONLY, nullptr) != SQLITE_OK) {
+    sqlite3_close(db);
+    return -1;
+  }
+  sqlite3_busy_timeout(db, 100);
+  sqlite3_stmt* statement = nullptr;
+  int rows = -1;
+  if (sqlite3_prepare_v2(db, "SELECT COUNT(*) FROM stage_runs WHERE stage = ?1", -1, &statement,
+                         nullptr) == SQLITE_OK) {
+    sqlite3_bind_text(statement, 1, stage.c_str(), -1, SQLITE_TRANSIENT);
+    if (sqlite3_step(statement) == SQLITE_ROW) rows = sqlite3_column_int(statement, 0);
+  }
+  sqlite3_finalize(statement);
+  sqlite3_close(db);
+  return rows;
+}
+
+// kill -9 of the workflow runner and the stage it is running, at six moments of the chain
+// (mid-render, mid-ingest, mid-visibility, mid-overlap, mid-select, and as soon as the catalogue
+// exists), then a rerun: the catalogue ends up exactly as after an uninterrupted run. The moments
+// are detected by watching the render markers and the catalogue, so the test does not depend on how
+// fast the machine is.
 TEST(Pipeline, KillNineThenRerunGivesTheSameCatalogue) {
   const std::vector<std::string> ids = {"2001", "2002", "2003", "2004"};
   test::TempDir reference_dir;
   const std::string workflow = WriteWorkflow(reference_dir, ids);
-  const auto start = std::chrono::steady_clock::now();
   test::CommandResult r = RunStage("run", {workflow, "--log-level", "warn"});
   ASSERT_EQ(r.exit_code, 0) << r.output;
-  const double full_seconds =
-      std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   const std::string reference = test::DumpCatalogue(reference_dir.File("work/c.sqlite"));
   ASSERT_NE(reference.find("pair|"), std::string::npos);
 
+  struct Moment {
+    const char* what;
+    std::function<bool(const test::TempDir&)> reached;
+  };
+  const std::vector<Moment> moments = {
+      {"mid-render",
+       [](const test::TempDir& d) { return fs::exists(d.File("raw/2002/.xvc-render.json")); }},
+      {"catalogue created",
+       [](const test::TempDir& d) { return StageRows(d.File("work/c.sqlite"), "ingest") >= 0; }},
+      {"mid-ingest",
+       [](const test::TempDir& d) { return StageRows(d.File("work/c.sqlite"), "ingest") >= 2; }},
+      {"mid-visibility",
+       [](const test::TempDir& d) {
+         return StageRows(d.File("work/c.sqlite"), "visibility") >= 1;
+       }},
+      {"mid-overlap",
+       [](const test::TempDir& d) { return StageRows(d.File("work/c.sqlite"), "overlap") >= 2; }},
+      {"mid-select",
+       [](const test::TempDir& d) { return StageRows(d.File("work/c.sqlite"), "select") >= 1; }}};
   int interrupted = 0;
-  for (double share : {0.15, 0.35, 0.55, 0.7, 0.85, 0.95}) {
+  for (const Moment& moment : moments) {
     test::TempDir dir;
     const std::string wf = WriteWorkflow(dir, ids);
     const pid_t pid = fork();
@@ -175,19 +217,29 @@ TEST(Pipeline, KillNineThenRerunGivesTheSameCatalogue) {
       _exit(127);
     }
     setpgid(pid, pid);
-    std::this_thread::sleep_for(std::chrono::duration<double>(share * full_seconds));
-    kill(-pid, SIGKILL);  // the runner and the stage it is running
     int status = 0;
-    waitpid(pid, &status, 0);
-    if (WIFSIGNALED(status)) ++interrupted;
-    // Let the killed stage child vanish before resuming.
-    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    bool exited = false;
+    const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(120);
+    while (!moment.reached(dir) && std::chrono::steady_clock::now() < deadline) {
+      if (waitpid(pid, &status, WNOHANG) == pid) {
+        exited = true;
+        break;
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(1));
+    }
+    if (!exited) {
+      kill(-pid, SIGKILL);  // the runner and the stage it is running
+      waitpid(pid, &status, 0);
+      interrupted += WIFSIGNALED(status);
+    }
+    std::this_thread::sleep_for(
+        std::chrono::milliseconds(50));  // let the killed stage child vanish
     r = RunStage("run", {wf, "--log-level", "warn"});
-    ASSERT_EQ(r.exit_code, 0) << "after a kill at " << share << ": " << r.output;
+    ASSERT_EQ(r.exit_code, 0) << "after a kill " << moment.what << ": " << r.output;
     EXPECT_EQ(FirstDifference(test::DumpCatalogue(dir.File("work/c.sqlite")), reference), "")
-        << "kill at " << share << " of the run";
+        << "kill " << moment.what;
   }
-  EXPECT_GE(interrupted, 4) << "the kills should land while the workflow runs";
+  EXPECT_GE(interrupted, 5) << "the kills should land while the workflow runs";
 }
 
 // Shards run into their own catalogues and merged give the single-run catalogue; merging again
