@@ -7,6 +7,7 @@ xvc_add_library(NAME geometry
     embree_scene.cc
     error.cc
     file_util.cc
+    frustum.cc
     image_check.cc
     kapture.cc
     mesh.cc

@@ -9,15 +9,20 @@ int main(int argc, char** argv) {
   CLI::App app("Candidate pairs per scene: IoU of visible sets (inverted index), angle, score.",
                "overlap");
   CommonStageOptions common;
-  OverlapOptions options;
+  OverlapStageOptions options;
   AddCommonOptions(&app, &common);
-  app.add_option("--min-iou", options.min_iou, "Keep candidate pairs with at least this IoU");
-  app.add_option("--min-shared", options.min_shared, "... and at least this many shared points");
+  app.add_option("--min-iou", options.overlap.min_iou,
+                 "Keep candidate pairs with at least this IoU");
+  app.add_option("--min-shared", options.overlap.min_shared,
+                 "... and at least this many shared points");
+  app.add_option(
+      "--same-session-factor", options.same_session_factor,
+      "IoU factor for two images of one capture session (< 0 = auto: 0.8 for kapture, else 1)");
   return StageMain(&app, argc, argv, [&] {
     SetUpLogging(common.log_level);
     for (const std::string& problem : {common.Check(), options.Check()})
       if (!problem.empty()) throw std::invalid_argument(problem);
-    SPDLOG_INFO("xvc-overlap configuration: {}", ToJson(options).dump());
+    SPDLOG_INFO("xvc-overlap configuration: {}", options.ToJson().dump());
     const StageSummary summary = RunOverlap(options, common);
     SPDLOG_INFO("{}", summary.OneLine("overlap"));
     return summary.ExitCode();

@@ -11,9 +11,9 @@ int main(int argc, char** argv) {
   CommonStageOptions common;
   VisibilityStageOptions options;
   AddCommonOptions(&app, &common);
-  app.add_option(
-      "--model", options.model,
-      "Visibility model: auto (by dataset kind), mesh (ARKitScenes) or balls (SfM points)");
+  app.add_option("--model", options.model,
+                 "Visibility model: auto (by dataset kind), mesh (ARKitScenes), balls (SfM points) "
+                 "or frustum (kapture)");
   app.add_option("--ball-radius-m", options.balls.radius_m,
                  "Balls: absolute radius (0 = relative)");
   app.add_option("--ball-radius-nn", options.balls.radius_nn,
@@ -29,6 +29,10 @@ int main(int argc, char** argv) {
   app.add_option("--max-depth-m", options.mesh.max_depth_m,
                  "Ignore vertices farther than this (0 = no limit)");
   app.add_option("--border-px", options.mesh.border_px, "Pixels kept free at each image edge");
+  app.add_option("--frustum-far-m", options.frustum.far_m,
+                 "Frustum: cut the frustums at this distance");
+  app.add_option("--frustum-samples", options.frustum.samples_per_frustum,
+                 "Frustum: sample points in a frustum of the median volume (Monte Carlo density)");
   return StageMain(&app, argc, argv, [&] {
     SetUpLogging(common.log_level);
     for (const std::string& problem : {common.Check(), options.Check()})

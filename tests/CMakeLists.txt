@@ -18,3 +18,4 @@ xvc_add_test(NAME geometry/camera_models_test SRCS geometry/camera_models_test.c
 xvc_add_test(NAME geometry/colmap_test SRCS geometry/colmap_test.cc stages/pipeline_util.cc DEPS xvc::runtime)
 xvc_add_test(NAME geometry/kapture_test SRCS geometry/kapture_test.cc DEPS xvc::geometry)
 xvc_add_test(NAME geometry/ball_visibility_test SRCS geometry/ball_visibility_test.cc DEPS xvc::geometry)
+xvc_add_test(NAME geometry/frustum_test SRCS geometry/frustum_test.cc DEPS xvc::geometry)

@@ -8,17 +8,29 @@
 
 namespace xvc {
 
-nlohmann::json ToJson(const OverlapOptions& options) {
-  return {{"min_iou", options.min_iou}, {"min_shared", options.min_shared}};
+std::string OverlapStageOptions::Check() const {
+  if (const std::string problem = overlap.Check(); !problem.empty()) return problem;
+  if (same_session_factor > 1)
+    return "same_session_factor must be <= 1 (< 0 = auto), got " +
+           std::to_string(same_session_factor);
+  return "";
+}
+
+nlohmann::json OverlapStageOptions::ToJson() const {
+  return {{"min_iou", overlap.min_iou},
+          {"min_shared", overlap.min_shared},
+          {"same_session_factor", same_session_factor}};
 }
 
 nlohmann::json ToJson(const SelectionOptions& options) {
   return {{"min_score", options.min_score}, {"suppress_iou", options.suppress_iou}};
 }
 
-StageSummary RunOverlap(const OverlapOptions& options, const CommonStageOptions& common) {
+StageSummary RunOverlap(const OverlapStageOptions& options, const CommonStageOptions& common) {
   Catalogue catalogue(common.catalogue);
-  StageContext context{"overlap", "visibility", ToJson(options), common, {}};
+  StageContext context{"overlap", "visibility", options.ToJson(), common, {}};
+  std::map<std::string, std::string> kind_of_dataset;
+  for (const DatasetRecord& d : catalogue.Datasets()) kind_of_dataset[d.name] = d.kind;
   int not_eligible = 0;
   const std::vector<WorkUnit> units =
       SelectUnits(context, catalogue.Scenes(common.dataset), &not_eligible);
@@ -36,7 +48,7 @@ StageSummary RunOverlap(const OverlapOptions& options, const CommonStageOptions&
           sets.push_back(std::move(it->second));
           axes.push_back(OpticalAxisInWorld(image.cam_from_world));
         }
-        OverlapOptions run_options = options;
+        OverlapOptions run_options = options.overlap;
         run_options.num_threads = common.threads;
         Progress progress("overlap " + unit.name + " images", static_cast<int64_t>(images.size()),
                           common.progress);
@@ -45,7 +57,17 @@ StageSummary RunOverlap(const OverlapOptions& options, const CommonStageOptions&
         progress.Finish();
         std::vector<PairRecord> pairs;
         pairs.reserve(candidates.size());
-        for (const PairCandidate& c : candidates) {
+        // Paper Sec. 3.1 (IndoorVL): the overlap of two images of the same capture session counts
+        // x0.8.
+        const double factor = options.same_session_factor >= 0 ? options.same_session_factor
+                              : kind_of_dataset.at(unit.dataset) == "kapture" ? 0.8
+                                                                              : 1.0;
+        for (PairCandidate c : candidates) {
+          if (factor != 1.0 && images[c.image1].session == images[c.image2].session) {
+            c.iou = static_cast<float>(c.iou * factor);
+            c.score = static_cast<float>(CrocoScore(c.iou, c.angle_deg));
+            if (c.iou < options.overlap.min_iou) continue;
+          }
           PairRecord p;
           p.scene_id = unit.scene_id;
           p.image1_id = images[c.image1].image_id;
@@ -57,7 +79,7 @@ StageSummary RunOverlap(const OverlapOptions& options, const CommonStageOptions&
         }
         const std::string text = std::to_string(pairs.size()) + " candidate pairs among " +
                                  std::to_string(images.size()) +
-                                 " images (IoU >= " + std::to_string(options.min_iou) + ")";
+                                 " images (IoU >= " + std::to_string(options.overlap.min_iou) + ")";
         return [pairs = std::move(pairs), text, scene_id = unit.scene_id](Catalogue& c) {
           c.ReplacePairs(scene_id, pairs);
           return text;

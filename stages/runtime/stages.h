@@ -8,6 +8,7 @@
 
 #include "geometry/arkitscenes.h"
 #include "geometry/ball_visibility.h"
+#include "geometry/frustum.h"
 #include "geometry/visibility.h"
 #include "pairing/overlap.h"
 #include "pairing/select.h"
@@ -29,12 +30,12 @@ StageSummary RunIngest(const IngestOptions& options, const CommonStageOptions& c
 
 // ---- xvc-visibility: per-image visible point sets ----
 struct VisibilityStageOptions {
-  // auto picks by dataset kind: arkitscenes -> mesh; colmap, megadepth -> balls; kapture needs the
-  // frustum model of the paper (not implemented yet) and fails unless balls are asked for
-  // explicitly.
-  std::string model = "auto";  // auto | mesh | balls
+  // auto picks the paper's model for the dataset kind: arkitscenes -> mesh; colmap, megadepth ->
+  // balls; kapture (IndoorVL) -> frustum.
+  std::string model = "auto";  // auto | mesh | balls | frustum
   MeshVisibilityOptions mesh;
   BallVisibilityOptions balls;
+  FrustumOptions frustum;
 
   std::string Check() const;
   nlohmann::json ToJson() const;
@@ -42,8 +43,16 @@ struct VisibilityStageOptions {
 StageSummary RunVisibility(const VisibilityStageOptions& options, const CommonStageOptions& common);
 
 // ---- xvc-overlap: candidate pairs with IoU, angle and score ----
-StageSummary RunOverlap(const OverlapOptions& options, const CommonStageOptions& common);
-nlohmann::json ToJson(const OverlapOptions& options);
+struct OverlapStageOptions {
+  OverlapOptions overlap;
+  // IoU factor for two images of the same capture session (paper: 0.8 for IndoorVL); < 0 = auto:
+  // 0.8 for kapture datasets, 1 for the others.
+  double same_session_factor = -1.0;
+
+  std::string Check() const;
+  nlohmann::json ToJson() const;
+};
+StageSummary RunOverlap(const OverlapStageOptions& options, const CommonStageOptions& common);
 
 // ---- xvc-select: greedy diverse selection ----
 StageSummary RunSelect(const SelectionOptions& options, const CommonStageOptions& common);

@@ -18,10 +18,8 @@ std::string ModelFor(const std::string& requested, const std::string& kind) {
   if (requested != "auto") return requested;
   if (kind == "arkitscenes") return "mesh";
   if (kind == "colmap" || kind == "megadepth") return "balls";
-  throw std::runtime_error(
-      "dataset kind '" + kind +
-      "' uses the frustum-intersection model of the paper, which is not implemented yet; pass "
-      "--model balls to use the reconstruction's 3D points instead");
+  if (kind == "kapture") return "frustum";
+  throw std::runtime_error("no visibility model for dataset kind '" + kind + "'");
 }
 
 // The 3D points of an SfM scene: COLMAP points in increasing POINT3D_ID order, or kapture's
@@ -46,8 +44,9 @@ std::vector<Eigen::Vector3f> LoadScenePoints(const DatasetRecord& dataset,
 }  // namespace
 
 std::string VisibilityStageOptions::Check() const {
-  if (model != "auto" && model != "mesh" && model != "balls")
-    return "--model must be auto, mesh or balls, got '" + model + "'";
+  if (model != "auto" && model != "mesh" && model != "balls" && model != "frustum")
+    return "--model must be auto, mesh, balls or frustum, got '" + model + "'";
+  if (const std::string problem = frustum.Check(); !problem.empty()) return problem;
   if (const std::string problem = balls.Check(); !problem.empty()) return problem;
   return mesh.Check();
 }
@@ -65,7 +64,11 @@ nlohmann::json VisibilityStageOptions::ToJson() const {
             {"radius_nn", balls.radius_nn},
             {"margin_radii", balls.margin_radii},
             {"min_depth", balls.min_depth},
-            {"border_px", balls.border_px}}}};
+            {"border_px", balls.border_px}}},
+          {"frustum",
+           {{"far_m", frustum.far_m},
+            {"samples_per_frustum", frustum.samples_per_frustum},
+            {"seed", frustum.seed}}}};
 }
 
 StageSummary RunVisibility(const VisibilityStageOptions& options,
@@ -112,6 +115,17 @@ StageSummary RunVisibility(const VisibilityStageOptions& options,
                                          [&progress] { progress.Tick(); });
           num_points = mesh.NumVertices();
           details = std::to_string((VisibilityRaysCast() - rays_before) / 1000) + " k rays";
+        } else if (model == "frustum") {
+          std::vector<CameraView> views;
+          for (const ImageRecord& image : images)
+            views.push_back({image.Intrinsics(), image.cam_from_world});
+          size_t samples = 0;
+          sets = FrustumSampleSets(views, options.frustum, &samples);
+          for (size_t i = 0; i < images.size(); ++i) progress.Tick();
+          num_points = samples;
+          char text[64];
+          std::snprintf(text, sizeof(text), "far %.3g", options.frustum.far_m);
+          details = text;
         } else {
           const std::vector<Eigen::Vector3f> points = LoadScenePoints(dataset, scene);
           BallVisibilityOptions ball_options = options.balls;

@@ -431,15 +431,32 @@ TEST(Pipeline, IngestsMegaDepthColmapAndKaptureLayouts) {
   EXPECT_NEAR(m1x[0].timestamp_s, 1555399760.151, 1.0);
   EXPECT_EQ(m1x[0].session, "m1x#0");
 
-  // Ball-occlusion visibility (auto for MegaDepth), then pairs. kapture scenes need the frustum
-  // model: they fail with that reason under auto, and run with --model balls.
+  // The paper's model per kind (auto): balls for MegaDepth, frustums for kapture; then pairs.
   r = RunStage("visibility", {"--catalogue", catalogue});
-  EXPECT_EQ(r.exit_code, 3) << r.output;
-  EXPECT_NE(r.output.find("frustum-intersection model"), std::string::npos) << r.output;
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("frustum model"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("balls model"), std::string::npos) << r.output;
+  EXPECT_EQ(RunStage("overlap", {"--catalogue", catalogue}).exit_code, 0);
+  EXPECT_EQ(RunStage("select", {"--catalogue", catalogue}).exit_code, 0);
+  {
+    // kapture: images of one capture session (maupertuis' timestamps 1..4 s) count x0.8 (paper,
+    // IndoorVL).
+    Catalogue check(catalogue);
+    const int64_t indoor = scenes.at("indoor/maupertuis").scene_id;
+    const auto sets = check.Visibility(indoor);
+    const auto pairs = check.Pairs(indoor);
+    ASSERT_FALSE(pairs.empty());
+    for (const PairRecord& p : pairs) {
+      const VisibleSet& a = sets.at(p.image1_id);
+      const VisibleSet& b = sets.at(p.image2_id);
+      std::vector<uint32_t> both;
+      std::set_intersection(a.begin(), a.end(), b.begin(), b.end(), std::back_inserter(both));
+      const double raw = static_cast<double>(both.size()) / (a.size() + b.size() - both.size());
+      EXPECT_NEAR(p.iou, 0.8 * raw, 1e-6);
+    }
+  }
   r = RunStage("visibility", {"--catalogue", catalogue, "--dataset", "indoor", "--model", "balls"});
   EXPECT_EQ(r.exit_code, 0) << r.output;
-  EXPECT_EQ(RunStage("overlap", {"--catalogue", catalogue}).exit_code, 0);
-  EXPECT_EQ(RunStage("select", {"--catalogue", catalogue, "--dataset", "megadepth"}).exit_code, 0);
   Catalogue after(catalogue);
   const int64_t scene0 = scenes.at("megadepth/0000/0").scene_id;
   const auto visibility = after.Visibility(scene0);
