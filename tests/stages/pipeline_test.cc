@@ -277,6 +277,21 @@ TEST(Pipeline, ShardsMergeIntoTheSingleRunCatalogue) {
   EXPECT_NE(r.output.find("0 done, 5 skipped"), std::string::npos) << r.output;
 }
 
+// Every workflow shipped in workflows/ validates against the stages (keys, types) and plans.
+TEST(Workflow, ShippedWorkflowsValidate) {
+  test::TempDir dir;
+  setenv("XVC_WORK", dir.path().c_str(), 1);
+  int checked = 0;
+  for (const auto& entry : fs::directory_iterator(fs::path(test::SourceDir()) / "workflows")) {
+    if (entry.path().extension() != ".yaml") continue;
+    const test::CommandResult r = RunStage("run", {entry.path().string(), "--dry-run"});
+    EXPECT_EQ(r.exit_code, 0) << entry.path() << ": " << r.output;
+    EXPECT_NE(r.output.find("step 1/"), std::string::npos) << r.output;
+    ++checked;
+  }
+  EXPECT_GE(checked, 4);
+}
+
 // Workflow files: unknown keys and wrong types name file, line and key before anything runs;
 // --dry-run prints the plan; --only runs one step.
 TEST(Workflow, ValidatesAndPlans) {
