@@ -127,18 +127,7 @@ std::vector<std::vector<uint32_t>> VisiblePointsPerView(const BallScene& balls,
                 visible.push_back(i);
                 continue;
               }
-              packet.org_x[lanes] = center.x();
-              packet.org_y[lanes] = center.y();
-              packet.org_z[lanes] = center.z();
-              packet.dir_x[lanes] = direction.x();
-              packet.dir_y[lanes] = direction.y();
-              packet.dir_z[lanes] = direction.z();
-              packet.tnear[lanes] = 0.0f;
-              packet.tfar[lanes] = stop / distance;
-              packet.time[lanes] = 0.0f;
-              packet.mask[lanes] = 0xFFFFFFFFu;
-              packet.id[lanes] = lanes;
-              packet.flags[lanes] = 0;
+              SetRayLane(&packet, lanes, center, direction, stop / distance);
               valid[lanes] = -1;
               lane_point[lanes] = i;
               if (++lanes == 16) flush();

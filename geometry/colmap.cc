@@ -61,7 +61,7 @@ struct TextLines {
   }
 };
 
-double ToDouble(const std::string& token, const std::string& path, int line, const char* what) {
+double ParseNumber(const std::string& token, const std::string& path, int line, const char* what) {
   double value = 0;
   if (!ParseDouble(token, &value))
     throw DataError(path, LineLocation(line),
@@ -155,7 +155,7 @@ ColmapModel ReadColmapText(const std::string& dir) {
         throw DataError(t.path, LineLocation(number), "unknown camera model '" + tokens[1] + "'");
       std::vector<double> params;
       for (size_t k = 4; k < tokens.size(); ++k)
-        params.push_back(ToDouble(tokens[k], t.path, number, "parameter"));
+        params.push_back(ParseNumber(tokens[k], t.path, number, "parameter"));
       ColmapCamera camera;
       camera.camera_id = static_cast<uint32_t>(ToInt(tokens[0], t.path, number, "camera id"));
       camera.intrinsics = MakeIntrinsics(tokens[1], ToInt(tokens[2], t.path, number, "width"),
@@ -180,8 +180,8 @@ ColmapModel ReadColmapText(const std::string& dir) {
       ColmapImage image;
       image.image_id = static_cast<uint32_t>(ToInt(tokens[0], t.path, number, "image id"));
       double q[4], tr[3];
-      for (int k = 0; k < 4; ++k) q[k] = ToDouble(tokens[1 + k], t.path, number, "quaternion");
-      for (int k = 0; k < 3; ++k) tr[k] = ToDouble(tokens[5 + k], t.path, number, "translation");
+      for (int k = 0; k < 4; ++k) q[k] = ParseNumber(tokens[1 + k], t.path, number, "quaternion");
+      for (int k = 0; k < 3; ++k) tr[k] = ParseNumber(tokens[5 + k], t.path, number, "translation");
       image.cam_from_world = PoseFromValues(q, tr, t.path, LineLocation(number));
       image.camera_id = static_cast<uint32_t>(ToInt(tokens[8], t.path, number, "camera id"));
       image.name = tokens[9];
@@ -194,8 +194,8 @@ ColmapModel ReadColmapText(const std::string& dir) {
                         "POINTS2D must be (X, Y, POINT3D_ID) triples, found " +
                             std::to_string(values.size()) + " values");
       for (size_t k = 0; k < values.size(); k += 3) {
-        image.points2d.emplace_back(ToDouble(values[k], t.path, points_line, "x"),
-                                    ToDouble(values[k + 1], t.path, points_line, "y"));
+        image.points2d.emplace_back(ParseNumber(values[k], t.path, points_line, "x"),
+                                    ParseNumber(values[k + 1], t.path, points_line, "y"));
         image.point3d_ids.push_back(ToInt(values[k + 2], t.path, points_line, "point3D id"));
       }
       if (!model.images.emplace(image.image_id, image).second)
@@ -215,12 +215,12 @@ ColmapModel ReadColmapText(const std::string& dir) {
       ColmapPoint3D point;
       point.point3d_id = static_cast<uint64_t>(ToInt(tokens[0], path, number, "point3D id"));
       for (int k = 0; k < 3; ++k)
-        point.xyz[k] = ToDouble(tokens[1 + k], path, number, "coordinate");
+        point.xyz[k] = ParseNumber(tokens[1 + k], path, number, "coordinate");
       if (!point.xyz.allFinite())
         throw DataError(path, LineLocation(number), "point is not finite");
       for (int k = 0; k < 3; ++k)
         point.rgb[k] = static_cast<uint8_t>(ToInt(tokens[4 + k], path, number, "colour"));
-      point.error = ToDouble(tokens[7], path, number, "error");
+      point.error = ParseNumber(tokens[7], path, number, "error");
       for (size_t k = 8; k < tokens.size(); k += 2) {
         point.track.emplace_back(
             static_cast<uint32_t>(ToInt(tokens[k], path, number, "image id")),

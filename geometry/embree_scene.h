@@ -5,6 +5,7 @@
 
 #include <embree3/rtcore.h>
 
+#include <Eigen/Core>
 #include <string>
 
 #include "geometry/mesh.h"
@@ -15,6 +16,24 @@ namespace xvc {
 // raises it.
 RTCDevice EmbreeDevice();
 void ThrowIfEmbreeError(const char* where);
+
+// Fills lane `lane` of a 16-ray packet with a segment from `origin` along `direction` for t in [0,
+// tfar] (the direction need not be unit length).
+inline void SetRayLane(RTCRay16* packet, int lane, const Eigen::Vector3f& origin,
+                       const Eigen::Vector3f& direction, float tfar) {
+  packet->org_x[lane] = origin.x();
+  packet->org_y[lane] = origin.y();
+  packet->org_z[lane] = origin.z();
+  packet->dir_x[lane] = direction.x();
+  packet->dir_y[lane] = direction.y();
+  packet->dir_z[lane] = direction.z();
+  packet->tnear[lane] = 0.0f;
+  packet->tfar[lane] = tfar;
+  packet->time[lane] = 0.0f;
+  packet->mask[lane] = 0xFFFFFFFFu;
+  packet->id[lane] = static_cast<unsigned>(lane);
+  packet->flags[lane] = 0;
+}
 
 class EmbreeScene {
  public:

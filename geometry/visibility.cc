@@ -154,19 +154,8 @@ std::vector<uint32_t> VisibleVertices(const EmbreeScene& scene, const VertexChun
         mark(index);
         continue;
       }
-      packet.org_x[lanes] = center.x();
-      packet.org_y[lanes] = center.y();
-      packet.org_z[lanes] = center.z();
-      packet.dir_x[lanes] = direction.x();
-      packet.dir_y[lanes] = direction.y();
-      packet.dir_z[lanes] = direction.z();
-      packet.tnear[lanes] = 0.0f;
-      packet.tfar[lanes] =
-          1.0f - tolerance / distance;  // direction is unnormalised: t = 1 at the vertex
-      packet.time[lanes] = 0.0f;
-      packet.mask[lanes] = 0xFFFFFFFFu;
-      packet.id[lanes] = lanes;
-      packet.flags[lanes] = 0;
+      SetRayLane(&packet, lanes, center, direction,
+                 1.0f - tolerance / distance);  // direction is unnormalised: t = 1 at the vertex
       valid[lanes] = -1;
       lane_vertex[lanes] = index;
       if (++lanes == 16) flush();
