@@ -12,7 +12,6 @@ endif()
 option(XVC_ASAN_ENABLED "Build with AddressSanitizer" OFF)
 option(XVC_NATIVE_ENABLED "Build with -march=native (Embree packet code benefits)" ON)
 option(XVC_BUILD_BENCH "Build the benchmarks in bench/" ON)
-set(XVC_SHARED_DIR "${PROJECT_SOURCE_DIR}/../shared" CACHE PATH "The shared/ folder with reference fixtures")
 
 list(APPEND CMAKE_MODULE_PATH ${PROJECT_SOURCE_DIR}/cmake)
 include(XvcHelpers)

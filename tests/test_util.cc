@@ -34,7 +34,7 @@ std::string Env(const char* name, const std::string& fallback) {
 
 std::string BinDir() { return Env("XVC_BIN_DIR", "build/bin"); }
 std::string SourceDir() { return Env("XVC_SOURCE_DIR", "."); }
-std::string SharedDir() { return Env("XVC_SHARED_DIR", "../shared"); }
+std::string FixturesDir() { return SourceDir() + "/tests/fixtures"; }
 
 void WriteText(const std::string& path, const std::string& text) {
   const std::filesystem::path p(path);

@@ -27,8 +27,8 @@ std::mt19937_64& Rng();
 std::string BinDir();
 // The repository root, from XVC_SOURCE_DIR.
 std::string SourceDir();
-// ../shared, from XVC_SHARED_DIR.
-std::string SharedDir();
+// The vendored test fixtures, tests/fixtures in the source tree.
+std::string FixturesDir();
 
 // Writes text to a file (creating folders).
 void WriteText(const std::string& path, const std::string& text);

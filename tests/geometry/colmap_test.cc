@@ -14,7 +14,7 @@ namespace {
 namespace fs = std::filesystem;
 
 std::string Maupertuis() {
-  return test::SharedDir() + "/fixtures/kapture/samples/maupertuis/colmap/reconstruction";
+  return test::FixturesDir() + "/kapture/samples/maupertuis/colmap/reconstruction";
 }
 
 std::string ErrorOf(const std::function<void()>& f) {

@@ -9,7 +9,7 @@
 namespace xvc {
 namespace {
 
-std::string Samples() { return test::SharedDir() + "/fixtures/kapture/samples"; }
+std::string Samples() { return test::FixturesDir() + "/kapture/samples"; }
 
 std::string ErrorOf(const std::string& root) {
   try {

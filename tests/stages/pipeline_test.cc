@@ -377,7 +377,7 @@ namespace {
 // maupertuis forms give the same camera centres; a scene folder without a model fails alone.
 TEST(Pipeline, IngestsMegaDepthColmapAndKaptureLayouts) {
   test::TempDir dir;
-  const fs::path samples = fs::path(test::SharedDir()) / "fixtures" / "kapture" / "samples";
+  const fs::path samples = fs::path(test::FixturesDir()) / "kapture" / "samples";
   const fs::path mega = dir.path() / "MegaDepth_v1_SfM";
   fs::create_directories(mega / "0000" / "sparse" / "manhattan");
   fs::copy(samples / "maupertuis" / "colmap" / "images", mega / "0000" / "images",
