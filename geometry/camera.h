@@ -32,7 +32,6 @@ struct PinholeCamera {
   Eigen::Vector3d RayInCam(const Eigen::Vector2d& pixel) const {
     return Eigen::Vector3d((pixel.x() - cx) / fx, (pixel.y() - cy) / fy, 1.0);
   }
-  bool IsValid() const { return width > 0 && height > 0 && fx > 0 && fy > 0; }
 };
 
 }  // namespace xvc

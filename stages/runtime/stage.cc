@@ -151,6 +151,7 @@ std::string NewRunToken() {
 
 StageSummary RunUnits(const StageContext& context, Catalogue* catalogue,
                       const std::vector<WorkUnit>& units, const UnitComputer& compute) {
+  SPDLOG_INFO("xvc-{} selection: {}", context.stage, context.common.ToJson().dump());
   StageSummary summary;
   summary.units = static_cast<int>(units.size());
   // --threads caps every TBB parallel region of the units (kernels that take an explicit count get
