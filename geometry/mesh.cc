@@ -1,5 +1,6 @@
 #include "geometry/mesh.h"
 
+#include <algorithm>
 #include <bit>
 #include <cmath>
 #include <cstring>
@@ -270,9 +271,19 @@ TriangleMesh ReadPly(const std::string& path) {
                           "vertex " + std::to_string(v) + " is not finite");
         }
         mesh.vertices_in_world[v] = xyz;
-        if (has_color)
-          mesh.colors[v] = {static_cast<uint8_t>(values[ir]), static_cast<uint8_t>(values[ig]),
-                            static_cast<uint8_t>(values[ib])};
+        if (has_color) {
+          // Integer colours are 0..255; float colours are 0..1. Out-of-range values are clamped
+          // (found by fuzzing: an int colour of 256 was undefined behaviour in the cast).
+          auto channel = [&](int k) {
+            const PlyType type = element.properties[k].type;
+            const double scale =
+                (type == PlyType::kFloat32 || type == PlyType::kFloat64) ? 255.0 : 1.0;
+            const double value = values[k] * scale;
+            return static_cast<uint8_t>(
+                std::isfinite(value) ? std::clamp(std::round(value), 0.0, 255.0) : 0.0);
+          };
+          mesh.colors[v] = {channel(ir), channel(ig), channel(ib)};
+        }
       }
     } else if (element.name == "face") {
       int index_property = -1;

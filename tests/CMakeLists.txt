@@ -19,3 +19,32 @@ xvc_add_test(NAME geometry/colmap_test SRCS geometry/colmap_test.cc stages/pipel
 xvc_add_test(NAME geometry/kapture_test SRCS geometry/kapture_test.cc DEPS xvc::geometry)
 xvc_add_test(NAME geometry/ball_visibility_test SRCS geometry/ball_visibility_test.cc DEPS xvc::geometry)
 xvc_add_test(NAME geometry/frustum_test SRCS geometry/frustum_test.cc DEPS xvc::geometry)
+
+# Fuzz targets for the binary parsers (libFuzzer needs clang and libclang-rt-14-dev), each run by ctest for a
+# bounded time with a seed corpus made from real files (scripts/fuzz).
+option(XVC_FUZZ_ENABLED "Build the libFuzzer targets and run them for a bounded time in the tests" ON)
+set(XVC_FUZZ_SECONDS 20 CACHE STRING "Seconds each fuzz target runs under ctest")
+find_program(XVC_CLANGXX clang++)
+if(XVC_FUZZ_ENABLED)
+  if(NOT XVC_CLANGXX)
+    message(FATAL_ERROR "xvc: clang++ not found for the fuzz targets. apt-get install -y clang libclang-rt-14-dev, "
+                        "or configure with -DXVC_FUZZ_ENABLED=OFF")
+  endif()
+  set(fuzz_common ${PROJECT_SOURCE_DIR}/geometry/error.cc ${PROJECT_SOURCE_DIR}/geometry/file_util.cc
+                  ${PROJECT_SOURCE_DIR}/geometry/pose.cc)
+  set(fuzz_colmap_binary_sources ${PROJECT_SOURCE_DIR}/geometry/colmap.cc ${PROJECT_SOURCE_DIR}/geometry/camera_models.cc)
+  set(fuzz_ply_sources ${PROJECT_SOURCE_DIR}/geometry/mesh.cc)
+  foreach(target colmap_binary ply)
+    set(output ${PROJECT_BINARY_DIR}/tests/fuzz_${target})
+    add_custom_command(
+      OUTPUT ${output}
+      COMMAND ${XVC_CLANGXX} -std=c++20 -O1 -g -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=undefined
+              -I${PROJECT_SOURCE_DIR} -isystem ${EIGEN3_INCLUDE_DIR} ${CMAKE_CURRENT_SOURCE_DIR}/fuzz/${target}_fuzz.cc
+              ${fuzz_${target}_sources} ${fuzz_common} -o ${output}
+      DEPENDS fuzz/${target}_fuzz.cc ${fuzz_${target}_sources} ${fuzz_common}
+      COMMENT "Building the libFuzzer target fuzz_${target} with clang")
+    add_custom_target(fuzz_${target}_target ALL DEPENDS ${output})
+    add_test(NAME fuzz/${target} COMMAND ${PROJECT_SOURCE_DIR}/scripts/fuzz ${target} ${XVC_FUZZ_SECONDS} ${output})
+    set_tests_properties(fuzz/${target} PROPERTIES TIMEOUT 300)
+  endforeach()
+endif()

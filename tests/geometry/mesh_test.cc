@@ -51,6 +51,26 @@ TEST(Ply, AsciiWithQuadsAndExtraElements) {
   EXPECT_EQ(mesh.colors[3][2], 12);
 }
 
+// Colours out of 0..255 are clamped; float colours in 0..1 are scaled (the fuzzer found the
+// unclamped cast).
+TEST(Ply, ColoursAreClampedAndScaled) {
+  test::TempDir dir;
+  test::WriteText(dir.File("c.ply"),
+                  "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float "
+                  "y\nproperty float z\n"
+                  "property int red\nproperty int green\nproperty int blue\nend_header\n0 0 0 256 "
+                  "-3 7\n1 0 0 1 2 3\n");
+  TriangleMesh mesh = ReadPly(dir.File("c.ply"));
+  EXPECT_EQ(mesh.colors[0], (Eigen::Matrix<uint8_t, 3, 1>(255, 0, 7)));
+  test::WriteText(dir.File("f.ply"),
+                  "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float "
+                  "y\nproperty float z\n"
+                  "property float red\nproperty float green\nproperty float blue\nend_header\n0 0 "
+                  "0 1.0 0.5 nan\n");
+  mesh = ReadPly(dir.File("f.ply"));
+  EXPECT_EQ(mesh.colors[0], (Eigen::Matrix<uint8_t, 3, 1>(255, 128, 0)));
+}
+
 // A binary PLY cut short names the byte offset; an out-of-range face index and a missing magic are
 // errors too.
 TEST(Ply, CorruptFilesAreDataErrors) {
