@@ -100,18 +100,7 @@ int main(int argc, char** argv) {
         lanes = 0;
       }
       Packet& packet = packets[f].back();
-      packet.ray.org_x[lanes] = center.x();
-      packet.ray.org_y[lanes] = center.y();
-      packet.ray.org_z[lanes] = center.z();
-      packet.ray.dir_x[lanes] = d.x();
-      packet.ray.dir_y[lanes] = d.y();
-      packet.ray.dir_z[lanes] = d.z();
-      packet.ray.tnear[lanes] = 0;
-      packet.ray.tfar[lanes] = 1.0f - tolerance / distance;
-      packet.ray.time[lanes] = 0;
-      packet.ray.mask[lanes] = 0xFFFFFFFFu;
-      packet.ray.id[lanes] = lanes;
-      packet.ray.flags[lanes] = 0;
+      SetRayLane(&packet.ray, lanes, center, d, 1.0f - tolerance / distance);
       packet.valid[lanes] = -1;
       ++lanes;
       ++bare_rays;

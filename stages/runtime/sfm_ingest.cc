@@ -39,6 +39,22 @@ void CheckImageFile(const fs::path& file, int width, int height, bool check) {
                         std::to_string(width) + "x" + std::to_string(height));
 }
 
+// An image record of a posed camera; checks the file when asked.
+ImageRecord PosedImage(const fs::path& root, const std::string& path,
+                       const CameraIntrinsics& camera, const Rigid3d& cam_from_world,
+                       const std::string& session, bool check) {
+  CheckImageFile(root / path, camera.width, camera.height, check);
+  ImageRecord image;
+  image.path = path;
+  image.width = camera.width;
+  image.height = camera.height;
+  image.camera_model = camera.model;
+  image.params = camera.params;
+  image.cam_from_world = cam_from_world;
+  image.session = session;
+  return image;
+}
+
 }  // namespace
 
 std::string SfmIngestOptions::Check() const {
@@ -107,17 +123,10 @@ IngestedScene ReadSfmUnit(const DatasetManifest& manifest, const SfmUnit& unit,
         ++without_pose;
         continue;
       }
-      const CameraIntrinsics& camera = *sensor->second.camera;
-      ImageRecord image;
-      image.path = unit.images_path + "/" + record.image_path;
-      CheckImageFile(root / image.path, camera.width, camera.height, options.check_images);
-      image.width = camera.width;
-      image.height = camera.height;
-      image.camera_model = camera.model;
-      image.params = camera.params;
-      image.cam_from_world = *pose;
+      ImageRecord image =
+          PosedImage(root, unit.images_path + "/" + record.image_path, *sensor->second.camera,
+                     *pose, unit.scene + "#" + std::to_string(session), options.check_images);
       image.timestamp_s = record.timestamp * seconds_per_tick;
-      image.session = unit.scene + "#" + std::to_string(session);
       scene.images.push_back(image);
     }
     scene.info = {
@@ -127,17 +136,10 @@ IngestedScene ReadSfmUnit(const DatasetManifest& manifest, const SfmUnit& unit,
   } else {
     const ColmapModel model = ReadColmapModel((root / unit.model_path).string());
     for (const auto& [id, colmap_image] : model.images) {
-      const CameraIntrinsics& camera = model.cameras.at(colmap_image.camera_id).intrinsics;
-      ImageRecord image;
-      image.path = unit.images_path + "/" + colmap_image.name;
-      CheckImageFile(root / image.path, camera.width, camera.height, options.check_images);
-      image.width = camera.width;
-      image.height = camera.height;
-      image.camera_model = camera.model;
-      image.params = camera.params;
-      image.cam_from_world = colmap_image.cam_from_world;
-      image.session = unit.scene;
-      scene.images.push_back(image);
+      scene.images.push_back(PosedImage(root, unit.images_path + "/" + colmap_image.name,
+                                        model.cameras.at(colmap_image.camera_id).intrinsics,
+                                        colmap_image.cam_from_world, unit.scene,
+                                        options.check_images));
     }
     scene.info = {{"images", scene.images.size()},
                   {"cameras", model.cameras.size()},
