@@ -6,6 +6,7 @@
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <limits>
 #include <sstream>
 
 #include "geometry/error.h"
@@ -13,6 +14,9 @@
 
 namespace xvc {
 namespace {
+
+// Longest list a PLY property may declare; real meshes carry short lists (faces, texture coords).
+constexpr int64_t kMaxPlyListLength = 1 << 16;
 
 enum class PlyFormat { kAscii, kBinaryLittleEndian, kBinaryBigEndian };
 enum class PlyType { kInt8, kUint8, kInt16, kUint16, kInt32, kUint32, kFloat32, kFloat64 };
@@ -123,6 +127,19 @@ class BodyReader {
     }
     return 0;
   }
+  // Reads a value that must be an integer in [lo, hi]: list counts and vertex indices. Rejecting
+  // fractional, non-finite or out-of-range values here keeps every later cast well defined.
+  int64_t ReadInteger(PlyType type, const char* what, int64_t lo, int64_t hi) {
+    const size_t start = offset_;
+    const double value = Read(type, what);
+    if (!(value >= static_cast<double>(lo) && value <= static_cast<double>(hi)) ||
+        value != std::floor(value)) {
+      std::ostringstream message;
+      message << what << " is " << value << "; expected an integer in [" << lo << ", " << hi << "]";
+      throw DataError(path_, ByteLocation(start), message.str());
+    }
+    return static_cast<int64_t>(value);
+  }
   size_t offset() const { return offset_; }
 
  private:
@@ -231,6 +248,27 @@ TriangleMesh ReadPly(const std::string& path) {
   if (!have_format) throw DataError(path, "", "PLY header has no format line");
   if (!header_done) throw DataError(path, "", "PLY header has no end_header (truncated file?)");
 
+  // The declared counts must fit in the body: a corrupt count must not allocate gigabytes.
+  {
+    const double body_bytes = static_cast<double>(data.size() - pos);
+    double needed = 0;
+    for (const PlyElement& element : elements) {
+      if (element.count > 0 && element.properties.empty())
+        throw DataError(path, "", "PLY element '" + element.name + "' has " +
+                                      std::to_string(element.count) + " rows but no properties");
+      double per_row = 0;
+      for (const PlyProperty& p : element.properties)
+        per_row += format == PlyFormat::kAscii ? 2 : TypeSize(p.is_list ? p.count_type : p.type);
+      needed += per_row * static_cast<double>(element.count);
+    }
+    if (format == PlyFormat::kAscii) needed -= 1;  // no separator after the last value
+    if (needed > body_bytes) {
+      std::ostringstream message;
+      message << "the header declares rows needing at least " << needed << " bytes but the body has "
+              << body_bytes << " (truncated file or corrupt count?)";
+      throw DataError(path, ByteLocation(pos), message.str());
+    }
+  }
   TriangleMesh mesh;
   BodyReader reader(path, data, pos, format);
   bool have_vertices = false;
@@ -257,9 +295,9 @@ TriangleMesh ReadPly(const std::string& path) {
         for (size_t k = 0; k < element.properties.size(); ++k) {
           const PlyProperty& p = element.properties[k];
           if (p.is_list) {
-            const double n = reader.Read(p.count_type, "a vertex list count");
-            for (int64_t q = 0; q < static_cast<int64_t>(n); ++q)
-              reader.Read(p.type, "a vertex list item");
+            const int64_t n =
+                reader.ReadInteger(p.count_type, "a vertex list count", 0, kMaxPlyListLength);
+            for (int64_t q = 0; q < n; ++q) reader.Read(p.type, "a vertex list item");
             values[k] = 0;
           } else {
             values[k] = reader.Read(p.type, "a vertex property");
@@ -303,16 +341,12 @@ TriangleMesh ReadPly(const std::string& path) {
             reader.Read(p.type, "a face property");
             continue;
           }
-          const size_t count_offset = reader.offset();
-          const double n = reader.Read(p.count_type, "a face vertex count");
-          if (n < 0 || n > 1000) {
-            throw DataError(path, ByteLocation(count_offset),
-                            "face " + std::to_string(f) + " has an implausible vertex count " +
-                                std::to_string(n));
-          }
+          const int64_t n = reader.ReadInteger(p.count_type, "a face vertex count", 0, 1000);
           polygon.resize(static_cast<size_t>(n));
-          for (auto& index : polygon)
-            index = static_cast<int64_t>(reader.Read(p.type, "a face vertex index"));
+          for (auto& index : polygon) {
+            index = reader.ReadInteger(p.type, "a face vertex index", 0,
+                                       std::numeric_limits<int32_t>::max());
+          }
           if (static_cast<int>(k) != index_property) continue;
           if (!have_vertices)
             throw DataError(path, "", "PLY face element comes before the vertex element");
@@ -333,9 +367,9 @@ TriangleMesh ReadPly(const std::string& path) {
       for (int64_t r = 0; r < element.count; ++r) {
         for (const PlyProperty& p : element.properties) {
           if (p.is_list) {
-            const double n = reader.Read(p.count_type, "a list count");
-            for (int64_t q = 0; q < static_cast<int64_t>(n); ++q)
-              reader.Read(p.type, "a list item");
+            const int64_t n =
+                reader.ReadInteger(p.count_type, "a list count", 0, kMaxPlyListLength);
+            for (int64_t q = 0; q < n; ++q) reader.Read(p.type, "a list item");
           } else {
             reader.Read(p.type, "a property");
           }

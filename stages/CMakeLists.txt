@@ -1,5 +1,5 @@
 add_subdirectory(runtime)
 
-foreach(stage ingest merge overlap render report run select visibility)
+foreach(stage crops export extract import-crops ingest merge overlap render report run select visibility)
   xvc_add_stage(NAME ${stage} SRC ${stage}.cc DEPS xvc::runtime)
 endforeach()

@@ -17,8 +17,9 @@ int main(int argc, char** argv) {
   return StageMain(&app, argc, argv, [&] {
     SetUpLogging(log_level);
     const MergeSummary s = MergeCatalogues(target, inputs);
-    SPDLOG_INFO("xvc-merge: {} inputs, {} scenes, {} images, {} pairs, {} stage runs into {}",
-                s.inputs, s.scenes, s.images, s.pairs, s.stage_runs, target);
+    SPDLOG_INFO(
+        "xvc-merge: {} inputs, {} scenes, {} images, {} pairs, {} crops, {} stage runs into {}",
+        s.inputs, s.scenes, s.images, s.pairs, s.crops, s.stage_runs, target);
     return kExitOk;
   });
 }

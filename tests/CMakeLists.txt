@@ -19,11 +19,12 @@ xvc_add_test(NAME geometry/colmap_test SRCS geometry/colmap_test.cc stages/pipel
 xvc_add_test(NAME geometry/kapture_test SRCS geometry/kapture_test.cc DEPS xvc::geometry)
 xvc_add_test(NAME geometry/ball_visibility_test SRCS geometry/ball_visibility_test.cc DEPS xvc::geometry)
 xvc_add_test(NAME geometry/frustum_test SRCS geometry/frustum_test.cc DEPS xvc::geometry)
+xvc_add_test(NAME cropping/crops_test SRCS cropping/crops_test.cc DEPS xvc::cropping)
 
 # Fuzz targets for the binary parsers (libFuzzer needs clang and libclang-rt-14-dev), each run by ctest for a
-# bounded time with a seed corpus made from real files (scripts/fuzz).
-option(XVC_FUZZ_ENABLED "Build the libFuzzer targets and run them for a bounded time in the tests" ON)
-set(XVC_FUZZ_SECONDS 20 CACHE STRING "Seconds each fuzz target runs under ctest")
+# bounded number of inputs (fixed seed) with a seed corpus made from real files (scripts/fuzz).
+option(XVC_FUZZ_ENABLED "Build the libFuzzer targets and run them on a bounded number of inputs in the tests" ON)
+set(XVC_FUZZ_RUNS 40000 CACHE STRING "Inputs each fuzz target tries under ctest (fixed seed, so reproducible)")
 find_program(XVC_CLANGXX clang++)
 if(XVC_FUZZ_ENABLED)
   if(NOT XVC_CLANGXX)
@@ -44,7 +45,7 @@ if(XVC_FUZZ_ENABLED)
       DEPENDS fuzz/${target}_fuzz.cc ${fuzz_${target}_sources} ${fuzz_common}
       COMMENT "Building the libFuzzer target fuzz_${target} with clang")
     add_custom_target(fuzz_${target}_target ALL DEPENDS ${output})
-    add_test(NAME fuzz/${target} COMMAND ${PROJECT_SOURCE_DIR}/scripts/fuzz ${target} ${XVC_FUZZ_SECONDS} ${output})
+    add_test(NAME fuzz/${target} COMMAND ${PROJECT_SOURCE_DIR}/scripts/fuzz ${target} ${XVC_FUZZ_RUNS} ${output})
     set_tests_properties(fuzz/${target} PROPERTIES TIMEOUT 300)
   endforeach()
 endif()

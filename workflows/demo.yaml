@@ -1,5 +1,6 @@
 # The main job on the bundled sample: ./scripts/demo runs this with xvc-run.
-# Renders three ARKitScenes-format rooms, then mines pairs: ingest -> visibility -> overlap -> select -> report.
+# Renders three ARKitScenes-format rooms, then mines pairs and crops: ingest -> visibility -> overlap -> select
+# -> crops -> extract (naver/croco layout in crops/) -> export (crops_release.txt) -> report.
 workflow: demo
 description: Procedural rooms in the ARKitScenes raw layout, mined end to end.
 workdir: ../demo-output
@@ -25,6 +26,13 @@ steps:
     args:
       min-score: 0.1
       suppress-iou: 0.75
+  - stage: crops
+  - stage: extract
+    args:
+      out: crops
+  - stage: export
+    args:
+      out: crops_release.txt
   - stage: report
     args:
       out: report.html

@@ -1,6 +1,7 @@
 xvc_add_library(NAME runtime
   SRCS
     catalogue.cc
+    crops_stages.cc
     ingest_stage.cc
     manifest.cc
     merge.cc
@@ -13,5 +14,5 @@ xvc_add_library(NAME runtime
     visibility_stage.cc
     workflow.cc
     yaml_util.cc
-  DEPS xvc::geometry xvc::pairing SQLite::SQLite3 spdlog::spdlog yaml-cpp nlohmann_json::nlohmann_json CLI11::CLI11 TBB::tbb)
+  DEPS xvc::geometry xvc::pairing xvc::cropping SQLite::SQLite3 spdlog::spdlog yaml-cpp nlohmann_json::nlohmann_json CLI11::CLI11 TBB::tbb)
 target_compile_definitions(xvc_runtime PUBLIC SPDLOG_ACTIVE_LEVEL=SPDLOG_LEVEL_DEBUG)

@@ -79,6 +79,34 @@ CREATE TABLE stage_runs (
 );
 )sql";
 
+// v2: crop generation and extraction (xvc-crops, xvc-extract, xvc-import-crops).
+const char* kMigrationV2 = R"sql(
+CREATE TABLE crop_pairs (
+  pair_id INTEGER PRIMARY KEY REFERENCES pairs(pair_id) ON DELETE CASCADE,
+  status TEXT NOT NULL CHECK (status IN ('ok', 'skipped')),
+  reason TEXT NOT NULL DEFAULT '',
+  source TEXT NOT NULL,
+  rotation INTEGER NOT NULL DEFAULT 0,
+  rotation_estimate REAL NOT NULL DEFAULT 0,
+  num_correspondences INTEGER NOT NULL DEFAULT 0,
+  reversed INTEGER NOT NULL DEFAULT 0 CHECK (reversed IN (0, 1))
+);
+CREATE TABLE crops (
+  crop_id INTEGER PRIMARY KEY AUTOINCREMENT,
+  pair_id INTEGER NOT NULL REFERENCES pairs(pair_id) ON DELETE CASCADE,
+  l1 INTEGER NOT NULL, t1 INTEGER NOT NULL, r1 INTEGER NOT NULL, b1 INTEGER NOT NULL,
+  l2 INTEGER NOT NULL, t2 INTEGER NOT NULL, r2 INTEGER NOT NULL, b2 INTEGER NOT NULL,
+  rotation INTEGER NOT NULL DEFAULT 0,
+  quality REAL NOT NULL,
+  support INTEGER NOT NULL DEFAULT 0,
+  true_share REAL,
+  path1 TEXT,
+  path2 TEXT,
+  CHECK (r1 > l1 AND b1 > t1 AND r2 > l2 AND b2 > t2)
+);
+CREATE INDEX crops_by_pair ON crops(pair_id);
+)sql";
+
 }  // namespace
 
 PinholeCamera ImageRecord::Pinhole() const {
@@ -182,7 +210,7 @@ void Catalogue::Migrate() {
     throw std::runtime_error(path() + ": catalogue schema version " + std::to_string(version) +
                              " is newer than this build's " + std::to_string(kSchemaVersion));
   }
-  const char* migrations[] = {kMigrationV1};
+  const char* migrations[] = {kMigrationV1, kMigrationV2};
   for (; version < kSchemaVersion; ++version) {
     db_.Execute(migrations[version]);
     db_.Execute("UPDATE meta SET value = '" + std::to_string(version + 1) +
@@ -266,7 +294,7 @@ std::vector<SceneRecord> Catalogue::Scenes(const std::string& dataset) {
   Statement s = db_.Prepare(
       "SELECT s.scene_id, s.dataset_id, d.name, s.name, s.path, s.geometry_path, s.status, "
       "s.failed_stage, "
-      "s.failure_reason, s.info FROM scenes s JOIN datasets d USING (dataset_id) "
+      "s.failure_reason, s.info, d.kind FROM scenes s JOIN datasets d USING (dataset_id) "
       "WHERE ?1 = '' OR d.name = ?1 ORDER BY d.name, s.name");
   s.Bind(1, dataset);
   std::vector<SceneRecord> result;
@@ -282,6 +310,7 @@ std::vector<SceneRecord> Catalogue::Scenes(const std::string& dataset) {
     r.failed_stage = s.ColumnText(7);
     r.failure_reason = s.ColumnText(8);
     r.info = s.ColumnText(9);
+    r.dataset_kind = s.ColumnText(10);
     result.push_back(std::move(r));
   }
   return result;
@@ -454,6 +483,108 @@ void Catalogue::RecordStageRun(const StageRunRecord& run) {
       .Bind(8, run.message)
       .Bind(9, run.run_token)
       .Run();
+}
+
+void Catalogue::ReplaceCrops(int64_t scene_id, const std::vector<CropPairRecord>& pairs,
+                             const std::vector<CropRecord>& crops) {
+  db_.Prepare("DELETE FROM crops WHERE pair_id IN (SELECT pair_id FROM pairs WHERE scene_id = ?1)")
+      .Bind(1, scene_id)
+      .Run();
+  db_.Prepare(
+         "DELETE FROM crop_pairs WHERE pair_id IN (SELECT pair_id FROM pairs WHERE scene_id = ?1)")
+      .Bind(1, scene_id)
+      .Run();
+  Statement insert_pair = db_.Prepare(
+      "INSERT INTO crop_pairs(pair_id, status, reason, source, rotation, rotation_estimate, "
+      "num_correspondences, reversed) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)");
+  for (const CropPairRecord& p : pairs) {
+    insert_pair.Bind(1, p.pair_id)
+        .Bind(2, p.status)
+        .Bind(3, p.reason)
+        .Bind(4, p.source)
+        .Bind(5, p.rotation_deg)
+        .Bind(6, p.rotation_estimate_deg)
+        .Bind(7, p.num_correspondences)
+        .Bind(8, p.reversed ? 1 : 0)
+        .Run();
+  }
+  Statement insert = db_.Prepare(
+      "INSERT INTO crops(pair_id, l1, t1, r1, b1, l2, t2, r2, b2, rotation, quality, support, "
+      "true_share, path1, path2) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, "
+      "?14, ?15)");
+  for (const CropRecord& c : crops) {
+    insert.Bind(1, c.pair_id)
+        .Bind(2, c.rect1.left)
+        .Bind(3, c.rect1.top)
+        .Bind(4, c.rect1.right)
+        .Bind(5, c.rect1.bottom)
+        .Bind(6, c.rect2.left)
+        .Bind(7, c.rect2.top)
+        .Bind(8, c.rect2.right)
+        .Bind(9, c.rect2.bottom)
+        .Bind(10, c.rotation_deg)
+        .Bind(11, c.quality)
+        .Bind(12, c.support);
+    if (c.true_share) {
+      insert.Bind(13, *c.true_share);
+    } else {
+      insert.BindNull(13);
+    }
+    insert.Bind(14, c.path1.empty() ? std::optional<std::string>() : c.path1)
+        .Bind(15, c.path2.empty() ? std::optional<std::string>() : c.path2)
+        .Run();
+  }
+}
+
+std::vector<CropRecord> Catalogue::Crops(int64_t scene_id) {
+  Statement s = db_.Prepare(
+      "SELECT c.crop_id, c.pair_id, l1, t1, r1, b1, l2, t2, r2, b2, rotation, quality, support, "
+      "true_share, path1, path2 FROM crops c JOIN pairs p USING (pair_id) WHERE p.scene_id = ?1 "
+      "ORDER BY c.crop_id");
+  s.Bind(1, scene_id);
+  std::vector<CropRecord> result;
+  while (s.Step()) {
+    CropRecord c;
+    c.crop_id = s.ColumnInt(0);
+    c.pair_id = s.ColumnInt(1);
+    c.rect1 = {static_cast<int>(s.ColumnInt(2)), static_cast<int>(s.ColumnInt(3)),
+               static_cast<int>(s.ColumnInt(4)), static_cast<int>(s.ColumnInt(5))};
+    c.rect2 = {static_cast<int>(s.ColumnInt(6)), static_cast<int>(s.ColumnInt(7)),
+               static_cast<int>(s.ColumnInt(8)), static_cast<int>(s.ColumnInt(9))};
+    c.rotation_deg = static_cast<int>(s.ColumnInt(10));
+    c.quality = s.ColumnDouble(11);
+    c.support = static_cast<int>(s.ColumnInt(12));
+    if (!s.ColumnIsNull(13)) c.true_share = s.ColumnDouble(13);
+    c.path1 = s.ColumnText(14);
+    c.path2 = s.ColumnText(15);
+    result.push_back(c);
+  }
+  return result;
+}
+
+std::vector<CropPairRecord> Catalogue::CropPairs(int64_t scene_id) {
+  Statement s = db_.Prepare(
+      "SELECT c.pair_id, status, reason, source, rotation, rotation_estimate, num_correspondences, "
+      "reversed FROM crop_pairs c JOIN pairs p USING (pair_id) WHERE p.scene_id = ?1 ORDER BY "
+      "c.pair_id");
+  s.Bind(1, scene_id);
+  std::vector<CropPairRecord> result;
+  while (s.Step()) {
+    result.push_back({s.ColumnInt(0), s.ColumnText(1), s.ColumnText(2), s.ColumnText(3),
+                      static_cast<int>(s.ColumnInt(4)), s.ColumnDouble(5),
+                      static_cast<int>(s.ColumnInt(6)), s.ColumnInt(7) != 0});
+  }
+  return result;
+}
+
+void Catalogue::SetCropPaths(const std::vector<CropRecord>& crops) {
+  Statement update = db_.Prepare("UPDATE crops SET path1 = ?2, path2 = ?3 WHERE crop_id = ?1");
+  for (const CropRecord& c : crops) {
+    update.Bind(1, c.crop_id)
+        .Bind(2, c.path1.empty() ? std::optional<std::string>() : c.path1)
+        .Bind(3, c.path2.empty() ? std::optional<std::string>() : c.path2)
+        .Run();
+  }
 }
 
 }  // namespace xvc

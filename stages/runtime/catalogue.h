@@ -14,6 +14,7 @@
 #include <string>
 #include <vector>
 
+#include "cropping/crops.h"
 #include "geometry/camera.h"
 #include "geometry/camera_models.h"
 #include "geometry/pose.h"
@@ -40,6 +41,7 @@ struct SceneRecord {
   std::string failed_stage;    // the stage that failed it, "" when ok
   std::string failure_reason;  // the error message, "" when ok
   std::string info;            // JSON with the reader's counts (frames listed, dropped, ...)
+  std::string dataset_kind;    // the dataset's kind (joined)
 
   std::string Unit() const { return dataset + "/" + name; }
 };
@@ -67,6 +69,30 @@ struct PairRecord {
   bool selected = false;
 };
 
+// The crop stage's outcome for one selected pair.
+struct CropPairRecord {
+  int64_t pair_id = 0;
+  std::string status;  // "ok" (crops found) or "skipped"
+  std::string reason;  // why skipped: a short, countable text
+  std::string source;  // geometry | matching | imported
+  int rotation_deg = 0;
+  double rotation_estimate_deg = 0;
+  int num_correspondences = 0;
+  // True when the crops' image 1 is the pair's image2_id (imported pairs keep their file's order
+  // while pairs store image1_id < image2_id).
+  bool reversed = false;
+};
+
+struct CropRecord {
+  int64_t crop_id = 0, pair_id = 0;
+  CropRect rect1, rect2;  // pixels in image 1 and image 2 of the pair, right/bottom exclusive
+  int rotation_deg = 0;   // crop 2 is turned counter-clockwise by this when extracted
+  double quality = 0;     // inlier share of the crop fit (1 for imported crops)
+  int support = 0;        // correspondences inside crop 1
+  std::optional<double> true_share;  // ground-truth share (rendered scenes), see docs/catalogue.md
+  std::string path1, path2;          // the extracted JPEGs (absolute), "" until extracted
+};
+
 struct StageRunRecord {
   int64_t run_id = 0;
   std::string stage;
@@ -81,7 +107,7 @@ struct StageRunRecord {
 
 class Catalogue {
  public:
-  static constexpr int kSchemaVersion = 1;
+  static constexpr int kSchemaVersion = 2;
 
   // Opens or creates the catalogue and migrates it to kSchemaVersion. Throws when the file is newer
   // than this build or is not an xvc catalogue.
@@ -120,6 +146,14 @@ class Catalogue {
   std::vector<PairRecord> Pairs(int64_t scene_id);
   // Marks exactly these pairs of the scene as selected (all others 0).
   void SetSelected(int64_t scene_id, const std::vector<int64_t>& pair_ids);
+
+  // Replaces the crop results of the scene's pairs.
+  void ReplaceCrops(int64_t scene_id, const std::vector<CropPairRecord>& pairs,
+                    const std::vector<CropRecord>& crops);
+  std::vector<CropRecord> Crops(int64_t scene_id);  // by crop id
+  std::vector<CropPairRecord> CropPairs(int64_t scene_id);
+  // Sets path1 and path2 of these crops.
+  void SetCropPaths(const std::vector<CropRecord>& crops);
 
   std::optional<StageRunRecord> FindStageRun(const std::string& stage, const std::string& unit);
   void RecordStageRun(const StageRunRecord& run);

@@ -84,6 +84,25 @@ MergeSummary MergeCatalogues(const std::string& target, const std::vector<std::s
           "p.image1_id "
           "JOIN image_map m2 ON m2.src_id = p.image2_id ORDER BY p.pair_id");
       summary.pairs += db.Changes();
+      db.Execute("CREATE TEMP TABLE pair_map (src_id INTEGER PRIMARY KEY, dst_id INTEGER)");
+      db.Execute(
+          "INSERT INTO pair_map SELECT p.pair_id, m.pair_id FROM src.pairs p JOIN image_map m1 ON "
+          "m1.src_id = p.image1_id JOIN image_map m2 ON m2.src_id = p.image2_id JOIN main.pairs m "
+          "ON m.image1_id = m1.dst_id AND m.image2_id = m2.dst_id");
+      db.Execute(
+          "INSERT INTO main.crop_pairs(pair_id, status, reason, source, rotation, "
+          "rotation_estimate, num_correspondences, reversed) SELECT pm.dst_id, c.status, c.reason, "
+          "c.source, c.rotation, c.rotation_estimate, c.num_correspondences, c.reversed FROM "
+          "src.crop_pairs c JOIN "
+          "pair_map pm ON pm.src_id = c.pair_id ORDER BY c.pair_id");
+      // Crop ids are renumbered; the extracted files keep their paths (they stay where the shard
+      // wrote them).
+      db.Execute(
+          "INSERT INTO main.crops(pair_id, l1, t1, r1, b1, l2, t2, r2, b2, rotation, quality, "
+          "support, true_share, path1, path2) SELECT pm.dst_id, l1, t1, r1, b1, l2, t2, r2, b2, "
+          "rotation, quality, support, true_share, path1, path2 FROM src.crops c JOIN pair_map pm "
+          "ON pm.src_id = c.pair_id ORDER BY c.crop_id");
+      summary.crops += db.Changes();
       db.Execute(
           "INSERT INTO main.stage_runs(stage, unit, config_hash, config, started, finished, "
           "status, message, run_token) "
@@ -93,6 +112,7 @@ MergeSummary MergeCatalogues(const std::string& target, const std::vector<std::s
       summary.stage_runs += db.Changes();
       db.Execute("DROP TABLE temp.scene_map");
       db.Execute("DROP TABLE temp.image_map");
+      db.Execute("DROP TABLE temp.pair_map");
       transaction.Commit();
     } catch (...) {
       db.Execute("DETACH DATABASE src");

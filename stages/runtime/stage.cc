@@ -76,6 +76,8 @@ std::string StageSummary::OneLine(const std::string& stage) const {
   std::string line = buffer;
   for (const auto& [reason, count] : failure_reasons)
     line += "\n  failed x" + std::to_string(count) + ": " + reason;
+  for (const auto& [reason, count] : item_skips)
+    line += "\n  " + item_label + " skipped x" + std::to_string(count) + ": " + reason;
   return line;
 }
 
@@ -97,6 +99,11 @@ std::vector<WorkUnit> SelectUnits(const StageContext& context,
   for (const SceneRecord& scene : scenes) {
     const std::string name = scene.Unit();
     if (!UnitSelected(context.common, scene.dataset, scene.name)) continue;
+    // Imported crop metadata has no geometry: only extraction applies to it.
+    if (scene.dataset_kind == kImportedCropsKind && context.stage != "extract") {
+      ++*not_eligible;
+      continue;
+    }
     if (scene.status != "ok" && scene.failed_stage != context.stage) {
       ++*not_eligible;
       continue;

@@ -29,6 +29,9 @@ constexpr int kExitOk = 0;
 constexpr int kExitCouldNotRun = 2;
 constexpr int kExitUnitsFailed = 3;
 
+// The dataset kind of crops imported from a crops_release.txt (xvc-import-crops).
+inline constexpr const char* kImportedCropsKind = "crops-release";
+
 struct ShardSpec {
   int index = 0;  // 0-based
   int count = 1;
@@ -72,6 +75,10 @@ using UnitComputer = std::function<UnitWriter(const WorkUnit&)>;
 struct StageSummary {
   int units = 0, done = 0, skipped = 0, failed = 0, not_eligible = 0;
   std::map<std::string, int> failure_reasons;  // reason -> count
+  // Items inside units (pairs, crops) skipped with a reason while the unit went on: reason ->
+  // count.
+  std::map<std::string, int> item_skips;
+  std::string item_label = "items";
   double seconds = 0;
   int ExitCode() const { return failed > 0 ? kExitUnitsFailed : kExitOk; }
   std::string OneLine(const std::string& stage) const;

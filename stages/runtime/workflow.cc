@@ -4,6 +4,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cstring>
 #include <filesystem>
@@ -177,6 +178,7 @@ Workflow ReadWorkflow(const std::string& path, const std::string& bin_dir) {
       described[step.stage] = by_name;
     }
     const nlohmann::json& options = described[step.stage];
+    for (const auto& [name, option] : options.items()) step.option_names.push_back(name);
     const YAML::Node args = node["args"];
     if (args) {
       if (!args.IsMap())
@@ -230,9 +232,12 @@ int RunWorkflow(const Workflow& workflow, const RunWorkflowOptions& options) {
   for (size_t k = first; k < last; ++k) {
     const WorkflowStep& step = workflow.steps[k];
     std::vector<std::string> arguments = step.arguments;
-    if (StageUsesCatalogue(step.stage))
-      arguments.insert(arguments.end(), options.extra_stage_args.begin(),
-                       options.extra_stage_args.end());
+    for (const std::string& extra : options.extra_stage_args) {
+      const std::string name = extra.substr(extra.find_first_not_of('-'));
+      if (std::find(step.option_names.begin(), step.option_names.end(), name) !=
+          step.option_names.end())
+        arguments.push_back(extra);
+    }
     const std::string binary = (fs::path(options.bin_dir) / ("xvc-" + step.stage)).string();
     std::string command = binary;
     for (const auto& a : arguments) command += " " + a;

@@ -26,7 +26,8 @@ namespace xvc {
 struct WorkflowStep {
   std::string name;
   std::string stage;
-  std::vector<std::string> arguments;  // command-line arguments built from args (validated)
+  std::vector<std::string> arguments;     // command-line arguments built from args (validated)
+  std::vector<std::string> option_names;  // the options the stage accepts (--describe-options)
   int line = 0;
 };
 
@@ -50,9 +51,10 @@ Workflow ReadWorkflow(const std::string& path, const std::string& bin_dir);
 struct RunWorkflowOptions {
   std::string bin_dir;
   bool dry_run = false;
-  std::string from;                           // start at this step
-  std::string only;                           // run only this step
-  std::vector<std::string> extra_stage_args;  // appended to every catalogue stage (e.g. --force)
+  std::string from;  // start at this step
+  std::string only;  // run only this step
+  std::vector<std::string>
+      extra_stage_args;  // appended to every stage that accepts them (e.g. --force)
 };
 
 // Runs the steps; returns 0 when every step succeeded, 3 when some units failed but the chain

@@ -102,5 +102,48 @@ TEST(Ply, CorruptFilesAreDataErrors) {
   EXPECT_THROW(ReadPly(dir.File("missing.ply")), DataError);
 }
 
+// Found by the fuzzer: list counts and indices typed float (or out of range) must be rejected, not
+// cast.
+TEST(Ply, NonIntegerListCountsAndIndicesAreDataErrors) {
+  test::TempDir dir;
+  const std::string header =
+      "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float "
+      "z\n";
+  const std::string vertices = "0 0 0\n1 0 0\n0 1 0\n";
+  const std::vector<std::pair<std::string, std::string>> cases = {
+      {"element extra 1\nproperty list float float values\nend_header\n" + vertices + "4e28 1\n",
+       "a list count is 4e+28"},
+      {"element face 1\nproperty list float int vertex_indices\nend_header\n" + vertices +
+           "2.5 0 1 2\n",
+       "a face vertex count is 2.5"},
+      {"element face 1\nproperty list uchar float vertex_indices\nend_header\n" + vertices +
+           "3 0 nan 2\n",
+       "a face vertex index is nan"},
+      {"element face 1\nproperty list uchar int vertex_indices\nend_header\n" + vertices +
+           "3 0 -1 2\n",
+       "a face vertex index is -1"},
+  };
+  // A count far beyond the body (found by the fuzzer: it allocated 5 GB before failing).
+  test::WriteText(dir.File("count.ply"),
+                  "ply\nformat ascii 1.0\nelement face 444444441\nproperty list uchar int "
+                  "vertex_indices\nend_header\n3 0 1 2\n");
+  try {
+    ReadPly(dir.File("count.ply"));
+    ADD_FAILURE() << "expected a DataError";
+  } catch (const DataError& e) {
+    EXPECT_NE(std::string(e.what()).find("corrupt count"), std::string::npos) << e.what();
+  }
+  for (const auto& [body, expected] : cases) {
+    test::WriteText(dir.File("m.ply"), header + body);
+    try {
+      ReadPly(dir.File("m.ply"));
+      ADD_FAILURE() << "expected a DataError for " << body;
+    } catch (const DataError& e) {
+      EXPECT_NE(std::string(e.what()).find(expected), std::string::npos) << e.what();
+      EXPECT_NE(std::string(e.what()).find("m.ply:byte "), std::string::npos) << e.what();
+    }
+  }
+}
+
 }  // namespace
 }  // namespace xvc

@@ -1,0 +1,6 @@
+xvc_add_library(NAME cropping
+  SRCS
+    correspondence.cc
+    crops.cc
+    extract.cc
+  DEPS xvc::geometry Ceres::ceres opencv_core opencv_imgproc opencv_imgcodecs opencv_features2d opencv_calib3d)

@@ -1,0 +1,72 @@
+#pragma once
+// Where the correspondences for crop generation come from:
+// - geometry (ARKitScenes, rendered scenes): depth maps ray-cast from the scene mesh with Embree;
+//   a pixel of image 1 back-projected with its depth, moved into camera 2 and kept when its depth
+//   agrees with image 2's depth there (so occluded points are dropped);
+// - image matching (any dataset, no geometry needed): SIFT keypoints spread over a grid of cells,
+//   ratio-tested mutual nearest neighbours, verified by a RANSAC fundamental matrix, then
+//   densified per cell by epipolar-guided matching of the remaining keypoints.
+
+#include <opencv2/core.hpp>
+#include <string>
+#include <vector>
+
+#include "cropping/crops.h"
+#include "geometry/camera.h"
+#include "geometry/embree_scene.h"
+#include "geometry/pose.h"
+
+namespace xvc {
+
+// Camera z (metres) at each pixel centre ray-cast from the mesh, CV_32F, 0 where nothing is hit.
+cv::Mat RenderDepthMap(const EmbreeScene& scene, const PinholeCamera& camera,
+                       const Rigid3d& cam_from_world);
+
+struct DepthCorrespondenceOptions {
+  int stride_px = 4;                 // sample every stride-th pixel of image 1 in each direction
+  double relative_tolerance = 0.02;  // depth agreement in image 2, share of the depth
+  std::string Check() const;
+};
+
+// Correspondences from two depth maps and the poses (true matches, occlusion-aware).
+std::vector<Correspondence> DepthCorrespondences(
+    const cv::Mat& depth1_m, const PinholeCamera& camera1, const Rigid3d& cam1_from_world,
+    const cv::Mat& depth2_m, const PinholeCamera& camera2, const Rigid3d& cam2_from_world,
+    const DepthCorrespondenceOptions& options);
+
+// Where the true match of image-1 pixel (x, y) (integer pixel, centre at +0.5) falls in image 2,
+// or false when it has no depth, leaves image 2 or is occluded there.
+bool TrueMatch(const cv::Mat& depth1_m, const PinholeCamera& camera1,
+               const Eigen::Matrix3d& rotation21, const Eigen::Vector3d& translation21,
+               const cv::Mat& depth2_m, const PinholeCamera& camera2, int x, int y,
+               double relative_tolerance, Eigen::Vector2f* pixel2);
+
+struct ImageMatchingOptions {
+  int grid_cols = 8, grid_rows = 6;  // keypoint spreading cells over image 1 and image 2
+  int max_keypoints_per_cell = 150;  // strongest SIFT responses kept per cell
+  double ratio = 0.8;                // Lowe's ratio test
+  double ransac_threshold_px = 2.0;  // fundamental-matrix inlier distance
+  double guided_ratio = 0.9;         // densification: relaxed ratio among epipolar candidates
+  double guided_epipolar_px = 2.0;   // densification: distance to the epipolar line
+  int max_image_side_px = 1600;      // larger images are matched at reduced size
+  std::string Check() const;
+};
+
+struct ImageMatchingStats {
+  int keypoints1 = 0, keypoints2 = 0, ratio_matches = 0, verified = 0, densified = 0;
+};
+
+// Correspondences between two images (8-bit, grey or BGR) by image matching alone.
+std::vector<Correspondence> MatchImages(const cv::Mat& image1, const cv::Mat& image2,
+                                        const ImageMatchingOptions& options,
+                                        ImageMatchingStats* stats = nullptr);
+
+// Ground truth for a crop pair (rendered scenes, ARKitScenes with a mesh): the share of crop-1
+// pixels whose true match lies inside crop 2 and is not occluded, over every `stride`-th pixel.
+double TrueCropShare(const cv::Mat& depth1_m, const PinholeCamera& camera1,
+                     const Rigid3d& cam1_from_world, const cv::Mat& depth2_m,
+                     const PinholeCamera& camera2, const Rigid3d& cam2_from_world,
+                     const CropRect& rect1, const CropRect& rect2, int stride = 2,
+                     double relative_tolerance = 0.02);
+
+}  // namespace xvc

@@ -1,0 +1,102 @@
+#pragma once
+// Crop generation per pair (CroCo v2, Sec. 3.1): a grid of square crops in image 1; for each, the
+// axis-aligned square in image 2 that best explains the correspondences falling in the crop (a
+// robust fit of centre and size with Ceres); the kept crops are the most consistent ones that do
+// not overlap in image 1.
+//
+// Frames and units: pixel positions follow COLMAP's convention (the upper-left image corner is
+// (0, 0), pixel centres at +0.5); crop rectangles are integer pixel bounds [left, right) x
+// [top, bottom), as PIL's Image.crop and naver/croco's crops_release.txt use them.
+
+#include <Eigen/Core>
+#include <string>
+#include <vector>
+
+namespace xvc {
+
+// A correspondence between two images, pixel positions in each.
+struct Correspondence {
+  Eigen::Vector2f pixel1, pixel2;
+};
+
+struct CropRect {
+  int left = 0, top = 0, right = 0, bottom = 0;  // pixels, right and bottom exclusive
+
+  int width() const { return right - left; }
+  int height() const { return bottom - top; }
+  bool Contains(const Eigen::Vector2f& pixel) const {
+    return pixel.x() >= left && pixel.x() < right && pixel.y() >= top && pixel.y() < bottom;
+  }
+  bool Overlaps(const CropRect& other) const {
+    return left < other.right && other.left < right && top < other.bottom && other.top < bottom;
+  }
+  bool InsideImage(int image_width, int image_height) const {
+    return left >= 0 && top >= 0 && right <= image_width && bottom <= image_height && width() > 0 &&
+           height() > 0;
+  }
+  bool operator==(const CropRect&) const = default;
+};
+
+struct CropOptions {
+  // Side of the crops in image 1, in source pixels. 0 = `crop_share` of the shorter image side.
+  int crop_size_px = 0;
+  double crop_share = 0.5;
+  // Grid stride as a share of the crop side: 0.25 tries 4 positions per crop width.
+  double grid_stride_share = 0.25;
+  // Robust fit: Cauchy loss scale and inlier threshold, as shares of the crop-2 side.
+  double loss_scale_share = 0.05;
+  double inlier_threshold_share = 0.1;
+  // Rejections: too few correspondences in crop 1, too small an inlier share, a size change between
+  // the two crops beyond this factor either way.
+  int min_support = 12;
+  double min_inlier_share = 0.6;
+  double max_scale_change = 2.0;
+  // The pair is skipped below this many correspondences in all.
+  int min_pair_correspondences = 30;
+  int max_crops_per_pair = 0;  // 0 = as many as fit without overlap
+
+  std::string Check() const;
+};
+
+struct CropPair {
+  CropRect rect1, rect2;
+  int rotation_deg = 0;    // multiple of 90, crop 2 is turned by it (counter-clockwise) to match
+  double quality = 0;      // inlier share of the fit
+  int support = 0;         // correspondences inside crop 1
+  double scale = 1;        // side 2 / side 1 as fitted (before rounding)
+  double true_share = -1;  // ground truth (see ground_truth.h), < 0 when unknown
+};
+
+struct PairCrops {
+  std::vector<CropPair> crops;
+  int rotation_deg = 0;
+  double rotation_estimate_deg = 0;  // the fitted in-plane rotation before snapping
+  int num_correspondences = 0;
+  std::string
+      skip_reason;  // "" when the pair yielded crops; else why not (a short, countable text)
+  // Candidate rejections by reason, over the grid (for the statistics).
+  int rejected_support = 0, rejected_inliers = 0, rejected_scale = 0, rejected_outside = 0;
+};
+
+// naver/croco's rule: an angle within [-60, 60] degrees is no rotation; any other is rounded to the
+// nearest multiple of 90 (result in {0, 90, 180, 270}).
+int SnapRotationDeg(double angle_deg);
+
+// The in-plane rotation phi of image 2 relative to image 1 (pixel2 ~ s R(phi) pixel1 + t, y down),
+// by a RANSAC similarity fit; 0 with fewer than 3 correspondences.
+double EstimateInPlaneRotationDeg(const std::vector<Correspondence>& correspondences);
+
+// The crop side in image 1 for an image of this size.
+int CropSidePx(const CropOptions& options, int width1, int height1);
+
+// Fits the square in image 2 that matches `rect1` given the correspondences inside it; returns
+// false with `reason` set when rejected ("support", "inliers", "scale", "outside").
+bool FitMatchingCrop(const std::vector<Correspondence>& inside, const CropRect& rect1,
+                     int rotation_deg, int width2, int height2, const CropOptions& options,
+                     CropPair* crop, std::string* reason);
+
+// The whole per-pair procedure.
+PairCrops GenerateCrops(const std::vector<Correspondence>& correspondences, int width1, int height1,
+                        int width2, int height2, const CropOptions& options);
+
+}  // namespace xvc

@@ -1,0 +1,58 @@
+// xvc-crops: crop pairs for every selected pair (CroCo v2 Sec. 3.1, "Crop generation per pair").
+#include <spdlog/spdlog.h>
+
+#include "stages/runtime/crops_stages.h"
+
+int main(int argc, char** argv) {
+  using namespace xvc;
+  CLI::App app(
+      "Crop generation: a grid of crops in image 1, the matching square in image 2 fitted robustly "
+      "to "
+      "the correspondences, the most consistent non-overlapping ones kept.",
+      "crops");
+  CommonStageOptions common;
+  CropsStageOptions options;
+  AddCommonOptions(&app, &common);
+  app.add_option("--source", options.source,
+                 "Correspondences: auto (geometry where a mesh exists, else matching), geometry "
+                 "(mesh depth reprojection) or matching (SIFT, verified and densified)");
+  app.add_option("--crop-size-px", options.crop.crop_size_px,
+                 "Crop side in image 1, source pixels (0 = crop-share of the short side)");
+  app.add_option("--crop-share", options.crop.crop_share, "Crop side as a share of the short side");
+  app.add_option("--grid-stride-share", options.crop.grid_stride_share,
+                 "Grid stride as a share of the crop side");
+  app.add_option("--min-support", options.crop.min_support,
+                 "Reject a crop with fewer correspondences inside");
+  app.add_option("--min-inlier-share", options.crop.min_inlier_share,
+                 "Reject a crop whose fit explains a smaller share of its correspondences");
+  app.add_option("--inlier-threshold-share", options.crop.inlier_threshold_share,
+                 "Inlier distance as a share of the crop-2 side");
+  app.add_option("--max-scale-change", options.crop.max_scale_change,
+                 "Reject a crop whose size changes more than this factor between the images");
+  app.add_option("--min-pair-correspondences", options.crop.min_pair_correspondences,
+                 "Skip a pair with fewer correspondences");
+  app.add_option("--max-crops-per-pair", options.crop.max_crops_per_pair,
+                 "Keep at most this many crops per pair (0 = no limit)");
+  app.add_option("--depth-stride-px", options.depth.stride_px,
+                 "Geometry: sample every n-th pixel of image 1");
+  app.add_option("--depth-tolerance", options.depth.relative_tolerance,
+                 "Geometry: relative depth agreement for a visible (not occluded) point");
+  app.add_option("--match-ratio", options.matching.ratio, "Matching: Lowe's ratio");
+  app.add_option("--match-keypoints-per-cell", options.matching.max_keypoints_per_cell,
+                 "Matching: strongest SIFT keypoints kept per grid cell");
+  app.add_option("--match-ransac-px", options.matching.ransac_threshold_px,
+                 "Matching: fundamental-matrix inlier distance");
+  app.add_option("--match-max-side-px", options.matching.max_image_side_px,
+                 "Matching: larger images are matched at reduced size");
+  app.add_flag("--ground-truth,!--no-ground-truth", options.ground_truth,
+               "Record each crop's true share where the scene has a mesh");
+  return StageMain(&app, argc, argv, [&] {
+    SetUpLogging(common.log_level);
+    for (const std::string& problem : {common.Check(), options.Check()})
+      if (!problem.empty()) throw std::invalid_argument(problem);
+    SPDLOG_INFO("xvc-crops configuration: {}", options.ToJson().dump());
+    const StageSummary summary = RunCrops(options, common);
+    SPDLOG_INFO("{}", summary.OneLine("crops"));
+    return summary.ExitCode();
+  });
+}

@@ -1,0 +1,52 @@
+// xvc-extract: the crops as 256x256 JPEG pairs in naver/croco's layout, with listing.txt; --check
+// compares the files with the catalogue.
+#include <spdlog/spdlog.h>
+
+#include "stages/runtime/crops_stages.h"
+
+int main(int argc, char** argv) {
+  using namespace xvc;
+  CLI::App app(
+      "Crop extraction: cut, resize (Lanczos when shrinking the area > 4x, else bicubic), turn "
+      "crop 2 "
+      "by its rotation, write <out>/<pair path>_1.jpg, _2.jpg and listing.txt.",
+      "extract");
+  CommonStageOptions common;
+  ExtractOptions options;
+  bool check = false, prune = false;
+  AddCommonOptions(&app, &common);
+  app.add_option("--out", options.out, "Output folder (naver/croco's data/<Name>_crops)")
+      ->required();
+  app.add_option("--size", options.size, "Output side in pixels");
+  app.add_option("--jpeg-quality", options.jpeg_quality, "JPEG quality (1-100)");
+  app.add_flag("--check", check,
+               "Only compare the catalogue with the files: missing, orphaned, listing; exit 3 on "
+               "any problem");
+  app.add_flag("--prune", prune, "With --check: delete the orphaned files");
+  return StageMain(&app, argc, argv, [&] {
+    SetUpLogging(common.log_level);
+    for (const std::string& problem : {common.Check(), options.Check()})
+      if (!problem.empty()) throw std::invalid_argument(problem);
+    if (prune && !check) throw std::invalid_argument("--prune goes with --check");
+    if (check) {
+      Catalogue catalogue(common.catalogue);
+      const ExtractionCheck result = CheckExtraction(&catalogue, options.out, prune);
+      for (const std::string& path : result.missing) SPDLOG_ERROR("missing: {}", path);
+      for (const std::string& path : result.orphaned)
+        SPDLOG_ERROR("{}: {}", prune ? "orphaned, removed" : "orphaned", path);
+      for (const std::string& problem : result.listing_problems)
+        SPDLOG_ERROR("listing: {}", problem);
+      SPDLOG_INFO(
+          "xvc-extract --check: {} crops extracted, {} missing, {} orphaned, {} listing problems",
+          result.crops_extracted, result.missing.size(), result.orphaned.size(),
+          result.listing_problems.size());
+      return result.ok() || (prune && result.missing.empty() && result.listing_problems.empty())
+                 ? kExitOk
+                 : kExitUnitsFailed;
+    }
+    SPDLOG_INFO("xvc-extract configuration: {}", options.ToJson().dump());
+    const StageSummary summary = RunExtract(options, common);
+    SPDLOG_INFO("{}", summary.OneLine("extract"));
+    return summary.ExitCode();
+  });
+}

@@ -1,0 +1,32 @@
+// xvc-import-crops: naver/croco's crops_release.txt into the catalogue, ready for xvc-extract.
+#include <spdlog/spdlog.h>
+
+#include "stages/runtime/crops_stages.h"
+
+int main(int argc, char** argv) {
+  using namespace xvc;
+  CLI::App app(
+      "Imports a crops_release.txt (NAVER's released crop metadata, or xvc-export's) as a dataset "
+      "of kind crops-release, so that xvc-extract cuts the crops.",
+      "import-crops");
+  std::string catalogue_path, log_level = "info";
+  ImportCropsOptions options;
+  app.add_option("--catalogue", catalogue_path, "The catalogue (created when missing)")->required();
+  app.add_option("--crops", options.crops, "The crops_release.txt")->required();
+  app.add_option("--dataset", options.dataset, "Name of the dataset to create")->required();
+  app.add_option("--root", options.root, "Folder the image paths are relative to")->required();
+  app.add_option("--scene-depth", options.scene_depth,
+                 "Scene = the first n folders of the first image's path (0: one scene)");
+  app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");
+  return StageMain(&app, argc, argv, [&] {
+    SetUpLogging(log_level);
+    if (const std::string problem = options.Check(); !problem.empty())
+      throw std::invalid_argument(problem);
+    Catalogue catalogue(catalogue_path);
+    const ImportSummary s = ImportCropsRelease(&catalogue, options);
+    SPDLOG_INFO(
+        "xvc-import-crops: {} scenes, {} pairs, {} crops, {} images ({} not found under {})",
+        s.scenes, s.pairs, s.crops, s.images, s.images_missing, options.root);
+    return kExitOk;
+  });
+}

@@ -1,0 +1,663 @@
+#include "stages/runtime/crops_stages.h"
+
+#include <spdlog/spdlog.h>
+#include <tbb/parallel_for.h>
+
+#include <filesystem>
+#include <mutex>
+#include <opencv2/imgcodecs.hpp>
+#include <regex>
+#include <set>
+#include <sstream>
+#include <unordered_map>
+
+#include "cropping/extract.h"
+#include "geometry/error.h"
+#include "geometry/file_util.h"
+#include "geometry/image_check.h"
+#include "geometry/mesh.h"
+
+namespace xvc {
+namespace fs = std::filesystem;
+
+namespace {
+
+std::string Joined(std::ostringstream& problem) {
+  std::string text = problem.str();
+  if (!text.empty()) text.resize(text.size() - 2);
+  return text;
+}
+
+// A pair skipped inside a unit: the countable reason, and the detail for the log.
+struct PairSkip {
+  std::string reason, detail;
+};
+
+class SkipCounter {
+ public:
+  void Add(const std::string& unit, const PairSkip& skip) {
+    SPDLOG_WARN("{}: pair skipped: {} ({})", unit, skip.reason, skip.detail);
+    std::lock_guard<std::mutex> lock(mutex_);
+    ++counts_[skip.reason];
+  }
+  std::map<std::string, int> counts() const { return counts_; }
+
+ private:
+  std::mutex mutex_;
+  std::map<std::string, int> counts_;
+};
+
+std::string CountsText(const std::map<std::string, int>& counts) {
+  std::string text;
+  for (const auto& [reason, count] : counts)
+    text += (text.empty() ? "" : ", ") + reason + " x" + std::to_string(count);
+  return text;
+}
+
+bool IsPinhole(const ImageRecord& image) {
+  return (image.camera_model == "PINHOLE" && image.params.size() == 4) ||
+         (image.camera_model == "SIMPLE_PINHOLE" && image.params.size() == 3);
+}
+
+bool IsTemporary(const std::string& name) {
+  static const std::regex pattern(R"(.*\.tmp\.[0-9]+$)");
+  return std::regex_match(name, pattern);
+}
+
+}  // namespace
+
+// ---------------------------------------------------------------------------------------------
+// xvc-crops
+
+std::string CropsStageOptions::Check() const {
+  std::ostringstream problem;
+  if (source != "auto" && source != "geometry" && source != "matching")
+    problem << "source must be auto, geometry or matching (got '" << source << "'); ";
+  for (const std::string& p : {crop.Check(), depth.Check(), matching.Check()})
+    if (!p.empty()) problem << p << "; ";
+  if (ground_truth_stride < 1) problem << "ground_truth_stride must be >= 1; ";
+  return Joined(problem);
+}
+
+nlohmann::json CropsStageOptions::ToJson() const {
+  return {
+      {"source", source},
+      {"crop",
+       {{"crop_size_px", crop.crop_size_px},
+        {"crop_share", crop.crop_share},
+        {"grid_stride_share", crop.grid_stride_share},
+        {"loss_scale_share", crop.loss_scale_share},
+        {"inlier_threshold_share", crop.inlier_threshold_share},
+        {"min_support", crop.min_support},
+        {"min_inlier_share", crop.min_inlier_share},
+        {"max_scale_change", crop.max_scale_change},
+        {"min_pair_correspondences", crop.min_pair_correspondences},
+        {"max_crops_per_pair", crop.max_crops_per_pair}}},
+      {"depth", {{"stride_px", depth.stride_px}, {"relative_tolerance", depth.relative_tolerance}}},
+      {"matching",
+       {{"grid_cols", matching.grid_cols},
+        {"grid_rows", matching.grid_rows},
+        {"max_keypoints_per_cell", matching.max_keypoints_per_cell},
+        {"ratio", matching.ratio},
+        {"ransac_threshold_px", matching.ransac_threshold_px},
+        {"guided_ratio", matching.guided_ratio},
+        {"guided_epipolar_px", matching.guided_epipolar_px},
+        {"max_image_side_px", matching.max_image_side_px}}},
+      {"ground_truth", ground_truth},
+      {"ground_truth_stride", ground_truth_stride}};
+}
+
+StageSummary RunCrops(const CropsStageOptions& options, const CommonStageOptions& common) {
+  Catalogue catalogue(common.catalogue);
+  std::map<std::string, DatasetRecord> datasets;
+  for (const DatasetRecord& d : catalogue.Datasets()) datasets[d.name] = d;
+  const std::vector<SceneRecord> scenes = catalogue.Scenes(common.dataset);
+  std::unordered_map<int64_t, SceneRecord> scene_of;
+  for (const SceneRecord& s : scenes) scene_of[s.scene_id] = s;
+
+  StageContext context{"crops", "select", options.ToJson(), common, {}};
+  context.input_fingerprint = [&](const WorkUnit& unit) {
+    const SceneRecord& scene = scene_of.at(unit.scene_id);
+    if (scene.geometry_path.empty()) return std::string();
+    return FilesFingerprint(
+        {(fs::path(datasets.at(unit.dataset).root) / scene.geometry_path).string()});
+  };
+  int not_eligible = 0;
+  const std::vector<WorkUnit> units = SelectUnits(context, scenes, &not_eligible);
+  SkipCounter skips;
+  StageSummary summary =
+      RunUnits(context, &catalogue, units, [&](const WorkUnit& unit) -> UnitWriter {
+        const SceneRecord& scene = scene_of.at(unit.scene_id);
+        const DatasetRecord& dataset = datasets.at(unit.dataset);
+        const bool has_mesh = dataset.kind == "arkitscenes" && !scene.geometry_path.empty();
+        const std::string source =
+            options.source == "auto" ? (has_mesh ? "geometry" : "matching") : options.source;
+        if (source == "geometry" && !has_mesh) {
+          throw std::runtime_error("source 'geometry' needs a scene mesh, and dataset kind '" +
+                                   dataset.kind + "' has none here; use source 'matching'");
+        }
+        std::unordered_map<int64_t, ImageRecord> images;
+        for (ImageRecord& image : catalogue.Images(unit.scene_id))
+          images[image.image_id] = std::move(image);
+        std::vector<PairRecord> pairs;
+        for (const PairRecord& p : catalogue.Pairs(unit.scene_id))
+          if (p.selected) pairs.push_back(p);
+
+        std::unique_ptr<EmbreeScene> mesh_scene;
+        if (!pairs.empty() && (source == "geometry" || (options.ground_truth && has_mesh))) {
+          const TriangleMesh mesh =
+              ReadPly((fs::path(dataset.root) / scene.geometry_path).string());
+          mesh_scene = std::make_unique<EmbreeScene>(mesh);
+        }
+
+        struct PairResult {
+          CropPairRecord record;
+          std::vector<CropRecord> crops;
+        };
+        std::vector<PairResult> results(pairs.size());
+        Progress progress("crops " + unit.name + " pairs", static_cast<int64_t>(pairs.size()),
+                          common.progress);
+        tbb::parallel_for(size_t{0}, pairs.size(), [&](size_t k) {
+          progress.Tick();
+          const PairRecord& pair = pairs[k];
+          PairResult& result = results[k];
+          result.record.pair_id = pair.pair_id;
+          result.record.source = source;
+          const ImageRecord& image1 = images.at(pair.image1_id);
+          const ImageRecord& image2 = images.at(pair.image2_id);
+          auto skip = [&](const std::string& reason, const std::string& detail) {
+            result.record.status = "skipped";
+            result.record.reason = reason;
+            skips.Add(unit.name, {reason, detail});
+          };
+          try {
+            // The images: decoded for matching; for geometry a structural check is enough.
+            cv::Mat grey1, grey2;
+            for (const ImageRecord* image : {&image1, &image2}) {
+              const std::string path = (fs::path(dataset.root) / image->path).string();
+              int width = 0, height = 0;
+              if (source == "matching") {
+                cv::Mat& grey = image == &image1 ? grey1 : grey2;
+                grey = cv::imread(path, cv::IMREAD_GRAYSCALE);
+                if (grey.empty()) throw DataError(path, "", "cannot decode the image");
+                width = grey.cols;
+                height = grey.rows;
+              } else {
+                const ImageHeader header = CheckImage(path);
+                width = header.width;
+                height = header.height;
+              }
+              if (width != image->width || height != image->height) {
+                skip("image size disagrees with the catalogue",
+                     path + " is " + std::to_string(width) + "x" + std::to_string(height) +
+                         ", the catalogue says " + std::to_string(image->width) + "x" +
+                         std::to_string(image->height));
+                return;
+              }
+            }
+            const bool depth_available = mesh_scene && IsPinhole(image1) && IsPinhole(image2);
+            if (source == "geometry" && !depth_available)
+              throw std::runtime_error("source 'geometry' needs pinhole cameras");
+            cv::Mat depth1, depth2;
+            if (depth_available) {
+              depth1 = RenderDepthMap(*mesh_scene, image1.Pinhole(), image1.cam_from_world);
+              depth2 = RenderDepthMap(*mesh_scene, image2.Pinhole(), image2.cam_from_world);
+            }
+            const std::vector<Correspondence> correspondences =
+                source == "geometry"
+                    ? DepthCorrespondences(depth1, image1.Pinhole(), image1.cam_from_world, depth2,
+                                           image2.Pinhole(), image2.cam_from_world, options.depth)
+                    : MatchImages(grey1, grey2, options.matching);
+            const PairCrops crops = GenerateCrops(correspondences, image1.width, image1.height,
+                                                  image2.width, image2.height, options.crop);
+            result.record.rotation_deg = crops.rotation_deg;
+            result.record.rotation_estimate_deg = crops.rotation_estimate_deg;
+            result.record.num_correspondences = crops.num_correspondences;
+            if (!crops.skip_reason.empty()) {
+              skip(crops.skip_reason,
+                   std::to_string(crops.num_correspondences) + " correspondences, " +
+                       std::to_string(crops.rejected_support) + " crops short of support, " +
+                       std::to_string(crops.rejected_inliers) + " inconsistent, " +
+                       std::to_string(crops.rejected_outside) + " leaving image 2");
+              return;
+            }
+            result.record.status = "ok";
+            for (const CropPair& c : crops.crops) {
+              CropRecord record;
+              record.pair_id = pair.pair_id;
+              record.rect1 = c.rect1;
+              record.rect2 = c.rect2;
+              record.rotation_deg = c.rotation_deg;
+              record.quality = c.quality;
+              record.support = c.support;
+              if (options.ground_truth && depth_available) {
+                record.true_share =
+                    TrueCropShare(depth1, image1.Pinhole(), image1.cam_from_world, depth2,
+                                  image2.Pinhole(), image2.cam_from_world, c.rect1, c.rect2,
+                                  options.ground_truth_stride, options.depth.relative_tolerance);
+              }
+              result.crops.push_back(record);
+            }
+          } catch (const DataError& error) {
+            skip("unreadable image", error.what());
+          }
+        });
+        progress.Finish();
+
+        std::vector<CropPairRecord> records;
+        std::vector<CropRecord> crops;
+        std::map<std::string, int> unit_skips;
+        int pairs_ok = 0;
+        for (PairResult& r : results) {
+          records.push_back(r.record);
+          if (r.record.status == "ok")
+            ++pairs_ok;
+          else
+            ++unit_skips[r.record.reason];
+          crops.insert(crops.end(), r.crops.begin(), r.crops.end());
+        }
+        std::string text = std::to_string(crops.size()) + " crops from " +
+                           std::to_string(pairs_ok) + " of " + std::to_string(pairs.size()) +
+                           " selected pairs (" + source + ")";
+        if (!unit_skips.empty()) text += "; skipped: " + CountsText(unit_skips);
+        return [records = std::move(records), crops = std::move(crops), text,
+                scene_id = unit.scene_id](Catalogue& c) {
+          c.ReplaceCrops(scene_id, records, crops);
+          return text;
+        };
+      });
+  summary.not_eligible = not_eligible;
+  summary.item_label = "pairs";
+  summary.item_skips = skips.counts();
+  return summary;
+}
+
+// ---------------------------------------------------------------------------------------------
+// xvc-extract
+
+std::string ExtractOptions::Check() const {
+  std::ostringstream problem;
+  if (out.empty()) problem << "out (the output folder) is required; ";
+  if (size < 16 || size > 4096) problem << "size must be in [16, 4096]; ";
+  if (jpeg_quality < 1 || jpeg_quality > 100) problem << "jpeg_quality must be in [1, 100]; ";
+  return Joined(problem);
+}
+
+nlohmann::json ExtractOptions::ToJson() const {
+  return {{"out", fs::absolute(out).lexically_normal().string()},
+          {"size", size},
+          {"jpeg_quality", jpeg_quality}};
+}
+
+StageSummary RunExtract(const ExtractOptions& options, const CommonStageOptions& common) {
+  Catalogue catalogue(common.catalogue);
+  const fs::path out = fs::absolute(options.out).lexically_normal();
+  fs::create_directories(out);
+  // Temporaries left by a killed run: never listed, safe to drop.
+  for (const auto& entry : fs::recursive_directory_iterator(out)) {
+    if (entry.is_regular_file() && IsTemporary(entry.path().filename().string())) {
+      SPDLOG_INFO("removing the temporary {} left by an interrupted run", entry.path().string());
+      fs::remove(entry.path());
+    }
+  }
+  std::map<std::string, DatasetRecord> datasets;
+  for (const DatasetRecord& d : catalogue.Datasets()) datasets[d.name] = d;
+
+  StageContext context{"extract", "crops", options.ToJson(), common, {}};
+  int not_eligible = 0;
+  const std::vector<WorkUnit> units =
+      SelectUnits(context, catalogue.Scenes(common.dataset), &not_eligible);
+  SkipCounter skips;
+  StageSummary summary =
+      RunUnits(context, &catalogue, units, [&](const WorkUnit& unit) -> UnitWriter {
+        const DatasetRecord& dataset = datasets.at(unit.dataset);
+        std::vector<CropRecord> crops = catalogue.Crops(unit.scene_id);
+        std::unordered_map<int64_t, ImageRecord> images;
+        for (ImageRecord& image : catalogue.Images(unit.scene_id))
+          images[image.image_id] = std::move(image);
+        std::unordered_map<int64_t, PairRecord> pair_of;
+        for (const PairRecord& p : catalogue.Pairs(unit.scene_id)) pair_of[p.pair_id] = p;
+        std::unordered_map<int64_t, bool> reversed;
+        for (const CropPairRecord& p : catalogue.CropPairs(unit.scene_id))
+          reversed[p.pair_id] = p.reversed;
+
+        // Crops grouped by pair: each pair's two images are decoded once.
+        std::vector<std::vector<size_t>> groups;
+        {
+          std::map<int64_t, std::vector<size_t>> by_pair;
+          for (size_t k = 0; k < crops.size(); ++k) {
+            crops[k].path1.clear();
+            crops[k].path2.clear();
+            if (pair_of.count(crops[k].pair_id) && pair_of.at(crops[k].pair_id).selected)
+              by_pair[crops[k].pair_id].push_back(k);
+          }
+          for (auto& [pair_id, members] : by_pair) groups.push_back(std::move(members));
+        }
+        std::atomic<int> written{0};
+        Progress progress("extract " + unit.name + " pairs", static_cast<int64_t>(groups.size()),
+                          common.progress);
+        tbb::parallel_for(size_t{0}, groups.size(), [&](size_t g) {
+          progress.Tick();
+          const PairRecord& pair = pair_of.at(crops[groups[g][0]].pair_id);
+          const bool swap = reversed.count(pair.pair_id) && reversed.at(pair.pair_id);
+          const ImageRecord& image1 = images.at(swap ? pair.image2_id : pair.image1_id);
+          const ImageRecord& image2 = images.at(swap ? pair.image1_id : pair.image2_id);
+          cv::Mat pixels[2];
+          int k = 0;
+          for (const ImageRecord* image : {&image1, &image2}) {
+            const std::string path = (fs::path(dataset.root) / image->path).string();
+            pixels[k] = cv::imread(path, cv::IMREAD_COLOR);
+            if (pixels[k].empty()) {
+              skips.Add(unit.name, {"unreadable image", path + ": cannot decode the image"});
+              return;
+            }
+            if (image->width > 0 &&
+                (pixels[k].cols != image->width || pixels[k].rows != image->height)) {
+              skips.Add(unit.name,
+                        {"image size disagrees with the catalogue",
+                         path + " is " + std::to_string(pixels[k].cols) + "x" +
+                             std::to_string(pixels[k].rows) + ", the catalogue says " +
+                             std::to_string(image->width) + "x" + std::to_string(image->height)});
+              return;
+            }
+            ++k;
+          }
+          for (size_t index : groups[g]) {
+            CropRecord& crop = crops[index];
+            if (!crop.rect1.InsideImage(pixels[0].cols, pixels[0].rows) ||
+                !crop.rect2.InsideImage(pixels[1].cols, pixels[1].rows)) {
+              skips.Add(unit.name,
+                        {"crop outside the image", "crop " + std::to_string(crop.crop_id)});
+              continue;
+            }
+            const std::string stem = (out / CrocoPairPath(crop.crop_id)).string();
+            const std::string path1 = stem + "_1.jpg", path2 = stem + "_2.jpg";
+            WriteJpegAtomically(path1, PrepareCrop(pixels[0], crop.rect1, 0, options.size),
+                                options.jpeg_quality);
+            WriteJpegAtomically(path2,
+                                PrepareCrop(pixels[1], crop.rect2, crop.rotation_deg, options.size),
+                                options.jpeg_quality);
+            crop.path1 = path1;
+            crop.path2 = path2;
+            ++written;
+          }
+        });
+        progress.Finish();
+        const std::string text = std::to_string(written.load()) + " crop pairs written of " +
+                                 std::to_string(crops.size()) + " crops";
+        return [crops = std::move(crops), text](Catalogue& c) {
+          c.SetCropPaths(crops);
+          return text;
+        };
+      });
+  summary.not_eligible = not_eligible;
+  summary.item_label = "crops";
+  summary.item_skips = skips.counts();
+  const int lines = WriteListing(&catalogue, out.string(), common.dataset);
+  SPDLOG_INFO("{}: {} crop pairs listed", (out / "listing.txt").string(), lines);
+  return summary;
+}
+
+namespace {
+
+// The extracted crops under `out` (both files recorded), by crop id: (stem relative to out, path1,
+// path2).
+struct ExtractedCrop {
+  std::string stem, path1, path2;
+};
+std::vector<ExtractedCrop> ExtractedUnder(Catalogue* catalogue, const std::string& out,
+                                          const std::string& dataset) {
+  const std::string prefix = (fs::path(out) / "").string();
+  Statement s = catalogue->db().Prepare(
+      "SELECT c.path1, c.path2 FROM crops c JOIN pairs p USING (pair_id) JOIN scenes s ON "
+      "s.scene_id = p.scene_id JOIN datasets d ON d.dataset_id = s.dataset_id WHERE c.path1 IS "
+      "NOT NULL AND c.path2 IS NOT NULL AND (?1 = '' OR d.name = ?1) ORDER BY c.crop_id");
+  s.Bind(1, dataset);
+  std::vector<ExtractedCrop> result;
+  while (s.Step()) {
+    ExtractedCrop crop{"", s.ColumnText(0), s.ColumnText(1)};
+    if (crop.path1.rfind(prefix, 0) != 0 || crop.path1.size() < prefix.size() + 6) continue;
+    crop.stem = crop.path1.substr(prefix.size(), crop.path1.size() - prefix.size() - 6);
+    result.push_back(std::move(crop));
+  }
+  return result;
+}
+
+}  // namespace
+
+int WriteListing(Catalogue* catalogue, const std::string& out, const std::string& dataset) {
+  std::string text = "# pair_path\n";
+  const std::vector<ExtractedCrop> crops = ExtractedUnder(catalogue, out, dataset);
+  for (const ExtractedCrop& crop : crops) text += crop.stem + "\n";
+  WriteFileAtomically((fs::path(out) / "listing.txt").string(), text);
+  return static_cast<int>(crops.size());
+}
+
+ExtractionCheck CheckExtraction(Catalogue* catalogue, const std::string& out_arg, bool prune) {
+  const std::string out = fs::absolute(out_arg).lexically_normal().string();
+  ExtractionCheck check;
+  const std::vector<ExtractedCrop> crops = ExtractedUnder(catalogue, out, "");
+  std::set<std::string> known;
+  std::set<std::string> stems;
+  for (const ExtractedCrop& crop : crops) {
+    ++check.crops_extracted;
+    stems.insert(crop.stem);
+    for (const std::string& path : {crop.path1, crop.path2}) {
+      known.insert(path);
+      if (!fs::is_regular_file(path)) check.missing.push_back(path);
+    }
+  }
+  const fs::path listing = fs::path(out) / "listing.txt";
+  if (fs::exists(out)) {
+    for (const auto& entry : fs::recursive_directory_iterator(out)) {
+      if (!entry.is_regular_file() || entry.path() == listing) continue;
+      const std::string path = entry.path().lexically_normal().string();
+      if (known.count(path)) continue;
+      check.orphaned.push_back(path);
+      if (prune) fs::remove(entry.path());
+    }
+  }
+  if (!fs::exists(listing)) {
+    if (!crops.empty()) check.listing_problems.push_back(listing.string() + " is missing");
+  } else {
+    std::set<std::string> listed;
+    for (const std::string& line : ReadLines(listing.string())) {
+      if (line.empty() || line[0] == '#') continue;
+      listed.insert(line);
+      if (!stems.count(line)) check.listing_problems.push_back("listed but not extracted: " + line);
+    }
+    for (const std::string& stem : stems)
+      if (!listed.count(stem))
+        check.listing_problems.push_back("extracted but not listed: " + stem);
+  }
+  std::sort(check.orphaned.begin(), check.orphaned.end());
+  return check;
+}
+
+// ---------------------------------------------------------------------------------------------
+// xvc-export, xvc-import-crops
+
+int ExportCropsRelease(Catalogue* catalogue, const std::string& dataset, const std::string& path) {
+  std::string name = dataset;
+  if (name.empty()) {
+    const std::vector<DatasetRecord> all = catalogue->Datasets();
+    if (all.size() != 1) {
+      throw std::invalid_argument(
+          "the catalogue has " + std::to_string(all.size()) +
+          " datasets; name one with --dataset (crops_release.txt paths are relative to one root)");
+    }
+    name = all[0].name;
+  }
+  if (!catalogue->FindDataset(name))
+    throw std::invalid_argument("no dataset '" + name + "' in " + catalogue->path());
+  Statement s = catalogue->db().Prepare(
+      "SELECT c.pair_id, i1.path, i2.path, COALESCE(cp.reversed, 0), COALESCE(cp.rotation, "
+      "c.rotation), l1, r1, t1, b1, l2, r2, t2, b2 FROM crops c JOIN pairs p USING (pair_id) "
+      "JOIN images i1 ON i1.image_id = p.image1_id JOIN images i2 ON i2.image_id = p.image2_id "
+      "JOIN scenes s ON s.scene_id = p.scene_id JOIN datasets d ON d.dataset_id = s.dataset_id "
+      "LEFT JOIN crop_pairs cp ON cp.pair_id = c.pair_id WHERE p.selected = 1 AND d.name = ?1 "
+      "ORDER BY s.name, p.pair_id, c.crop_id");
+  s.Bind(1, name);
+  std::vector<ReleaseCropPair> pairs;
+  int64_t last_pair = -1;
+  int lines = 0;
+  while (s.Step()) {
+    if (s.ColumnInt(0) != last_pair) {
+      last_pair = s.ColumnInt(0);
+      ReleaseCropPair pair;
+      const bool swap = s.ColumnInt(3) != 0;
+      pair.image1 = s.ColumnText(swap ? 2 : 1);
+      pair.image2 = s.ColumnText(swap ? 1 : 2);
+      pair.rotation_deg = static_cast<int>(s.ColumnInt(4));
+      pairs.push_back(std::move(pair));
+    }
+    auto v = [&](int column) { return static_cast<int>(s.ColumnInt(column)); };
+    pairs.back().crops.emplace_back(CropRect{v(5), v(7), v(6), v(8)},
+                                    CropRect{v(9), v(11), v(10), v(12)});
+    ++lines;
+  }
+  WriteCropsRelease(path, pairs, "dataset " + name);
+  return lines;
+}
+
+std::string ImportCropsOptions::Check() const {
+  std::ostringstream problem;
+  if (crops.empty()) problem << "crops (the crops_release.txt) is required; ";
+  if (dataset.empty()) problem << "dataset (a name for the imported dataset) is required; ";
+  if (root.empty()) problem << "root (the folder image paths are relative to) is required; ";
+  if (scene_depth < 0) problem << "scene_depth must be >= 0; ";
+  return Joined(problem);
+}
+
+ImportSummary ImportCropsRelease(Catalogue* catalogue, const ImportCropsOptions& options) {
+  const std::vector<ReleaseCropPair> pairs = ReadCropsRelease(options.crops);
+  const std::string root = fs::absolute(options.root).lexically_normal().string();
+  if (!fs::is_directory(root)) throw DataError(root, "", "dataset root is not a folder");
+  // Scene of a pair: the first scene_depth folders of its first image.
+  auto scene_of = [&](const std::string& image) {
+    if (options.scene_depth == 0) return std::string("all");
+    std::string scene;
+    int depth = 0;
+    for (const auto& part : fs::path(image).parent_path()) {
+      if (depth++ == options.scene_depth) break;
+      scene += (scene.empty() ? "" : "/") + part.string();
+    }
+    return scene.empty() ? std::string("all") : scene;
+  };
+  std::map<std::string, std::vector<const ReleaseCropPair*>> by_scene;
+  for (const ReleaseCropPair& pair : pairs) by_scene[scene_of(pair.image1)].push_back(&pair);
+
+  ImportSummary summary;
+  const int64_t dataset_id = catalogue->UpsertDataset(options.dataset, kImportedCropsKind, root);
+  const std::string token_input = HashHex(ReadFileToString(options.crops));
+  for (const auto& [scene_name, scene_pairs] : by_scene) {
+    Transaction transaction(&catalogue->db());
+    const int64_t scene_id = catalogue->UpsertScene(dataset_id, scene_name, scene_name, "");
+    // Images in order of first appearance, with their size from the file header when present.
+    std::vector<ImageRecord> images;
+    std::unordered_map<std::string, size_t> index_of;
+    int missing = 0;
+    auto image_index = [&](const std::string& path) {
+      auto [it, inserted] = index_of.emplace(path, images.size());
+      if (inserted) {
+        ImageRecord image;
+        image.path = path;
+        image.camera_model = "UNKNOWN";
+        image.session = scene_name;
+        try {
+          const ImageHeader header = CheckImage((fs::path(root) / path).string());
+          image.width = header.width;
+          image.height = header.height;
+        } catch (const DataError& error) {
+          ++missing;
+          SPDLOG_WARN("{}", error.what());
+        }
+        images.push_back(image);
+      }
+      return it->second;
+    };
+    for (const ReleaseCropPair* pair : scene_pairs) {
+      image_index(pair->image1);
+      image_index(pair->image2);
+    }
+    const std::vector<int64_t> ids = catalogue->ReplaceImages(scene_id, images);
+    // Pairs (image1_id < image2_id), merging repeated headers of the same two images.
+    std::map<std::pair<int64_t, int64_t>, size_t> pair_index;
+    std::vector<PairRecord> records;
+    std::vector<CropPairRecord> crop_pairs;
+    std::vector<std::vector<std::pair<CropRect, CropRect>>> crops_of;
+    for (const ReleaseCropPair* pair : scene_pairs) {
+      const int64_t a = ids[index_of.at(pair->image1)], b = ids[index_of.at(pair->image2)];
+      if (a == b) {
+        SPDLOG_WARN("{}: pair of an image with itself skipped: {}", options.crops, pair->image1);
+        continue;
+      }
+      const auto key = std::minmax(a, b);
+      auto [it, inserted] = pair_index.emplace(key, records.size());
+      if (inserted) {
+        PairRecord record;
+        record.scene_id = scene_id;
+        record.image1_id = key.first;
+        record.image2_id = key.second;
+        record.selected = true;
+        records.push_back(record);
+        CropPairRecord crop_pair;
+        crop_pair.status = "ok";
+        crop_pair.source = "imported";
+        crop_pair.rotation_deg = pair->rotation_deg;
+        crop_pair.rotation_estimate_deg = pair->rotation_deg;
+        crop_pair.reversed = a > b;
+        crop_pairs.push_back(crop_pair);
+        crops_of.emplace_back();
+      }
+      auto& list = crops_of[it->second];
+      list.insert(list.end(), pair->crops.begin(), pair->crops.end());
+    }
+    catalogue->ReplacePairs(scene_id, records);
+    const std::vector<PairRecord> stored = catalogue->Pairs(scene_id);
+    std::map<std::pair<int64_t, int64_t>, int64_t> pair_id;
+    for (const PairRecord& p : stored) pair_id[{p.image1_id, p.image2_id}] = p.pair_id;
+    std::vector<CropRecord> crops;
+    for (size_t k = 0; k < records.size(); ++k) {
+      crop_pairs[k].pair_id = pair_id.at({records[k].image1_id, records[k].image2_id});
+      crop_pairs[k].num_correspondences = 0;
+      for (const auto& [rect1, rect2] : crops_of[k]) {
+        CropRecord crop;
+        crop.pair_id = crop_pairs[k].pair_id;
+        crop.rect1 = rect1;
+        crop.rect2 = rect2;
+        crop.rotation_deg = crop_pairs[k].rotation_deg;
+        crop.quality = 1.0;
+        crops.push_back(crop);
+      }
+    }
+    catalogue->ReplaceCrops(scene_id, crop_pairs, crops);
+    nlohmann::json info = {{"imported_from", fs::absolute(options.crops).string()},
+                           {"pairs", records.size()},
+                           {"crops", crops.size()},
+                           {"images_missing", missing}};
+    catalogue->SetSceneInfo(scene_id, info.dump());
+    catalogue->SetSceneStatus(scene_id, "ok", "", "");
+    // Recorded as this unit's crops run, so that xvc-extract's resume logic sees its input.
+    StageRunRecord run;
+    run.stage = "crops";
+    run.unit = options.dataset + "/" + scene_name;
+    run.config = nlohmann::json({{"imported_from", fs::absolute(options.crops).string()}}).dump();
+    run.config_hash = HashHex(run.config + token_input);
+    run.started = run.finished = NowIso8601();
+    run.status = "done";
+    run.message = "imported " + std::to_string(crops.size()) + " crops of " +
+                  std::to_string(records.size()) + " pairs";
+    run.run_token = NewRunToken();
+    catalogue->RecordStageRun(run);
+    transaction.Commit();
+    ++summary.scenes;
+    summary.pairs += static_cast<int>(records.size());
+    summary.crops += static_cast<int>(crops.size());
+    summary.images += static_cast<int>(images.size());
+    summary.images_missing += missing;
+  }
+  return summary;
+}
+
+}  // namespace xvc

@@ -1,0 +1,261 @@
+// Crop generation, extraction and the crops_release.txt format on inputs with known answers.
+#include "cropping/crops.h"
+
+#include <gtest/gtest.h>
+
+#include <Eigen/Geometry>
+#include <cmath>
+#include <opencv2/imgproc.hpp>
+#include <random>
+
+#include "cropping/correspondence.h"
+#include "cropping/extract.h"
+#include "geometry/error.h"
+#include "geometry/file_util.h"
+#include "tests/test_util.h"
+
+namespace xvc {
+namespace {
+
+TEST(SnapRotation, FollowsCrocosRule) {
+  EXPECT_EQ(SnapRotationDeg(0), 0);
+  EXPECT_EQ(SnapRotationDeg(45), 0);
+  EXPECT_EQ(SnapRotationDeg(60), 0);
+  EXPECT_EQ(SnapRotationDeg(-60), 0);
+  EXPECT_EQ(SnapRotationDeg(61), 90);
+  EXPECT_EQ(SnapRotationDeg(-61), 270);
+  EXPECT_EQ(SnapRotationDeg(-170), 180);
+  EXPECT_EQ(SnapRotationDeg(180), 180);
+  EXPECT_EQ(SnapRotationDeg(275), 270);
+  EXPECT_EQ(SnapRotationDeg(std::nan("")), 0);
+}
+
+// pixel2 = centre2 + scale * R(rotation) (pixel1 - centre1), y down, plus `outlier_share` random
+// matches.
+std::vector<Correspondence> SimilarityMatches(const Eigen::Vector2f& centre1,
+                                              const Eigen::Vector2f& centre2, float scale,
+                                              int rotation_deg, int width1, int height1, int width2,
+                                              int height2, double outlier_share, int n,
+                                              uint32_t seed) {
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<float> x1(0, width1), y1(0, height1), x2(0, width2),
+      y2(0, height2), unit(0, 1);
+  const float a = rotation_deg * static_cast<float>(M_PI) / 180;
+  Eigen::Matrix2f r;
+  r << std::cos(a), -std::sin(a), std::sin(a), std::cos(a);
+  std::vector<Correspondence> result;
+  while (static_cast<int>(result.size()) < n) {
+    const Eigen::Vector2f p1(x1(rng), y1(rng));
+    Eigen::Vector2f p2 = centre2 + scale * r * (p1 - centre1);
+    if (unit(rng) < outlier_share) p2 = Eigen::Vector2f(x2(rng), y2(rng));
+    if (p2.x() < 0 || p2.y() < 0 || p2.x() >= width2 || p2.y() >= height2) continue;
+    result.push_back({p1, p2});
+  }
+  return result;
+}
+
+TEST(FitMatchingCrop, RecoversSimilarityUnderOutliersForEveryQuarterTurn) {
+  for (int rotation : {0, 90, 180, 270}) {
+    SCOPED_TRACE("rotation " + std::to_string(rotation));
+    const CropRect rect1{100, 80, 300, 280};
+    const Eigen::Vector2f centre1(200, 180), centre2(420, 300);
+    const float scale = 1.3f;
+    const auto matches = SimilarityMatches(centre1, centre2, scale, rotation, 640, 480, 800, 600,
+                                           0.3, 3000, 11 + rotation);
+    std::vector<Correspondence> inside;
+    for (const auto& c : matches)
+      if (rect1.Contains(c.pixel1)) inside.push_back(c);
+    CropOptions options;
+    CropPair crop;
+    std::string reason;
+    ASSERT_TRUE(FitMatchingCrop(inside, rect1, rotation, 800, 600, options, &crop, &reason))
+        << reason;
+    EXPECT_NEAR(crop.scale, scale, 0.01);
+    const int side2 = static_cast<int>(std::lround(200 * scale));
+    EXPECT_EQ(crop.rect2.width(), side2);
+    EXPECT_EQ(crop.rect2.height(), side2);
+    EXPECT_NEAR(0.5 * (crop.rect2.left + crop.rect2.right), centre2.x(), 1.0);
+    EXPECT_NEAR(0.5 * (crop.rect2.top + crop.rect2.bottom), centre2.y(), 1.0);
+    // About 70% inliers (outliers that land near their true position count as inliers).
+    EXPECT_GT(crop.quality, 0.65);
+    EXPECT_LT(crop.quality, 0.8);
+    // The whole-pair rotation estimate recovers the quarter turn.
+    EXPECT_EQ(SnapRotationDeg(EstimateInPlaneRotationDeg(matches)), rotation);
+  }
+}
+
+TEST(FitMatchingCrop, RejectsWithReasons) {
+  const CropRect rect1{0, 0, 100, 100};
+  CropOptions options;
+  CropPair crop;
+  std::string reason;
+  // Too few.
+  std::vector<Correspondence> few = {{{10, 10}, {10, 10}}, {{20, 20}, {20, 20}}};
+  EXPECT_FALSE(FitMatchingCrop(few, rect1, 0, 640, 480, options, &crop, &reason));
+  EXPECT_EQ(reason, "support");
+  // Pure noise: no consistent square.
+  std::mt19937 rng(3);
+  std::uniform_real_distribution<float> u(0, 100), v(0, 480);
+  std::vector<Correspondence> noise;
+  for (int i = 0; i < 200; ++i) noise.push_back({{u(rng), u(rng)}, {v(rng) * 1.3f, v(rng)}});
+  EXPECT_FALSE(FitMatchingCrop(noise, rect1, 0, 640, 480, options, &crop, &reason));
+  EXPECT_TRUE(reason == "inliers" || reason == "scale" || reason == "outside") << reason;
+  // A match that would leave image 2.
+  const auto shifted =
+      SimilarityMatches({50, 50}, {620, 240}, 1.0f, 0, 100, 100, 2000, 480, 0, 500, 5);
+  EXPECT_FALSE(FitMatchingCrop(shifted, rect1, 0, 640, 480, options, &crop, &reason));
+  EXPECT_EQ(reason, "outside");
+}
+
+TEST(GenerateCrops, KeptCropsAreConsistentInsideAndDisjointInImage1) {
+  // A pure translation by (-60, 40): every crop of image 1 whose image lies inside image 2 matches.
+  std::vector<Correspondence> matches;
+  for (int y = 2; y < 480; y += 4)
+    for (int x = 2; x < 640; x += 4) {
+      const Eigen::Vector2f p2(x - 60.0f, y + 40.0f);
+      if (p2.x() >= 0 && p2.y() >= 0 && p2.x() < 640 && p2.y() < 480)
+        matches.push_back({Eigen::Vector2f(x, y), p2});
+    }
+  CropOptions options;
+  const PairCrops result = GenerateCrops(matches, 640, 480, 640, 480, options);
+  ASSERT_TRUE(result.skip_reason.empty()) << result.skip_reason;
+  EXPECT_EQ(result.rotation_deg, 0);
+  ASSERT_GE(result.crops.size(), 2u);
+  for (size_t i = 0; i < result.crops.size(); ++i) {
+    const CropPair& c = result.crops[i];
+    EXPECT_TRUE(c.rect1.InsideImage(640, 480));
+    EXPECT_TRUE(c.rect2.InsideImage(640, 480));
+    EXPECT_EQ(c.rect1.width(), 240);
+    EXPECT_NEAR(c.rect2.left, c.rect1.left - 60, 1);
+    EXPECT_NEAR(c.rect2.top, c.rect1.top + 40, 1);
+    EXPECT_GT(c.quality, 0.99);
+    for (size_t j = 0; j < i; ++j) EXPECT_FALSE(c.rect1.Overlaps(result.crops[j].rect1));
+  }
+  options.max_crops_per_pair = 1;
+  EXPECT_EQ(GenerateCrops(matches, 640, 480, 640, 480, options).crops.size(), 1u);
+  matches.resize(10);
+  EXPECT_EQ(GenerateCrops(matches, 640, 480, 640, 480, options).skip_reason,
+            "too few correspondences");
+}
+
+TEST(CropOptions, CheckNamesTheField) {
+  CropOptions options;
+  EXPECT_EQ(options.Check(), "");
+  options.min_inlier_share = 2;
+  EXPECT_NE(options.Check().find("min_inlier_share"), std::string::npos);
+}
+
+// A textured image and a copy turned clockwise by 90 degrees: matching finds the quarter turn, and
+// the extracted crop 2, turned back as CroCo does, shows what crop 1 shows.
+TEST(MatchImagesAndExtract, QuarterTurnIsFoundAndUndone) {
+  cv::Mat image1(360, 480, CV_8UC3);
+  cv::RNG rng(5);
+  image1.setTo(cv::Scalar(90, 110, 130));
+  for (int i = 0; i < 400; ++i) {
+    const cv::Point centre(rng.uniform(0, image1.cols), rng.uniform(0, image1.rows));
+    cv::circle(image1, centre, rng.uniform(3, 18),
+               cv::Scalar(rng.uniform(0, 255), rng.uniform(0, 255), rng.uniform(0, 255)),
+               cv::FILLED);
+  }
+  cv::GaussianBlur(image1, image1, cv::Size(3, 3), 0);
+  cv::Mat image2;
+  cv::rotate(image1, image2, cv::ROTATE_90_CLOCKWISE);
+  ImageMatchingStats stats;
+  const auto matches = MatchImages(image1, image2, ImageMatchingOptions(), &stats);
+  ASSERT_GT(matches.size(), 200u) << stats.keypoints1 << " keypoints, " << stats.ratio_matches
+                                  << " matches";
+  // Every match agrees with the true mapping (x, y) -> (h - y, x) in continuous coordinates.
+  int good = 0;
+  for (const auto& c : matches)
+    if ((c.pixel2 - Eigen::Vector2f(image1.rows - c.pixel1.y(), c.pixel1.x())).norm() < 2.0f)
+      ++good;
+  EXPECT_GT(good, 0.95 * matches.size());
+  EXPECT_GT(stats.densified, 0);
+  CropOptions options;
+  const PairCrops crops =
+      GenerateCrops(matches, image1.cols, image1.rows, image2.cols, image2.rows, options);
+  ASSERT_TRUE(crops.skip_reason.empty()) << crops.skip_reason;
+  EXPECT_EQ(crops.rotation_deg, 90);
+  for (const CropPair& c : crops.crops) {
+    const cv::Mat crop1 = PrepareCrop(image1, c.rect1, 0, 256);
+    const cv::Mat crop2 = PrepareCrop(image2, c.rect2, c.rotation_deg, 256);
+    cv::Mat difference;
+    cv::absdiff(crop1, crop2, difference);
+    EXPECT_LT(cv::mean(difference)[0], 8.0) << "crop at " << c.rect1.left << "," << c.rect1.top;
+    // Without the turn the crops disagree.
+    cv::absdiff(crop1, PrepareCrop(image2, c.rect2, 0, 256), difference);
+    EXPECT_GT(cv::mean(difference)[0], 20.0);
+  }
+}
+
+TEST(PrepareCrop, SizeInterpolationAndCounterClockwiseTurn) {
+  cv::Mat image(400, 600, CV_8UC3, cv::Scalar(0, 0, 0));
+  cv::rectangle(image, cv::Rect(100, 50, 40, 40), cv::Scalar(255, 255, 255),
+                cv::FILLED);  // top-left of the crop
+  const CropRect rect{100, 50, 300, 250};
+  const cv::Mat plain = PrepareCrop(image, rect, 0, 64);
+  ASSERT_EQ(plain.size(), cv::Size(64, 64));
+  EXPECT_GT(plain.at<cv::Vec3b>(3, 3)[0], 200);
+  // Counter-clockwise quarter turn (PIL's ROTATE_90): the top-left corner goes to the bottom-left.
+  const cv::Mat turned = PrepareCrop(image, rect, 90, 64);
+  EXPECT_GT(turned.at<cv::Vec3b>(60, 3)[0], 200);
+  EXPECT_LT(turned.at<cv::Vec3b>(3, 3)[0], 50);
+  // 180 and 270 (= -90).
+  EXPECT_GT(PrepareCrop(image, rect, 180, 64).at<cv::Vec3b>(60, 60)[0], 200);
+  EXPECT_GT(PrepareCrop(image, rect, -90, 64).at<cv::Vec3b>(3, 60)[0], 200);
+  EXPECT_THROW(PrepareCrop(image, CropRect{500, 0, 700, 200}, 0, 64), std::logic_error);
+}
+
+TEST(CrocoPairPath, HexLayoutWith500PairsPerFolder) {
+  EXPECT_EQ(CrocoPairPath(0), "0/0");
+  EXPECT_EQ(CrocoPairPath(499), "0/1f3");
+  EXPECT_EQ(CrocoPairPath(500), "1/1f4");
+  EXPECT_EQ(CrocoPairPath(1234), "2/4d2");
+}
+
+TEST(CropsRelease, RoundTripAndErrorsNameFileAndLine) {
+  test::TempDir dir;
+  std::vector<ReleaseCropPair> pairs(2);
+  pairs[0] = {"0000/images/a.jpg", "0000/images/b.jpg", 0, {{{1, 2, 101, 102}, {5, 6, 205, 206}}}};
+  pairs[1] = {"0001/images/c.jpg",
+              "0001/images/d.jpg",
+              -93,
+              {{{0, 0, 50, 50}, {10, 10, 60, 60}}, {{50, 0, 100, 50}, {60, 0, 110, 50}}}};
+  WriteCropsRelease(dir.File("crops.txt"), pairs);
+  const std::string text = ReadFileToString(dir.File("crops.txt"));
+  // CroCo's order on crop lines: l1, r1, t1, b1, l2, r2, t2, b2.
+  EXPECT_NE(text.find("0000/images/a.jpg, 0000/images/b.jpg, 0\n1, 101, 2, 102, 5, 205, 6, 206\n"),
+            std::string::npos)
+      << text;
+  const auto back = ReadCropsRelease(dir.File("crops.txt"));
+  ASSERT_EQ(back.size(), 2u);
+  EXPECT_EQ(back[1].rotation_deg, -93);
+  ASSERT_EQ(back[1].crops.size(), 2u);
+  EXPECT_EQ(back[1].crops[1].second, (CropRect{60, 0, 110, 50}));
+  EXPECT_EQ(back[0].image2, "0000/images/b.jpg");
+
+  const std::vector<std::pair<std::string, std::string>> bad = {
+      {"1, 2, 3, 4, 5, 6, 7, 8\n", "line 1: crop line before any pair header"},
+      {"a.jpg, b.jpg\n", "line 1: a pair header needs 3 fields"},
+      {"a.jpg, b.jpg, x\n", "line 1: rotation 'x' is not an integer"},
+      {"# c\na.jpg, b.jpg, 0\n1, 2, 3, 4, 5, 6, 7\n", "line 3: a pair header needs 3 fields"},
+      {"a.jpg, b.jpg, 0\n1, 2, 3, 4, 5, 6, 7, 8, 9\n", "line 2: a crop line needs 8 integers"},
+      {"a.jpg, b.jpg, 0\n1, 2, 3, 4, 5, 6, 7, z\n", "line 2: field 8 'z' is not an integer"},
+      {"a.jpg, b.jpg, 0\n5, 2, 3, 4, 5, 6, 7, 8\n", "line 2: empty crop rectangle"},
+  };
+  for (const auto& [contents, expected] : bad) {
+    test::WriteText(dir.File("bad.txt"), contents);
+    try {
+      ReadCropsRelease(dir.File("bad.txt"));
+      ADD_FAILURE() << "expected a DataError for " << contents;
+    } catch (const DataError& e) {
+      EXPECT_NE(std::string(e.what()).find("bad.txt:" + expected), std::string::npos) << e.what();
+    }
+  }
+  EXPECT_THROW(ReadCropsRelease(dir.File("missing.txt")), DataError);
+  pairs[0].image1 = "odd, name.jpg";
+  EXPECT_THROW(WriteCropsRelease(dir.File("x.txt"), pairs), DataError);
+}
+
+}  // namespace
+}  // namespace xvc
