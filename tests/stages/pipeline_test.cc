@@ -143,7 +143,9 @@ std::string WriteWorkflow(const test::TempDir& dir, const std::vector<std::strin
           "  - stage: ingest\n    args: {no-progress: true}\n  - stage: visibility\n    args: "
           "{no-progress: true}\n"
           "  - stage: overlap\n    args: {no-progress: true, min-iou: 0.05}\n"
-          "  - stage: select\n    args: {no-progress: true}\n" +
+          "  - stage: select\n    args: {no-progress: true}\n"
+          "  - stage: crops\n    args: {no-progress: true}\n"
+          "  - stage: extract\n    args: {no-progress: true, out: crops}\n" +
           extra);
   return dir.File("wf.yaml");
 }
@@ -183,6 +185,7 @@ TEST(Pipeline, KillNineThenRerunGivesTheSameCatalogue) {
   ASSERT_EQ(r.exit_code, 0) << r.output;
   const std::string reference = test::DumpCatalogue(reference_dir.File("work/c.sqlite"));
   ASSERT_NE(reference.find("pair|"), std::string::npos);
+  ASSERT_NE(reference.find("crop|"), std::string::npos) << "the reference run should yield crops";
 
   struct Moment {
     const char* what;
@@ -202,7 +205,13 @@ TEST(Pipeline, KillNineThenRerunGivesTheSameCatalogue) {
       {"mid-overlap",
        [](const test::TempDir& d) { return StageRows(d.File("work/c.sqlite"), "overlap") >= 2; }},
       {"mid-select",
-       [](const test::TempDir& d) { return StageRows(d.File("work/c.sqlite"), "select") >= 1; }}};
+       [](const test::TempDir& d) { return StageRows(d.File("work/c.sqlite"), "select") >= 1; }},
+      {"mid-crops",
+       [](const test::TempDir& d) { return StageRows(d.File("work/c.sqlite"), "crops") >= 1; }},
+      {"mid-extract", [](const test::TempDir& d) {
+         // Files are being written: the first crop folder exists.
+         return fs::exists(d.File("work/crops/0"));
+       }}};
   int interrupted = 0;
   for (const Moment& moment : moments) {
     test::TempDir dir;
@@ -238,8 +247,12 @@ TEST(Pipeline, KillNineThenRerunGivesTheSameCatalogue) {
     ASSERT_EQ(r.exit_code, 0) << "after a kill " << moment.what << ": " << r.output;
     EXPECT_EQ(FirstDifference(test::DumpCatalogue(dir.File("work/c.sqlite")), reference), "")
         << "kill " << moment.what;
+    // The files agree with the catalogue: none missing, none orphaned (no stray temporaries).
+    r = RunStage("extract", {"--catalogue", dir.File("work/c.sqlite"), "--out",
+                             dir.File("work/crops"), "--check"});
+    EXPECT_EQ(r.exit_code, 0) << "kill " << moment.what << ": " << r.output;
   }
-  EXPECT_GE(interrupted, 5) << "the kills should land while the workflow runs";
+  EXPECT_GE(interrupted, 6) << "the kills should land while the workflow runs";
 }
 
 // Shards run into their own catalogues and merged give the single-run catalogue; merging again
@@ -300,14 +313,14 @@ TEST(Workflow, ValidatesAndPlans) {
       WriteWorkflow(dir, {"4001"}, "  - stage: report\n    args: {out: r.html, min-iuo: 3}\n");
   test::CommandResult r = RunStage("run", {wf});
   EXPECT_EQ(r.exit_code, 2);
-  EXPECT_NE(r.output.find(wf + ":line 17: unknown key 'min-iuo' for stage report"),
+  EXPECT_NE(r.output.find(wf + ":line 21: unknown key 'min-iuo' for stage report"),
             std::string::npos)
       << r.output;
   EXPECT_FALSE(fs::exists(dir.File("work")));
   wf = WriteWorkflow(dir, {"4001"}, "  - stage: report\n    args: {bins: many}\n");
   r = RunStage("run", {wf});
   EXPECT_EQ(r.exit_code, 2);
-  EXPECT_NE(r.output.find(":line 17: key 'bins': expected an integer, got 'many'"),
+  EXPECT_NE(r.output.find(":line 21: key 'bins': expected an integer, got 'many'"),
             std::string::npos)
       << r.output;
   wf = WriteWorkflow(dir, {"4001"}, "  - stage: reprot\n");
@@ -320,7 +333,7 @@ TEST(Workflow, ValidatesAndPlans) {
   wf = WriteWorkflow(dir, {"4001"}, "  - stage: report\n    args: {out: r.html}\n");
   r = RunStage("run", {wf, "--dry-run"});
   EXPECT_EQ(r.exit_code, 0) << r.output;
-  EXPECT_NE(r.output.find("step 6/6 report"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("step 8/8 report"), std::string::npos) << r.output;
   EXPECT_NE(r.output.find("xvc-overlap --catalogue " +
                           (fs::path(dir.path()) / "work" / "c.sqlite").string() +
                           " --no-progress --min-iou 0.05"),

@@ -25,7 +25,8 @@ CommandResult RunCommand(const std::string& command) {
 
 CommandResult RunStage(const std::string& stage, const std::vector<std::string>& args) {
   std::string command = "'" + BinDir() + "/xvc-" + stage + "' --no-progress";
-  if (stage == "run" || stage == "merge" || stage == "report")
+  if (stage == "run" || stage == "merge" || stage == "report" || stage == "export" ||
+      stage == "import-crops")
     command = "'" + BinDir() + "/xvc-" + stage + "'";
   for (const std::string& a : args) command += " '" + a + "'";
   return RunCommand(command);
@@ -67,6 +68,21 @@ std::string DumpCatalogue(const std::string& path) {
       "|| '|' || p.selected FROM pairs p JOIN scenes s USING (scene_id) JOIN images a ON "
       "a.image_id = p.image1_id "
       "JOIN images b ON b.image_id = p.image2_id ORDER BY s.name, a.path, b.path");
+  dump(
+      "SELECT 'crop_pair|' || s.name || '|' || a.path || '|' || b.path || '|' || c.status || '|' "
+      "|| c.reason || '|' || c.source || '|' || c.rotation || '|' || c.num_correspondences || '|' "
+      "|| c.reversed FROM crop_pairs c JOIN pairs p USING (pair_id) JOIN scenes s ON s.scene_id = "
+      "p.scene_id JOIN images a ON a.image_id = p.image1_id JOIN images b ON b.image_id = "
+      "p.image2_id ORDER BY s.name, a.path, b.path");
+  // Extracted files by their name in the output folder (the folder differs between test runs).
+  dump(
+      "SELECT 'crop|' || s.name || '|' || a.path || '|' || b.path || '|' || printf('%d %d %d %d "
+      "%d %d %d %d %d %.9f %d', l1, t1, r1, b1, l2, t2, r2, b2, rotation, quality, support) || "
+      "'|' || COALESCE(printf('%.9f', true_share), '') || '|' || COALESCE(replace(path1, "
+      "rtrim(path1, replace(path1, '/', '')), ''), '') || '|' || COALESCE(replace(path2, "
+      "rtrim(path2, replace(path2, '/', '')), ''), '') FROM crops c JOIN pairs p USING (pair_id) "
+      "JOIN scenes s ON s.scene_id = p.scene_id JOIN images a ON a.image_id = p.image1_id JOIN "
+      "images b ON b.image_id = p.image2_id ORDER BY s.name, a.path, b.path, l1, t1");
   // The hash covers the upstream run's finish time and messages carry timings, so both differ
   // between two runs of the same work: left out.
   dump(
