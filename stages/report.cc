@@ -16,6 +16,7 @@ int main(int argc, char** argv) {
   app.add_option("--catalogue", catalogue_path, "The catalogue SQLite file")->required();
   app.add_option("--out", options.html_path, "The HTML page to write (the JSON goes beside it)");
   app.add_option("--bins", options.bins, "Histogram bins for IoU and score");
+  app.add_option("--gallery", options.gallery, "Extracted crop pairs shown per dataset");
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");
   return StageMain(&app, argc, argv, [&] {
     SetUpLogging(log_level);

@@ -11,5 +11,11 @@ steps:
     args: {min-iou: 0.05}
   - stage: select
     args: {min-score: 0.1, suppress-iou: 0.75}
+  - stage: crops
+    args: {source: geometry}
+  - stage: extract
+    args: {out: ARKitScenes_crops}
+  - stage: export
+    args: {out: crops_release.txt}
   - stage: report
     args: {out: report.html}

@@ -12,5 +12,11 @@ steps:
     args: {min-iou: 0.05}
   - stage: select
     args: {min-score: 0.1, suppress-iou: 0.75}
+  - stage: crops
+    args: {source: matching}
+  - stage: extract
+    args: {out: MegaDepth_crops}
+  - stage: export
+    args: {out: crops_release.txt}
   - stage: report
     args: {out: report.html}

@@ -2,7 +2,9 @@
 
 #include <cmath>
 #include <cstdio>
+#include <algorithm>
 #include <filesystem>
+#include <map>
 #include <sstream>
 
 #include "geometry/file_util.h"
@@ -107,11 +109,184 @@ std::string HistogramSvg(const nlohmann::json& h, const std::string& title) {
   return svg.str();
 }
 
+// One distribution (counts per bin over [lo, hi]) as an SVG bar chart.
+std::string CountsSvg(const std::vector<int64_t>& counts, double lo, double hi,
+                      const std::string& title) {
+  const int width = 420, height = 180, left = 46, bottom = 30, top = 30;
+  const int plot_w = width - left - 10, plot_h = height - bottom - top;
+  int64_t max_c = 1, total = 0;
+  for (auto v : counts) {
+    max_c = std::max(max_c, v);
+    total += v;
+  }
+  std::ostringstream svg;
+  svg << "<svg xmlns='http://www.w3.org/2000/svg' width='" << width << "' height='" << height
+      << "' role='img' aria-label='" << Escape(title) << "'>";
+  svg << "<text x='4' y='14' font-size='12' font-family='sans-serif'>" << Escape(title) << " ("
+      << total << ")</text>";
+  const double bar = static_cast<double>(plot_w) / std::max<size_t>(1, counts.size());
+  for (size_t b = 0; b < counts.size(); ++b) {
+    const double h = plot_h * static_cast<double>(counts[b]) / max_c;
+    char rect[256];
+    std::snprintf(rect, sizeof(rect),
+                  "<rect x='%.1f' y='%.1f' width='%.1f' height='%.1f' "
+                  "fill='#2a6fdb'><title>%lld</title></rect>",
+                  left + b * bar, top + plot_h - h, bar * 0.9, h, static_cast<long long>(counts[b]));
+    svg << rect;
+  }
+  svg << "<text x='" << left - 4 << "' y='" << top + 9
+      << "' font-size='10' text-anchor='end' font-family='sans-serif'>" << max_c << "</text>";
+  svg << "<line x1='" << left << "' y1='" << top + plot_h << "' x2='" << left + plot_w << "' y2='"
+      << top + plot_h << "' stroke='black'/>";
+  for (int k = 0; k <= 2; ++k) {
+    char label[64];
+    std::snprintf(label, sizeof(label), "%g", lo + (hi - lo) * k / 2.0);
+    svg << "<text x='" << left + plot_w * k / 2 << "' y='" << height - 10
+        << "' font-size='11' text-anchor='middle' font-family='sans-serif'>" << label << "</text>";
+  }
+  svg << "</svg>";
+  return svg.str();
+}
+
+std::vector<int64_t> Bin(const std::vector<double>& values, double lo, double hi, int bins) {
+  std::vector<int64_t> counts(bins, 0);
+  for (double v : values)
+    ++counts[std::clamp(static_cast<int>(std::floor((v - lo) / (hi - lo) * bins)), 0, bins - 1)];
+  return counts;
+}
+
+std::string Base64(const std::string& bytes) {
+  static const char* kAlphabet = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+  std::string out;
+  out.reserve((bytes.size() + 2) / 3 * 4);
+  for (size_t i = 0; i < bytes.size(); i += 3) {
+    const uint32_t b0 = static_cast<unsigned char>(bytes[i]);
+    const uint32_t b1 = i + 1 < bytes.size() ? static_cast<unsigned char>(bytes[i + 1]) : 0;
+    const uint32_t b2 = i + 2 < bytes.size() ? static_cast<unsigned char>(bytes[i + 2]) : 0;
+    const uint32_t n = (b0 << 16) | (b1 << 8) | b2;
+    out += kAlphabet[(n >> 18) & 63];
+    out += kAlphabet[(n >> 12) & 63];
+    out += i + 1 < bytes.size() ? kAlphabet[(n >> 6) & 63] : '=';
+    out += i + 2 < bytes.size() ? kAlphabet[n & 63] : '=';
+  }
+  return out;
+}
+
+// Crop statistics of one dataset, and a gallery of up to `gallery` extracted crop pairs spread
+// evenly over the crops.
+nlohmann::json CropStatistics(Catalogue* catalogue, const DatasetRecord& dataset, int bins,
+                              int gallery) {
+  nlohmann::json crops;
+  std::map<std::string, int64_t> pair_status;
+  Statement pairs = catalogue->db().Prepare(
+      "SELECT c.status, c.reason, COUNT(*) FROM crop_pairs c JOIN pairs p USING (pair_id) JOIN "
+      "scenes s ON s.scene_id = p.scene_id WHERE s.dataset_id = ?1 GROUP BY 1, 2 ORDER BY 1, 2");
+  pairs.Bind(1, dataset.dataset_id);
+  int64_t pairs_ok = 0;
+  nlohmann::json skipped = nlohmann::json::object();
+  while (pairs.Step()) {
+    if (pairs.ColumnText(0) == "ok") pairs_ok += pairs.ColumnInt(2);
+    else skipped[pairs.ColumnText(1)] = pairs.ColumnInt(2);
+  }
+  std::vector<double> quality, true_share, side1;
+  std::map<int, int64_t> rotations;
+  int64_t extracted = 0;
+  struct Sample {
+    std::string scene, path1, path2;
+    double quality, true_share;
+    int rotation;
+  };
+  std::vector<Sample> samples;
+  Statement rows = catalogue->db().Prepare(
+      "SELECT s.name, c.quality, c.true_share, c.rotation, c.r1 - c.l1, c.path1, c.path2 FROM "
+      "crops c JOIN pairs p USING (pair_id) JOIN scenes s ON s.scene_id = p.scene_id WHERE "
+      "s.dataset_id = ?1 ORDER BY c.crop_id");
+  rows.Bind(1, dataset.dataset_id);
+  while (rows.Step()) {
+    quality.push_back(rows.ColumnDouble(1));
+    if (!rows.ColumnIsNull(2)) true_share.push_back(rows.ColumnDouble(2));
+    ++rotations[static_cast<int>(rows.ColumnInt(3))];
+    side1.push_back(static_cast<double>(rows.ColumnInt(4)));
+    if (!rows.ColumnIsNull(5) && !rows.ColumnIsNull(6)) {
+      ++extracted;
+      samples.push_back({rows.ColumnText(0), rows.ColumnText(5), rows.ColumnText(6),
+                         rows.ColumnDouble(1), rows.ColumnIsNull(2) ? -1.0 : rows.ColumnDouble(2),
+                         static_cast<int>(rows.ColumnInt(3))});
+    }
+  }
+  if (quality.empty() && skipped.empty()) return nullptr;
+  crops["pairs_with_crops"] = pairs_ok;
+  crops["pairs_skipped"] = skipped;
+  crops["crops"] = quality.size();
+  crops["extracted"] = extracted;
+  nlohmann::json rotation_counts = nlohmann::json::object();
+  for (const auto& [rotation, count] : rotations) rotation_counts[std::to_string(rotation)] = count;
+  crops["rotations"] = rotation_counts;
+  crops["quality_histogram"] = Bin(quality, 0, 1, bins);
+  auto quantiles = [](std::vector<double> v) -> nlohmann::json {
+    if (v.empty()) return nullptr;
+    std::sort(v.begin(), v.end());
+    double sum = 0;
+    for (double x : v) sum += x;
+    return {{"min", v.front()},
+            {"p10", v[v.size() / 10]},
+            {"median", v[v.size() / 2]},
+            {"mean", sum / v.size()},
+            {"max", v.back()}};
+  };
+  crops["quality"] = quantiles(quality);
+  crops["crop_side_px"] = quantiles(side1);
+  crops["true_share"] = quantiles(true_share);
+  crops["true_share_histogram"] = Bin(true_share, 0, 1, bins);
+  nlohmann::json shown = nlohmann::json::array();
+  const size_t count = std::min<size_t>(samples.size(), static_cast<size_t>(gallery));
+  for (size_t k = 0; k < count; ++k) {
+    const Sample& sample = samples[k * samples.size() / count];
+    shown.push_back({{"scene", sample.scene},
+                     {"path1", sample.path1},
+                     {"path2", sample.path2},
+                     {"quality", sample.quality},
+                     {"true_share", sample.true_share},
+                     {"rotation", sample.rotation}});
+  }
+  crops["gallery"] = shown;
+  return crops;
+}
+
+std::string GalleryHtml(const nlohmann::json& gallery) {
+  std::ostringstream html;
+  html << "<div class='gallery'>";
+  for (const auto& g : gallery) {
+    html << "<figure>";
+    for (const char* key : {"path1", "path2"}) {
+      std::string bytes;
+      try {
+        bytes = ReadFileToString(g[key].get<std::string>());
+      } catch (const std::exception&) {
+        html << "<span class='missing'>missing: " << Escape(g[key]) << "</span>";
+        continue;
+      }
+      html << "<img width='160' height='160' alt='" << Escape(g[key])
+           << "' src='data:image/jpeg;base64," << Base64(bytes) << "'>";
+    }
+    char caption[160];
+    std::snprintf(caption, sizeof(caption), "quality %.2f%s, rotation %d", g["quality"].get<double>(),
+                  g["true_share"].get<double>() >= 0
+                      ? (", true share " + std::to_string(g["true_share"].get<double>()).substr(0, 4)).c_str()
+                      : "",
+                  g["rotation"].get<int>());
+    html << "<figcaption>" << Escape(g["scene"]) << ": " << caption << "</figcaption></figure>";
+  }
+  html << "</div>\n";
+  return html.str();
+}
+
 }  // namespace
 
 std::string ReportOptions::Check() const {
   if (html_path.empty()) return "--out is required";
   if (bins < 2 || bins > 200) return "--bins must be in [2, 200], got " + std::to_string(bins);
+  if (gallery < 0) return "--gallery must be >= 0, got " + std::to_string(gallery);
   return "";
 }
 
@@ -168,7 +343,8 @@ nlohmann::json BuildReport(Catalogue* catalogue, const ReportOptions& options) {
          {"candidate_pairs", candidates_total},
          {"selected_pairs", selected_total},
          {"histograms",
-          {{"iou", iou.ToJson()}, {"angle_deg", angle.ToJson()}, {"score", score.ToJson()}}}});
+          {{"iou", iou.ToJson()}, {"angle_deg", angle.ToJson()}, {"score", score.ToJson()}}},
+         {"crops", CropStatistics(catalogue, dataset, options.bins, options.gallery)}});
   }
   report["datasets"] = datasets;
   nlohmann::json stages = nlohmann::json::array();
@@ -195,7 +371,9 @@ std::string RenderReportHtml(const nlohmann::json& report) {
           "td,th{border:1px solid #ccc;padding:3px "
           "8px;text-align:right}th{background:#eee}td.l,th.l{text-align:left}"
           "tr.failed "
-          "td{background:#fde}.plots{display:flex;flex-wrap:wrap;gap:1em}</style></head><body>\n";
+          "td{background:#fde}.plots{display:flex;flex-wrap:wrap;gap:1em}"
+          ".gallery{display:flex;flex-wrap:wrap;gap:1em}figure{margin:0}figure img{margin-right:2px}"
+          "figcaption{font-size:11px;color:#555}</style></head><body>\n";
   html << "<h1>xvc pair-mining report</h1><p>Catalogue <code>" << Escape(report["catalogue"])
        << "</code>, generated " << Escape(report["generated"]) << ", schema version "
        << report["schema_version"] << ".</p>\n";
@@ -214,6 +392,38 @@ std::string RenderReportHtml(const nlohmann::json& report) {
          << HistogramSvg(d["histograms"]["iou"], "IoU")
          << HistogramSvg(d["histograms"]["angle_deg"], "viewpoint angle (deg)")
          << HistogramSvg(d["histograms"]["score"], "score") << "</div>\n";
+    if (!d["crops"].is_null()) {
+      const auto& c = d["crops"];
+      html << "<h3>Crops</h3><p>" << c["crops"] << " crop pairs from " << c["pairs_with_crops"]
+           << " pairs, " << c["extracted"] << " extracted. Rotations:";
+      for (const auto& [rotation, count] : c["rotations"].items())
+        html << " " << Escape(rotation) << "&deg; &times;" << count;
+      html << ".";
+      if (!c["pairs_skipped"].empty()) {
+        html << " Pairs skipped:";
+        for (const auto& [reason, count] : c["pairs_skipped"].items())
+          html << " " << Escape(reason) << " &times;" << count << ";";
+      }
+      html << "</p>";
+      if (!c["true_share"].is_null()) {
+        char line[256];
+        std::snprintf(line, sizeof(line),
+                      "<p>Ground truth (share of crop-1 pixels whose true match lies inside crop 2, "
+                      "not occluded): min %.3f, 10th percentile %.3f, median %.3f, mean %.3f.</p>",
+                      c["true_share"]["min"].get<double>(), c["true_share"]["p10"].get<double>(),
+                      c["true_share"]["median"].get<double>(), c["true_share"]["mean"].get<double>());
+        html << line;
+      }
+      html << "<div class='plots'>"
+           << CountsSvg(c["quality_histogram"].get<std::vector<int64_t>>(), 0, 1,
+                        "crop fit inlier share")
+           << (c["true_share"].is_null()
+                   ? std::string()
+                   : CountsSvg(c["true_share_histogram"].get<std::vector<int64_t>>(), 0, 1,
+                               "true share (ground truth)"))
+           << "</div>\n";
+      if (!c["gallery"].empty()) html << GalleryHtml(c["gallery"]);
+    }
     html << "<table><tr><th class='l'>scene</th><th "
             "class='l'>status</th><th>images</th><th>candidates</th>"
             "<th>selected</th><th>frames listed</th><th>without pose</th><th "

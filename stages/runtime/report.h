@@ -3,7 +3,9 @@
 // scripts or downloads) and the same figures as JSON.
 //
 // Per dataset and scene: images, candidate and selected pairs, status and failure reason;
-// histograms of IoU, viewpoint angle and score, for candidates and for selected pairs.
+// histograms of IoU, viewpoint angle and score, for candidates and for selected pairs; crops: pairs
+// with crops and skipped by reason, rotations, fit quality, ground-truth share where known, and a
+// gallery of extracted crop pairs side by side (the paper's Figure 3).
 
 #include <nlohmann/json.hpp>
 #include <string>
@@ -15,6 +17,7 @@ namespace xvc {
 struct ReportOptions {
   std::string html_path;  // the page; the JSON goes beside it with the extension .json
   int bins = 20;          // histogram bins for IoU and score; the angle uses 5-degree bins to 180
+  int gallery = 12;       // extracted crop pairs shown per dataset (embedded in the page)
 
   std::string Check() const;
 };

@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <filesystem>
+#include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
 
 #include "cropping/extract.h"
@@ -158,6 +159,19 @@ TEST_F(CropStages, ExtractCheckExportImportRoundTrip) {
           .exit_code,
       0);
   EXPECT_EQ(RunStage("extract", {"--catalogue", catalogue, "--out", out, "--check"}).exit_code, 0);
+
+  // The report's crop section: counts, ground truth and a gallery of extracted pairs.
+  r = RunStage("report", {"--catalogue", catalogue, "--out", dir.File("report.html")});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  {
+    const nlohmann::json report = nlohmann::json::parse(ReadFileToString(dir.File("report.json")));
+    const auto& crops = report["datasets"][0]["crops"];
+    EXPECT_EQ(crops["extracted"].get<size_t>(), listing.size() - 1);
+    EXPECT_GE(crops["true_share"]["median"].get<double>(), 0.6);
+    EXPECT_EQ(crops["gallery"].size(), 12u);
+    const std::string html = ReadFileToString(dir.File("report.html"));
+    EXPECT_NE(html.find("data:image/jpeg;base64,/9j/"), std::string::npos);
+  }
 
   // Export, import into a new catalogue, extract from there, export again.
   const std::string release = dir.File("crops_release.txt");
