@@ -59,6 +59,7 @@ std::string CropOptions::Check() const {
   if (!(max_scale_change >= 1)) problem << "max_scale_change must be >= 1; ";
   if (min_pair_correspondences < 3) problem << "min_pair_correspondences must be >= 3; ";
   if (max_crops_per_pair < 0) problem << "max_crops_per_pair must be >= 0; ";
+  if (max_fit_correspondences < 10) problem << "max_fit_correspondences must be >= 10; ";
   std::string text = problem.str();
   if (!text.empty()) text.resize(text.size() - 2);
   return text;
@@ -128,8 +129,11 @@ bool FitMatchingCrop(const std::vector<Correspondence>& inside, const CropRect& 
   double log_scale[1] = {std::clamp(std::log(scale), -std::log(1.9 * options.max_scale_change),
                                     std::log(1.9 * options.max_scale_change))};
 
+  // The fit uses an evenly spread subset (a dense geometric source gives thousands per crop; a few
+  // hundred determine three parameters as well); the inlier share below counts all of them.
+  const int fit_step = std::max(1, (n + options.max_fit_correspondences - 1) / options.max_fit_correspondences);
   ceres::Problem problem;
-  for (int i = 0; i < n; ++i) {
+  for (int i = 0; i < n; i += fit_step) {
     problem.AddResidualBlock(new ceres::AutoDiffCostFunction<CropModelResidual, 2, 2, 1>(
                                  new CropModelResidual(offsets[i], pixels2[i])),
                              new ceres::CauchyLoss(options.loss_scale_share * side1 * scale),

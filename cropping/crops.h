@@ -54,6 +54,8 @@ struct CropOptions {
   // The pair is skipped below this many correspondences in all.
   int min_pair_correspondences = 30;
   int max_crops_per_pair = 0;  // 0 = as many as fit without overlap
+  // The robust fit uses at most this many of a crop's correspondences (evenly spread).
+  int max_fit_correspondences = 400;
 
   std::string Check() const;
 };
