@@ -43,7 +43,8 @@ int main(int argc, char** argv) {
   for (const SceneRecord& scene : catalogue.Scenes()) {
     const DatasetRecord& dataset = datasets.at(scene.dataset);
     std::map<int64_t, ImageRecord> images;
-    for (const ImageRecord& image : catalogue.Images(scene.scene_id)) images[image.image_id] = image;
+    for (const ImageRecord& image : catalogue.Images(scene.scene_id))
+      images[image.image_id] = image;
     const TriangleMesh mesh = ReadPly((fs::path(dataset.root) / scene.geometry_path).string());
     const EmbreeScene embree(mesh);
     for (const PairRecord& pair : catalogue.Pairs(scene.scene_id)) {
@@ -67,12 +68,13 @@ int main(int argc, char** argv) {
                                                b.Pinhole(), b.cam_from_world, {});
       });
       PairCrops crops;
-      geometry.fit += bench::Seconds(
-          [&] { crops = GenerateCrops(correspondences, a.width, a.height, b.width, b.height, {}); });
+      geometry.fit += bench::Seconds([&] {
+        crops = GenerateCrops(correspondences, a.width, a.height, b.width, b.height, {});
+      });
       geometry.ground_truth += bench::Seconds([&] {
         for (const CropPair& c : crops.crops)
-          TrueCropShare(depth1, a.Pinhole(), a.cam_from_world, depth2, b.Pinhole(), b.cam_from_world,
-                        c.rect1, c.rect2);
+          TrueCropShare(depth1, a.Pinhole(), a.cam_from_world, depth2, b.Pinhole(),
+                        b.cam_from_world, c.rect1, c.rect2);
       });
       crops_geometry += static_cast<int>(crops.crops.size());
       // Matching source: decode grey + SIFT matching + fit.
@@ -83,8 +85,9 @@ int main(int argc, char** argv) {
       });
       matching.match += bench::Seconds([&] { correspondences = MatchImages(grey1, grey2, {}); });
       PairCrops matched;
-      matching.fit += bench::Seconds(
-          [&] { matched = GenerateCrops(correspondences, a.width, a.height, b.width, b.height, {}); });
+      matching.fit += bench::Seconds([&] {
+        matched = GenerateCrops(correspondences, a.width, a.height, b.width, b.height, {});
+      });
       crops_matching += static_cast<int>(matched.crops.size());
 
       // Extraction of the geometry crops, and its floor.
@@ -142,7 +145,8 @@ int main(int argc, char** argv) {
       "encode+write %.1f ms\n",
       extracted, extracted / e_total, ms(extract_decode), ms(extract_cut), ms(extract_encode));
   std::printf(
-      "floor (decode + encode the same counts): %.1f crop pairs/s; extraction / floor time = %.2f\n",
+      "floor (decode + encode the same counts): %.1f crop pairs/s; extraction / floor time = "
+      "%.2f\n",
       extracted / f_total, e_total / f_total);
   fs::remove_all(out);
   return 0;

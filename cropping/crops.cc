@@ -131,7 +131,8 @@ bool FitMatchingCrop(const std::vector<Correspondence>& inside, const CropRect& 
 
   // The fit uses an evenly spread subset (a dense geometric source gives thousands per crop; a few
   // hundred determine three parameters as well); the inlier share below counts all of them.
-  const int fit_step = std::max(1, (n + options.max_fit_correspondences - 1) / options.max_fit_correspondences);
+  const int fit_step =
+      std::max(1, (n + options.max_fit_correspondences - 1) / options.max_fit_correspondences);
   ceres::Problem problem;
   for (int i = 0; i < n; i += fit_step) {
     problem.AddResidualBlock(new ceres::AutoDiffCostFunction<CropModelResidual, 2, 2, 1>(

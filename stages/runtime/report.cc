@@ -1,8 +1,8 @@
 #include "stages/runtime/report.h"
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
-#include <algorithm>
 #include <filesystem>
 #include <map>
 #include <sstream>
@@ -131,7 +131,8 @@ std::string CountsSvg(const std::vector<int64_t>& counts, double lo, double hi,
     std::snprintf(rect, sizeof(rect),
                   "<rect x='%.1f' y='%.1f' width='%.1f' height='%.1f' "
                   "fill='#2a6fdb'><title>%lld</title></rect>",
-                  left + b * bar, top + plot_h - h, bar * 0.9, h, static_cast<long long>(counts[b]));
+                  left + b * bar, top + plot_h - h, bar * 0.9, h,
+                  static_cast<long long>(counts[b]));
     svg << rect;
   }
   svg << "<text x='" << left - 4 << "' y='" << top + 9
@@ -185,8 +186,10 @@ nlohmann::json CropStatistics(Catalogue* catalogue, const DatasetRecord& dataset
   int64_t pairs_ok = 0;
   nlohmann::json skipped = nlohmann::json::object();
   while (pairs.Step()) {
-    if (pairs.ColumnText(0) == "ok") pairs_ok += pairs.ColumnInt(2);
-    else skipped[pairs.ColumnText(1)] = pairs.ColumnInt(2);
+    if (pairs.ColumnText(0) == "ok")
+      pairs_ok += pairs.ColumnInt(2);
+    else
+      skipped[pairs.ColumnText(1)] = pairs.ColumnInt(2);
   }
   std::vector<double> quality, true_share, side1;
   std::map<int, int64_t> rotations;
@@ -270,11 +273,12 @@ std::string GalleryHtml(const nlohmann::json& gallery) {
            << "' src='data:image/jpeg;base64," << Base64(bytes) << "'>";
     }
     char caption[160];
-    std::snprintf(caption, sizeof(caption), "quality %.2f%s, rotation %d", g["quality"].get<double>(),
-                  g["true_share"].get<double>() >= 0
-                      ? (", true share " + std::to_string(g["true_share"].get<double>()).substr(0, 4)).c_str()
-                      : "",
-                  g["rotation"].get<int>());
+    std::snprintf(
+        caption, sizeof(caption), "quality %.2f%s, rotation %d", g["quality"].get<double>(),
+        g["true_share"].get<double>() >= 0
+            ? (", true share " + std::to_string(g["true_share"].get<double>()).substr(0, 4)).c_str()
+            : "",
+        g["rotation"].get<int>());
     html << "<figcaption>" << Escape(g["scene"]) << ": " << caption << "</figcaption></figure>";
   }
   html << "</div>\n";
@@ -364,16 +368,17 @@ nlohmann::json BuildReport(Catalogue* catalogue, const ReportOptions& options) {
 
 std::string RenderReportHtml(const nlohmann::json& report) {
   std::ostringstream html;
-  html << "<!DOCTYPE html>\n<html lang='en'><head><meta charset='utf-8'><title>xvc "
-          "report</title><style>"
-          "body{font-family:sans-serif;margin:2em;max-width:1200px}table{border-collapse:collapse;"
-          "margin:1em 0}"
-          "td,th{border:1px solid #ccc;padding:3px "
-          "8px;text-align:right}th{background:#eee}td.l,th.l{text-align:left}"
-          "tr.failed "
-          "td{background:#fde}.plots{display:flex;flex-wrap:wrap;gap:1em}"
-          ".gallery{display:flex;flex-wrap:wrap;gap:1em}figure{margin:0}figure img{margin-right:2px}"
-          "figcaption{font-size:11px;color:#555}</style></head><body>\n";
+  html
+      << "<!DOCTYPE html>\n<html lang='en'><head><meta charset='utf-8'><title>xvc "
+         "report</title><style>"
+         "body{font-family:sans-serif;margin:2em;max-width:1200px}table{border-collapse:collapse;"
+         "margin:1em 0}"
+         "td,th{border:1px solid #ccc;padding:3px "
+         "8px;text-align:right}th{background:#eee}td.l,th.l{text-align:left}"
+         "tr.failed "
+         "td{background:#fde}.plots{display:flex;flex-wrap:wrap;gap:1em}"
+         ".gallery{display:flex;flex-wrap:wrap;gap:1em}figure{margin:0}figure img{margin-right:2px}"
+         "figcaption{font-size:11px;color:#555}</style></head><body>\n";
   html << "<h1>xvc pair-mining report</h1><p>Catalogue <code>" << Escape(report["catalogue"])
        << "</code>, generated " << Escape(report["generated"]) << ", schema version "
        << report["schema_version"] << ".</p>\n";
@@ -407,11 +412,12 @@ std::string RenderReportHtml(const nlohmann::json& report) {
       html << "</p>";
       if (!c["true_share"].is_null()) {
         char line[256];
-        std::snprintf(line, sizeof(line),
-                      "<p>Ground truth (share of crop-1 pixels whose true match lies inside crop 2, "
-                      "not occluded): min %.3f, 10th percentile %.3f, median %.3f, mean %.3f.</p>",
-                      c["true_share"]["min"].get<double>(), c["true_share"]["p10"].get<double>(),
-                      c["true_share"]["median"].get<double>(), c["true_share"]["mean"].get<double>());
+        std::snprintf(
+            line, sizeof(line),
+            "<p>Ground truth (share of crop-1 pixels whose true match lies inside crop 2, "
+            "not occluded): min %.3f, 10th percentile %.3f, median %.3f, mean %.3f.</p>",
+            c["true_share"]["min"].get<double>(), c["true_share"]["p10"].get<double>(),
+            c["true_share"]["median"].get<double>(), c["true_share"]["mean"].get<double>());
         html << line;
       }
       html << "<div class='plots'>"

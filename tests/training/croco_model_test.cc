@@ -1,0 +1,251 @@
+// The CroCo v2 network: the paper's parameter counts, naver/croco's state-dict names, masking,
+// RoPE 2D against a direct transcription of its definition, the loss, and a short overfit.
+#include "training/croco_model.h"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstdio>
+#include <map>
+#include <nlohmann/json.hpp>
+
+#include "geometry/file_util.h"
+#include "tests/test_util.h"
+
+namespace xvc::croco {
+namespace {
+
+double Millions(int64_t count) { return std::round(count / 1e5) / 10.0; }
+
+// Paper, table of model sizes: encoder 85.6M (ViT-B) / 303.1M (ViT-L); decoder 34.0M (Small),
+// 114.0M (Base after ViT-B), 114.2M (Base after ViT-L).
+TEST(CrocoNet, PresetsHaveThePapersParameterCounts) {
+  torch::NoGradGuard no_grad;
+  const std::map<std::string, std::pair<double, double>> expected = {{"vitb_small", {85.6, 34.0}},
+                                                                     {"vitb_base", {85.6, 114.0}},
+                                                                     {"vitl_base", {303.1, 114.2}},
+                                                                     {"croco_v1", {85.6, 34.0}}};
+  for (const auto& [preset, counts] : expected) {
+    CrocoNet net(CrocoConfig::Preset(preset));
+    EXPECT_EQ(Millions(net->EncoderParameterCount()), counts.first) << preset;
+    EXPECT_EQ(Millions(net->DecoderParameterCount()), counts.second) << preset;
+  }
+  EXPECT_THROW(CrocoConfig::Preset("vitz"), std::invalid_argument);
+}
+
+TEST(CrocoNet, StateDictUsesCrocoNetNamesAndShapes) {
+  torch::NoGradGuard no_grad;
+  CrocoNet net(CrocoConfig::Preset("vitb_small"));
+  std::map<std::string, std::vector<int64_t>> shapes;
+  for (const auto& item : net->named_parameters()) shapes[item.key()] = item.value().sizes().vec();
+  const std::map<std::string, std::vector<int64_t>> expected = {
+      {"patch_embed.proj.weight", {768, 3, 16, 16}},
+      {"patch_embed.proj.bias", {768}},
+      {"enc_blocks.0.norm1.weight", {768}},
+      {"enc_blocks.0.attn.qkv.weight", {2304, 768}},
+      {"enc_blocks.0.attn.qkv.bias", {2304}},
+      {"enc_blocks.11.attn.proj.weight", {768, 768}},
+      {"enc_blocks.0.mlp.fc1.weight", {3072, 768}},
+      {"enc_blocks.0.mlp.fc2.weight", {768, 3072}},
+      {"enc_norm.weight", {768}},
+      {"mask_token", {1, 1, 512}},
+      {"decoder_embed.weight", {512, 768}},
+      {"dec_blocks.0.attn.qkv.weight", {1536, 512}},
+      {"dec_blocks.0.cross_attn.projq.weight", {512, 512}},
+      {"dec_blocks.0.cross_attn.projk.bias", {512}},
+      {"dec_blocks.0.cross_attn.projv.weight", {512, 512}},
+      {"dec_blocks.7.cross_attn.proj.weight", {512, 512}},
+      {"dec_blocks.0.norm2.weight", {512}},
+      {"dec_blocks.0.norm3.bias", {512}},
+      {"dec_blocks.0.norm_y.weight", {512}},
+      {"dec_norm.weight", {512}},
+      {"prediction_head.weight", {768, 512}},
+      {"prediction_head.bias", {768}}};
+  for (const auto& [key, shape] : expected) {
+    ASSERT_TRUE(shapes.count(key)) << key;
+    EXPECT_EQ(shapes[key], shape) << key;
+  }
+  // patch embedding 2, encoder blocks 12 x 12, norm 2, mask token 1, projection 2, decoder blocks
+  // 8 x 24, norm 2, head 2.
+  EXPECT_EQ(shapes.size(), 2u + 12 * 12 + 2 + 1 + 2 + 8 * 24 + 2 + 2);
+  // CroCo v1: cosine embeddings as buffers, as naver/croco registers them.
+  CrocoNet v1(CrocoConfig::Preset("croco_v1"));
+  std::map<std::string, std::vector<int64_t>> buffers;
+  for (const auto& item : v1->named_buffers()) buffers[item.key()] = item.value().sizes().vec();
+  EXPECT_EQ(buffers["enc_pos_embed"], (std::vector<int64_t>{196, 768}));
+  EXPECT_EQ(buffers["dec_pos_embed"], (std::vector<int64_t>{196, 512}));
+}
+
+TEST(CrocoNet, MaskHasExactly176TokensPerSampleDrawnIndependently) {
+  CrocoNet net(CrocoConfig::Preset("tiny"));
+  EXPECT_EQ(net->config.NumMasked(), 176);
+  torch::manual_seed(3);
+  const torch::Tensor mask = net->RandomMask(8);
+  ASSERT_EQ(mask.sizes(), (std::vector<int64_t>{8, 196}));
+  for (int b = 0; b < 8; ++b) EXPECT_EQ(mask[b].sum().item<int64_t>(), 176);
+  EXPECT_FALSE(torch::equal(mask[0], mask[1]));
+}
+
+// naver/croco's RoPE 2D written out directly: per half (y then x) a 1D rotation with rotate_half.
+torch::Tensor ReferenceRope(const torch::Tensor& tokens, const torch::Tensor& yx, double base) {
+  const int64_t d = tokens.size(-1) / 2;
+  auto rope1d = [&](const torch::Tensor& t, const torch::Tensor& pos) {
+    const torch::Tensor inv = 1.0 / torch::pow(base, torch::arange(0, d, 2, torch::kFloat64) / d);
+    torch::Tensor freqs = torch::outer(pos.to(torch::kFloat64), inv);
+    freqs = torch::cat({freqs, freqs}, -1).to(torch::kFloat32);  // N x d
+    const torch::Tensor t1 = t.narrow(-1, 0, d / 2), t2 = t.narrow(-1, d / 2, d / 2);
+    return t * freqs.cos() + torch::cat({-t2, t1}, -1) * freqs.sin();
+  };
+  const torch::Tensor y = tokens.narrow(-1, 0, d), x = tokens.narrow(-1, d, d);
+  return torch::cat({rope1d(y, yx.select(1, 0)), rope1d(x, yx.select(1, 1))}, -1);
+}
+
+TEST(Rope2d, MatchesTheDefinitionAndDependsOnRelativePositionsOnly) {
+  const int head_dim = 32, grid = 14;
+  Rope2d rope(head_dim, grid, 100.0);
+  torch::manual_seed(1);
+  const torch::Tensor index = torch::randint(0, grid * grid, {1, 50}, torch::kLong);
+  const torch::Tensor tokens = torch::randn({1, 2, 50, head_dim});
+  const auto [cos, sin] = rope.Gather(index);
+  const torch::Tensor fast = Rope2d::Apply(tokens, cos, sin);
+  const torch::Tensor yx = torch::stack({torch::div(index[0], grid, "floor"), index[0] % grid}, 1);
+  const torch::Tensor slow = ReferenceRope(tokens, yx, 100.0);
+  EXPECT_LT((fast - slow).abs().max().item<float>(), 1e-5);
+  // q at p, k at p' : the dot product is the same after shifting both by (2, 3).
+  const torch::Tensor q = torch::randn({1, 1, 1, head_dim}), k = torch::randn({1, 1, 1, head_dim});
+  auto at = [&](const torch::Tensor& t, int y, int x) {
+    const auto [c, s] = rope.Gather(torch::full({1, 1}, y * grid + x, torch::kLong));
+    return Rope2d::Apply(t, c, s);
+  };
+  const float d1 = (at(q, 4, 5) * at(k, 1, 9)).sum().item<float>();
+  const float d2 = (at(q, 6, 8) * at(k, 3, 12)).sum().item<float>();
+  const float d3 = (at(q, 4, 5) * at(k, 2, 9)).sum().item<float>();
+  EXPECT_NEAR(d1, d2, 1e-4);
+  EXPECT_GT(std::abs(d1 - d3), 1e-3);
+  EXPECT_LT((at(q, 0, 0) - q).abs().max().item<float>(), 1e-6);  // position 0: identity
+}
+
+TEST(CrocoNet, PatchLayoutAndMaskedNormalisedLoss) {
+  CrocoNet net(CrocoConfig::Preset("tiny"));
+  torch::manual_seed(2);
+  const torch::Tensor images = torch::randn({2, 3, 224, 224});
+  const torch::Tensor patches = net->Patchify(images);
+  ASSERT_EQ(patches.sizes(), (std::vector<int64_t>{2, 196, 768}));
+  // Patch 1 is columns 16..31 of rows 0..15; its vector is (row, column, channel).
+  EXPECT_EQ(patches[0][1][0].item<float>(), images[0][0][0][16].item<float>());
+  EXPECT_EQ(patches[0][1][1].item<float>(), images[0][1][0][16].item<float>());
+  EXPECT_EQ(patches[0][1][3].item<float>(), images[0][0][0][17].item<float>());
+  EXPECT_EQ(patches[1][15][48].item<float>(), images[1][0][17][16].item<float>());  // row 1, col 1
+  EXPECT_TRUE(torch::equal(net->Unpatchify(patches), images));
+
+  const torch::Tensor mask = net->RandomMask(2);
+  // A perfect prediction of the normalised target has zero loss; visible tokens do not count.
+  torch::Tensor target = patches;
+  const torch::Tensor normalised =
+      (target - target.mean(-1, true)) / torch::sqrt(target.var(-1, true, true) + 1e-6);
+  torch::Tensor prediction = normalised.clone();
+  EXPECT_LT(MaskedMseLoss(prediction, mask, target).item<float>(), 1e-10);
+  prediction.masked_fill_(torch::logical_not(mask).unsqueeze(-1), 5.0);
+  EXPECT_LT(MaskedMseLoss(prediction, mask, target).item<float>(), 1e-10);
+  prediction.masked_fill_(mask.unsqueeze(-1), 0.0);
+  EXPECT_NEAR(MaskedMseLoss(prediction, mask, target).item<float>(), 1.0 * 767 / 768, 1e-3);
+  EXPECT_NEAR(MaskedMseLoss(prediction, mask, target, false).item<float>(),
+              patches.pow(2).mean(-1).masked_select(mask).mean().item<float>(), 1e-5);
+}
+
+// The tiny preset learns a fixed pair quickly: the masked loss halves in 150 AdamW steps. The
+// second image is the first shifted by one patch, so the decoder can copy through cross-attention.
+TEST(CrocoNet, TinyPresetOverfitsAFixedPair) {
+  torch::manual_seed(5);
+  torch::set_num_threads(2);
+  CrocoNet net(CrocoConfig::Preset("tiny"));
+  torch::Tensor base = torch::nn::functional::interpolate(
+      torch::randn({2, 3, 30, 30}), torch::nn::functional::InterpolateFuncOptions()
+                                        .size(std::vector<int64_t>{240, 240})
+                                        .mode(torch::kBilinear)
+                                        .align_corners(false));
+  const torch::Tensor img1 = base.narrow(2, 0, 224).narrow(3, 0, 224).contiguous();
+  const torch::Tensor img2 = base.narrow(2, 16, 224).narrow(3, 16, 224).contiguous();
+  const torch::Tensor mask = net->RandomMask(2);
+  torch::optim::AdamW optimizer(
+      net->parameters(), torch::optim::AdamWOptions(2e-3).betas({0.9, 0.95}).weight_decay(0.05));
+  float first = 0, last = 0;
+  for (int step = 0; step < 150; ++step) {
+    const CrocoOutput out = net->forward(img1, img2, mask);
+    const torch::Tensor loss = MaskedMseLoss(out.prediction, out.mask, out.target);
+    if (step == 0) first = loss.item<float>();
+    last = loss.item<float>();
+    optimizer.zero_grad();
+    loss.backward();
+    if (step == 0) {
+      ASSERT_TRUE(net->mask_token.grad().defined());
+      EXPECT_GT(net->mask_token.grad().abs().sum().item<float>(), 0);
+    }
+    optimizer.step();
+  }
+  EXPECT_LT(last, 0.5 * first) << "first " << first << ", last " << last;
+  std::printf("tiny overfit: masked loss %.4f -> %.4f in 150 steps\n", first, last);
+}
+
+// Both directions with Debian's python3-torch: Python's torch.load reads the export as a plain dict
+// of tensors with CroCoNet's names and the same values; a dict saved by Python's torch.save loads
+// back into the C++ model.
+TEST(StateDict, PythonTorchReadsTheExportAndWritesWhatWeLoad) {
+  test::TempDir dir;
+  torch::manual_seed(9);
+  CrocoNet net(CrocoConfig::Preset("tiny"));
+  SaveStateDict(net, dir.File("export.pt"));
+  test::WriteText(dir.File("check.py"), R"py(
+import json, sys, torch
+sd = torch.load(sys.argv[1])
+assert isinstance(sd, dict), type(sd)
+out = {k: [list(v.shape), float(v.double().sum()), str(v.dtype)] for k, v in sd.items()}
+torch.save({k: v * 2 for k, v in sd.items()}, sys.argv[2])
+json.dump(out, open(sys.argv[3], "w"))
+)py");
+  const std::string command = "/usr/bin/python3 " + dir.File("check.py") + " " +
+                              dir.File("export.pt") + " " + dir.File("doubled.pt") + " " +
+                              dir.File("summary.json") + " 2>&1";
+  FILE* pipe = popen(command.c_str(), "r");
+  ASSERT_NE(pipe, nullptr);
+  std::string output;
+  char buffer[4096];
+  while (size_t n = fread(buffer, 1, sizeof(buffer), pipe)) output.append(buffer, n);
+  ASSERT_EQ(pclose(pipe), 0) << "Debian's python3-torch must be installed (scripts/setup does): "
+                             << output;
+  const nlohmann::json summary = nlohmann::json::parse(ReadFileToString(dir.File("summary.json")));
+  size_t compared = 0;
+  for (const auto& item : net->named_parameters()) {
+    ASSERT_TRUE(summary.contains(item.key())) << item.key();
+    const auto& entry = summary[item.key()];
+    EXPECT_EQ(entry[0].get<std::vector<int64_t>>(), item.value().sizes().vec()) << item.key();
+    EXPECT_NEAR(entry[1].get<double>(), item.value().to(torch::kFloat64).sum().item<double>(), 1e-6)
+        << item.key();
+    EXPECT_EQ(entry[2], "torch.float32");
+    ++compared;
+  }
+  EXPECT_EQ(compared, summary.size());
+  EXPECT_TRUE(summary.contains("dec_blocks.1.cross_attn.projq.weight"));
+
+  CrocoNet back(CrocoConfig::Preset("tiny"));
+  LoadStateDict(back, dir.File("doubled.pt"));
+  for (const auto& item : net->named_parameters()) {
+    EXPECT_TRUE(torch::equal(back->named_parameters()[item.key()], item.value() * 2)) << item.key();
+  }
+  // A model of another shape is refused with the keys named.
+  CrocoConfig other = CrocoConfig::Preset("tiny");
+  other.dec_depth = 1;
+  CrocoNet smaller(other);
+  try {
+    LoadStateDict(smaller, dir.File("export.pt"));
+    ADD_FAILURE() << "expected an error";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find("unexpected dec_blocks.1."), std::string::npos)
+        << e.what();
+    EXPECT_NE(std::string(e.what()).find("export.pt"), std::string::npos) << e.what();
+  }
+  EXPECT_THROW(LoadStateDict(back, dir.File("missing.pt")), std::runtime_error);
+}
+
+}  // namespace
+}  // namespace xvc::croco
