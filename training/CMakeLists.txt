@@ -2,4 +2,5 @@ xvc_add_library(NAME training
   SRCS
     croco_model.cc
     torch_runtime.cc
-  DEPS ${TORCH_LIBRARIES})
+    trainer.cc
+  DEPS xvc::runtime ${TORCH_LIBRARIES} opencv_imgcodecs opencv_imgproc)

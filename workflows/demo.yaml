@@ -1,6 +1,7 @@
 # The main job on the bundled sample: ./scripts/demo runs this with xvc-run.
 # Renders three ARKitScenes-format rooms, then mines pairs and crops: ingest -> visibility -> overlap -> select
-# -> crops -> extract (naver/croco layout in crops/) -> export (crops_release.txt) -> report.
+# -> crops -> extract (naver/croco layout in crops/) -> export (crops_release.txt) -> report
+# -> train (a short CroCo v2 pre-training of the tiny preset on those crops).
 workflow: demo
 description: Procedural rooms in the ARKitScenes raw layout, mined end to end.
 workdir: ../demo-output
@@ -36,3 +37,13 @@ steps:
   - stage: report
     args:
       out: report.html
+  - stage: train
+    args:
+      run-dir: train
+      preset: tiny
+      steps: 40
+      batch-size: 4
+      base-lr: 0.064
+      warmup-steps: 5
+      checkpoint-every: 20
+      log-every: 10

@@ -1,0 +1,68 @@
+// xvc-train: CroCo v2 pre-training from the catalogue's crop pairs (or naver/croco listing.txt
+// folders); resumable, exports a state dict Python's torch.load reads.
+#include <spdlog/spdlog.h>
+
+#include "stages/runtime/stage.h"
+#include "training/trainer.h"
+
+int main(int argc, char** argv) {
+  using namespace xvc;
+  CLI::App app("CroCo v2 pre-training (LibTorch) on extracted crop pairs; rerun to resume.",
+               "train");
+  croco::TrainOptions options;
+  std::string log_level = "info";
+  std::vector<std::string> weights;
+  app.add_option("--catalogue", options.data.catalogue, "Catalogue with extracted crops");
+  app.add_option("--listing", options.data.listings,
+                 "naver/croco folder with listing.txt (repeatable)");
+  app.add_option("--dataset", options.data.datasets, "Only these catalogue datasets (repeatable)");
+  app.add_option("--min-quality", options.data.min_quality,
+                 "Only crops with at least this fit quality");
+  app.add_option("--weight", weights,
+                 "Sampling weight per dataset, NAME=W (repeatable; default 1)");
+  app.add_option("--max-pairs", options.data.max_pairs, "Use only the first n pairs (0 = all)");
+  app.add_flag("--augment,!--no-augment", options.data.augment,
+               "Random 224 crops and colour jitter");
+  app.add_option("--jitter", options.data.jitter, "Colour jitter strength: factors in [1-j, 1+j]");
+  app.add_option("--run-dir", options.run_dir, "Checkpoints, losses.csv, figures, export")
+      ->required();
+  app.add_option("--preset", options.preset, "tiny, vitb_small, vitb_base, vitl_base or croco_v1");
+  app.add_option("--steps", options.steps, "Optimizer steps");
+  app.add_option("--batch-size", options.batch_size, "Pairs per forward");
+  app.add_option("--accumulation", options.accumulation, "Forwards per optimizer step");
+  app.add_option("--base-lr", options.base_lr, "lr = base-lr * effective batch / 256");
+  app.add_option("--min-lr", options.min_lr, "Final learning rate of the cosine decay");
+  app.add_option("--warmup-steps", options.warmup_steps, "Linear warm-up steps");
+  app.add_option("--weight-decay", options.weight_decay,
+                 "AdamW weight decay (not on biases and norms)");
+  app.add_option("--clip-grad-norm", options.clip_grad_norm, "Clip the gradient norm (0 = off)");
+  app.add_flag("--normalize-targets,!--no-normalize-targets", options.normalize_targets,
+               "Targets normalised per patch (mean, unbiased variance)");
+  app.add_option("--seed", options.seed, "Seed of the weights, sampling, augmentation and masks");
+  app.add_option("--workers", options.workers, "Data threads");
+  app.add_option("--prefetch", options.prefetch, "Batches prepared ahead");
+  app.add_option("--checkpoint-every", options.checkpoint_every, "Steps between checkpoints");
+  app.add_option("--keep-checkpoints", options.keep_checkpoints, "Checkpoints kept");
+  app.add_option("--figure-every", options.figure_every,
+                 "Steps between completion figures (0 = end only)");
+  app.add_option("--log-every", options.log_every, "Steps between progress lines");
+  app.add_option("--threads", options.threads, "LibTorch threads (0 = all cores)");
+  app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");
+  return StageMain(&app, argc, argv, [&] {
+    SetUpLogging(log_level);
+    for (const std::string& w : weights) {
+      const auto at = w.find('=');
+      if (at == std::string::npos || at == 0)
+        throw std::invalid_argument("--weight expects NAME=W, got '" + w + "'");
+      options.data.weights[w.substr(0, at)] = std::stod(w.substr(at + 1));
+    }
+    const croco::TrainSummary s = croco::Train(options);
+    SPDLOG_INFO(
+        "xvc-train: steps {}..{}, loss {:.4f} -> {:.4f}, {:.1f} images/s, data wait {:.1f}%, "
+        "{:.1f} s; "
+        "exported {}",
+        s.first_step, s.last_step, s.first_loss, s.last_loss, s.images_per_second,
+        100 * s.data_wait_share, s.seconds, s.export_path);
+    return kExitOk;
+  });
+}

@@ -1,0 +1,604 @@
+#include "training/trainer.h"
+
+#include <spdlog/spdlog.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <condition_variable>
+#include <filesystem>
+#include <fstream>
+#include <mutex>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+#include <random>
+#include <sstream>
+#include <thread>
+
+#include "geometry/file_util.h"
+#include "stages/runtime/catalogue.h"
+#include "training/torch_runtime.h"
+
+namespace xvc::croco {
+namespace fs = std::filesystem;
+
+namespace {
+
+constexpr int kTrainSize = 224;
+const float kMean[3] = {0.485f, 0.456f, 0.406f}, kStd[3] = {0.229f, 0.224f, 0.225f};
+
+std::string Joined(std::ostringstream& problem) {
+  std::string text = problem.str();
+  if (!text.empty()) text.resize(text.size() - 2);
+  return text;
+}
+
+// A 64-bit seed for draw `k` of kind `kind` at step `step` (splitmix64 of the three).
+uint64_t SeedFor(uint64_t seed, int64_t step, int64_t k, uint64_t kind) {
+  uint64_t z = seed * 0x9E3779B97F4A7C15ull ^ (static_cast<uint64_t>(step) << 20) ^
+               static_cast<uint64_t>(k) ^ (kind << 56);
+  z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
+  z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
+  return z ^ (z >> 31);
+}
+
+// Colour jitter as torchvision's ColorJitter (brightness, contrast, saturation; no hue), in a
+// random order, each factor uniform in [1 - j, 1 + j], clamped to [0, 1] after each step.
+void ColourJitter(cv::Mat* rgb, double jitter, std::mt19937_64* rng) {
+  std::uniform_real_distribution<double> factor(1 - jitter, 1 + jitter);
+  int order[3] = {0, 1, 2};
+  std::shuffle(order, order + 3, *rng);
+  for (int op : order) {
+    const double f = factor(*rng);
+    cv::Mat grey;
+    if (op == 0) {
+      *rgb *= f;
+    } else {
+      cv::cvtColor(*rgb, grey, cv::COLOR_RGB2GRAY);
+      if (op == 1) {
+        const double mean = cv::mean(grey)[0];
+        *rgb = (*rgb - cv::Scalar::all(mean)) * f + cv::Scalar::all(mean);
+      } else {
+        cv::Mat grey3;
+        cv::cvtColor(grey, grey3, cv::COLOR_GRAY2RGB);
+        cv::addWeighted(*rgb, f, grey3, 1 - f, 0, *rgb);
+      }
+    }
+    cv::min(*rgb, 1.0, *rgb);
+    cv::max(*rgb, 0.0, *rgb);
+  }
+}
+
+// Decodes, crops 224 (random or centre), jitters, normalises: 3 x 224 x 224.
+torch::Tensor LoadImage(const std::string& path, const DataOptions& options, std::mt19937_64* rng) {
+  const cv::Mat bgr = cv::imread(path, cv::IMREAD_COLOR);
+  if (bgr.empty()) throw std::runtime_error(path + ": cannot decode the image");
+  if (bgr.cols < kTrainSize || bgr.rows < kTrainSize)
+    throw std::runtime_error(path + ": image is " + std::to_string(bgr.cols) + "x" +
+                             std::to_string(bgr.rows) + ", smaller than the 224x224 training crop");
+  int x = (bgr.cols - kTrainSize) / 2, y = (bgr.rows - kTrainSize) / 2;
+  if (options.augment) {
+    x = std::uniform_int_distribution<int>(0, bgr.cols - kTrainSize)(*rng);
+    y = std::uniform_int_distribution<int>(0, bgr.rows - kTrainSize)(*rng);
+  }
+  cv::Mat rgb;
+  cv::cvtColor(bgr(cv::Rect(x, y, kTrainSize, kTrainSize)), rgb, cv::COLOR_BGR2RGB);
+  rgb.convertTo(rgb, CV_32FC3, 1.0 / 255);
+  if (options.augment && options.jitter > 0) ColourJitter(&rgb, options.jitter, rng);
+  torch::Tensor t = torch::from_blob(rgb.data, {kTrainSize, kTrainSize, 3}, torch::kFloat32)
+                        .permute({2, 0, 1})
+                        .clone();
+  for (int c = 0; c < 3; ++c) t[c].sub_(kMean[c]).div_(kStd[c]);
+  return t;
+}
+
+struct Batch {
+  torch::Tensor img1, img2, mask;
+  int failed = 0;  // samples replaced because a file was unreadable
+};
+
+// Batches by index (micro-batch m of the run), decoded by worker threads up to `prefetch` ahead.
+class Loader {
+ public:
+  Loader(const std::vector<PairSample>& pairs, const TrainOptions& options, int64_t first_micro,
+         int64_t mask_count)
+      : mask_count_(mask_count),
+        pairs_(pairs),
+        options_(options),
+        next_job_(first_micro),
+        next_get_(first_micro) {
+    // Sampling distribution: a dataset's share follows its weight, uniform inside it.
+    std::map<std::string, int64_t> per_dataset;
+    for (const PairSample& p : pairs_) ++per_dataset[p.dataset];
+    double total = 0;
+    for (const PairSample& p : pairs_) {
+      const auto it = options.data.weights.find(p.dataset);
+      const double w =
+          (it == options.data.weights.end() ? 1.0 : it->second) / per_dataset[p.dataset];
+      total += w;
+      cumulative_.push_back(total);
+    }
+    for (int k = 0; k < std::max(1, options.workers); ++k)
+      threads_.emplace_back([this] { Work(); });
+  }
+  ~Loader() {
+    {
+      std::lock_guard<std::mutex> lock(mutex_);
+      stop_ = true;
+    }
+    wake_.notify_all();
+    for (auto& t : threads_) t.join();
+  }
+  // Blocks until micro-batch `m` is ready (m must follow the previous call's).
+  Batch Get() {
+    std::unique_lock<std::mutex> lock(mutex_);
+    const int64_t m = next_get_++;
+    wake_.notify_all();
+    ready_.wait(lock, [&] { return done_.count(m) > 0 || error_; });
+    if (error_) std::rethrow_exception(error_);
+    Batch batch = std::move(done_[m]);
+    done_.erase(m);
+    return batch;
+  }
+
+ private:
+  void Work() {
+    while (true) {
+      int64_t m;
+      {
+        std::unique_lock<std::mutex> lock(mutex_);
+        wake_.wait(lock, [&] { return stop_ || next_job_ < next_get_ + options_.prefetch; });
+        if (stop_) return;
+        m = next_job_++;
+      }
+      try {
+        Batch batch = Make(m);
+        std::lock_guard<std::mutex> lock(mutex_);
+        done_[m] = std::move(batch);
+      } catch (...) {
+        std::lock_guard<std::mutex> lock(mutex_);
+        error_ = std::current_exception();
+      }
+      ready_.notify_all();
+    }
+  }
+
+  Batch Make(int64_t m) const {
+    const int b = options_.batch_size;
+    std::vector<torch::Tensor> first, second;
+    Batch batch;
+    for (int k = 0; k < b; ++k) {
+      std::mt19937_64 rng(SeedFor(options_.seed, m, k, 1));
+      // A sample whose files cannot be read is replaced by another draw, and counted.
+      for (int attempt = 0;; ++attempt) {
+        const double u = std::uniform_real_distribution<double>(0, cumulative_.back())(rng);
+        const size_t index = std::min(
+            pairs_.size() - 1,
+            static_cast<size_t>(std::upper_bound(cumulative_.begin(), cumulative_.end(), u) -
+                                cumulative_.begin()));
+        try {
+          torch::Tensor a = LoadImage(pairs_[index].image1, options_.data, &rng);
+          torch::Tensor c = LoadImage(pairs_[index].image2, options_.data, &rng);
+          first.push_back(a);
+          second.push_back(c);
+          break;
+        } catch (const std::runtime_error& error) {
+          ++batch.failed;
+          SPDLOG_WARN("training sample skipped: {}", error.what());
+          if (attempt > 20)
+            throw std::runtime_error("more than 20 unreadable samples in a row; last: " +
+                                     std::string(error.what()));
+        }
+      }
+    }
+    batch.img1 = torch::stack(first);
+    batch.img2 = torch::stack(second);
+    auto generator = at::detail::createCPUGenerator(SeedFor(options_.seed, m, 0, 2));
+    const int64_t n = (kTrainSize / 16) * (kTrainSize / 16);
+    const torch::Tensor noise = torch::rand({b, n}, generator);
+    const torch::Tensor rank = torch::argsort(torch::argsort(noise, int64_t{1}), int64_t{1});
+    batch.mask = rank < mask_count_;
+    return batch;
+  }
+
+  const int64_t mask_count_;
+  const std::vector<PairSample>& pairs_;
+  const TrainOptions& options_;
+  std::vector<double> cumulative_;
+  std::vector<std::thread> threads_;
+  std::mutex mutex_;
+  std::condition_variable wake_, ready_;
+  std::map<int64_t, Batch> done_;
+  int64_t next_job_, next_get_;
+  bool stop_ = false;
+  std::exception_ptr error_;
+};
+
+std::string CheckpointName(int64_t step) {
+  char name[64];
+  std::snprintf(name, sizeof(name), "checkpoint-%08lld.pt", static_cast<long long>(step));
+  return name;
+}
+
+std::vector<std::pair<int64_t, fs::path>> Checkpoints(const fs::path& dir) {
+  std::vector<std::pair<int64_t, fs::path>> result;
+  if (!fs::exists(dir)) return result;
+  for (const auto& entry : fs::directory_iterator(dir)) {
+    const std::string name = entry.path().filename().string();
+    if (name.rfind("checkpoint-", 0) == 0 && name.size() == 22 && name.substr(19) == ".pt")
+      result.emplace_back(std::stoll(name.substr(11, 8)), entry.path());
+  }
+  std::sort(result.begin(), result.end());
+  return result;
+}
+
+std::string ArchiveKey(const std::string& name) {
+  std::string key = name;
+  std::replace(key.begin(), key.end(), '.', '|');
+  return key;
+}
+
+void SaveCheckpoint(const fs::path& dir, int64_t step, int64_t samples, CrocoNet& net,
+                    torch::optim::AdamW& optimizer, int keep) {
+  torch::serialize::OutputArchive archive;
+  for (const auto& item : net->named_parameters())
+    archive.write("model_" + ArchiveKey(item.key()), item.value());
+  for (const auto& item : net->named_buffers())
+    archive.write("model_" + ArchiveKey(item.key()), item.value(), /*is_buffer=*/true);
+  torch::serialize::OutputArchive optimizer_archive;
+  optimizer.save(optimizer_archive);
+  archive.write("optimizer", optimizer_archive);
+  archive.write("step", torch::tensor(step));
+  archive.write("samples", torch::tensor(samples));
+  const fs::path target = dir / CheckpointName(step);
+  const std::string temporary = target.string() + ".tmp." + std::to_string(::getpid());
+  archive.save_to(temporary);
+  fs::rename(temporary, target);
+  const auto all = Checkpoints(dir);
+  for (size_t k = 0; k + keep < all.size(); ++k) fs::remove(all[k].second);
+}
+
+int64_t LoadCheckpoint(const fs::path& path, CrocoNet& net, torch::optim::AdamW& optimizer) {
+  torch::serialize::InputArchive archive;
+  try {
+    archive.load_from(path.string());
+  } catch (const std::exception& error) {
+    throw std::runtime_error(
+        path.string() + ": unreadable checkpoint: " + std::string(error.what()).substr(0, 300));
+  }
+  torch::NoGradGuard no_grad;
+  for (auto& item : net->named_parameters()) {
+    torch::Tensor value;
+    if (!archive.try_read("model_" + ArchiveKey(item.key()), value))
+      throw std::runtime_error(path.string() + ": checkpoint lacks " + item.key() +
+                               " (another preset?)");
+    if (value.sizes() != item.value().sizes())
+      throw std::runtime_error(path.string() + ": " + item.key() +
+                               " has another shape (another preset?)");
+    item.value().copy_(value);
+  }
+  torch::serialize::InputArchive optimizer_archive;
+  archive.read("optimizer", optimizer_archive);
+  optimizer.load(optimizer_archive);
+  torch::Tensor step;
+  archive.read("step", step);
+  return step.item<int64_t>();
+}
+
+// Back to an 8-bit BGR image: 3 x H x W normalised -> H x W x 3.
+cv::Mat ToBgr(const torch::Tensor& image) {
+  torch::Tensor t = image.detach().clone();
+  for (int c = 0; c < 3; ++c) t[c].mul_(kStd[c]).add_(kMean[c]);
+  t = t.clamp(0, 1).mul(255).round().to(torch::kUInt8).permute({1, 2, 0}).contiguous();
+  cv::Mat rgb(static_cast<int>(t.size(0)), static_cast<int>(t.size(1)), CV_8UC3, t.data_ptr());
+  cv::Mat bgr;
+  cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
+  return bgr;
+}
+
+// Rows of: reference (image 2), masked image 1, completion (visible patches of image 1 + the
+// prediction of the masked ones), image 1 - as the paper's appendix figures.
+void WriteCompletionFigure(CrocoNet& net, const Batch& batch, bool normalize_targets,
+                           const std::string& path) {
+  torch::NoGradGuard no_grad;
+  const int rows = static_cast<int>(std::min<int64_t>(2, batch.img1.size(0)));
+  const torch::Tensor img1 = batch.img1.narrow(0, 0, rows), img2 = batch.img2.narrow(0, 0, rows);
+  const torch::Tensor mask = batch.mask.narrow(0, 0, rows);
+  const CrocoOutput out = net->forward(img1, img2, mask);
+  torch::Tensor prediction = out.prediction;
+  if (normalize_targets) {
+    const torch::Tensor mean = out.target.mean(-1, true), var = out.target.var(-1, true, true);
+    prediction = prediction * torch::sqrt(var + 1e-6) + mean;
+  }
+  const torch::Tensor m = mask.unsqueeze(-1);
+  const torch::Tensor completed = net->Unpatchify(torch::where(m, prediction, out.target));
+  const torch::Tensor masked =
+      net->Unpatchify(torch::where(m, torch::zeros_like(out.target), out.target));
+  std::vector<cv::Mat> lines;
+  for (int r = 0; r < rows; ++r) {
+    cv::Mat line;
+    cv::hconcat(
+        std::vector<cv::Mat>{ToBgr(img2[r]), ToBgr(masked[r]), ToBgr(completed[r]), ToBgr(img1[r])},
+        line);
+    lines.push_back(line);
+  }
+  cv::Mat figure;
+  cv::vconcat(lines, figure);
+  std::vector<uchar> bytes;
+  cv::imencode(".png", figure, bytes);
+  WriteFileAtomically(path, std::string(bytes.begin(), bytes.end()));
+}
+
+void WriteLossCurve(const std::vector<std::pair<int64_t, double>>& losses,
+                    const std::string& path) {
+  if (losses.size() < 2) return;
+  const int width = 640, height = 320, margin = 40;
+  cv::Mat plot(height, width, CV_8UC3, cv::Scalar(255, 255, 255));
+  double lo = losses[0].second, hi = lo;
+  for (const auto& [s, l] : losses) {
+    lo = std::min(lo, l);
+    hi = std::max(hi, l);
+  }
+  if (hi <= lo) hi = lo + 1;
+  const double s0 = static_cast<double>(losses.front().first),
+               s1 = static_cast<double>(losses.back().first);
+  auto point = [&](int64_t s, double l) {
+    return cv::Point(
+        margin + static_cast<int>((s - s0) / std::max(1.0, s1 - s0) * (width - 2 * margin)),
+        height - margin - static_cast<int>((l - lo) / (hi - lo) * (height - 2 * margin)));
+  };
+  cv::rectangle(plot, cv::Point(margin, margin), cv::Point(width - margin, height - margin),
+                cv::Scalar(0, 0, 0));
+  for (size_t k = 1; k < losses.size(); ++k)
+    cv::line(plot, point(losses[k - 1].first, losses[k - 1].second),
+             point(losses[k].first, losses[k].second), cv::Scalar(219, 111, 42), 1, cv::LINE_AA);
+  char text[128];
+  std::snprintf(text, sizeof(text), "masked loss: %.4f .. %.4f, steps %lld .. %lld", lo, hi,
+                static_cast<long long>(losses.front().first),
+                static_cast<long long>(losses.back().first));
+  cv::putText(plot, text, cv::Point(margin, margin - 12), cv::FONT_HERSHEY_SIMPLEX, 0.45,
+              cv::Scalar(0, 0, 0));
+  std::vector<uchar> bytes;
+  cv::imencode(".png", plot, bytes);
+  WriteFileAtomically(path, std::string(bytes.begin(), bytes.end()));
+}
+
+}  // namespace
+
+std::string DataOptions::Check() const {
+  std::ostringstream problem;
+  if (catalogue.empty() && listings.empty()) problem << "give a catalogue or listing folders; ";
+  if (!(jitter >= 0 && jitter < 1)) problem << "jitter must be in [0, 1); ";
+  for (const auto& [name, w] : weights)
+    if (!(w > 0)) problem << "weight of dataset " << name << " must be > 0; ";
+  if (max_pairs < 0) problem << "max_pairs must be >= 0; ";
+  return Joined(problem);
+}
+
+std::string TrainOptions::Check() const {
+  std::ostringstream problem;
+  try {
+    CrocoConfig::Preset(preset);
+  } catch (const std::exception& e) {
+    problem << e.what() << "; ";
+  }
+  if (run_dir.empty()) problem << "run_dir is required; ";
+  if (steps < 1) problem << "steps must be >= 1; ";
+  if (batch_size < 1 || accumulation < 1) problem << "batch_size and accumulation must be >= 1; ";
+  if (!(base_lr > 0) || min_lr < 0 || min_lr > base_lr)
+    problem << "need base_lr > 0 and 0 <= min_lr <= base_lr; ";
+  if (warmup_steps < 0 || warmup_steps >= steps) problem << "warmup_steps must be in [0, steps); ";
+  if (workers < 1 || prefetch < 1) problem << "workers and prefetch must be >= 1; ";
+  if (checkpoint_every < 1 || keep_checkpoints < 1)
+    problem << "checkpoint_every and keep_checkpoints must be >= 1; ";
+  if (log_every < 1 || figure_every < 0) problem << "log_every must be >= 1, figure_every >= 0; ";
+  if (const std::string d = data.Check(); !d.empty()) problem << d << "; ";
+  return Joined(problem);
+}
+
+std::vector<PairSample> CollectPairs(const DataOptions& options) {
+  std::vector<PairSample> pairs;
+  if (!options.catalogue.empty()) {
+    if (!fs::exists(options.catalogue))
+      throw std::runtime_error(options.catalogue + ": catalogue does not exist");
+    Catalogue catalogue(options.catalogue);
+    Statement s = catalogue.db().Prepare(
+        "SELECT c.path1, c.path2, d.name FROM crops c JOIN pairs p USING (pair_id) JOIN scenes sc "
+        "ON "
+        "sc.scene_id = p.scene_id JOIN datasets d ON d.dataset_id = sc.dataset_id WHERE c.path1 IS "
+        "NOT "
+        "NULL AND c.path2 IS NOT NULL AND p.selected = 1 AND c.quality >= ?1 ORDER BY c.crop_id");
+    s.Bind(1, options.min_quality);
+    while (s.Step()) {
+      PairSample p{s.ColumnText(0), s.ColumnText(1), s.ColumnText(2)};
+      if (!options.datasets.empty() && std::find(options.datasets.begin(), options.datasets.end(),
+                                                 p.dataset) == options.datasets.end())
+        continue;
+      pairs.push_back(std::move(p));
+    }
+    if (pairs.empty())
+      throw std::runtime_error(options.catalogue +
+                               ": no extracted crop pairs match (run xvc-crops and xvc-extract)");
+  }
+  for (const std::string& dir : options.listings) {
+    const std::string listing = (fs::path(dir) / "listing.txt").string();
+    const std::string name = fs::path(dir).lexically_normal().filename().string();
+    size_t before = pairs.size();
+    for (const std::string& line : ReadLines(listing)) {
+      if (line.empty() || line[0] == '#') continue;
+      pairs.push_back({(fs::path(dir) / (line + "_1.jpg")).string(),
+                       (fs::path(dir) / (line + "_2.jpg")).string(), name});
+    }
+    if (pairs.size() == before) throw std::runtime_error(listing + ": lists no pairs");
+  }
+  if (options.max_pairs > 0 && static_cast<int>(pairs.size()) > options.max_pairs)
+    pairs.resize(options.max_pairs);
+  return pairs;
+}
+
+double LearningRate(const TrainOptions& options, int64_t step) {
+  const double max_lr = options.base_lr * options.batch_size * options.accumulation / 256.0;
+  if (step <= options.warmup_steps)
+    return max_lr * step / std::max<int64_t>(1, options.warmup_steps);
+  const double progress = static_cast<double>(step - options.warmup_steps) /
+                          std::max<int64_t>(1, options.steps - options.warmup_steps);
+  return options.min_lr + (max_lr - options.min_lr) * 0.5 * (1 + std::cos(M_PI * progress));
+}
+
+TrainSummary Train(const TrainOptions& options) {
+  if (const std::string problem = options.Check(); !problem.empty())
+    throw std::invalid_argument(problem);
+  TorchThreadOptions threads;
+  threads.intra_op_threads = options.threads;
+  ConfigureTorchThreads(threads);
+  const fs::path run_dir = fs::absolute(options.run_dir);
+  fs::create_directories(run_dir);
+  const std::vector<PairSample> pairs = CollectPairs(options.data);
+  torch::manual_seed(options.seed);  // initial weights
+  CrocoNet net(CrocoConfig::Preset(options.preset));
+  net->train();
+
+  // AdamW; no weight decay on biases and one-dimensional parameters (norms); the mask token decays.
+  std::vector<torch::Tensor> decay, no_decay;
+  for (const auto& item : net->named_parameters()) {
+    const bool is_bias =
+        item.key().size() >= 5 && item.key().substr(item.key().size() - 5) == ".bias";
+    (item.value().dim() <= 1 || is_bias ? no_decay : decay).push_back(item.value());
+  }
+  std::vector<torch::optim::OptimizerParamGroup> groups;
+  groups.emplace_back(
+      decay, std::make_unique<torch::optim::AdamWOptions>(torch::optim::AdamWOptions(0)
+                                                              .betas({options.beta1, options.beta2})
+                                                              .weight_decay(options.weight_decay)));
+  groups.emplace_back(
+      no_decay,
+      std::make_unique<torch::optim::AdamWOptions>(
+          torch::optim::AdamWOptions(0).betas({options.beta1, options.beta2}).weight_decay(0)));
+  torch::optim::AdamW optimizer(
+      std::move(groups), torch::optim::AdamWOptions(0).betas({options.beta1, options.beta2}));
+
+  int64_t done_steps = 0;
+  const auto checkpoints = Checkpoints(run_dir);
+  if (!checkpoints.empty()) {
+    done_steps = LoadCheckpoint(checkpoints.back().second, net, optimizer);
+    SPDLOG_INFO("resuming from {} (step {})", checkpoints.back().second.string(), done_steps);
+  }
+  // The loss CSV keeps the rows of the steps the checkpoint covers.
+  const std::string csv_path = (run_dir / "losses.csv").string();
+  std::vector<std::pair<int64_t, double>> curve;
+  {
+    std::string kept = "step,loss,lr,grad_norm,images_per_second,data_wait_share\n";
+    if (fs::exists(csv_path)) {
+      const auto lines = ReadLines(csv_path);
+      for (size_t k = 1; k < lines.size(); ++k) {
+        const auto comma = lines[k].find(',');
+        if (comma == std::string::npos) continue;
+        const int64_t step = std::stoll(lines[k].substr(0, comma));
+        if (step > done_steps) continue;
+        kept += lines[k] + "\n";
+        curve.emplace_back(step, std::stod(lines[k].substr(comma + 1)));
+      }
+    }
+    WriteFileAtomically(csv_path, kept);
+  }
+  std::ofstream csv(csv_path, std::ios::app);
+
+  TrainSummary summary;
+  summary.first_step = done_steps + 1;
+  if (done_steps >= options.steps) {
+    SPDLOG_INFO("run already complete at step {}", done_steps);
+    summary.first_step = summary.last_step = done_steps;
+    if (!curve.empty()) summary.first_loss = curve.front().second;
+    if (!curve.empty()) summary.last_loss = curve.back().second;
+  }
+  const int64_t per_step = options.accumulation;
+  Loader loader(pairs, options, done_steps * per_step, net->config.NumMasked());
+  SPDLOG_INFO(
+      "training {} on {} pairs: {} steps x {} x {} images, lr {:.3g}, run {}", options.preset,
+      pairs.size(), options.steps, options.batch_size, options.accumulation,
+      LearningRate(options, std::min(options.steps, std::max<int64_t>(1, options.warmup_steps))),
+      run_dir.string());
+  const auto start = std::chrono::steady_clock::now();
+  double wait_seconds = 0, window_wait = 0;
+  auto window_start = start;
+  int64_t window_images = 0;
+  Batch last_batch;
+  for (int64_t step = done_steps + 1; step <= options.steps; ++step) {
+    const double lr = LearningRate(options, step);
+    for (auto& group : optimizer.param_groups())
+      static_cast<torch::optim::AdamWOptions&>(group.options()).lr(lr);
+    double loss_value = 0;
+    for (int a = 0; a < options.accumulation; ++a) {
+      const auto wait_start = std::chrono::steady_clock::now();
+      Batch batch = loader.Get();
+      const double waited =
+          std::chrono::duration<double>(std::chrono::steady_clock::now() - wait_start).count();
+      wait_seconds += waited;
+      window_wait += waited;
+      const CrocoOutput out = net->forward(batch.img1, batch.img2, batch.mask);
+      const torch::Tensor loss =
+          MaskedMseLoss(out.prediction, out.mask, out.target, options.normalize_targets) /
+          options.accumulation;
+      loss.backward();
+      loss_value += loss.item<double>();
+      window_images += 2 * options.batch_size;
+      last_batch = std::move(batch);
+    }
+    if (!std::isfinite(loss_value)) {
+      const auto saved = Checkpoints(run_dir);
+      throw std::runtime_error(
+          "non-finite loss (" + std::to_string(loss_value) + ") at step " + std::to_string(step) +
+          ", learning rate " + std::to_string(lr) + "; the newest checkpoint is " +
+          (saved.empty() ? std::string("none") : saved.back().second.string()) +
+          "; lower --base-lr or add warm-up");
+    }
+    const double grad_norm = torch::nn::utils::clip_grad_norm_(
+        net->parameters(), options.clip_grad_norm > 0 ? options.clip_grad_norm : 1e30, 2.0);
+    optimizer.step();
+    optimizer.zero_grad();
+    if (step == summary.first_step) summary.first_loss = loss_value;
+    summary.last_loss = loss_value;
+    summary.last_step = step;
+    curve.emplace_back(step, loss_value);
+    const auto now = std::chrono::steady_clock::now();
+    const double window = std::chrono::duration<double>(now - window_start).count();
+    const double rate = window > 0 ? window_images / window : 0;
+    char row[256];
+    std::snprintf(row, sizeof(row), "%lld,%.9g,%.6g,%.6g,%.4g,%.4g\n", static_cast<long long>(step),
+                  loss_value, lr, grad_norm, rate, window > 0 ? window_wait / window : 0);
+    csv << row;
+    csv.flush();
+    if (step % options.log_every == 0 || step == options.steps) {
+      const double elapsed = std::chrono::duration<double>(now - start).count();
+      const double eta = elapsed / (step - done_steps) * (options.steps - step);
+      SPDLOG_INFO(
+          "step {}/{}: loss {:.4f}, lr {:.3g}, grad norm {:.3g}, {:.1f} images/s, data wait "
+          "{:.0f}%, ETA {:.0f} s",
+          step, options.steps, loss_value, lr, grad_norm, rate,
+          100 * window_wait / std::max(window, 1e-9), eta);
+      window_start = now;
+      window_images = 0;
+      window_wait = 0;
+    }
+    if (step % options.checkpoint_every == 0 || step == options.steps)
+      SaveCheckpoint(run_dir, step, step * per_step * options.batch_size, net, optimizer,
+                     options.keep_checkpoints);
+    if ((options.figure_every > 0 && step % options.figure_every == 0) || step == options.steps) {
+      WriteCompletionFigure(net, last_batch, options.normalize_targets,
+                            (run_dir / "completion.png").string());
+      WriteLossCurve(curve, (run_dir / "loss.png").string());
+    }
+  }
+  summary.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  const int64_t run_steps = std::max<int64_t>(0, summary.last_step - done_steps);
+  summary.images_per_second =
+      summary.seconds > 0 ? run_steps * per_step * options.batch_size * 2 / summary.seconds : 0;
+  summary.data_wait_share = summary.seconds > 0 ? wait_seconds / summary.seconds : 0;
+  summary.export_path = (run_dir / ("croco-" + options.preset + "-state_dict.pt")).string();
+  SaveStateDict(net, summary.export_path);
+  return summary;
+}
+
+}  // namespace xvc::croco

@@ -1,0 +1,79 @@
+#pragma once
+// CroCo v2 pre-training from the catalogue's extracted crop pairs (or naver/croco listing.txt
+// folders): data on worker threads, AdamW with CroCo's schedule, atomic checkpoints and exact
+// resume, loss CSV, completion figures and a state-dict export Python reads.
+//
+// Determinism: every random draw of step s (which pairs, crop positions, colour jitter, masks) is a
+// function of (seed, s) alone, so a run resumed from the checkpoint of step s repeats exactly what
+// the uninterrupted run did after s; the checkpoint still records the data position (samples
+// consumed) and the step.
+
+#include <map>
+#include <string>
+#include <vector>
+
+#include "training/croco_model.h"
+
+namespace xvc::croco {
+
+struct PairSample {
+  std::string image1, image2;  // 256x256 JPEGs (naver/croco's _1.jpg and _2.jpg)
+  std::string dataset;
+};
+
+struct DataOptions {
+  std::string catalogue;                  // read crops with both files extracted ...
+  std::vector<std::string> listings;      // ... and/or naver/croco folders holding listing.txt
+  std::vector<std::string> datasets;      // catalogue filter (all when empty)
+  double min_quality = 0;                 // catalogue filter on crops.quality
+  std::map<std::string, double> weights;  // per-dataset sampling weight (default 1)
+  int max_pairs = 0;                      // use only the first n pairs (0 = all)
+  bool augment = true;  // random 224 crop per image + colour jitter; off: centre crop, no jitter
+  double jitter = 0.4;  // brightness, contrast, saturation factors uniform in [1 - j, 1 + j]
+  std::string Check() const;
+};
+
+// The pairs the options select, in a stable order (catalogue: by crop id; listings: file order).
+// Throws std::runtime_error naming the source when nothing is found or a file is unreadable.
+std::vector<PairSample> CollectPairs(const DataOptions& options);
+
+struct TrainOptions {
+  std::string preset = "tiny";
+  std::string run_dir;
+  int64_t steps = 1000;     // optimizer steps
+  int batch_size = 8;       // per forward
+  int accumulation = 1;     // forwards per optimizer step
+  double base_lr = 1.5e-4;  // lr = base_lr * batch_size * accumulation / 256
+  double min_lr = 0.0;
+  int64_t warmup_steps = 0;  // linear warm-up, then cosine decay to min_lr at `steps`
+  double weight_decay = 0.05;
+  double beta1 = 0.9, beta2 = 0.95;
+  double clip_grad_norm = 0;  // 0 = no clipping (the norm is logged anyway)
+  bool normalize_targets = true;
+  uint64_t seed = 0;
+  int workers = 2;   // data threads
+  int prefetch = 4;  // batches decoded ahead
+  int64_t checkpoint_every = 100;
+  int keep_checkpoints = 3;
+  int64_t figure_every = 0;  // completion PNG and loss curve every n steps (0 = at the end only)
+  int64_t log_every = 10;
+  int threads = 0;  // LibTorch threads (0 = all cores)
+  DataOptions data;
+  std::string Check() const;
+};
+
+struct TrainSummary {
+  int64_t first_step = 0, last_step = 0;  // steps run by this invocation (1-based, inclusive)
+  double first_loss = 0, last_loss = 0;
+  double seconds = 0, images_per_second = 0, data_wait_share = 0;
+  std::string export_path;
+};
+
+// Trains, resuming from the newest checkpoint in run_dir when there is one. Throws
+// std::runtime_error on a non-finite loss (naming the step) or bad input.
+TrainSummary Train(const TrainOptions& options);
+
+// The learning rate of step s (1-based).
+double LearningRate(const TrainOptions& options, int64_t step);
+
+}  // namespace xvc::croco
