@@ -10,3 +10,6 @@ set_target_properties(bench_blas PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_B
 add_executable(bench_crops bench_crops.cc)
 target_link_libraries(bench_crops PRIVATE xvc::runtime CLI11::CLI11)
 set_target_properties(bench_crops PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/bench)
+add_executable(bench_train bench_train.cc)
+target_link_libraries(bench_train PRIVATE xvc::training CLI11::CLI11)
+set_target_properties(bench_train PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/bench)

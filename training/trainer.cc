@@ -438,6 +438,20 @@ std::vector<PairSample> CollectPairs(const DataOptions& options) {
   return pairs;
 }
 
+double MeasureLoaderImagesPerSecond(const std::vector<PairSample>& pairs, const DataOptions& data,
+                                    int batch_size, int batches, int workers) {
+  TrainOptions options;
+  options.data = data;
+  options.batch_size = batch_size;
+  options.workers = workers;
+  Loader loader(pairs, options, 0, 176);
+  loader.Get();  // warm-up: threads started, first batch
+  const auto start = std::chrono::steady_clock::now();
+  for (int k = 0; k < batches; ++k) loader.Get();
+  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  return 2.0 * batch_size * batches / seconds;
+}
+
 double LearningRate(const TrainOptions& options, int64_t step) {
   const double max_lr = options.base_lr * options.batch_size * options.accumulation / 256.0;
   if (step <= options.warmup_steps)

@@ -73,6 +73,11 @@ struct TrainSummary {
 // std::runtime_error on a non-finite loss (naming the step) or bad input.
 TrainSummary Train(const TrainOptions& options);
 
+// The data loader alone: images per second (two per pair) over `batches` batches of `batch_size`
+// pairs decoded and augmented by `workers` threads.
+double MeasureLoaderImagesPerSecond(const std::vector<PairSample>& pairs, const DataOptions& data,
+                                    int batch_size, int batches, int workers);
+
 // The learning rate of step s (1-based).
 double LearningRate(const TrainOptions& options, int64_t step);
 
