@@ -24,12 +24,14 @@ double Now() {
 
 // Forward multiply-add FLOPs (x2) per pair: linears, attention products, patch embedding, head.
 double ForwardFlopsPerPair(const CrocoConfig& c) {
-  const double n = c.NumPatches(), visible = n - c.NumMasked(), patch = 3.0 * c.patch_size * c.patch_size;
+  const double n = c.NumPatches(), visible = n - c.NumMasked(),
+               patch = 3.0 * c.patch_size * c.patch_size;
   const double ce = c.enc_dim, cd = c.dec_dim;
   auto encoder = [&](double tokens) {
     return c.enc_depth * (24 * tokens * ce * ce + 4 * tokens * tokens * ce) + 2 * n * patch * ce;
   };
-  const double decoder = c.dec_depth * (28 * n * cd * cd + 4 * n * cd * cd + 4 * n * n * cd + 4 * n * n * cd);
+  const double decoder =
+      c.dec_depth * (28 * n * cd * cd + 4 * n * cd * cd + 4 * n * n * cd + 4 * n * n * cd);
   return encoder(visible) + encoder(n) + 2 * (visible + n) * ce * cd + decoder + 2 * n * cd * patch;
 }
 
@@ -44,18 +46,21 @@ int main(int argc, char** argv) {
   app.add_option("--preset", presets);
   app.add_option("--batch", batches);
   app.add_option("--steps", steps, "Timed steps per configuration (after one warm-up step)");
-  app.add_option("--catalogue", catalogue, "Also time the data loader alone on this catalogue's crops");
+  app.add_option("--catalogue", catalogue,
+                 "Also time the data loader alone on this catalogue's crops");
   CLI11_PARSE(app, argc, argv);
   ConfigureTorchThreads({});
   const double peak = MeasureMatmulGflops(2048, 5);
-  std::printf("machine: %d torch threads, %s BLAS, torch::mm 2048 peak %.1f GFLOP/s\n", torch::get_num_threads(),
-              BlasKind().c_str(), peak);
+  std::printf("machine: %d torch threads, %s BLAS, torch::mm 2048 peak %.1f GFLOP/s\n",
+              torch::get_num_threads(), BlasKind().c_str(), peak);
   for (const std::string& preset : presets) {
     for (int batch : batches) {
       torch::manual_seed(0);
       CrocoNet net(CrocoConfig::Preset(preset));
-      torch::optim::AdamW optimizer(net->parameters(), torch::optim::AdamWOptions(1e-4).betas({0.9, 0.95}));
-      const torch::Tensor img1 = torch::randn({batch, 3, 224, 224}), img2 = torch::randn({batch, 3, 224, 224});
+      torch::optim::AdamW optimizer(net->parameters(),
+                                    torch::optim::AdamWOptions(1e-4).betas({0.9, 0.95}));
+      const torch::Tensor img1 = torch::randn({batch, 3, 224, 224}),
+                          img2 = torch::randn({batch, 3, 224, 224});
       double total = 0;
       for (int s = 0; s <= steps; ++s) {
         const torch::Tensor mask = net->RandomMask(batch);
@@ -79,7 +84,8 @@ int main(int argc, char** argv) {
         Rope2d enc(c.enc_dim / c.enc_heads, c.GridSize(), c.RopeBase());
         Rope2d dec(c.dec_dim / c.dec_heads, c.GridSize(), c.RopeBase());
         auto time_apply = [&](const Rope2d& r, int heads, int dim, int tokens, int calls) {
-          const torch::Tensor index = torch::arange(tokens).unsqueeze(0).expand({batch, tokens}).contiguous();
+          const torch::Tensor index =
+              torch::arange(tokens).unsqueeze(0).expand({batch, tokens}).contiguous();
           const auto [cos, sin] = r.Gather(index);
           const torch::Tensor t = torch::randn({batch, heads, tokens, dim / heads});
           const double start = Now();
@@ -91,10 +97,12 @@ int main(int argc, char** argv) {
                time_apply(dec, c.dec_heads, c.dec_dim, n, 4 * c.dec_depth);
       }
       std::printf(
-          "%s batch %d: %.2f s/step, %.1f images/s (2 per pair), %.1f model GFLOP/step, %.1f GFLOP/s = %.0f%% "
+          "%s batch %d: %.2f s/step, %.1f images/s (2 per pair), %.1f model GFLOP/step, %.1f "
+          "GFLOP/s = %.0f%% "
           "of torch::mm; RoPE forward %.1f ms/step (%.1f%%, about twice that with its backward)\n",
-          preset.c_str(), batch, per_step, 2.0 * batch / per_step, flops / 1e9, flops / per_step / 1e9,
-          100 * flops / per_step / 1e9 / peak, 1000 * rope, 100 * rope / per_step);
+          preset.c_str(), batch, per_step, 2.0 * batch / per_step, flops / 1e9,
+          flops / per_step / 1e9, 100 * flops / per_step / 1e9 / peak, 1000 * rope,
+          100 * rope / per_step);
       std::fflush(stdout);
     }
   }

@@ -4,3 +4,4 @@ foreach(stage crops export extract import-crops ingest merge overlap render repo
   xvc_add_stage(NAME ${stage} SRC ${stage}.cc DEPS xvc::runtime)
 endforeach()
 xvc_add_stage(NAME train SRC train.cc DEPS xvc::runtime xvc::training)
+xvc_add_stage(NAME infer SRC infer.cc DEPS xvc::runtime xvc::training)

@@ -47,6 +47,8 @@ int main(int argc, char** argv) {
                  "Steps between completion figures (0 = end only)");
   app.add_option("--log-every", options.log_every, "Steps between progress lines");
   app.add_option("--threads", options.threads, "LibTorch threads (0 = all cores)");
+  app.add_option("--init", options.init_weights,
+                 "Start from this state dict (xvc export or re-saved CroCo checkpoint)");
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");
   return StageMain(&app, argc, argv, [&] {
     SetUpLogging(log_level);

@@ -438,6 +438,72 @@ std::vector<PairSample> CollectPairs(const DataOptions& options) {
   return pairs;
 }
 
+std::string InferOptions::Check() const {
+  std::ostringstream problem;
+  try {
+    CrocoConfig::Preset(preset);
+  } catch (const std::exception& e) {
+    problem << e.what() << "; ";
+  }
+  if (weights.empty()) problem << "weights (a state dict) are required; ";
+  if (image1.empty() || image2.empty()) problem << "image1 and image2 are required; ";
+  if (out_dir.empty()) problem << "out_dir is required; ";
+  return Joined(problem);
+}
+
+InferResult InferCompletion(const InferOptions& options) {
+  if (const std::string problem = options.Check(); !problem.empty())
+    throw std::invalid_argument(problem);
+  CrocoNet net(CrocoConfig::Preset(options.preset));
+  LoadStateDict(net, options.weights);
+  net->eval();
+  DataOptions plain;
+  plain.augment = false;
+  std::mt19937_64 unused(0);
+  Batch batch;
+  batch.img1 = LoadImage(options.image1, plain, &unused).unsqueeze(0);
+  batch.img2 = LoadImage(options.image2, plain, &unused).unsqueeze(0);
+  const int64_t n = net->config.NumPatches();
+  if (!options.mask_file.empty()) {
+    batch.mask = torch::zeros({1, n}, torch::kBool);
+    const std::vector<std::string> tokens =
+        SplitTokens(ReadFileToString(options.mask_file), " \t\r\n,");
+    for (const std::string& token : tokens) {
+      double value = 0;
+      if (!ParseDouble(token, &value) || value != std::floor(value) || value < 0 || value >= n)
+        throw std::runtime_error(options.mask_file + ": '" + token +
+                                 "' is not a token index in [0, " + std::to_string(n) + ")");
+      batch.mask[0][static_cast<int64_t>(value)] = true;
+    }
+    if (batch.mask.sum().item<int64_t>() == n)
+      throw std::runtime_error(options.mask_file +
+                               ": masks every token; at least one must stay visible");
+  } else {
+    auto generator = at::detail::createCPUGenerator(options.mask_seed);
+    const torch::Tensor noise = torch::rand({1, n}, generator);
+    batch.mask =
+        torch::argsort(torch::argsort(noise, int64_t{1}), int64_t{1}) < net->config.NumMasked();
+  }
+  torch::NoGradGuard no_grad;
+  const CrocoOutput out = net->forward(batch.img1, batch.img2, batch.mask);
+  InferResult result;
+  result.masked = static_cast<int>(batch.mask.sum().item<int64_t>());
+  result.loss = MaskedMseLoss(out.prediction, out.mask, out.target).item<double>();
+  fs::create_directories(options.out_dir);
+  c10::Dict<std::string, torch::Tensor> dict;
+  dict.insert("prediction", out.prediction.contiguous());
+  dict.insert("mask", batch.mask.contiguous());
+  dict.insert("target", out.target.contiguous());
+  dict.insert("img1", batch.img1.contiguous());
+  dict.insert("img2", batch.img2.contiguous());
+  const std::vector<char> bytes = torch::pickle_save(c10::IValue(dict));
+  result.tensor_path = (fs::path(options.out_dir) / "prediction.pt").string();
+  WriteFileAtomically(result.tensor_path, std::string(bytes.begin(), bytes.end()));
+  result.figure_path = (fs::path(options.out_dir) / "completion.png").string();
+  WriteCompletionFigure(net, batch, /*normalize_targets=*/true, result.figure_path);
+  return result;
+}
+
 double MeasureLoaderImagesPerSecond(const std::vector<PairSample>& pairs, const DataOptions& data,
                                     int batch_size, int batches, int workers) {
   TrainOptions options;
@@ -448,7 +514,8 @@ double MeasureLoaderImagesPerSecond(const std::vector<PairSample>& pairs, const 
   loader.Get();  // warm-up: threads started, first batch
   const auto start = std::chrono::steady_clock::now();
   for (int k = 0; k < batches; ++k) loader.Get();
-  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  const double seconds =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return 2.0 * batch_size * batches / seconds;
 }
 
@@ -498,6 +565,9 @@ TrainSummary Train(const TrainOptions& options) {
   if (!checkpoints.empty()) {
     done_steps = LoadCheckpoint(checkpoints.back().second, net, optimizer);
     SPDLOG_INFO("resuming from {} (step {})", checkpoints.back().second.string(), done_steps);
+  } else if (!options.init_weights.empty()) {
+    LoadStateDict(net, options.init_weights);
+    SPDLOG_INFO("initial weights from {}", options.init_weights);
   }
   // The loss CSV keeps the rows of the steps the checkpoint covers.
   const std::string csv_path = (run_dir / "losses.csv").string();

@@ -58,6 +58,10 @@ struct TrainOptions {
   int64_t figure_every = 0;  // completion PNG and loss curve every n steps (0 = at the end only)
   int64_t log_every = 10;
   int threads = 0;  // LibTorch threads (0 = all cores)
+  // Start from these weights (a plain state dict: an xvc export, or a naver/croco checkpoint
+  // re-saved by scripts/croco-checkpoint-to-state-dict) instead of a fresh initialisation; ignored
+  // when resuming from a checkpoint of the run.
+  std::string init_weights;
   DataOptions data;
   std::string Check() const;
 };
@@ -72,6 +76,26 @@ struct TrainSummary {
 // Trains, resuming from the newest checkpoint in run_dir when there is one. Throws
 // std::runtime_error on a non-finite loss (naming the step) or bad input.
 TrainSummary Train(const TrainOptions& options);
+
+struct InferOptions {
+  std::string preset = "tiny";
+  std::string weights;         // a plain state dict (SaveStateDict's, or Python's torch.save)
+  std::string image1, image2;  // image 1 is masked; both centre-cropped to 224 (>= 224 pixels)
+  std::string mask_file;       // masked token indices (0..195, row-major), whitespace separated ...
+  uint64_t mask_seed = 0;      // ... or, without a file, a random mask of the preset's ratio
+  std::string out_dir;         // prediction.pt and completion.png
+  std::string Check() const;
+};
+struct InferResult {
+  std::string tensor_path, figure_path;
+  int masked = 0;
+  double loss = 0;  // masked loss against image 1 (normalised targets)
+};
+// Writes <out>/prediction.pt, a dict torch.load reads: "prediction" (1 x 196 x 768, the head's
+// output; in normalised-patch units), "mask" (1 x 196 bool), "target" (1 x 196 x 768, patchified
+// image 1 after ImageNet normalisation), "img1", "img2" (1 x 3 x 224 x 224 network inputs); and
+// <out>/completion.png (reference, masked, completion, image 1).
+InferResult InferCompletion(const InferOptions& options);
 
 // The data loader alone: images per second (two per pair) over `batches` batches of `batch_size`
 // pairs decoded and augmented by `workers` threads.

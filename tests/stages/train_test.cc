@@ -107,6 +107,38 @@ TEST_F(Train, TinyPresetOverfitsAHandfulOfRealCropPairs) {
   EXPECT_NE(r.output.find("images/s"), std::string::npos);
   EXPECT_NE(r.output.find("data wait"), std::string::npos);
   EXPECT_NE(r.output.find("ETA"), std::string::npos);
+
+  // Inference with the export on a training pair and a given mask: the tensors Python reads.
+  const auto listing = ReadLines(dir_->File("crops") + "/listing.txt");
+  ASSERT_GE(listing.size(), 2u);
+  std::string mask;
+  for (int k = 0; k < 196; k += 2) mask += std::to_string(k) + " ";  // 98 tokens
+  test::WriteText(dir.File("mask.txt"), mask);
+  const std::string stem = dir_->File("crops") + "/" + listing[1];
+  r = RunStage("infer", {"--preset", "tiny", "--weights", run + "/croco-tiny-state_dict.pt",
+                         "--image1", stem + "_1.jpg", "--image2", stem + "_2.jpg", "--mask",
+                         dir.File("mask.txt"), "--out", dir.File("infer")});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("98 tokens masked"), std::string::npos) << r.output;
+  test::WriteText(dir.File("read.py"), R"py(
+import sys, torch
+d = torch.load(sys.argv[1])
+assert tuple(d["prediction"].shape) == (1, 196, 768), d["prediction"].shape
+assert tuple(d["img1"].shape) == (1, 3, 224, 224)
+assert int(d["mask"].sum()) == 98 and bool(d["mask"][0, 0]) and not bool(d["mask"][0, 1])
+print("ok")
+)py");
+  r = test::RunCommand("/usr/bin/python3 " + dir.File("read.py") + " " +
+                       dir.File("infer/prediction.pt") + " 2>&1");
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_TRUE(fs::exists(dir.File("infer/completion.png")));
+  test::WriteText(dir.File("bad-mask.txt"), "3 400");
+  r = RunStage("infer", {"--preset", "tiny", "--weights", run + "/croco-tiny-state_dict.pt",
+                         "--image1", stem + "_1.jpg", "--image2", stem + "_2.jpg", "--mask",
+                         dir.File("bad-mask.txt"), "--out", dir.File("infer2")});
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("bad-mask.txt: '400' is not a token index"), std::string::npos)
+      << r.output;
 }
 
 TEST_F(Train, KillNineThenRerunRepeatsTheUninterruptedLosses) {
