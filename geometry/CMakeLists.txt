@@ -13,6 +13,7 @@ xvc_add_library(NAME geometry
     mesh.cc
     pose.cc
     render.cc
+    streetview.cc
     synthetic_room.cc
     visibility.cc
   DEPS Eigen3::Eigen embree TBB::tbb opencv_core opencv_imgproc opencv_imgcodecs ${PCL_LIBRARIES})

@@ -23,6 +23,8 @@ std::string BallVisibilityOptions::Check() const {
   if (!(min_depth >= 0)) return "min_depth must be >= 0, got " + std::to_string(min_depth);
   if (!(border_px >= 0)) return "border_px must be >= 0, got " + std::to_string(border_px);
   if (num_threads < 0) return "num_threads must be >= 0, got " + std::to_string(num_threads);
+  if (!(max_distance >= 0))
+    return "max_distance must be >= 0 (0 = no limit), got " + std::to_string(max_distance);
   return "";
 }
 
@@ -83,6 +85,13 @@ std::vector<std::vector<uint32_t>> VisiblePointsPerView(const BallScene& balls,
                                                         const std::function<void()>& on_view_done) {
   std::vector<std::vector<uint32_t>> result(views.size());
   const float radius = static_cast<float>(balls.radius());
+  pcl::KdTreeFLANN<pcl::PointXYZ> tree(/*sorted=*/false);
+  if (options.max_distance > 0 && !points.empty()) {
+    pcl::PointCloud<pcl::PointXYZ>::Ptr cloud(new pcl::PointCloud<pcl::PointXYZ>);
+    cloud->reserve(points.size());
+    for (const auto& p : points) cloud->push_back(pcl::PointXYZ(p.x(), p.y(), p.z()));
+    tree.setInputCloud(cloud);
+  }
   const int threads =
       options.num_threads > 0 ? options.num_threads : tbb::this_task_arena::max_concurrency();
   tbb::task_arena arena(threads);
@@ -109,7 +118,17 @@ std::vector<std::vector<uint32_t>> VisiblePointsPerView(const BallScene& balls,
                 if (packet.tfar[k] >= 0) visible.push_back(lane_point[k]);
               lanes = 0;
             };
-            for (uint32_t i = 0; i < points.size(); ++i) {
+            std::vector<int> nearby;
+            if (options.max_distance > 0 && !points.empty()) {
+              std::vector<float> squared;
+              tree.radiusSearch(pcl::PointXYZ(center.x(), center.y(), center.z()),
+                                options.max_distance, nearby, squared);
+              std::sort(nearby.begin(), nearby.end());
+            }
+            const size_t count = options.max_distance > 0 ? nearby.size() : points.size();
+            for (size_t k = 0; k < count; ++k) {
+              const uint32_t i = options.max_distance > 0 ? static_cast<uint32_t>(nearby[k])
+                                                          : static_cast<uint32_t>(k);
               const Eigen::Vector3d p_cam = rotation * points[i].cast<double>() + translation;
               if (!(p_cam.z() > options.min_depth)) continue;
               const auto pixel = view.camera.Project(p_cam);

@@ -35,7 +35,11 @@ struct BallVisibilityOptions {
   double margin_radii = 2.0;
   double min_depth = 1e-3;  // points closer than this (camera z, model units) are ignored
   double border_px = 0.0;   // pixels kept free at each image edge
-  int num_threads = 0;      // 0 = all cores
+  // Only points within this distance of the camera (model units) are considered, found with a
+  // kd-tree instead of a scan of every point; 0 = all points (3D Street View bounds it so that a
+  // large map costs per image only what lies around it).
+  double max_distance = 0.0;
+  int num_threads = 0;  // 0 = all cores
 
   std::string Check() const;
 };

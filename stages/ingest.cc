@@ -27,6 +27,8 @@ int main(int argc, char** argv) {
                  "Frames between traj rows farther apart than this have no pose");
   app.add_option("--session-gap-s", options.sfm.session_gap_s,
                  "kapture: a longer gap between consecutive images starts a new capture session");
+  app.add_option("--streetview-fov-deg", options.sfm.streetview_fov_deg,
+                 "3D Street View: horizontal field of view of the 640x640 crops (not in the data)");
   app.add_flag("!--no-check-images", options.arkitscenes.check_images,
                "Do not verify image files (structure, and size against the camera)");
   return StageMain(&app, argc, argv, [&] {

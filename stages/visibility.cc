@@ -11,9 +11,10 @@ int main(int argc, char** argv) {
   CommonStageOptions common;
   VisibilityStageOptions options;
   AddCommonOptions(&app, &common);
-  app.add_option("--model", options.model,
-                 "Visibility model: auto (by dataset kind), mesh (ARKitScenes), balls (SfM points) "
-                 "or frustum (kapture)");
+  app.add_option(
+      "--model", options.model,
+      "Visibility model: auto (by dataset kind), mesh (ARKitScenes), balls (SfM points), "
+      "frustum (kapture) or pseudo (3D Street View)");
   app.add_option("--ball-radius-m", options.balls.radius_m,
                  "Balls: absolute radius (0 = relative)");
   app.add_option("--ball-radius-nn", options.balls.radius_nn,
@@ -29,6 +30,14 @@ int main(int argc, char** argv) {
   app.add_option("--max-depth-m", options.mesh.max_depth_m,
                  "Ignore vertices farther than this (0 = no limit)");
   app.add_option("--border-px", options.mesh.border_px, "Pixels kept free at each image edge");
+  app.add_option("--pseudo-ball-radius-m", options.pseudo.ball_radius_m,
+                 "Street View: radius of the pseudo point cloud's balls (m)");
+  app.add_option("--pseudo-max-distance-m", options.pseudo.max_distance_m,
+                 "Street View: only points this close to a camera count (m, kd-tree; 0 = all)");
+  app.add_option("--pseudo-grid-width-m", options.pseudo.cloud.width_m,
+                 "Street View: grid width (m)");
+  app.add_option("--pseudo-grid-height-m", options.pseudo.cloud.height_m,
+                 "Street View: grid height (m)");
   app.add_option("--frustum-far-m", options.frustum.far_m,
                  "Frustum: cut the frustums at this distance");
   app.add_option("--frustum-samples", options.frustum.samples_per_frustum,

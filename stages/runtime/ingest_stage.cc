@@ -98,7 +98,10 @@ nlohmann::json IngestOptions::ToJson() const {
             {"max_pose_gap_s", a.max_pose_gap_s},
             {"max_extrapolation_s", a.max_extrapolation_s},
             {"check_images", a.check_images}}},
-          {"sfm", {{"check_images", sfm.check_images}, {"session_gap_s", sfm.session_gap_s}}}};
+          {"sfm",
+           {{"check_images", sfm.check_images},
+            {"session_gap_s", sfm.session_gap_s},
+            {"streetview_fov_deg", sfm.streetview_fov_deg}}}};
 }
 
 StageSummary RunIngest(const IngestOptions& options, const CommonStageOptions& common) {

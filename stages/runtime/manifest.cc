@@ -19,7 +19,8 @@ DatasetManifest ReadManifest(const std::string& path) {
   manifest.name = YamlString(path, root, "name", true);
   manifest.kind = YamlString(path, root, "kind", true);
   manifest.description = YamlString(path, root, "description", false);
-  static const std::vector<std::string> kKinds = {"arkitscenes", "colmap", "megadepth", "kapture"};
+  static const std::vector<std::string> kKinds = {"arkitscenes", "colmap", "megadepth", "kapture",
+                                                   "streetview"};
   if (std::find(kKinds.begin(), kKinds.end(), manifest.kind) == kKinds.end()) {
     throw DataError(path, LineLocation(YamlLine(root["kind"])),
                     "key 'kind': unknown dataset kind '" + manifest.kind +

@@ -7,6 +7,7 @@
 #include "geometry/error.h"
 #include "geometry/image_check.h"
 #include "geometry/kapture.h"
+#include "geometry/streetview.h"
 
 namespace xvc {
 namespace fs = std::filesystem;
@@ -60,12 +61,99 @@ ImageRecord PosedImage(const fs::path& root, const std::string& path,
 std::string SfmIngestOptions::Check() const {
   if (!(session_gap_s > 0))
     return "session_gap_s must be > 0, got " + std::to_string(session_gap_s);
+  if (!(streetview_fov_deg > 1 && streetview_fov_deg < 179))
+    return "streetview_fov_deg must be in (1, 179), got " + std::to_string(streetview_fov_deg);
   return "";
 }
+
+namespace {
+
+bool HasMetadataFiles(const fs::path& dir) {
+  if (!fs::is_directory(dir)) return false;
+  for (const auto& entry : fs::directory_iterator(dir))
+    if (entry.path().extension() == ".txt") return true;
+  return false;
+}
+
+// A 3D Street View dataset folder: every <4 x 7 digits>.txt with its .jpg. Positions in ENU metres
+// around the mean camera position; targets (ENU point, normal facing the camera) go to the scene
+// info for the pseudo point cloud.
+IngestedScene ReadStreetViewUnit(const fs::path& dir, const std::string& relative,
+                                 const SfmIngestOptions& options) {
+  std::vector<std::pair<std::string, StreetViewRecord>> records;
+  int unrecognised = 0;
+  std::vector<fs::path> files;
+  for (const auto& entry : fs::directory_iterator(dir))
+    if (entry.path().extension() == ".txt") files.push_back(entry.path());
+  std::sort(files.begin(), files.end());
+  for (const fs::path& file : files) {
+    StreetViewName name;
+    if (!ParseStreetViewName(file.stem().string(), &name)) {
+      ++unrecognised;
+      continue;
+    }
+    records.emplace_back(file.stem().string(), ReadStreetViewMetadata(file.string()));
+  }
+  if (records.empty())
+    throw DataError(dir.string(), "", "no Street View metadata (<7 digits>_x4.txt) in the folder");
+  Eigen::Vector3d mean = Eigen::Vector3d::Zero();
+  for (const auto& [stem, r] : records) mean += r.camera_lla;
+  mean /= static_cast<double>(records.size());
+  const EnuFrame frame(mean);
+  IngestedScene scene;
+  nlohmann::json targets = nlohmann::json::object();
+  const double half_fov = options.streetview_fov_deg * M_PI / 360.0;
+  for (const auto& [stem, r] : records) {
+    const fs::path image_path = dir / (stem + ".jpg");
+    int width = 640, height = 640;
+    if (options.check_images) {
+      const ImageHeader header = CheckJpeg(image_path.string());
+      width = header.width;
+      height = header.height;
+    } else if (!fs::exists(image_path)) {
+      throw DataError(image_path.string(), "", "image missing beside its metadata");
+    }
+    const Eigen::Vector3d camera = frame.FromGeodetic(r.camera_lla);
+    ImageRecord image;
+    image.path = relative + "/" + stem + ".jpg";
+    image.width = width;
+    image.height = height;
+    image.camera_model = "PINHOLE";
+    const double f = 0.5 * width / std::tan(half_fov);
+    image.params = {f, f, 0.5 * width, 0.5 * height};
+    image.cam_from_world = StreetViewCamFromWorld(camera, r.heading_deg, r.pitch_deg, r.roll_deg);
+    image.session = "view " + std::to_string(r.view_id);
+    scene.images.push_back(image);
+    const std::string key = std::to_string(r.target_id);
+    if (!targets.contains(key)) {
+      const Eigen::Vector3d target = frame.FromGeodetic(r.target_lla);
+      Eigen::Vector3d normal = r.target_normal.normalized();
+      if (normal.dot(camera - target) < 0) normal = -normal;  // face the camera
+      targets[key] = {target.x(), target.y(), target.z(), normal.x(), normal.y(), normal.z()};
+    }
+  }
+  scene.info = {{"images", scene.images.size()},
+                {"targets", targets},
+                {"enu_origin_lla", {mean.x(), mean.y(), mean.z()}},
+                {"fov_deg", options.streetview_fov_deg},
+                {"unrecognised_names", unrecognised}};
+  return scene;
+}
+
+}  // namespace
 
 std::vector<SfmUnit> ExpandSfmScene(const DatasetManifest& manifest, const std::string& folder) {
   const fs::path root(manifest.root);
   std::vector<SfmUnit> units;
+  if (manifest.kind == "streetview") {
+    // One dataset folder (a tar); some extractions nest it twice (0088/0088/).
+    std::string path = folder;
+    if (!HasMetadataFiles(root / folder) &&
+        HasMetadataFiles(root / folder / fs::path(folder).filename()))
+      path = folder + "/" + fs::path(folder).filename().string();
+    units.push_back({folder, path, path, path});
+    return units;
+  }
   if (manifest.kind == "kapture") {
     units.push_back({folder, folder,
                      fs::exists(root / folder / "sensors" / "sensors.txt") ? folder : "",
@@ -99,6 +187,8 @@ IngestedScene ReadSfmUnit(const DatasetManifest& manifest, const SfmUnit& unit,
     throw DataError((root / unit.scene_path).string(), "",
                     "no " + manifest.kind + " model (" + where + ")");
   }
+  if (manifest.kind == "streetview")
+    return ReadStreetViewUnit(root / unit.scene_path, unit.scene_path, options);
   if (manifest.kind == "kapture") {
     const KaptureDataset kapture = ReadKapture((root / unit.model_path).string());
     std::vector<KaptureImageRecord> records = kapture.images;

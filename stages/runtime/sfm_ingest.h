@@ -28,6 +28,8 @@ struct SfmIngestOptions {
   double session_gap_s =
       600.0;  // kapture: a longer gap between consecutive images starts a new session
 
+  double streetview_fov_deg = 60.0;  // 3D Street View: horizontal field of view (not in the data)
+
   std::string Check() const;
 };
 

@@ -9,6 +9,7 @@
 #include "geometry/arkitscenes.h"
 #include "geometry/ball_visibility.h"
 #include "geometry/frustum.h"
+#include "geometry/streetview.h"
 #include "geometry/visibility.h"
 #include "pairing/overlap.h"
 #include "pairing/select.h"
@@ -31,11 +32,16 @@ StageSummary RunIngest(const IngestOptions& options, const CommonStageOptions& c
 // ---- xvc-visibility: per-image visible point sets ----
 struct VisibilityStageOptions {
   // auto picks the paper's model for the dataset kind: arkitscenes -> mesh; colmap, megadepth ->
-  // balls; kapture (IndoorVL) -> frustum.
-  std::string model = "auto";  // auto | mesh | balls | frustum
+  // balls; kapture (IndoorVL) -> frustum; streetview -> pseudo (balls on a grid per target).
+  std::string model = "auto";  // auto | mesh | balls | frustum | pseudo
   MeshVisibilityOptions mesh;
   BallVisibilityOptions balls;
   FrustumOptions frustum;
+  struct Pseudo {
+    PseudoCloudOptions cloud;      // 7 x 11 balls on a 10 x 6 m grid per target
+    double ball_radius_m = 0.5;    // half the grid spacing: neighbouring balls touch
+    double max_distance_m = 60.0;  // points farther from a camera are not considered (kd-tree)
+  } pseudo;
 
   std::string Check() const;
   nlohmann::json ToJson() const;

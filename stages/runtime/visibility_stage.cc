@@ -19,6 +19,7 @@ std::string ModelFor(const std::string& requested, const std::string& kind) {
   if (kind == "arkitscenes") return "mesh";
   if (kind == "colmap" || kind == "megadepth") return "balls";
   if (kind == "kapture") return "frustum";
+  if (kind == "streetview") return "pseudo";
   throw std::runtime_error("no visibility model for dataset kind '" + kind + "'");
 }
 
@@ -44,8 +45,12 @@ std::vector<Eigen::Vector3f> LoadScenePoints(const DatasetRecord& dataset,
 }  // namespace
 
 std::string VisibilityStageOptions::Check() const {
-  if (model != "auto" && model != "mesh" && model != "balls" && model != "frustum")
-    return "--model must be auto, mesh, balls or frustum, got '" + model + "'";
+  if (model != "auto" && model != "mesh" && model != "balls" && model != "frustum" &&
+      model != "pseudo")
+    return "--model must be auto, mesh, balls, frustum or pseudo, got '" + model + "'";
+  if (const std::string problem = pseudo.cloud.Check(); !problem.empty()) return problem;
+  if (!(pseudo.ball_radius_m > 0)) return "pseudo ball radius must be > 0";
+  if (!(pseudo.max_distance_m >= 0)) return "pseudo max distance must be >= 0";
   if (const std::string problem = frustum.Check(); !problem.empty()) return problem;
   if (const std::string problem = balls.Check(); !problem.empty()) return problem;
   return mesh.Check();
@@ -65,6 +70,13 @@ nlohmann::json VisibilityStageOptions::ToJson() const {
             {"margin_radii", balls.margin_radii},
             {"min_depth", balls.min_depth},
             {"border_px", balls.border_px}}},
+          {"pseudo",
+           {{"width_m", pseudo.cloud.width_m},
+            {"height_m", pseudo.cloud.height_m},
+            {"columns", pseudo.cloud.columns},
+            {"rows", pseudo.cloud.rows},
+            {"ball_radius_m", pseudo.ball_radius_m},
+            {"max_distance_m", pseudo.max_distance_m}}},
           {"frustum",
            {{"far_m", frustum.far_m},
             {"samples_per_frustum", frustum.samples_per_frustum},
@@ -91,7 +103,7 @@ StageSummary RunVisibility(const VisibilityStageOptions& options,
         if (model == "mesh" && dataset.kind != "arkitscenes")
           throw std::runtime_error("dataset kind '" + dataset.kind +
                                    "' has no mesh for --model mesh");
-        if (scene.geometry_path.empty())
+        if (scene.geometry_path.empty() && model != "pseudo")
           throw std::runtime_error("scene has no geometry recorded (was it ingested?)");
         const auto start = std::chrono::steady_clock::now();
         const std::vector<ImageRecord> images = catalogue.Images(unit.scene_id);
@@ -125,6 +137,38 @@ StageSummary RunVisibility(const VisibilityStageOptions& options,
           num_points = samples;
           char text[64];
           std::snprintf(text, sizeof(text), "far %.3g", options.frustum.far_m);
+          details = text;
+        } else if (model == "pseudo") {
+          // 3D Street View: 7 x 11 balls on a 10 x 6 m grid per target (targets from ingest).
+          if (dataset.kind != "streetview")
+            throw std::runtime_error("--model pseudo needs a streetview dataset, not '" +
+                                     dataset.kind + "'");
+          const nlohmann::json info = nlohmann::json::parse(scene.info);
+          std::vector<Eigen::Vector3f> points;
+          for (const auto& [id, t] : info.at("targets").items()) {
+            const Eigen::Vector3d target(t[0].get<double>(), t[1].get<double>(),
+                                         t[2].get<double>());
+            const Eigen::Vector3d normal(t[3].get<double>(), t[4].get<double>(),
+                                         t[5].get<double>());
+            const auto cloud = PseudoPointCloud(target, normal, options.pseudo.cloud);
+            points.insert(points.end(), cloud.begin(), cloud.end());
+          }
+          if (points.empty()) throw std::runtime_error("scene has no Street View targets");
+          BallVisibilityOptions ball_options = options.balls;
+          ball_options.num_threads = common.threads;
+          ball_options.radius_m = options.pseudo.ball_radius_m;
+          ball_options.max_distance = options.pseudo.max_distance_m;
+          const BallScene balls(points, options.pseudo.ball_radius_m);
+          std::vector<CameraView> views;
+          for (const ImageRecord& image : images)
+            views.push_back({image.Intrinsics(), image.cam_from_world});
+          sets = VisiblePointsPerView(balls, points, views, ball_options,
+                                      [&progress] { progress.Tick(); });
+          num_points = points.size();
+          char text[96];
+          std::snprintf(text, sizeof(text), "%zu targets, ball radius %.3g m, within %.3g m",
+                        info.at("targets").size(), options.pseudo.ball_radius_m,
+                        options.pseudo.max_distance_m);
           details = text;
         } else {
           const std::vector<Eigen::Vector3f> points = LoadScenePoints(dataset, scene);
