@@ -112,6 +112,8 @@ std::string SyntheticRoomOptions::Check() const {
     return "cell_m must be in [0.002, 1], got " + std::to_string(cell_m);
   if (num_boxes < 0 || num_boxes > 64)
     return "num_boxes must be in [0, 64], got " + std::to_string(num_boxes);
+  if (!(texture_scale >= 0.01 && texture_scale <= 100))
+    return "texture_scale must be in [0.01, 100], got " + std::to_string(texture_scale);
   if (!(wall_thickness_m > 0.01))
     return "wall_thickness_m must exceed 0.01, got " + std::to_string(wall_thickness_m);
   return "";
@@ -140,9 +142,10 @@ SyntheticScene MakeSyntheticRoom(const SyntheticRoomOptions& options) {
     ProceduralMaterial m;
     m.color_a = random_color();
     m.color_b = random_color();
-    m.checker_m = checker;
-    m.stripe_m = stripe;
-    m.noise_m = noise_m;
+    const float scale = static_cast<float>(options.texture_scale);
+    m.checker_m = checker * scale;
+    m.stripe_m = stripe * scale;
+    m.noise_m = noise_m * scale;
     m.noise_amount = 0.35f + 0.3f * uniform(rng);
     m.seed = static_cast<uint32_t>(rng());
     scene.materials.push_back(m);

@@ -25,6 +25,9 @@ struct SyntheticRoomOptions {
   double cell_m = 0.1;    // tessellation cell size: sets the vertex density (1 / cell_m^2 per m^2)
   bool dividing_wall = false;  // a full-height wall at x = width/2, without any door
   double wall_thickness_m = 0.1;
+  // Scales the procedural textures' checker, stripe and noise wavelengths: below 1 gives finer
+  // detail (more keypoints for image matching and SfM), at the cost of aliasing at low resolution.
+  double texture_scale = 1.0;
   uint64_t seed = 1;
 
   std::string Check() const;

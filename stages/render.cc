@@ -23,6 +23,8 @@ int main(int argc, char** argv) {
   app.add_option("--focal-share", options.focal_share, "fx = fy = focal_share * width");
   app.add_flag("!--no-lowres", options.lowres, "Skip lowres_wide and lowres_depth");
   app.add_option("--cell-m", options.cell_m, "Room tessellation cell (metres)");
+  app.add_option("--texture-scale", options.texture_scale,
+                 "Procedural texture wavelengths x this (below 1: finer detail)");
   app.add_option("--boxes", options.boxes, "Furniture boxes per room");
   app.add_flag("--dividing-wall", options.dividing_wall, "Split each room by a full wall");
   app.add_option("--seed", options.seed, "Random seed (mixed with each video id)");

@@ -13,6 +13,7 @@ xvc_add_test(NAME runtime/manifest_test SRCS runtime/manifest_test.cc DEPS xvc::
 xvc_add_test(NAME stages/pipeline_test SRCS stages/pipeline_test.cc stages/pipeline_util.cc DEPS xvc::runtime TIMEOUT 600)
 xvc_add_test(NAME stages/train_test SRCS stages/train_test.cc stages/pipeline_util.cc DEPS xvc::runtime TIMEOUT 900)
 xvc_add_test(NAME stages/streetview_test SRCS stages/streetview_test.cc stages/pipeline_util.cc DEPS xvc::runtime)
+xvc_add_test(NAME stages/sfm_test SRCS stages/sfm_test.cc stages/pipeline_util.cc DEPS xvc::runtime TIMEOUT 600)
 xvc_add_test(NAME stages/crops_test SRCS stages/crops_test.cc stages/pipeline_util.cc DEPS xvc::runtime TIMEOUT 600)
 # The end-to-end tests run the stage binaries: build them first.
 add_dependencies(stages_pipeline_test xvc-ingest xvc-merge xvc-overlap xvc-render xvc-report xvc-run xvc-select xvc-visibility)

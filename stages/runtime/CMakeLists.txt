@@ -9,6 +9,7 @@ xvc_add_library(NAME runtime
     render_stage.cc
     report.cc
     sfm_ingest.cc
+    sfm_stage.cc
     sqlite.cc
     stage.cc
     visibility_stage.cc
@@ -16,3 +17,4 @@ xvc_add_library(NAME runtime
     yaml_util.cc
   DEPS xvc::geometry xvc::pairing xvc::cropping SQLite::SQLite3 spdlog::spdlog yaml-cpp nlohmann_json::nlohmann_json CLI11::CLI11 TBB::tbb)
 target_compile_definitions(xvc_runtime PUBLIC SPDLOG_ACTIVE_LEVEL=SPDLOG_LEVEL_DEBUG)
+target_compile_definitions(xvc_runtime PRIVATE XVC_COLMAP_PROGRAM="${XVC_COLMAP_EXECUTABLE}")

@@ -50,11 +50,20 @@ std::string RenderStageOptions::Check() const {
 }
 
 nlohmann::json RenderStageOptions::ToJson() const {
-  return {
-      {"root", root},     {"scenes", scenes}, {"mesh", mesh},     {"frames", frames},
-      {"fps", fps},       {"width", width},   {"height", height}, {"focal_share", focal_share},
-      {"lowres", lowres}, {"cell_m", cell_m}, {"boxes", boxes},   {"dividing_wall", dividing_wall},
-      {"seed", seed}};
+  return {{"root", root},
+          {"scenes", scenes},
+          {"mesh", mesh},
+          {"frames", frames},
+          {"fps", fps},
+          {"width", width},
+          {"height", height},
+          {"focal_share", focal_share},
+          {"lowres", lowres},
+          {"cell_m", cell_m},
+          {"texture_scale", texture_scale},
+          {"boxes", boxes},
+          {"dividing_wall", dividing_wall},
+          {"seed", seed}};
 }
 
 SyntheticRoomOptions RoomOptionsFor(const RenderStageOptions& options,
@@ -66,6 +75,7 @@ SyntheticRoomOptions RoomOptionsFor(const RenderStageOptions& options,
   room.height_m = 2.6 + 0.4 * (((h >> 16) & 0xFF) / 255.0);
   room.num_boxes = options.boxes;
   room.cell_m = options.cell_m;
+  room.texture_scale = options.texture_scale;
   room.dividing_wall = options.dividing_wall;
   room.seed = h;
   return room;

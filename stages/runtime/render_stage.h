@@ -22,6 +22,7 @@ struct RenderStageOptions {
   double focal_share = 0.92;      // fx = fy = focal_share * width (about 57 degrees horizontal FOV)
   bool lowres = true;             // also write lowres_wide (256x192) and lowres_depth
   double cell_m = 0.1;            // room tessellation
+  double texture_scale = 1.0;     // procedural texture wavelengths x this (finer below 1)
   int boxes = 6;
   bool dividing_wall = false;
   uint64_t seed = 1;

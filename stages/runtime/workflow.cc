@@ -84,7 +84,7 @@ void AppendArgument(const std::string& path, const std::string& key, const YAML:
 
 }  // namespace
 
-bool StageUsesCatalogue(const std::string& stage) { return stage != "render"; }
+bool StageUsesCatalogue(const std::string& stage) { return stage != "render" && stage != "sfm"; }
 
 int RunProcess(const std::string& program, const std::vector<std::string>& arguments,
                const std::string& cwd) {

@@ -1,0 +1,214 @@
+#include "stages/runtime/sfm_stage.h"
+
+#include <fcntl.h>
+#include <spdlog/spdlog.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cstring>
+#include <filesystem>
+#include <sstream>
+#include <thread>
+
+#include "geometry/colmap.h"
+#include "geometry/error.h"
+#include "geometry/file_util.h"
+#include "geometry/image_check.h"
+
+#ifndef XVC_COLMAP_PROGRAM
+#define XVC_COLMAP_PROGRAM "colmap"
+#endif
+
+namespace xvc {
+namespace fs = std::filesystem;
+namespace {
+
+// Runs the program with stdout and stderr into `log`, QT on the offscreen platform (no display).
+int RunLogged(const std::string& program, const std::vector<std::string>& arguments,
+              const std::string& log) {
+  const pid_t pid = fork();
+  if (pid < 0) throw std::runtime_error(std::string("fork failed: ") + std::strerror(errno));
+  if (pid == 0) {
+    const int fd = ::open(log.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+    if (fd >= 0) {
+      dup2(fd, STDOUT_FILENO);
+      dup2(fd, STDERR_FILENO);
+      close(fd);
+    }
+    setenv("QT_QPA_PLATFORM", "offscreen", 1);
+    std::vector<std::string> all = {program};
+    all.insert(all.end(), arguments.begin(), arguments.end());
+    std::vector<char*> argv;
+    for (std::string& a : all) argv.push_back(a.data());
+    argv.push_back(nullptr);
+    execvp(program.c_str(), argv.data());
+    std::fprintf(stderr, "cannot execute %s: %s\n", program.c_str(), std::strerror(errno));
+    _exit(127);
+  }
+  int status = 0;
+  while (waitpid(pid, &status, 0) < 0 && errno == EINTR) {
+  }
+  return WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
+}
+
+std::string LogTail(const std::string& log, size_t lines) {
+  std::vector<std::string> all;
+  try {
+    all = ReadLines(log);
+  } catch (const std::exception&) {
+    return "(no log)";
+  }
+  std::string text;
+  for (size_t k = all.size() > lines ? all.size() - lines : 0; k < all.size(); ++k)
+    text += "\n    " + all[k];
+  return text;
+}
+
+bool IsPhoto(const fs::path& path) {
+  std::string ext = path.extension().string();
+  std::transform(ext.begin(), ext.end(), ext.begin(), ::tolower);
+  return ext == ".jpg" || ext == ".jpeg" || ext == ".png";
+}
+
+}  // namespace
+
+std::string SfmStageOptions::Check() const {
+  std::ostringstream problem;
+  if (images.empty()) problem << "images (the photo folder) is required; ";
+  if (root.empty()) problem << "root (the dataset root to write) is required; ";
+  if (scene.empty() || scene.find('/') != std::string::npos)
+    problem << "scene must be one folder name; ";
+  if (matcher != "exhaustive" && matcher != "sequential")
+    problem << "matcher must be exhaustive or sequential; ";
+  if (!FindCameraModel(camera_model))
+    problem << "unknown COLMAP camera model '" << camera_model << "'; ";
+  if (max_image_size < 100) problem << "max_image_size must be >= 100; ";
+  if (min_model_size < 2) problem << "min_model_size must be >= 2; ";
+  if (threads < 0) problem << "threads must be >= 0; ";
+  std::string text = problem.str();
+  if (!text.empty()) text.resize(text.size() - 2);
+  return text;
+}
+
+SfmStageSummary RunSfm(const SfmStageOptions& options) {
+  if (const std::string problem = options.Check(); !problem.empty())
+    throw std::invalid_argument(problem);
+  const auto start = std::chrono::steady_clock::now();
+  const std::string program = options.colmap.empty() ? XVC_COLMAP_PROGRAM : options.colmap;
+  const int threads = options.threads > 0
+                          ? options.threads
+                          : static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+  if (!fs::is_directory(options.images))
+    throw DataError(options.images, "", "photo folder does not exist");
+  const fs::path scene = fs::path(options.root) / options.scene;
+  const fs::path images = scene / "images", work = scene / ".xvc-sfm";
+  fs::create_directories(images);
+  fs::create_directories(work);
+
+  SfmStageSummary summary;
+  // 1. The photos, checked and copied (a copy keeps the layout self-contained).
+  std::vector<fs::path> photos;
+  for (const auto& entry : fs::directory_iterator(options.images))
+    if (entry.is_regular_file() && IsPhoto(entry.path())) photos.push_back(entry.path());
+  std::sort(photos.begin(), photos.end());
+  std::string listing;
+  for (const fs::path& photo : photos) {
+    try {
+      CheckImage(photo.string());
+    } catch (const DataError& error) {
+      SPDLOG_WARN("photo left out: {}", error.what());
+      ++summary.images_skipped;
+      continue;
+    }
+    const fs::path target = images / photo.filename();
+    if (!fs::exists(target) || fs::file_size(target) != fs::file_size(photo))
+      fs::copy_file(photo, target, fs::copy_options::overwrite_existing);
+    listing += photo.filename().string() + ":" + std::to_string(fs::file_size(photo)) + ";";
+    ++summary.images;
+  }
+  if (summary.images < 2)
+    throw DataError(options.images, "",
+                    "needs at least two readable photos (jpg, jpeg, png), found " +
+                        std::to_string(summary.images));
+
+  // 2-4. COLMAP, each step skipped when its marker holds the same configuration.
+  const std::string database = (scene / "database.db").string();
+  const fs::path models = scene / "sparse" / "manhattan";
+  const std::string threads_text = std::to_string(threads);
+  struct Step {
+    std::string name;
+    std::vector<std::string> arguments;
+    std::vector<fs::path> outputs;  // removed before a (re)run
+  };
+  const std::vector<Step> steps = {
+      {"feature_extractor",
+       {"feature_extractor", "--database_path", database, "--image_path", images.string(),
+        "--ImageReader.camera_model", options.camera_model, "--ImageReader.single_camera",
+        options.single_camera ? "1" : "0", "--SiftExtraction.use_gpu", "0",
+        "--SiftExtraction.num_threads", threads_text, "--SiftExtraction.max_image_size",
+        std::to_string(options.max_image_size)},
+       {database, database + "-shm", database + "-wal"}},
+      {options.matcher + "_matcher",
+       {options.matcher + "_matcher", "--database_path", database, "--SiftMatching.use_gpu", "0",
+        "--SiftMatching.num_threads", threads_text},
+       {}},
+      {"mapper",
+       {"mapper", "--database_path", database, "--image_path", images.string(), "--output_path",
+        models.string(), "--Mapper.num_threads", threads_text, "--Mapper.min_model_size",
+        std::to_string(options.min_model_size)},
+       {models}}};
+  std::string chain = HashHex(listing);
+  for (size_t k = 0; k < steps.size(); ++k) {
+    const Step& step = steps[k];
+    std::string configuration = chain;
+    for (const std::string& a : step.arguments) configuration += " " + a;
+    chain = HashHex(configuration);
+    const fs::path marker = work / (step.name + ".done");
+    if (fs::exists(marker) && ReadFileToString(marker.string()) == chain) {
+      summary.steps_skipped.push_back(step.name);
+      continue;
+    }
+    // Later steps depend on this one: their markers go too.
+    for (size_t later = k; later < steps.size(); ++later)
+      fs::remove(work / (steps[later].name + ".done"));
+    for (const fs::path& output : step.outputs) fs::remove_all(output);
+    if (step.name == "mapper") fs::create_directories(models);
+    const std::string log = (work / (step.name + ".log")).string();
+    SPDLOG_INFO("colmap {} ({} photos) ...", step.name, summary.images);
+    const auto step_start = std::chrono::steady_clock::now();
+    const int code = RunLogged(program, step.arguments, log);
+    const double seconds =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - step_start).count();
+    if (code != 0) {
+      throw std::runtime_error("colmap " + step.name + " failed (exit " + std::to_string(code) +
+                               ") for " + scene.string() + "; log " + log + ":" + LogTail(log, 8));
+    }
+    SPDLOG_INFO("colmap {} done in {:.1f} s", step.name, seconds);
+    WriteFileAtomically(marker.string(), chain);
+    summary.steps_run.push_back(step.name);
+  }
+
+  // The result: every sub-model must read back; the largest is reported.
+  for (const auto& entry : fs::directory_iterator(models)) {
+    if (!entry.is_directory()) continue;
+    const ColmapModel model = ReadColmapModel(entry.path().string());
+    ++summary.models;
+    if (static_cast<int>(model.images.size()) > summary.registered) {
+      summary.registered = static_cast<int>(model.images.size());
+      summary.points = model.points.size();
+    }
+  }
+  if (summary.models == 0) {
+    const std::string log = (work / "mapper.log").string();
+    fs::remove(work / "mapper.done");
+    throw std::runtime_error("colmap mapper registered no images for " + scene.string() +
+                             " (too little overlap or texture?); log " + log + ":" +
+                             LogTail(log, 6));
+  }
+  summary.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  return summary;
+}
+
+}  // namespace xvc

@@ -1,0 +1,42 @@
+// xvc-sfm: COLMAP structure from motion (CPU) on a photo folder, in the MegaDepth layout, so that
+// the MegaDepth path mines pairs from any photo collection.
+#include <spdlog/spdlog.h>
+
+#include "stages/runtime/sfm_stage.h"
+#include "stages/runtime/stage.h"
+
+int main(int argc, char** argv) {
+  using namespace xvc;
+  CLI::App app(
+      "Runs COLMAP (feature extraction, matching, mapping; CPU) on a folder of photos and writes "
+      "<root>/<scene>/{images, sparse/manhattan/<k>} for a megadepth manifest. Rerun to resume.",
+      "sfm");
+  SfmStageOptions options;
+  std::string log_level = "info";
+  app.add_option("--images", options.images, "Folder of photos (jpg, jpeg, png)")->required();
+  app.add_option("--root", options.root, "Dataset root to write (MegaDepth layout)")->required();
+  app.add_option("--scene", options.scene, "Scene folder name under the root")->required();
+  app.add_option("--matcher", options.matcher,
+                 "exhaustive, or sequential for video-like sequences");
+  app.add_option("--camera-model", options.camera_model, "COLMAP camera model of the photos");
+  app.add_flag("--single-camera", options.single_camera, "All photos share one camera");
+  app.add_option("--max-image-size", options.max_image_size,
+                 "SIFT runs on images downscaled to this side");
+  app.add_option("--min-model-size", options.min_model_size,
+                 "Keep COLMAP sub-models with at least this many images");
+  app.add_option("--threads", options.threads, "Threads (0 = all cores)");
+  app.add_option("--colmap", options.colmap,
+                 "The colmap program (default: the one found at build time)");
+  app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");
+  return StageMain(&app, argc, argv, [&] {
+    SetUpLogging(log_level);
+    const SfmStageSummary s = RunSfm(options);
+    SPDLOG_INFO(
+        "xvc-sfm: {} photos ({} left out), {} steps run, {} skipped; {} sub-models, largest {} "
+        "images and {} "
+        "points; {:.1f} s",
+        s.images, s.images_skipped, s.steps_run.size(), s.steps_skipped.size(), s.models,
+        s.registered, s.points, s.seconds);
+    return kExitOk;
+  });
+}
