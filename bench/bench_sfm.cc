@@ -8,6 +8,7 @@
 #include <CLI/CLI.hpp>
 #include <cstdio>
 #include <filesystem>
+#include <cstdlib>
 #include <random>
 
 #include "bench/bench_util.h"
@@ -28,7 +29,18 @@ int main(int argc, char** argv) {
   app.add_option("--images", num_images);
   app.add_option("--dir", dir, "Scratch folder for the model files");
   app.add_flag("--skip-text", skip_text, "Only the binary model");
+  std::string read_only;
+  app.add_option("--read", read_only, "Internal: read this model folder in a fresh process and report");
   CLI11_PARSE(app, argc, argv);
+  if (!read_only.empty()) {
+    ColmapModel model;
+    const bool binary = fs::exists(read_only + "/points3D.bin");
+    const double seconds = bench::Seconds([&] { model = ReadColmapModel(read_only); });
+    std::printf("%s: %.2f s (%.2f M points/s), %zu points, %zu images, peak RSS of the reading process %.0f MiB\n",
+                binary ? "ReadColmapBinary" : "ReadColmapText", seconds, model.points.size() / seconds / 1e6,
+                model.points.size(), model.images.size(), bench::PeakRssMiB());
+    return 0;
+  }
 
   SyntheticRoomOptions room_options;
   room_options.cell_m = 0.05;
@@ -96,20 +108,16 @@ int main(int argc, char** argv) {
   model =
       ColmapModel();  // the readers below start from an empty process state (RSS is a peak, though)
 
-  const double rss_before = bench::PeakRssMiB();
+  // Each reader in a fresh process, so that its peak memory is its own.
+  const std::string self = fs::read_symlink("/proc/self/exe").string();
+  std::fflush(stdout);
+  if (std::system((self + " --read " + dir + "/bin").c_str()) != 0) return 1;
   ColmapModel read;
-  const double read_bin = bench::Seconds([&] { read = ReadColmapBinary(dir + "/bin"); });
-  std::printf(
-      "ReadColmapBinary: %.2f s (%.2f M points/s), %zu points, peak RSS %.0f MiB (was %.0f)\n",
-      read_bin, read.points.size() / read_bin / 1e6, read.points.size(), bench::PeakRssMiB(),
-      rss_before);
   if (!skip_text) {
+    read = ReadColmapBinary(dir + "/bin");
     WriteColmapText(dir + "/txt", read);
-    read = ColmapModel();
-    const double read_txt = bench::Seconds([&] { read = ReadColmapText(dir + "/txt"); });
-    std::printf("ReadColmapText: %.2f s (%.2f M points/s), %zu points, peak RSS %.0f MiB\n",
-                read_txt, read.points.size() / read_txt / 1e6, read.points.size(),
-                bench::PeakRssMiB());
+    std::fflush(stdout);
+    if (std::system((self + " --read " + dir + "/txt").c_str()) != 0) return 1;
   }
   read = ColmapModel();
   fs::remove_all(dir);
