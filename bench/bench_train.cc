@@ -48,11 +48,17 @@ int main(int argc, char** argv) {
   app.add_option("--steps", steps, "Timed steps per configuration (after one warm-up step)");
   app.add_option("--catalogue", catalogue,
                  "Also time the data loader alone on this catalogue's crops");
+  TorchThreadOptions threads;
+  app.add_option("--torch-threads", threads.intra_op_threads, "ATen threads (0 = all cores)");
+  app.add_option("--blas-threads", threads.blas_threads, "OpenBLAS threads (0 = all cores)");
   CLI11_PARSE(app, argc, argv);
-  ConfigureTorchThreads({});
+  ConfigureTorchThreads(threads);
   const double peak = MeasureMatmulGflops(2048, 5);
-  std::printf("machine: %d torch threads, %s BLAS, torch::mm 2048 peak %.1f GFLOP/s\n",
-              torch::get_num_threads(), BlasKind().c_str(), peak);
+  std::printf(
+      "machine: %d torch threads, %d BLAS threads (0 = all cores), %s BLAS, torch::mm 2048 peak "
+      "%.1f "
+      "GFLOP/s\n",
+      torch::get_num_threads(), threads.blas_threads, BlasKind().c_str(), peak);
   for (const std::string& preset : presets) {
     for (int batch : batches) {
       torch::manual_seed(0);

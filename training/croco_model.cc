@@ -318,8 +318,9 @@ torch::Tensor CrocoNetImpl::RandomMask(int64_t batch, torch::Generator* generato
   return rank < config.NumMasked();
 }
 
-std::pair<torch::Tensor, torch::Tensor> CrocoNetImpl::Encode(const torch::Tensor& images,
-                                                             const torch::Tensor& mask) {
+std::pair<torch::Tensor, torch::Tensor> CrocoNetImpl::Encode(
+    const torch::Tensor& images, const torch::Tensor& mask,
+    std::vector<torch::Tensor>* block_outputs) {
   EnsureRopeDevice(images.device());
   torch::Tensor x = patch_embed(images);  // B x N x C
   const auto b = x.size(0), n = x.size(1), c = x.size(2);
@@ -338,12 +339,18 @@ std::pair<torch::Tensor, torch::Tensor> CrocoNetImpl::Encode(const torch::Tensor
   }
   RopeRows rope;
   if (config.UsesRope()) std::tie(rope.cos, rope.sin) = enc_rope_.Gather(index);
-  for (const auto& block : *enc_blocks) x = block->as<Block>()->forward(x, rope);
-  return {enc_norm(x), index};
+  for (const auto& block : *enc_blocks) {
+    x = block->as<Block>()->forward(x, rope);
+    if (block_outputs) block_outputs->push_back(x);
+  }
+  x = enc_norm(x);
+  if (block_outputs) block_outputs->back() = x;
+  return {x, index};
 }
 
 torch::Tensor CrocoNetImpl::Decode(const torch::Tensor& visible1, const torch::Tensor& index1,
-                                   const torch::Tensor& features2) {
+                                   const torch::Tensor& features2,
+                                   std::vector<torch::Tensor>* block_outputs) {
   const torch::Tensor v1 = decoder_embed(visible1);
   torch::Tensor f2 = decoder_embed(features2);
   const auto b = v1.size(0), c = v1.size(2);
@@ -369,8 +376,13 @@ torch::Tensor CrocoNetImpl::Decode(const torch::Tensor& visible1, const torch::T
     std::tie(rope.cos, rope.sin) = dec_rope_.Gather(all);
   }
   torch::Tensor x = f1;
-  for (const auto& block : *dec_blocks) x = block->as<DecoderBlock>()->forward(x, f2, rope, rope);
-  return dec_norm(x);
+  for (const auto& block : *dec_blocks) {
+    x = block->as<DecoderBlock>()->forward(x, f2, rope, rope);
+    if (block_outputs) block_outputs->push_back(x);
+  }
+  x = dec_norm(x);
+  if (block_outputs) block_outputs->back() = x;
+  return x;
 }
 
 CrocoOutput CrocoNetImpl::forward(const torch::Tensor& img1, const torch::Tensor& img2,

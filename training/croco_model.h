@@ -127,12 +127,17 @@ struct CrocoNetImpl : torch::nn::Module {
   // Encodes images, keeping the tokens where `mask` is false (all when mask is undefined).
   // Returns B x N_visible x enc_dim after the encoder norm, and the kept patch indices B x
   // N_visible.
-  std::pair<torch::Tensor, torch::Tensor> Encode(const torch::Tensor& images,
-                                                 const torch::Tensor& mask);
+  // With `block_outputs`, every block's output is appended to it (the last one after the encoder
+  // norm), for heads that read intermediate features (stereo / flow fine-tuning, as CroCo's
+  // return_all_blocks).
+  std::pair<torch::Tensor, torch::Tensor> Encode(
+      const torch::Tensor& images, const torch::Tensor& mask,
+      std::vector<torch::Tensor>* block_outputs = nullptr);
   // Decoder features B x N x dec_dim for the first image from its visible features, and the
   // second image's features (all tokens).
   torch::Tensor Decode(const torch::Tensor& visible1, const torch::Tensor& index1,
-                       const torch::Tensor& features2);
+                       const torch::Tensor& features2,
+                       std::vector<torch::Tensor>* block_outputs = nullptr);
   // The pre-training forward: img1 masked by `mask`, img2 whole.
   CrocoOutput forward(const torch::Tensor& img1, const torch::Tensor& img2,
                       const torch::Tensor& mask);

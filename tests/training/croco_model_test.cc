@@ -76,6 +76,22 @@ TEST(CrocoNet, StateDictUsesCrocoNetNamesAndShapes) {
   EXPECT_EQ(buffers["dec_pos_embed"], (std::vector<int64_t>{196, 512}));
 }
 
+// Without a mask the encoder and decoder serve downstream heads; every block's output is available.
+TEST(CrocoNet, UnmaskedEncodingExposesEveryBlock) {
+  torch::NoGradGuard no_grad;
+  CrocoNet net(CrocoConfig::Preset("tiny"));
+  const torch::Tensor images = torch::randn({1, 3, 224, 224});
+  std::vector<torch::Tensor> blocks;
+  const auto [features, index] = net->Encode(images, torch::Tensor(), &blocks);
+  ASSERT_EQ(blocks.size(), 2u);
+  EXPECT_EQ(features.sizes(), (std::vector<int64_t>{1, 196, 96}));
+  EXPECT_TRUE(torch::equal(blocks.back(), features));
+  std::vector<torch::Tensor> decoded;
+  const torch::Tensor out = net->Decode(features, index, features, &decoded);
+  ASSERT_EQ(decoded.size(), 2u);
+  EXPECT_EQ(out.sizes(), (std::vector<int64_t>{1, 196, 64}));
+}
+
 TEST(CrocoNet, MaskHasExactly176TokensPerSampleDrawnIndependently) {
   CrocoNet net(CrocoConfig::Preset("tiny"));
   EXPECT_EQ(net->config.NumMasked(), 176);
