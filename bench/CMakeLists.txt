@@ -1,5 +1,5 @@
 # Benchmarks: built with the project, run by hand; commands and figures in docs/benchmarks.md.
-foreach(name visibility overlap select sfm)
+foreach(name visibility overlap select sfm frustum)
   add_executable(bench_${name} bench_${name}.cc)
   target_link_libraries(bench_${name} PRIVATE xvc::geometry xvc::pairing CLI11::CLI11 TBB::tbb)
   set_target_properties(bench_${name} PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/bench)

@@ -3,11 +3,13 @@
 // for forward + backward), the share of the large-torch::mm rate, the time RoPE takes per step,
 // and the data loader alone.
 //
-//   build/bench/bench_train [--preset vitb_small --batch 8 --batch 16] [--steps 3]
+//   build/bench/bench_train [--preset vitb_small --batch 8 --batch 16] [--steps 3] [--profile P]
 //                           [--catalogue demo-output/catalogue.sqlite]
 #include <CLI/CLI.hpp>
 #include <chrono>
 #include <cstdio>
+#include <memory>
+#include <torch/csrc/autograd/profiler_legacy.h>
 
 #include "training/croco_model.h"
 #include "training/torch_runtime.h"
@@ -51,6 +53,11 @@ int main(int argc, char** argv) {
   TorchThreadOptions threads;
   app.add_option("--torch-threads", threads.intra_op_threads, "ATen threads (0 = all cores)");
   app.add_option("--blas-threads", threads.blas_threads, "OpenBLAS threads (0 = all cores)");
+  std::string profile;
+  app.add_option("--profile", profile,
+                 "Write a chrome://tracing file of one timed step of each configuration (ATen's "
+                 "profiler) to PROFILE.<preset>.<batch>.json; bench/profile_summary.py sums it "
+                 "by operator");
   CLI11_PARSE(app, argc, argv);
   ConfigureTorchThreads(threads);
   const double peak = MeasureMatmulGflops(2048, 5);
@@ -70,15 +77,19 @@ int main(int argc, char** argv) {
       double total = 0;
       for (int s = 0; s <= steps; ++s) {
         const torch::Tensor mask = net->RandomMask(batch);
+        std::unique_ptr<torch::autograd::profiler::RecordProfile> recording;
+        if (!profile.empty() && s == steps)  // the last step, not timed
+          recording = std::make_unique<torch::autograd::profiler::RecordProfile>(
+              profile + "." + preset + "." + std::to_string(batch) + ".json");
         const double start = Now();
         const CrocoOutput out = net->forward(img1, img2, mask);
         const torch::Tensor loss = MaskedMseLoss(out.prediction, out.mask, out.target);
         optimizer.zero_grad();
         loss.backward();
         optimizer.step();
-        if (s > 0) total += Now() - start;
+        if (s > 0 && !recording) total += Now() - start;
       }
-      const double per_step = total / steps;
+      const double per_step = total / (profile.empty() ? steps : steps - 1);
       const double flops = 3 * ForwardFlopsPerPair(net->config) * batch;
       // RoPE alone: the same Apply calls a forward makes (q and k of every attention), timed on
       // tensors of the same shapes; the backward of an elementwise op costs about the same again.

@@ -1,43 +1,71 @@
 #include "geometry/frustum.h"
 
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_for.h>
+#include <tbb/task_arena.h>
+
 #include <algorithm>
 #include <cmath>
+#include <stdexcept>
+#include <tuple>
 #include <unordered_map>
 
 namespace xvc {
 namespace {
 
-// A uniform grid over frustum bounding boxes: the frustums whose box may contain a point.
+// A uniform grid over the frustums' bounding boxes: per occupied cell, the frustums whose box
+// meets it. Cell indices are relative to the scene's lower corner.
 class FrustumGrid {
  public:
+  struct Cell {
+    Eigen::Vector3i index;
+    std::vector<uint32_t> frustums;  // increasing
+  };
+
   FrustumGrid(const std::vector<Frustum>& frustums, double cell) : cell_(cell) {
+    Eigen::AlignedBox3d scene;
+    for (const Frustum& f : frustums) scene.extend(f.Box());
+    origin_ = scene.min();
+    const Eigen::Vector3d extent = scene.sizes() / cell;
+    if (!(extent.maxCoeff() < (1 << 20)))
+      throw std::runtime_error("frustum grid: the scene spans " +
+                               std::to_string(scene.sizes().maxCoeff()) +
+                               " units, over 2^20 cells of far/4 = " + std::to_string(cell) +
+                               "; is far_m in the model's units?");
+    std::unordered_map<uint64_t, uint32_t> slot;
     for (size_t f = 0; f < frustums.size(); ++f) {
-      const Eigen::Vector3i lo = Cell(frustums[f].Box().min()), hi = Cell(frustums[f].Box().max());
+      const Eigen::Vector3i lo = Index(frustums[f].Box().min()),
+                            hi = Index(frustums[f].Box().max());
       for (int x = lo.x(); x <= hi.x(); ++x)
         for (int y = lo.y(); y <= hi.y(); ++y)
-          for (int z = lo.z(); z <= hi.z(); ++z)
-            cells_[Key(x, y, z)].push_back(static_cast<uint32_t>(f));
+          for (int z = lo.z(); z <= hi.z(); ++z) {
+            const auto [it, inserted] = slot.emplace(Key(x, y, z), cells_.size());
+            if (inserted) cells_.push_back({Eigen::Vector3i(x, y, z), {}});
+            cells_[it->second].frustums.push_back(static_cast<uint32_t>(f));
+          }
     }
+    // A fixed cell order (by index), so that sample ids do not depend on hashing.
+    std::sort(cells_.begin(), cells_.end(), [](const Cell& a, const Cell& b) {
+      return std::tie(a.index.z(), a.index.y(), a.index.x()) <
+             std::tie(b.index.z(), b.index.y(), b.index.x());
+    });
   }
-  const std::vector<uint32_t>& Candidates(const Eigen::Vector3d& p) const {
-    static const std::vector<uint32_t> kNone;
-    const Eigen::Vector3i c = Cell(p);
-    const auto it = cells_.find(Key(c.x(), c.y(), c.z()));
-    return it == cells_.end() ? kNone : it->second;
-  }
+  const std::vector<Cell>& Cells() const { return cells_; }
+  Eigen::Vector3d CellMin(const Cell& c) const { return origin_ + c.index.cast<double>() * cell_; }
+  double CellSize() const { return cell_; }
 
  private:
-  Eigen::Vector3i Cell(const Eigen::Vector3d& p) const {
-    return Eigen::Vector3i(static_cast<int>(std::floor(p.x() / cell_)),
-                           static_cast<int>(std::floor(p.y() / cell_)),
-                           static_cast<int>(std::floor(p.z() / cell_)));
+  Eigen::Vector3i Index(const Eigen::Vector3d& p) const {
+    const Eigen::Vector3d r = (p - origin_) / cell_;
+    return Eigen::Vector3i(static_cast<int>(std::floor(r.x())), static_cast<int>(std::floor(r.y())),
+                           static_cast<int>(std::floor(r.z())));
   }
   static uint64_t Key(int x, int y, int z) {
-    return (uint64_t(uint32_t(x) & 0x1FFFFF) << 42) | (uint64_t(uint32_t(y) & 0x1FFFFF) << 21) |
-           (uint32_t(z) & 0x1FFFFF);
+    return (uint64_t(uint32_t(x)) << 42) | (uint64_t(uint32_t(y)) << 21) | uint32_t(z);
   }
   double cell_;
-  std::unordered_map<uint64_t, std::vector<uint32_t>> cells_;
+  Eigen::Vector3d origin_;
+  std::vector<Cell> cells_;
 };
 
 }  // namespace
@@ -93,33 +121,62 @@ std::vector<std::vector<uint32_t>> FrustumSampleSets(const std::vector<CameraVie
   frustums.reserve(views.size());
   for (const CameraView& v : views) frustums.emplace_back(v, options.far_m);
   std::vector<std::vector<uint32_t>> sets(views.size());
+  if (num_samples) *num_samples = 0;
   if (frustums.empty()) return sets;
   std::vector<double> volumes;
   for (const Frustum& f : frustums) volumes.push_back(f.Volume());
   std::nth_element(volumes.begin(), volumes.begin() + volumes.size() / 2, volumes.end());
   const double density = options.samples_per_frustum / volumes[volumes.size() / 2];
-  const FrustumGrid grid(frustums, options.far_m);
+  // A Poisson process of this density over every cell that a frustum box meets, restricted to the
+  // union of the frustums: uniform over the union, each point drawn once (cells partition space).
+  // Cells of a quarter of the far distance keep each point's candidates close to the frustums that
+  // contain it. Cells are independent (their own generator), so they run in parallel and the result
+  // does not depend on the thread count.
+  const FrustumGrid grid(frustums, options.far_m / 4);
+  const std::vector<FrustumGrid::Cell>& cells = grid.Cells();
+  const double cell = grid.CellSize();
+  const double expected_per_cell = density * cell * cell * cell;
+  // Per cell, for each kept point: the number of frustums containing it, then their indices.
+  std::vector<std::vector<uint32_t>> members(cells.size());
+  const int threads =
+      options.num_threads > 0 ? options.num_threads : tbb::this_task_arena::max_concurrency();
+  tbb::task_arena arena(threads);
+  arena.execute([&] {
+    tbb::parallel_for(
+        tbb::blocked_range<size_t>(0, cells.size(), 16), [&](const tbb::blocked_range<size_t>& r) {
+          std::vector<uint32_t> inside;
+          for (size_t c = r.begin(); c != r.end(); ++c) {
+            const FrustumGrid::Cell& cell_c = cells[c];
+            std::mt19937_64 rng(options.seed * 0x9E3779B97F4A7C15ull ^
+                                (uint64_t(uint32_t(cell_c.index.x())) << 42 |
+                                 uint64_t(uint32_t(cell_c.index.y())) << 21 |
+                                 uint32_t(cell_c.index.z())));
+            std::poisson_distribution<int64_t> count(expected_per_cell);
+            std::uniform_real_distribution<double> uniform(0.0, 1.0);
+            const Eigen::Vector3d lo = grid.CellMin(cell_c);
+            const int64_t n = count(rng);
+            std::vector<uint32_t>& out = members[c];
+            for (int64_t s = 0; s < n; ++s) {
+              const Eigen::Vector3d p =
+                  lo + cell * Eigen::Vector3d(uniform(rng), uniform(rng), uniform(rng));
+              inside.clear();
+              for (uint32_t g : cell_c.frustums)
+                if (frustums[g].Contains(p)) inside.push_back(g);
+              if (inside.empty()) continue;
+              out.push_back(static_cast<uint32_t>(inside.size()));
+              out.insert(out.end(), inside.begin(), inside.end());
+            }
+          }
+        });
+  });
   uint32_t next = 0;
-  for (size_t f = 0; f < frustums.size(); ++f) {
-    std::mt19937_64 rng(options.seed * 0x9E3779B97F4A7C15ull + f);
-    const int count = static_cast<int>(std::lround(density * frustums[f].Volume()));
-    for (int s = 0; s < count; ++s) {
-      const Eigen::Vector3d p = frustums[f].Sample(&rng);
-      const std::vector<uint32_t>& candidates = grid.Candidates(p);
-      // Uniform density over the union: the point belongs to the lowest-numbered frustum containing
-      // it.
-      bool owned_earlier = false;
-      for (uint32_t g : candidates) {
-        if (g < f && frustums[g].Contains(p)) {
-          owned_earlier = true;
-          break;
-        }
-      }
-      if (owned_earlier) continue;
+  for (std::vector<uint32_t>& list : members) {
+    for (size_t k = 0; k < list.size();) {
       const uint32_t id = next++;
-      for (uint32_t g : candidates)
-        if (g == f || frustums[g].Contains(p)) sets[g].push_back(id);
+      const uint32_t m = list[k++];
+      for (uint32_t e = 0; e < m; ++e) sets[list[k++]].push_back(id);
     }
+    std::vector<uint32_t>().swap(list);
   }
   if (num_samples) *num_samples = next;
   return sets;  // ids grow monotonically, so each set is sorted

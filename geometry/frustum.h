@@ -2,10 +2,10 @@
 // Camera-frustum overlap (CroCo v2 Sec. 3.1, IndoorVL): the overlap of two images is the
 // intersection over union of their view frustums cut at a far distance.
 //
-// Computed by Monte Carlo with one shared sample per scene: points are drawn with one uniform
-// density over the union of all frustums (each frustum draws points uniformly inside itself, in
-// proportion to its volume, and keeps those that no lower-numbered frustum contains), and an
-// image's "visible set" is the sample points inside its frustum. The IoU of two such sets estimates
+// Computed by Monte Carlo with one shared sample per scene: a Poisson process of one uniform
+// density over the union of all frustums (drawn cell by cell over a grid covering the frustums'
+// bounding boxes, keeping the points inside at least one frustum), and an image's "visible set" is
+// the sample points inside its frustum. The IoU of two such sets estimates
 // the volume IoU without bias; with N sample points in the union of two frustums its standard error
 // is sqrt(IoU (1 - IoU) / N) (about 0.011 at IoU 0.5 and the default density of 2,000 points per
 // median frustum), and frustums that do not meet share no point, so their IoU is exactly 0. Frustum
@@ -28,6 +28,7 @@ struct FrustumOptions {
   double samples_per_frustum =
       2000;  // sample density: this many points in a frustum of the median volume
   uint64_t seed = 1;
+  int num_threads = 0;  // 0 = all cores; the result does not depend on it
 
   std::string Check() const;
 };

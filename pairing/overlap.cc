@@ -1,5 +1,8 @@
 #include "pairing/overlap.h"
 
+#include <pcl/kdtree/kdtree_flann.h>
+#include <pcl/point_cloud.h>
+#include <pcl/point_types.h>
 #include <tbb/blocked_range.h>
 #include <tbb/parallel_for.h>
 #include <tbb/task_arena.h>
@@ -25,6 +28,10 @@ PairCandidate MakeCandidate(uint32_t i, uint32_t j, uint32_t shared, size_t size
   return c;
 }
 
+int ThreadCount(int requested) {
+  return requested > 0 ? requested : tbb::this_task_arena::max_concurrency();
+}
+
 }  // namespace
 
 std::string OverlapOptions::Check() const {
@@ -32,6 +39,9 @@ std::string OverlapOptions::Check() const {
     return "min_iou must be in [0, 1], got " + std::to_string(min_iou);
   if (min_shared < 1) return "min_shared must be >= 1, got " + std::to_string(min_shared);
   if (num_threads < 0) return "num_threads must be >= 0, got " + std::to_string(num_threads);
+  if (!(max_camera_distance >= 0))
+    return "max_camera_distance must be >= 0 (0 = no bound), got " +
+           std::to_string(max_camera_distance);
   return "";
 }
 
@@ -45,6 +55,8 @@ std::vector<PairCandidate> ComputeCandidatePairs(
     const std::vector<Eigen::Vector3d>& optical_axes_in_world, const OverlapOptions& options,
     const std::function<void()>& on_image_done) {
   XVC_CHECK(visible.size() == optical_axes_in_world.size(), "one optical axis per image");
+  XVC_CHECK(options.max_camera_distance == 0,
+            "a camera-distance bound needs the camera centres: use ComputeCandidatePairsNearby");
   const uint32_t num_images = static_cast<uint32_t>(visible.size());
   uint32_t max_point = 0;
   for (const VisibleSet& set : visible)
@@ -63,9 +75,7 @@ std::vector<PairCandidate> ComputeCandidatePairs(
   }
 
   std::vector<std::vector<PairCandidate>> per_image(num_images);
-  const int threads =
-      options.num_threads > 0 ? options.num_threads : tbb::this_task_arena::max_concurrency();
-  tbb::task_arena arena(threads);
+  tbb::task_arena arena(ThreadCount(options.num_threads));
   arena.execute([&] {
     tbb::parallel_for(
         tbb::blocked_range<uint32_t>(0, num_images, 4), [&](const tbb::blocked_range<uint32_t>& r) {
@@ -91,6 +101,99 @@ std::vector<PairCandidate> ComputeCandidatePairs(
                                                     visible[j].size(), optical_axes_in_world);
               if (c.iou >= options.min_iou) per_image[i].push_back(c);
             }
+            if (on_image_done) on_image_done();
+          }
+        });
+  });
+  std::vector<PairCandidate> pairs;
+  size_t total = 0;
+  for (const auto& list : per_image) total += list.size();
+  pairs.reserve(total);
+  for (auto& list : per_image) pairs.insert(pairs.end(), list.begin(), list.end());
+  return pairs;
+}
+
+std::vector<std::vector<uint32_t>> NearbyCameras(
+    const std::vector<Eigen::Vector3d>& camera_centres_in_world, double radius, int num_threads) {
+  XVC_CHECK(radius > 0, "NearbyCameras needs a radius > 0");
+  const size_t n = camera_centres_in_world.size();
+  std::vector<std::vector<uint32_t>> neighbours(n);
+  if (n < 2) return neighbours;
+  // PCL stores float coordinates: search in coordinates relative to the centroid (large absolute
+  // coordinates such as ENU or UTM values would lose centimetres) and confirm each hit in double.
+  Eigen::Vector3d centroid = Eigen::Vector3d::Zero();
+  for (const Eigen::Vector3d& c : camera_centres_in_world) centroid += c / static_cast<double>(n);
+  pcl::PointCloud<pcl::PointXYZ>::Ptr cloud(new pcl::PointCloud<pcl::PointXYZ>);
+  cloud->reserve(n);
+  for (const Eigen::Vector3d& c : camera_centres_in_world) {
+    XVC_CHECK(c.allFinite(), "NearbyCameras: camera centre is not finite");
+    const Eigen::Vector3f r = (c - centroid).cast<float>();
+    cloud->push_back(pcl::PointXYZ(r.x(), r.y(), r.z()));
+  }
+  pcl::KdTreeFLANN<pcl::PointXYZ> tree(/*sorted=*/false);
+  tree.setInputCloud(cloud);
+  // A float margin so that no pair within the radius is missed; the exact test follows.
+  const float search_radius = static_cast<float>(radius * (1 + 1e-5) + 1e-6);
+  tbb::task_arena arena(ThreadCount(num_threads));
+  arena.execute([&] {
+    tbb::parallel_for(
+        tbb::blocked_range<size_t>(0, n, 64), [&](const tbb::blocked_range<size_t>& r) {
+          std::vector<int> found;
+          std::vector<float> squared;
+          for (size_t i = r.begin(); i != r.end(); ++i) {
+            tree.radiusSearch((*cloud)[i], search_radius, found, squared);
+            std::vector<uint32_t>& list = neighbours[i];
+            for (int j : found) {
+              if (static_cast<size_t>(j) <= i) continue;
+              if ((camera_centres_in_world[j] - camera_centres_in_world[i]).norm() <= radius)
+                list.push_back(static_cast<uint32_t>(j));
+            }
+            std::sort(list.begin(), list.end());
+          }
+        });
+  });
+  return neighbours;
+}
+
+std::vector<PairCandidate> ComputeCandidatePairsNearby(
+    const std::vector<VisibleSet>& visible,
+    const std::vector<Eigen::Vector3d>& optical_axes_in_world,
+    const std::vector<Eigen::Vector3d>& camera_centres_in_world, const OverlapOptions& options,
+    const std::function<void()>& on_image_done) {
+  XVC_CHECK(visible.size() == optical_axes_in_world.size(), "one optical axis per image");
+  XVC_CHECK(visible.size() == camera_centres_in_world.size(), "one camera centre per image");
+  XVC_CHECK(options.max_camera_distance > 0,
+            "ComputeCandidatePairsNearby needs max_camera_distance > 0");
+  const uint32_t num_images = static_cast<uint32_t>(visible.size());
+  const std::vector<std::vector<uint32_t>> neighbours =
+      NearbyCameras(camera_centres_in_world, options.max_camera_distance, options.num_threads);
+  uint32_t max_point = 0;
+  for (const VisibleSet& set : visible)
+    if (!set.empty()) max_point = std::max(max_point, set.back());
+  std::vector<std::vector<PairCandidate>> per_image(num_images);
+  tbb::task_arena arena(ThreadCount(options.num_threads));
+  arena.execute([&] {
+    tbb::parallel_for(
+        tbb::blocked_range<uint32_t>(0, num_images, 4), [&](const tbb::blocked_range<uint32_t>& r) {
+          // Image i's set as a bitmap: each neighbour's count is then |V_j| bit probes, which is
+          // several times faster than a merge of two long sorted lists.
+          std::vector<uint64_t> bits(max_point / 64 + 1, 0);
+          for (uint32_t i = r.begin(); i != r.end(); ++i) {
+            const VisibleSet& a = visible[i];
+            if (!a.empty() && !neighbours[i].empty())
+              for (uint32_t p : a) bits[p >> 6] |= uint64_t{1} << (p & 63);
+            for (uint32_t j : neighbours[i]) {
+              const VisibleSet& b = visible[j];
+              // Disjoint id ranges share nothing.
+              if (a.empty() || b.empty() || a.back() < b.front() || b.back() < a.front()) continue;
+              uint32_t shared = 0;
+              for (uint32_t p : b) shared += (bits[p >> 6] >> (p & 63)) & 1;
+              if (shared == 0 || shared < options.min_shared) continue;
+              const PairCandidate c =
+                  MakeCandidate(i, j, shared, a.size(), b.size(), optical_axes_in_world);
+              if (c.iou >= options.min_iou) per_image[i].push_back(c);
+            }
+            for (uint32_t p : a) bits[p >> 6] = 0;
             if (on_image_done) on_image_done();
           }
         });

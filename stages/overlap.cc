@@ -6,8 +6,11 @@
 
 int main(int argc, char** argv) {
   using namespace xvc;
-  CLI::App app("Candidate pairs per scene: IoU of visible sets (inverted index), angle, score.",
-               "overlap");
+  CLI::App app(
+      "Candidate pairs per scene: IoU of visible sets (inverted index or kd-tree neighbours), "
+      "angle, "
+      "score.",
+      "overlap");
   CommonStageOptions common;
   OverlapStageOptions options;
   AddCommonOptions(&app, &common);
@@ -15,6 +18,9 @@ int main(int argc, char** argv) {
                  "Keep candidate pairs with at least this IoU");
   app.add_option("--min-shared", options.overlap.min_shared,
                  "... and at least this many shared points");
+  app.add_option("--max-camera-distance", options.overlap.max_camera_distance,
+                 "> 0: pair only images whose camera centres are at most this far apart (model "
+                 "units; kd-tree candidates, sorted-set IoU); 0 = every pair sharing a point");
   app.add_option(
       "--same-session-factor", options.same_session_factor,
       "IoU factor for two images of one capture session (< 0 = auto: 0.8 for kapture, else 1)");

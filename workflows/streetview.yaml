@@ -11,7 +11,7 @@ steps:
   - stage: visibility
     args: {model: pseudo, pseudo-ball-radius-m: 0.5, pseudo-max-distance-m: 60}
   - stage: overlap
-    args: {min-iou: 0.05}
+    args: {min-iou: 0.05, max-camera-distance: 120}  # kd-tree candidates; complete for pseudo-max-distance-m 60
   - stage: select
     args: {min-score: 0.1, suppress-iou: 0.75}
   - stage: crops

@@ -24,7 +24,7 @@ DatasetManifest ReadManifest(const std::string& path) {
   if (std::find(kKinds.begin(), kKinds.end(), manifest.kind) == kKinds.end()) {
     throw DataError(path, LineLocation(YamlLine(root["kind"])),
                     "key 'kind': unknown dataset kind '" + manifest.kind +
-                        "' (supported: arkitscenes, colmap, megadepth, kapture)");
+                        "' (supported: arkitscenes, colmap, megadepth, kapture, streetview)");
   }
   const std::string base = fs::absolute(fs::path(path)).parent_path().string();
   manifest.root = ResolvePath(path, YamlLine(root), YamlString(path, root, "root", true), base);

@@ -19,6 +19,7 @@ std::string OverlapStageOptions::Check() const {
 nlohmann::json OverlapStageOptions::ToJson() const {
   return {{"min_iou", overlap.min_iou},
           {"min_shared", overlap.min_shared},
+          {"max_camera_distance", overlap.max_camera_distance},
           {"same_session_factor", same_session_factor}};
 }
 
@@ -39,7 +40,7 @@ StageSummary RunOverlap(const OverlapStageOptions& options, const CommonStageOpt
         const std::vector<ImageRecord> images = catalogue.Images(unit.scene_id);
         std::map<int64_t, VisibleSet> visibility = catalogue.Visibility(unit.scene_id);
         std::vector<VisibleSet> sets;
-        std::vector<Eigen::Vector3d> axes;
+        std::vector<Eigen::Vector3d> axes, centres;
         for (const ImageRecord& image : images) {
           auto it = visibility.find(image.image_id);
           if (it == visibility.end())
@@ -47,13 +48,17 @@ StageSummary RunOverlap(const OverlapStageOptions& options, const CommonStageOpt
                                      " has no visibility row (run xvc-visibility)");
           sets.push_back(std::move(it->second));
           axes.push_back(OpticalAxisInWorld(image.cam_from_world));
+          centres.push_back(CameraCenterInWorld(image.cam_from_world));
         }
         OverlapOptions run_options = options.overlap;
         run_options.num_threads = common.threads;
         Progress progress("overlap " + unit.name + " images", static_cast<int64_t>(images.size()),
                           common.progress);
+        const auto tick = [&progress] { progress.Tick(); };
         const std::vector<PairCandidate> candidates =
-            ComputeCandidatePairs(sets, axes, run_options, [&progress] { progress.Tick(); });
+            run_options.max_camera_distance > 0
+                ? ComputeCandidatePairsNearby(sets, axes, centres, run_options, tick)
+                : ComputeCandidatePairs(sets, axes, run_options, tick);
         progress.Finish();
         std::vector<PairRecord> pairs;
         pairs.reserve(candidates.size());
@@ -77,9 +82,14 @@ StageSummary RunOverlap(const OverlapStageOptions& options, const CommonStageOpt
           p.score = c.score;
           pairs.push_back(p);
         }
-        const std::string text = std::to_string(pairs.size()) + " candidate pairs among " +
-                                 std::to_string(images.size()) +
-                                 " images (IoU >= " + std::to_string(options.overlap.min_iou) + ")";
+        const std::string text =
+            std::to_string(pairs.size()) + " candidate pairs among " +
+            std::to_string(images.size()) +
+            " images (IoU >= " + std::to_string(options.overlap.min_iou) +
+            (run_options.max_camera_distance > 0
+                 ? ", cameras <= " + std::to_string(run_options.max_camera_distance) + " apart"
+                 : std::string()) +
+            ")";
         return [pairs = std::move(pairs), text, scene_id = unit.scene_id](Catalogue& c) {
           c.ReplacePairs(scene_id, pairs);
           return text;

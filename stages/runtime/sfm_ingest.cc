@@ -166,6 +166,9 @@ std::vector<SfmUnit> ExpandSfmScene(const DatasetManifest& manifest, const std::
       units.push_back({folder + "/" + k, folder, folder + "/sparse/manhattan/" + k, images});
   } else if (HasColmapModel(root / folder / "sparse")) {
     units.push_back({folder, folder, folder + "/sparse", images});
+  } else if (HasColmapModel(root / folder / "reconstruction")) {
+    // kapture_export_colmap's layout (and kapture's samples): <scene>/{images/, reconstruction/}.
+    units.push_back({folder, folder, folder + "/reconstruction", images});
   } else {
     for (const std::string& k : ModelSubfolders(root / folder / "sparse"))
       units.push_back({folder + "/" + k, folder, folder + "/sparse/" + k, images});
@@ -183,7 +186,7 @@ IngestedScene ReadSfmUnit(const DatasetManifest& manifest, const SfmUnit& unit,
   if (unit.model_path.empty()) {
     const std::string where = manifest.kind == "megadepth" ? "sparse/manhattan/<k>/"
                               : manifest.kind == "kapture" ? "sensors/sensors.txt"
-                                                           : "sparse/ or sparse/<k>/";
+                                                           : "sparse/, sparse/<k>/ or reconstruction/";
     throw DataError((root / unit.scene_path).string(), "",
                     "no " + manifest.kind + " model (" + where + ")");
   }

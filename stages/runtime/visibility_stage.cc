@@ -132,7 +132,9 @@ StageSummary RunVisibility(const VisibilityStageOptions& options,
           for (const ImageRecord& image : images)
             views.push_back({image.Intrinsics(), image.cam_from_world});
           size_t samples = 0;
-          sets = FrustumSampleSets(views, options.frustum, &samples);
+          FrustumOptions frustum = options.frustum;
+          frustum.num_threads = common.threads;
+          sets = FrustumSampleSets(views, frustum, &samples);
           for (size_t i = 0; i < images.size(); ++i) progress.Tick();
           num_points = samples;
           char text[64];

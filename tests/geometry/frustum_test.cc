@@ -74,5 +74,29 @@ TEST(Frustum, DisjointIsZeroAndIdenticalIsOne) {
               0.05 * options.samples_per_frustum);
 }
 
+// The sample is a Poisson process drawn cell by cell: the same for any thread count, with the
+// expected number of points per frustum, and a far distance that would need an absurd grid is a
+// clear error rather than silent hash collisions.
+TEST(Frustum, SampleIsThreadIndependentAndChecksTheGrid) {
+  std::mt19937_64& rng = test::Rng();
+  std::vector<CameraView> views;
+  for (int i = 0; i < 40; ++i) views.push_back(RandomView(&rng));
+  FrustumOptions options;
+  options.far_m = 4;
+  options.num_threads = 1;
+  size_t n1 = 0, n2 = 0;
+  const auto one = FrustumSampleSets(views, options, &n1);
+  options.num_threads = 2;
+  const auto two = FrustumSampleSets(views, options, &n2);
+  EXPECT_EQ(n1, n2);
+  EXPECT_EQ(one, two);
+  double mean = 0;
+  for (const auto& set : one) mean += static_cast<double>(set.size()) / one.size();
+  // Every frustum here has the same volume (the median), so about samples_per_frustum points each.
+  EXPECT_NEAR(mean, options.samples_per_frustum, 0.05 * options.samples_per_frustum);
+  options.far_m = 1e-6;
+  EXPECT_THROW(FrustumSampleSets(views, options), std::runtime_error);
+}
+
 }  // namespace
 }  // namespace xvc

@@ -54,6 +54,81 @@ TEST(CandidatePairs, InvertedIndexEqualsNaive) {
   }
 }
 
+// The kd-tree neighbours are exactly the pairs within the radius (brute force), including pairs
+// at large absolute coordinates (float kd-tree, double confirmation).
+TEST(NearbyCameras, EqualsBruteForce) {
+  std::mt19937_64& rng = test::Rng();
+  std::uniform_real_distribution<double> uniform(-30, 30);
+  for (const double offset : {0.0, 4.2e6}) {
+    std::vector<Eigen::Vector3d> centres;
+    for (int i = 0; i < 400; ++i)
+      centres.emplace_back(offset + uniform(rng), uniform(rng), 0.1 * uniform(rng));
+    centres.push_back(centres[3]);  // a duplicate position
+    for (const double radius : {0.5, 4.0, 25.0}) {
+      const auto neighbours = NearbyCameras(centres, radius, 2);
+      ASSERT_EQ(neighbours.size(), centres.size());
+      size_t total = 0;
+      for (size_t i = 0; i < centres.size(); ++i) {
+        std::vector<uint32_t> expected;
+        for (size_t j = i + 1; j < centres.size(); ++j)
+          if ((centres[j] - centres[i]).norm() <= radius) expected.push_back(uint32_t(j));
+        EXPECT_EQ(neighbours[i], expected) << "image " << i << " radius " << radius;
+        total += expected.size();
+      }
+      EXPECT_GT(total, 0u);
+    }
+  }
+}
+
+// Kd-tree candidates give the inverted index's pairs, IoUs and scores restricted to cameras within
+// the bound; with a bound wider than the scene they give exactly the same pairs.
+TEST(CandidatePairs, NearbyEqualsInvertedIndexWithinTheBound) {
+  std::mt19937_64& rng = test::Rng();
+  for (int trial = 0; trial < 10; ++trial) {
+    const int num_images = 20 + static_cast<int>(rng() % 60);
+    std::vector<VisibleSet> sets(num_images);
+    std::vector<Eigen::Vector3d> axes, centres;
+    for (int i = 0; i < num_images; ++i) {
+      // Cameras on a line looking at a strip of points: nearby cameras share points.
+      const double x = 0.5 * i + 0.3 * (rng() % 5);
+      centres.emplace_back(x, 0, 0);
+      axes.push_back(Eigen::Vector3d::Random().normalized());
+      const uint32_t begin = static_cast<uint32_t>(10 * x);
+      for (uint32_t p = begin; p < begin + 40 + rng() % 40; ++p)
+        if (rng() % 4) sets[i].push_back(p);
+    }
+    OverlapOptions all;
+    all.min_iou = (trial % 2) * 0.1;
+    const auto reference = ComputeCandidatePairs(sets, axes, all);
+    for (const double bound : {1.5, 3.0, 1000.0}) {
+      OverlapOptions options = all;
+      options.max_camera_distance = bound;
+      const auto nearby = ComputeCandidatePairsNearby(sets, axes, centres, options);
+      std::vector<PairCandidate> expected;
+      for (const PairCandidate& c : reference)
+        if ((centres[c.image1] - centres[c.image2]).norm() <= bound) expected.push_back(c);
+      ASSERT_EQ(nearby.size(), expected.size()) << "bound " << bound;
+      for (size_t k = 0; k < nearby.size(); ++k) {
+        EXPECT_EQ(nearby[k].image1, expected[k].image1);
+        EXPECT_EQ(nearby[k].image2, expected[k].image2);
+        EXPECT_FLOAT_EQ(nearby[k].iou, expected[k].iou);
+        EXPECT_FLOAT_EQ(nearby[k].score, expected[k].score);
+      }
+      if (bound == 1000.0) {
+        EXPECT_EQ(nearby.size(), reference.size());
+      }
+      if (bound == 1.5) {
+        EXPECT_LT(nearby.size(), reference.size());
+      }
+    }
+  }
+  OverlapOptions bounded;
+  bounded.max_camera_distance = 2;
+  EXPECT_THROW(ComputeCandidatePairs({}, {}, bounded), std::logic_error);
+  bounded.max_camera_distance = -1;
+  EXPECT_NE(bounded.Check(), "");
+}
+
 // Ground truth: on a rendered room, the mesh-vertex IoU of every candidate pair ranks pairs like
 // the true overlap does (share of pixels of one frame that reproject into the other with consistent
 // depth, averaged over both directions): Spearman >= 0.9.

@@ -26,8 +26,7 @@ CommandResult RunCommand(const std::string& command) {
 CommandResult RunStage(const std::string& stage, const std::vector<std::string>& args) {
   std::string command = "'" + BinDir() + "/xvc-" + stage + "' --no-progress";
   if (stage == "run" || stage == "merge" || stage == "report" || stage == "export" ||
-      stage == "import-crops" || stage == "train" || stage == "infer" ||
-      stage == "sfm")
+      stage == "import-crops" || stage == "train" || stage == "infer" || stage == "sfm")
     command = "'" + BinDir() + "/xvc-" + stage + "'";
   for (const std::string& a : args) command += " '" + a + "'";
   return RunCommand(command);

@@ -196,6 +196,19 @@ TEST(StreetView, CityBlockPairsCamerasThatSeeTheSameFacade) {
   // Every two cameras of one target are a candidate pair (3 per target, 6 targets).
   EXPECT_EQ(same_target, 18);
   EXPECT_GE(selected, 6);
+
+  // Kd-tree candidates over the camera positions (the Street View workflow's setting): with a bound
+  // of twice the visibility distance they lose nothing, so the pairs are the same.
+  std::map<std::pair<int64_t, int64_t>, double> by_index;
+  for (const PairRecord& p : c.Pairs(scenes[0].scene_id))
+    by_index[{p.image1_id, p.image2_id}] = p.iou;
+  const test::CommandResult bounded = RunStage(
+      "overlap", {"--max-camera-distance", "120", "--catalogue", catalogue, "--log-level", "warn"});
+  ASSERT_EQ(bounded.exit_code, 0) << bounded.output;
+  std::map<std::pair<int64_t, int64_t>, double> by_kdtree;
+  for (const PairRecord& p : Catalogue(catalogue).Pairs(scenes[0].scene_id))
+    by_kdtree[{p.image1_id, p.image2_id}] = p.iou;
+  EXPECT_EQ(by_kdtree, by_index);
 }
 
 }  // namespace
