@@ -5,11 +5,12 @@
 //
 //   build/bench/bench_train [--preset vitb_small --batch 8 --batch 16] [--steps 3] [--profile P]
 //                           [--catalogue demo-output/catalogue.sqlite]
+#include <torch/csrc/autograd/profiler_legacy.h>
+
 #include <CLI/CLI.hpp>
 #include <chrono>
 #include <cstdio>
 #include <memory>
-#include <torch/csrc/autograd/profiler_legacy.h>
 
 #include "training/croco_model.h"
 #include "training/torch_runtime.h"

@@ -1,5 +1,6 @@
 #include "training/croco_model.h"
 
+#include <dlfcn.h>
 #include <unistd.h>
 
 #include <cmath>
@@ -29,13 +30,144 @@ torch::Tensor SplitHeads(const torch::Tensor& x, int heads) {
 
 torch::Tensor AttendAndMerge(const torch::Tensor& q, const torch::Tensor& k,
                              const torch::Tensor& v) {
-  const double scale = 1.0 / std::sqrt(static_cast<double>(q.size(-1)));
-  const torch::Tensor weights = torch::softmax(torch::matmul(q, k.transpose(-2, -1)) * scale, -1);
-  const torch::Tensor out = torch::matmul(weights, v);  // B x h x N x d
+  const torch::Tensor out = AttentionCore(q, k, v);  // B x h x N x d
   return out.transpose(1, 2).reshape({q.size(0), q.size(2), q.size(1) * q.size(3)});
 }
 
+// ---- fused CPU attention ----
+
+// The loaded BLAS's Fortran sgemm and OpenBLAS's thread control, looked up once (libtorch links
+// the system BLAS, so the symbols are in the process; nullptr when absent).
+using SgemmFn = void (*)(const char*, const char*, const int*, const int*, const int*, const float*,
+                         const float*, const int*, const float*, const int*, const float*, float*,
+                         const int*);
+SgemmFn Sgemm() {
+  static const SgemmFn f = reinterpret_cast<SgemmFn>(dlsym(RTLD_DEFAULT, "sgemm_"));
+  return f;
+}
+
+// OpenBLAS single-threaded for the guard's lifetime: the slices are parallel already.
+class SingleThreadedBlas {
+ public:
+  SingleThreadedBlas() {
+    using Set = void (*)(int);
+    using Get = int (*)();
+    static const Set set = reinterpret_cast<Set>(dlsym(RTLD_DEFAULT, "openblas_set_num_threads"));
+    static const Get get = reinterpret_cast<Get>(dlsym(RTLD_DEFAULT, "openblas_get_num_threads"));
+    if (set && get && (previous_ = get()) > 1) {
+      set_ = set;
+      set(1);
+    }
+  }
+  ~SingleThreadedBlas() {
+    if (set_) set_(previous_);
+  }
+  SingleThreadedBlas(const SingleThreadedBlas&) = delete;
+  SingleThreadedBlas& operator=(const SingleThreadedBlas&) = delete;
+
+ private:
+  void (*set_)(int) = nullptr;
+  int previous_ = 1;
+};
+
+// Row-major C (rows x cols) = alpha op(A) op(B) + beta C with leading dimensions (row strides):
+// column-major sgemm on the transposes, C^T = op(B)^T op(A)^T.
+void RowMajorGemm(bool trans_a, bool trans_b, int rows, int cols, int inner, float alpha,
+                  const float* a, int lda, const float* b, int ldb, float beta, float* c, int ldc) {
+  const char ta = trans_a ? 'T' : 'N', tb = trans_b ? 'T' : 'N';
+  Sgemm()(&tb, &ta, &cols, &rows, &inner, &alpha, b, &ldb, a, &lda, &beta, c, &ldc);
+}
+
+torch::Tensor Slice2d(float* data, int64_t rows, int64_t cols) {
+  return torch::from_blob(data, {rows, cols}, torch::TensorOptions().dtype(torch::kFloat32));
+}
+
+class FusedAttention : public torch::autograd::Function<FusedAttention> {
+ public:
+  // q: S x N x d, k, v: S x M x d, contiguous float32 (S = batch x heads).
+  static torch::Tensor forward(torch::autograd::AutogradContext* ctx, const torch::Tensor& q,
+                               const torch::Tensor& k, const torch::Tensor& v) {
+    const int64_t slices = q.size(0);
+    const int n = static_cast<int>(q.size(1)), m = static_cast<int>(k.size(1)),
+              d = static_cast<int>(q.size(2));
+    const float scale = static_cast<float>(1.0 / std::sqrt(static_cast<double>(d)));
+    torch::Tensor p = torch::empty({slices, n, m}, q.options());
+    torch::Tensor out = torch::empty({slices, n, d}, q.options());
+    const float *qd = q.data_ptr<float>(), *kd = k.data_ptr<float>(), *vd = v.data_ptr<float>();
+    float *pd = p.data_ptr<float>(), *od = out.data_ptr<float>();
+    {
+      SingleThreadedBlas single;
+      at::parallel_for(0, slices, 1, [&](int64_t begin, int64_t end) {
+        torch::Tensor scores = torch::empty({n, m}, q.options());
+        float* sd = scores.data_ptr<float>();
+        for (int64_t i = begin; i < end; ++i) {
+          const float *qi = qd + i * n * d, *ki = kd + i * m * d, *vi = vd + i * m * d;
+          float* pi = pd + i * n * m;
+          RowMajorGemm(false, true, n, m, d, scale, qi, d, ki, d, 0.0f, sd, m);  // scale q k^T
+          torch::Tensor p_slice = Slice2d(pi, n, m);
+          at::_softmax_out(p_slice, scores, 1, false);
+          RowMajorGemm(false, false, n, d, m, 1.0f, pi, m, vi, d, 0.0f, od + i * n * d, d);
+        }
+      });
+    }
+    ctx->save_for_backward({q, k, v, p});
+    return out;
+  }
+
+  static torch::autograd::variable_list backward(torch::autograd::AutogradContext* ctx,
+                                                 torch::autograd::variable_list grads) {
+    const auto saved = ctx->get_saved_variables();
+    const torch::Tensor &q = saved[0], &k = saved[1], &v = saved[2], &p = saved[3];
+    const torch::Tensor grad_out = grads[0].contiguous();
+    const int64_t slices = q.size(0);
+    const int n = static_cast<int>(q.size(1)), m = static_cast<int>(k.size(1)),
+              d = static_cast<int>(q.size(2));
+    const float scale = static_cast<float>(1.0 / std::sqrt(static_cast<double>(d)));
+    torch::Tensor dq = torch::empty_like(q), dk = torch::empty_like(k), dv = torch::empty_like(v);
+    const float *qd = q.data_ptr<float>(), *kd = k.data_ptr<float>(), *vd = v.data_ptr<float>(),
+                *pd = p.data_ptr<float>(), *god = grad_out.data_ptr<float>();
+    float *dqd = dq.data_ptr<float>(), *dkd = dk.data_ptr<float>(), *dvd = dv.data_ptr<float>();
+    {
+      SingleThreadedBlas single;
+      at::parallel_for(0, slices, 1, [&](int64_t begin, int64_t end) {
+        torch::Tensor dp = torch::empty({n, m}, q.options()),
+                      ds = torch::empty({n, m}, q.options());
+        float *dpd = dp.data_ptr<float>(), *dsd = ds.data_ptr<float>();
+        for (int64_t i = begin; i < end; ++i) {
+          const float *qi = qd + i * n * d, *ki = kd + i * m * d, *vi = vd + i * m * d,
+                      *pi = pd + i * n * m, *goi = god + i * n * d;
+          RowMajorGemm(true, false, m, d, n, 1.0f, pi, m, goi, d, 0.0f, dvd + i * m * d, d);
+          RowMajorGemm(false, true, n, m, d, 1.0f, goi, d, vi, d, 0.0f, dpd, m);  // dP = dO V^T
+          // dS = P * (dP - rowsum(dP * P)), ATen's vectorised softmax backward on the slice.
+          at::_softmax_backward_data_out(ds, dp, Slice2d(const_cast<float*>(pi), n, m), 1,
+                                         torch::kFloat32);
+          RowMajorGemm(false, false, n, d, m, scale, dsd, m, ki, d, 0.0f, dqd + i * n * d, d);
+          RowMajorGemm(true, false, m, d, n, scale, dsd, m, qi, d, 0.0f, dkd + i * m * d, d);
+        }
+      });
+    }
+    return {dq, dk, dv};
+  }
+};
+
 }  // namespace
+
+torch::Tensor AttentionCore(const torch::Tensor& q, const torch::Tensor& k, const torch::Tensor& v,
+                            bool use_fused) {
+  const auto b = q.size(0), heads = q.size(1), n = q.size(2), d = q.size(3), m = k.size(2);
+  const bool fusable = use_fused && Sgemm() && q.device().is_cpu() &&
+                       q.scalar_type() == torch::kFloat32 && k.scalar_type() == torch::kFloat32 &&
+                       v.scalar_type() == torch::kFloat32 && n * m * d < (int64_t{1} << 31);
+  if (!fusable) {
+    const double scale = 1.0 / std::sqrt(static_cast<double>(d));
+    const torch::Tensor weights = torch::softmax(torch::matmul(q * scale, k.transpose(-2, -1)), -1);
+    return torch::matmul(weights, v);
+  }
+  const torch::Tensor out = FusedAttention::apply(q.reshape({b * heads, n, d}).contiguous(),
+                                                  k.reshape({b * heads, m, d}).contiguous(),
+                                                  v.reshape({b * heads, m, d}).contiguous());
+  return out.view({b, heads, n, d});
+}
 
 // ---- configuration ----
 

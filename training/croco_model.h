@@ -57,6 +57,16 @@ class Rope2d {
   torch::Tensor cos_, sin_signed_;  // grid^2 x head_dim
 };
 
+// The attention core softmax(q k^T / sqrt(d)) v for q: B x heads x N x d and k, v: B x heads x M x
+// d (any strides), returned B x heads x N x d. On CPU float32 it is one autograd function whose
+// forward and backward run each (batch, head) slice's products (BLAS sgemm, single-threaded),
+// softmax and softmax backward while the slice is in cache, the slices in parallel on ATen's
+// threads: ATen's bmm runs these 196 x 64 products one after another with multi-threaded BLAS,
+// which cost a fifth of a vitb_small step (docs/benchmarks.md). Elsewhere, or with
+// use_fused = false, it is the composite of matmul and softmax (the reference).
+torch::Tensor AttentionCore(const torch::Tensor& q, const torch::Tensor& k, const torch::Tensor& v,
+                            bool use_fused = true);
+
 // Per-forward RoPE rows for a token sequence (undefined tensors for cosine embeddings).
 struct RopeRows {
   torch::Tensor cos, sin;

@@ -23,12 +23,13 @@ TEST(Sfm, ColmapOnRenderedFramesMatchesGroundTruthAndFeedsTheMegaDepthPath) {
                           "--fps", "4", "--cell-m", "0.05", "--texture-scale", "0.15",
                           "--log-level", "warn", "--no-progress"});
   ASSERT_EQ(r.exit_code, 0) << r.output;
-  const std::vector<std::string> sfm = {"--images",        dir.File("raw/42000009/vga_wide"),
-                                        "--root",          dir.File("mega"),
-                                        "--scene",         "0001",
-                                        "--single-camera", "--camera-model",
-                                        "PINHOLE",         "--matcher",
-                                        "sequential"};
+  const std::vector<std::string> sfm = {"--images", dir.File("raw/42000009/vga_wide"), "--root",
+                                        dir.File("mega"), "--scene", "0001", "--single-camera",
+                                        "--camera-model", "PINHOLE", "--matcher", "sequential",
+                                        // COLMAP's multi-threaded mapper sometimes splits the
+                                        // sequence (seen under load: 5 + 5 + 3 frames) and a
+                                        // 3-frame fragment can be mirrored: keep >= 5 frames.
+                                        "--min-model-size", "5"};
   r = RunStage("sfm", sfm);
   ASSERT_EQ(r.exit_code, 0) << r.output;
   EXPECT_NE(r.output.find("3 steps run, 0 skipped"), std::string::npos) << r.output;

@@ -2,8 +2,10 @@
 // RoPE 2D against a direct transcription of its definition, the loss, and a short overfit.
 #include "training/croco_model.h"
 
+#include <dlfcn.h>
 #include <gtest/gtest.h>
 
+#include <array>
 #include <cmath>
 #include <cstdio>
 #include <map>
@@ -139,6 +141,46 @@ TEST(Rope2d, MatchesTheDefinitionAndDependsOnRelativePositionsOnly) {
   EXPECT_NEAR(d1, d2, 1e-4);
   EXPECT_GT(std::abs(d1 - d3), 1e-3);
   EXPECT_LT((at(q, 0, 0) - q).abs().max().item<float>(), 1e-6);  // position 0: identity
+}
+
+// The fused CPU attention (per-slice sgemm, softmax and their backward, slices in parallel) gives
+// the composite matmul/softmax's output and gradients, for self- and cross-attention shapes and
+// permuted (non-contiguous) inputs, and leaves OpenBLAS's thread count as it found it.
+TEST(AttentionCore, FusedEqualsCompositeForwardAndBackward) {
+  torch::manual_seed(3);
+  using Shape = std::array<int64_t, 5>;  // batch, heads, N, M, d
+  for (const Shape& shape :
+       {Shape{2, 3, 7, 11, 8}, Shape{2, 12, 196, 196, 64}, Shape{3, 4, 196, 20, 32}}) {
+    const auto [b, h, n, m, d] = shape;
+    // B x N x h x d permuted to B x h x N x d, as the model's heads are.
+    const torch::Tensor q0 = torch::randn({b, n, h, d}), k0 = torch::randn({b, m, h, d}),
+                        v0 = torch::randn({b, m, h, d}), g = torch::randn({b, h, n, d});
+    torch::Tensor grads[2][3], outs[2];
+    for (const bool fused : {false, true}) {
+      const torch::Tensor q = q0.clone().requires_grad_(), k = k0.clone().requires_grad_(),
+                          v = v0.clone().requires_grad_();
+      const torch::Tensor out = AttentionCore(q.permute({0, 2, 1, 3}), k.permute({0, 2, 1, 3}),
+                                              v.permute({0, 2, 1, 3}), fused);
+      ASSERT_EQ(out.sizes(), torch::IntArrayRef({b, h, n, d}));
+      (out * g).sum().backward();
+      outs[fused] = out.detach();
+      grads[fused][0] = q.grad();
+      grads[fused][1] = k.grad();
+      grads[fused][2] = v.grad();
+    }
+    EXPECT_TRUE(torch::allclose(outs[1], outs[0], 1e-4, 1e-5)) << n << "x" << m;
+    for (int t = 0; t < 3; ++t)
+      EXPECT_TRUE(torch::allclose(grads[1][t], grads[0][t], 1e-3, 1e-4))
+          << "gradient " << t << ", " << n << "x" << m << ": max difference "
+          << (grads[1][t] - grads[0][t]).abs().max().item<double>();
+  }
+  using Get = int (*)();
+  if (auto get = reinterpret_cast<Get>(dlsym(RTLD_DEFAULT, "openblas_get_num_threads"))) {
+    const int before = get();
+    AttentionCore(torch::randn({1, 2, 16, 8}), torch::randn({1, 2, 16, 8}),
+                  torch::randn({1, 2, 16, 8}));
+    EXPECT_EQ(get(), before);
+  }
 }
 
 TEST(CrocoNet, PatchLayoutAndMaskedNormalisedLoss) {
