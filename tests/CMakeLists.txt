@@ -41,7 +41,8 @@ if(XVC_FUZZ_ENABLED)
                   ${PROJECT_SOURCE_DIR}/geometry/pose.cc)
   set(fuzz_colmap_binary_sources ${PROJECT_SOURCE_DIR}/geometry/colmap.cc ${PROJECT_SOURCE_DIR}/geometry/camera_models.cc)
   set(fuzz_ply_sources ${PROJECT_SOURCE_DIR}/geometry/mesh.cc)
-  foreach(target colmap_binary ply)
+  set(fuzz_image_check_sources ${PROJECT_SOURCE_DIR}/geometry/image_check.cc)
+  foreach(target colmap_binary ply image_check)
     set(output ${PROJECT_BINARY_DIR}/tests/fuzz_${target})
     add_custom_command(
       OUTPUT ${output}
