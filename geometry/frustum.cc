@@ -50,6 +50,11 @@ class FrustumGrid {
              std::tie(b.index.z(), b.index.y(), b.index.x());
     });
   }
+  // A cell's unique 64-bit key (indices are below 2^20, checked in the constructor).
+  static uint64_t Key(int x, int y, int z) {
+    return (uint64_t(uint32_t(x)) << 42) | (uint64_t(uint32_t(y)) << 21) | uint32_t(z);
+  }
+  static uint64_t Key(const Cell& c) { return Key(c.index.x(), c.index.y(), c.index.z()); }
   const std::vector<Cell>& Cells() const { return cells_; }
   Eigen::Vector3d CellMin(const Cell& c) const { return origin_ + c.index.cast<double>() * cell_; }
   double CellSize() const { return cell_; }
@@ -59,9 +64,6 @@ class FrustumGrid {
     const Eigen::Vector3d r = (p - origin_) / cell_;
     return Eigen::Vector3i(static_cast<int>(std::floor(r.x())), static_cast<int>(std::floor(r.y())),
                            static_cast<int>(std::floor(r.z())));
-  }
-  static uint64_t Key(int x, int y, int z) {
-    return (uint64_t(uint32_t(x)) << 42) | (uint64_t(uint32_t(y)) << 21) | uint32_t(z);
   }
   double cell_;
   Eigen::Vector3d origin_;
@@ -104,16 +106,6 @@ double Frustum::Volume() const {
   return (x_hi_ - x_lo_) * (y_hi_ - y_lo_) * far_ * far_ * far_ / 3.0;
 }
 
-Eigen::Vector3d Frustum::Sample(std::mt19937_64* rng) const {
-  std::uniform_real_distribution<double> uniform(0.0, 1.0);
-  // Cross-sections grow as z^2: z = far * u^(1/3) and uniform x/z, y/z give a uniform density.
-  const double z = far_ * std::cbrt(uniform(*rng));
-  const double x = x_lo_ + (x_hi_ - x_lo_) * uniform(*rng),
-               y = y_lo_ + (y_hi_ - y_lo_) * uniform(*rng);
-  return cam_from_world_rotation_.transpose() *
-         (Eigen::Vector3d(x, y, 1.0) * z - cam_from_world_translation_);
-}
-
 std::vector<std::vector<uint32_t>> FrustumSampleSets(const std::vector<CameraView>& views,
                                                      const FrustumOptions& options,
                                                      size_t* num_samples) {
@@ -147,10 +139,7 @@ std::vector<std::vector<uint32_t>> FrustumSampleSets(const std::vector<CameraVie
           std::vector<uint32_t> inside;
           for (size_t c = r.begin(); c != r.end(); ++c) {
             const FrustumGrid::Cell& cell_c = cells[c];
-            std::mt19937_64 rng(options.seed * 0x9E3779B97F4A7C15ull ^
-                                (uint64_t(uint32_t(cell_c.index.x())) << 42 |
-                                 uint64_t(uint32_t(cell_c.index.y())) << 21 |
-                                 uint32_t(cell_c.index.z())));
+            std::mt19937_64 rng(options.seed * 0x9E3779B97F4A7C15ull ^ FrustumGrid::Key(cell_c));
             std::poisson_distribution<int64_t> count(expected_per_cell);
             std::uniform_real_distribution<double> uniform(0.0, 1.0);
             const Eigen::Vector3d lo = grid.CellMin(cell_c);

@@ -39,8 +39,6 @@ class Frustum {
   bool Contains(const Eigen::Vector3d& point_in_world) const;
   const Eigen::AlignedBox3d& Box() const { return box_; }
   double Volume() const;
-  // A point drawn uniformly inside the frustum.
-  Eigen::Vector3d Sample(std::mt19937_64* rng) const;
 
  private:
   Eigen::Matrix3d cam_from_world_rotation_;

@@ -28,6 +28,23 @@ PairCandidate MakeCandidate(uint32_t i, uint32_t j, uint32_t shared, size_t size
   return c;
 }
 
+uint32_t MaxPointId(const std::vector<VisibleSet>& visible) {
+  uint32_t max_point = 0;
+  for (const VisibleSet& set : visible)
+    if (!set.empty()) max_point = std::max(max_point, set.back());
+  return max_point;
+}
+
+// Per-image candidate lists in image order: the result, sorted by (image1, image2).
+std::vector<PairCandidate> Concatenate(const std::vector<std::vector<PairCandidate>>& per_image) {
+  std::vector<PairCandidate> pairs;
+  size_t total = 0;
+  for (const auto& list : per_image) total += list.size();
+  pairs.reserve(total);
+  for (const auto& list : per_image) pairs.insert(pairs.end(), list.begin(), list.end());
+  return pairs;
+}
+
 int ThreadCount(int requested) {
   return requested > 0 ? requested : tbb::this_task_arena::max_concurrency();
 }
@@ -58,9 +75,7 @@ std::vector<PairCandidate> ComputeCandidatePairs(
   XVC_CHECK(options.max_camera_distance == 0,
             "a camera-distance bound needs the camera centres: use ComputeCandidatePairsNearby");
   const uint32_t num_images = static_cast<uint32_t>(visible.size());
-  uint32_t max_point = 0;
-  for (const VisibleSet& set : visible)
-    if (!set.empty()) max_point = std::max(max_point, set.back());
+  const uint32_t max_point = MaxPointId(visible);
 
   // Inverted index in CSR form: for every point, the images that see it, in increasing image order.
   std::vector<uint32_t> offsets(static_cast<size_t>(max_point) + 2, 0);
@@ -105,12 +120,7 @@ std::vector<PairCandidate> ComputeCandidatePairs(
           }
         });
   });
-  std::vector<PairCandidate> pairs;
-  size_t total = 0;
-  for (const auto& list : per_image) total += list.size();
-  pairs.reserve(total);
-  for (auto& list : per_image) pairs.insert(pairs.end(), list.begin(), list.end());
-  return pairs;
+  return Concatenate(per_image);
 }
 
 std::vector<std::vector<uint32_t>> NearbyCameras(
@@ -167,9 +177,7 @@ std::vector<PairCandidate> ComputeCandidatePairsNearby(
   const uint32_t num_images = static_cast<uint32_t>(visible.size());
   const std::vector<std::vector<uint32_t>> neighbours =
       NearbyCameras(camera_centres_in_world, options.max_camera_distance, options.num_threads);
-  uint32_t max_point = 0;
-  for (const VisibleSet& set : visible)
-    if (!set.empty()) max_point = std::max(max_point, set.back());
+  const uint32_t max_point = MaxPointId(visible);
   std::vector<std::vector<PairCandidate>> per_image(num_images);
   tbb::task_arena arena(ThreadCount(options.num_threads));
   arena.execute([&] {
@@ -198,12 +206,7 @@ std::vector<PairCandidate> ComputeCandidatePairsNearby(
           }
         });
   });
-  std::vector<PairCandidate> pairs;
-  size_t total = 0;
-  for (const auto& list : per_image) total += list.size();
-  pairs.reserve(total);
-  for (auto& list : per_image) pairs.insert(pairs.end(), list.begin(), list.end());
-  return pairs;
+  return Concatenate(per_image);
 }
 
 std::vector<PairCandidate> ComputeCandidatePairsNaive(

@@ -6,11 +6,7 @@
 
 int main(int argc, char** argv) {
   using namespace xvc;
-  CLI::App app(
-      "Candidate pairs per scene: IoU of visible sets (inverted index or kd-tree neighbours), "
-      "angle, "
-      "score.",
-      "overlap");
+  CLI::App app("Candidate pairs per scene: IoU of visible sets, angle, score.", "overlap");
   CommonStageOptions common;
   OverlapStageOptions options;
   AddCommonOptions(&app, &common);
@@ -20,7 +16,7 @@ int main(int argc, char** argv) {
                  "... and at least this many shared points");
   app.add_option("--max-camera-distance", options.overlap.max_camera_distance,
                  "> 0: pair only images whose camera centres are at most this far apart (model "
-                 "units; kd-tree candidates, sorted-set IoU); 0 = every pair sharing a point");
+                 "units; kd-tree candidates); 0 = every pair sharing a point (inverted index)");
   app.add_option(
       "--same-session-factor", options.same_session_factor,
       "IoU factor for two images of one capture session (< 0 = auto: 0.8 for kapture, else 1)");

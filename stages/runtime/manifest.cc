@@ -20,7 +20,7 @@ DatasetManifest ReadManifest(const std::string& path) {
   manifest.kind = YamlString(path, root, "kind", true);
   manifest.description = YamlString(path, root, "description", false);
   static const std::vector<std::string> kKinds = {"arkitscenes", "colmap", "megadepth", "kapture",
-                                                   "streetview"};
+                                                  "streetview"};
   if (std::find(kKinds.begin(), kKinds.end(), manifest.kind) == kKinds.end()) {
     throw DataError(path, LineLocation(YamlLine(root["kind"])),
                     "key 'kind': unknown dataset kind '" + manifest.kind +

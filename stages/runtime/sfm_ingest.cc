@@ -185,8 +185,9 @@ IngestedScene ReadSfmUnit(const DatasetManifest& manifest, const SfmUnit& unit,
   IngestedScene scene;
   if (unit.model_path.empty()) {
     const std::string where = manifest.kind == "megadepth" ? "sparse/manhattan/<k>/"
-                              : manifest.kind == "kapture" ? "sensors/sensors.txt"
-                                                           : "sparse/, sparse/<k>/ or reconstruction/";
+                              : manifest.kind == "kapture"
+                                  ? "sensors/sensors.txt"
+                                  : "sparse/, sparse/<k>/ or reconstruction/";
     throw DataError((root / unit.scene_path).string(), "",
                     "no " + manifest.kind + " model (" + where + ")");
   }

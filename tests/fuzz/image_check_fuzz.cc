@@ -1,6 +1,6 @@
 // libFuzzer target for the PNG and JPEG structure checks run on every frame at ingest
-// (geometry/image_check.h). A DataError is an expected rejection; a crash, a sanitizer report or any
-// other exception is a bug.
+// (geometry/image_check.h). A DataError is an expected rejection; a crash, a sanitizer report or
+// any other exception is a bug.
 #include <unistd.h>
 
 #include <cstdint>
