@@ -4,7 +4,11 @@
 // and the data loader alone.
 //
 //   build/bench/bench_train [--preset vitb_small --batch 8 --batch 16] [--steps 3] [--profile P]
-//                           [--catalogue demo-output/catalogue.sqlite]
+//                           [--no-reference] [--catalogue demo-output/catalogue.sqlite]
+//
+// By default each configuration is timed twice, steps interleaved: with xvc's runtime (caching
+// allocator, fused CPU kernels) and with the reference (LibTorch's default allocator, ATen's
+// composite attention and GELU), so that the speed-up is a same-run ratio.
 #include <torch/csrc/autograd/profiler_legacy.h>
 
 #include <CLI/CLI.hpp>
@@ -40,15 +44,38 @@ double ForwardFlopsPerPair(const CrocoConfig& c) {
 
 }  // namespace
 
+// One configuration of the CPU runtime: xvc's (caching allocator, fused kernels) or the
+// reference (LibTorch's default allocator, ATen's composite operators).
+struct Runtime {
+  const char* name;
+  bool optimised;
+  void Apply() const {
+    UseCachingCpuAllocator(optimised);
+    UseFusedCpuKernels(optimised);
+  }
+};
+
+double PeakGflops() {
+  double peak = 0;
+  for (int n : {2048, 3072}) peak = std::max(peak, MeasureMatmulGflops(n, 8));
+  return peak;
+}
+
 int main(int argc, char** argv) {
+  xvc::EnsureThreadWaitEnvironment(argv);  // first: it may re-execute the program
   std::vector<std::string> presets = {"vitb_small", "tiny"};
   std::vector<int> batches = {8, 16};
   int steps = 3;
+  bool reference = true;
   std::string catalogue;
   CLI::App app("Training benchmark");
   app.add_option("--preset", presets);
   app.add_option("--batch", batches);
-  app.add_option("--steps", steps, "Timed steps per configuration (after one warm-up step)");
+  app.add_option("--steps", steps, "Timed steps per configuration (after one warm-up step)")
+      ->check(CLI::PositiveNumber);
+  app.add_flag("--reference,!--no-reference", reference,
+               "Also time the reference runtime (default allocator, ATen's composite attention "
+               "and GELU), its steps interleaved with xvc's, for a same-run ratio");
   app.add_option("--catalogue", catalogue,
                  "Also time the data loader alone on this catalogue's crops");
   TorchThreadOptions threads;
@@ -56,17 +83,27 @@ int main(int argc, char** argv) {
   app.add_option("--blas-threads", threads.blas_threads, "OpenBLAS threads (0 = all cores)");
   std::string profile;
   app.add_option("--profile", profile,
-                 "Write a chrome://tracing file of one timed step of each configuration (ATen's "
-                 "profiler) to PROFILE.<preset>.<batch>.json; bench/profile_summary.py sums it "
-                 "by operator");
+                 "Write a chrome://tracing file of one more step of each configuration (ATen's "
+                 "profiler, xvc's runtime) to PROFILE.<preset>.<batch>.json; "
+                 "bench/profile_summary.py sums it by operator");
   CLI11_PARSE(app, argc, argv);
   ConfigureTorchThreads(threads);
-  const double peak = MeasureMatmulGflops(2048, 5);
+  std::vector<Runtime> runtimes = {{"xvc", true}};
+  if (reference) runtimes.insert(runtimes.begin(), Runtime{"reference", false});
+  // The peak: the best of 2048^2 and 3072^2 products (into a preallocated output), before and
+  // after the training steps; the larger is used.
+  UseCachingCpuAllocator(true);
+  const double peak_before = PeakGflops();
   std::printf(
-      "machine: %d torch threads, %d BLAS threads (0 = all cores), %s BLAS, torch::mm 2048 peak "
-      "%.1f "
-      "GFLOP/s\n",
-      torch::get_num_threads(), threads.blas_threads, BlasKind().c_str(), peak);
+      "machine: %d torch threads, %d BLAS threads (0 = all cores), %s BLAS, torch::mm peak "
+      "%.1f GFLOP/s before the steps\n",
+      torch::get_num_threads(), threads.blas_threads, BlasKind().c_str(), peak_before);
+  struct Result {
+    std::string label;
+    int batch;
+    double seconds_per_step, flops;
+  };
+  std::vector<Result> results;
   for (const std::string& preset : presets) {
     for (int batch : batches) {
       torch::manual_seed(0);
@@ -75,23 +112,35 @@ int main(int argc, char** argv) {
                                     torch::optim::AdamWOptions(1e-4).betas({0.9, 0.95}));
       const torch::Tensor img1 = torch::randn({batch, 3, 224, 224}),
                           img2 = torch::randn({batch, 3, 224, 224});
-      double total = 0;
-      for (int s = 0; s <= steps; ++s) {
+      auto step = [&] {
         const torch::Tensor mask = net->RandomMask(batch);
-        std::unique_ptr<torch::autograd::profiler::RecordProfile> recording;
-        if (!profile.empty() && s == steps)  // the last step, not timed
-          recording = std::make_unique<torch::autograd::profiler::RecordProfile>(
-              profile + "." + preset + "." + std::to_string(batch) + ".json");
         const double start = Now();
         const CrocoOutput out = net->forward(img1, img2, mask);
         const torch::Tensor loss = MaskedMseLoss(out.prediction, out.mask, out.target);
         optimizer.zero_grad();
         loss.backward();
         optimizer.step();
-        if (s > 0 && !recording) total += Now() - start;
+        return Now() - start;
+      };
+      std::vector<double> total(runtimes.size(), 0);
+      for (int s = 0; s <= steps; ++s) {  // step 0 warms up each runtime
+        for (size_t r = 0; r < runtimes.size(); ++r) {
+          runtimes[r].Apply();
+          const double seconds = step();
+          if (s > 0) total[r] += seconds;
+        }
       }
-      const double per_step = total / (profile.empty() ? steps : steps - 1);
+      if (!profile.empty()) {
+        runtimes.back().Apply();
+        torch::autograd::profiler::RecordProfile recording(profile + "." + preset + "." +
+                                                           std::to_string(batch) + ".json");
+        step();
+      }
       const double flops = 3 * ForwardFlopsPerPair(net->config) * batch;
+      for (size_t r = 0; r < runtimes.size(); ++r) {
+        results.push_back({preset + " batch " + std::to_string(batch) + " " + runtimes[r].name,
+                           batch, total[r] / steps, flops});
+      }
       // RoPE alone: the same Apply calls a forward makes (q and k of every attention), timed on
       // tensors of the same shapes; the backward of an elementwise op costs about the same again.
       double rope = 0;
@@ -115,14 +164,25 @@ int main(int argc, char** argv) {
                time_apply(dec, c.dec_heads, c.dec_dim, n, 4 * c.dec_depth);
       }
       std::printf(
-          "%s batch %d: %.2f s/step, %.1f images/s (2 per pair), %.1f model GFLOP/step, %.1f "
-          "GFLOP/s = %.0f%% "
-          "of torch::mm; RoPE forward %.1f ms/step (%.1f%%, about twice that with its backward)\n",
-          preset.c_str(), batch, per_step, 2.0 * batch / per_step, flops / 1e9,
-          flops / per_step / 1e9, 100 * flops / per_step / 1e9 / peak, 1000 * rope,
-          100 * rope / per_step);
+          "%s batch %d: RoPE forward %.1f ms/step (%.1f%% of xvc's step, about twice that "
+          "with its backward)\n",
+          preset.c_str(), batch, 1000 * rope, 100 * rope / (total.back() / steps));
       std::fflush(stdout);
     }
+  }
+  const double peak = std::max(peak_before, PeakGflops());
+  std::printf("torch::mm peak %.1f GFLOP/s (the larger of before and after the steps)\n", peak);
+  for (size_t i = 0; i < results.size(); ++i) {
+    const Result& r = results[i];
+    std::printf(
+        "%s: %.2f s/step, %.1f images/s (2 per pair), %.1f model GFLOP/step, %.1f GFLOP/s = "
+        "%.0f%% of torch::mm",
+        r.label.c_str(), r.seconds_per_step, 2.0 * r.batch / r.seconds_per_step, r.flops / 1e9,
+        r.flops / r.seconds_per_step / 1e9, 100 * r.flops / r.seconds_per_step / 1e9 / peak);
+    if (reference && i % 2 == 1)
+      std::printf("; %.2fx the reference's speed",
+                  results[i - 1].seconds_per_step / r.seconds_per_step);
+    std::printf("\n");
   }
   if (!catalogue.empty()) {
     DataOptions data;

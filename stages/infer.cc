@@ -3,9 +3,11 @@
 #include <spdlog/spdlog.h>
 
 #include "stages/runtime/stage.h"
+#include "training/torch_runtime.h"
 #include "training/trainer.h"
 
 int main(int argc, char** argv) {
+  xvc::EnsureThreadWaitEnvironment(argv);  // first: it may re-execute the program
   using namespace xvc;
   CLI::App app("Completes image 1 (masked) from image 2 with a CroCo v2 model.", "infer");
   croco::InferOptions options;

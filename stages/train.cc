@@ -3,9 +3,11 @@
 #include <spdlog/spdlog.h>
 
 #include "stages/runtime/stage.h"
+#include "training/torch_runtime.h"
 #include "training/trainer.h"
 
 int main(int argc, char** argv) {
+  xvc::EnsureThreadWaitEnvironment(argv);  // first: it may re-execute the program
   using namespace xvc;
   CLI::App app("CroCo v2 pre-training (LibTorch) on extracted crop pairs; rerun to resume.",
                "train");
@@ -47,6 +49,10 @@ int main(int argc, char** argv) {
                  "Steps between completion figures (0 = end only)");
   app.add_option("--log-every", options.log_every, "Steps between progress lines");
   app.add_option("--threads", options.threads, "LibTorch threads (0 = all cores)");
+  app.add_flag("--caching-allocator,!--no-caching-allocator", options.caching_allocator,
+               "CPU tensors from xvc's caching allocator (default on)");
+  app.add_flag("--fused-kernels,!--reference-kernels", options.fused_cpu_kernels,
+               "Fused CPU attention and GELU kernels, or ATen's composite operators (reference)");
   app.add_option("--init", options.init_weights,
                  "Start from this state dict (xvc export or re-saved CroCo checkpoint)");
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");

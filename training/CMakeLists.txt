@@ -1,6 +1,9 @@
 xvc_add_library(NAME training
   SRCS
+    cpu_kernels.cc
     croco_model.cc
     torch_runtime.cc
     trainer.cc
   DEPS xvc::runtime ${TORCH_LIBRARIES} opencv_imgcodecs opencv_imgproc)
+# The kernels rely on loop vectorisation, which -O2 (RelWithDebInfo) leaves out.
+set_source_files_properties(cpu_kernels.cc PROPERTIES COMPILE_OPTIONS "-O3;-fopenmp-simd")

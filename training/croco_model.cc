@@ -3,6 +3,7 @@
 #include <dlfcn.h>
 #include <unistd.h>
 
+#include <atomic>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
@@ -10,6 +11,8 @@
 #include <map>
 #include <sstream>
 #include <stdexcept>
+
+#include "training/cpu_kernels.h"
 
 namespace xvc::croco {
 namespace {
@@ -36,16 +39,6 @@ torch::Tensor AttendAndMerge(const torch::Tensor& q, const torch::Tensor& k,
 
 // ---- fused CPU attention ----
 
-// The loaded BLAS's Fortran sgemm and OpenBLAS's thread control, looked up once (libtorch links
-// the system BLAS, so the symbols are in the process; nullptr when absent).
-using SgemmFn = void (*)(const char*, const char*, const int*, const int*, const int*, const float*,
-                         const float*, const int*, const float*, const int*, const float*, float*,
-                         const int*);
-SgemmFn Sgemm() {
-  static const SgemmFn f = reinterpret_cast<SgemmFn>(dlsym(RTLD_DEFAULT, "sgemm_"));
-  return f;
-}
-
 // OpenBLAS single-threaded for the guard's lifetime: the slices are parallel already.
 class SingleThreadedBlas {
  public:
@@ -70,103 +63,232 @@ class SingleThreadedBlas {
   int previous_ = 1;
 };
 
-// Row-major C (rows x cols) = alpha op(A) op(B) + beta C with leading dimensions (row strides):
-// column-major sgemm on the transposes, C^T = op(B)^T op(A)^T.
-void RowMajorGemm(bool trans_a, bool trans_b, int rows, int cols, int inner, float alpha,
-                  const float* a, int lda, const float* b, int ldb, float beta, float* c, int ldc) {
-  const char ta = trans_a ? 'T' : 'N', tb = trans_b ? 'T' : 'N';
-  Sgemm()(&tb, &ta, &cols, &rows, &inner, &alpha, b, &ldb, a, &lda, &beta, c, &ldc);
-}
+// A B x heads attention over token-major activations: q rows (B x n, at q_row floats apart, head
+// h at column h * d), k and v rows (B x m), RoPE rows B x T x d (null: none).
+struct AttentionLayout {
+  int64_t batch = 0, heads = 0, n = 0, m = 0, d = 0;
+  const float *q = nullptr, *k = nullptr, *v = nullptr;
+  int64_t q_row = 0, k_row = 0, v_row = 0;
+  const float *q_cos = nullptr, *q_sin = nullptr, *k_cos = nullptr, *k_sin = nullptr;
 
-torch::Tensor Slice2d(float* data, int64_t rows, int64_t cols) {
-  return torch::from_blob(data, {rows, cols}, torch::TensorOptions().dtype(torch::kFloat32));
-}
-
-class FusedAttention : public torch::autograd::Function<FusedAttention> {
- public:
-  // q: S x N x d, k, v: S x M x d, contiguous float32 (S = batch x heads).
-  static torch::Tensor forward(torch::autograd::AutogradContext* ctx, const torch::Tensor& q,
-                               const torch::Tensor& k, const torch::Tensor& v) {
-    const int64_t slices = q.size(0);
-    const int n = static_cast<int>(q.size(1)), m = static_cast<int>(k.size(1)),
-              d = static_cast<int>(q.size(2));
-    const float scale = static_cast<float>(1.0 / std::sqrt(static_cast<double>(d)));
-    torch::Tensor p = torch::empty({slices, n, m}, q.options());
-    torch::Tensor out = torch::empty({slices, n, d}, q.options());
-    const float *qd = q.data_ptr<float>(), *kd = k.data_ptr<float>(), *vd = v.data_ptr<float>();
-    float *pd = p.data_ptr<float>(), *od = out.data_ptr<float>();
-    {
-      SingleThreadedBlas single;
-      at::parallel_for(0, slices, 1, [&](int64_t begin, int64_t end) {
-        torch::Tensor scores = torch::empty({n, m}, q.options());
-        float* sd = scores.data_ptr<float>();
-        for (int64_t i = begin; i < end; ++i) {
-          const float *qi = qd + i * n * d, *ki = kd + i * m * d, *vi = vd + i * m * d;
-          float* pi = pd + i * n * m;
-          RowMajorGemm(false, true, n, m, d, scale, qi, d, ki, d, 0.0f, sd, m);  // scale q k^T
-          torch::Tensor p_slice = Slice2d(pi, n, m);
-          at::_softmax_out(p_slice, scores, 1, false);
-          RowMajorGemm(false, false, n, d, m, 1.0f, pi, m, vi, d, 0.0f, od + i * n * d, d);
-        }
-      });
+  kernels::AttentionSlice Slice(int64_t index) const {
+    const int64_t b = index / heads, h = index % heads;
+    kernels::AttentionSlice s;
+    s.n = static_cast<int>(n), s.m = static_cast<int>(m), s.d = static_cast<int>(d);
+    s.scale = static_cast<float>(1.0 / std::sqrt(static_cast<double>(d)));
+    s.q = q + b * n * q_row + h * d, s.q_stride = q_row;
+    s.k = k + b * m * k_row + h * d, s.k_stride = k_row;
+    s.v = v + b * m * v_row + h * d, s.v_stride = v_row;
+    if (q_cos != nullptr) {
+      s.q_cos = q_cos + b * n * d, s.q_sin = q_sin + b * n * d;
+      s.k_cos = k_cos + b * m * d, s.k_sin = k_sin + b * m * d;
     }
-    ctx->save_for_backward({q, k, v, p});
+    return s;
+  }
+};
+
+// RoPE tables go into the autograd functions as empty tensors when absent (LibTorch 1.13's custom
+// functions cannot take undefined inputs).
+const float* DataOrNull(const torch::Tensor& t) {
+  return t.numel() > 0 ? t.data_ptr<float>() : nullptr;
+}
+
+// Runs f(slice index, workspace) over every (batch, head) slice, slices in parallel on ATen's
+// threads, each call's sgemm single-threaded.
+template <typename F>
+void ForEachSlice(const AttentionLayout& layout, F f) {
+  const int64_t floats = kernels::AttentionWorkspaceFloats(
+      static_cast<int>(layout.n), static_cast<int>(layout.m), static_cast<int>(layout.d));
+  SingleThreadedBlas single;
+  at::parallel_for(0, layout.batch * layout.heads, 1, [&](int64_t begin, int64_t end) {
+    std::vector<float> workspace(floats);
+    for (int64_t i = begin; i < end; ++i) f(i, workspace.data());
+  });
+}
+
+// Forward of all slices: returns (out B x n x heads*d, p slices x n x m).
+std::pair<torch::Tensor, torch::Tensor> AttentionForward(const AttentionLayout& layout,
+                                                         const torch::TensorOptions& options) {
+  const int64_t c = layout.heads * layout.d;
+  torch::Tensor out = torch::empty({layout.batch, layout.n, c}, options);
+  torch::Tensor p = torch::empty({layout.batch * layout.heads, layout.n, layout.m}, options);
+  float *od = out.data_ptr<float>(), *pd = p.data_ptr<float>();
+  ForEachSlice(layout, [&](int64_t i, float* workspace) {
+    const int64_t b = i / layout.heads, h = i % layout.heads;
+    kernels::AttentionSliceForward(layout.Slice(i), pd + i * layout.n * layout.m,
+                                   od + b * layout.n * c + h * layout.d, c, workspace);
+  });
+  return {out, p};
+}
+
+// Backward of all slices into dq, dk, dv given as row-major buffers with their row strides.
+void AttentionBackward(const AttentionLayout& layout, const torch::Tensor& p,
+                       const torch::Tensor& dout, float* dq, int64_t dq_row, float* dk,
+                       int64_t dk_row, float* dv, int64_t dv_row) {
+  const int64_t c = layout.heads * layout.d, n = layout.n, m = layout.m, d = layout.d;
+  const float *pd = p.data_ptr<float>(), *god = dout.data_ptr<float>();
+  ForEachSlice(layout, [&](int64_t i, float* workspace) {
+    const int64_t b = i / layout.heads, h = i % layout.heads;
+    kernels::AttentionSliceBackward(layout.Slice(i), pd + i * n * m, god + b * n * c + h * d, c,
+                                    dq + b * n * dq_row + h * d, dq_row,
+                                    dk + b * m * dk_row + h * d, dk_row,
+                                    dv + b * m * dv_row + h * d, dv_row, workspace);
+  });
+}
+
+// Self-attention from a fused qkv projection: qkv B x N x 3C (q, k, v bands of C columns),
+// RoPE rows cos, sin B x 1 x N x d (empty: none). Returns B x N x C; d(qkv) in one buffer.
+class FusedSelfAttention : public torch::autograd::Function<FusedSelfAttention> {
+ public:
+  static AttentionLayout Layout(const torch::Tensor& qkv, const torch::Tensor& cos,
+                                const torch::Tensor& sin, int64_t heads) {
+    AttentionLayout l;
+    const int64_t c = qkv.size(2) / 3;
+    l.batch = qkv.size(0), l.heads = heads, l.n = l.m = qkv.size(1), l.d = c / heads;
+    const float* base = qkv.data_ptr<float>();
+    l.q = base, l.k = base + c, l.v = base + 2 * c;
+    l.q_row = l.k_row = l.v_row = 3 * c;
+    l.q_cos = l.k_cos = DataOrNull(cos);
+    l.q_sin = l.k_sin = DataOrNull(sin);
+    return l;
+  }
+
+  static torch::Tensor forward(torch::autograd::AutogradContext* ctx, const torch::Tensor& qkv,
+                               const torch::Tensor& cos, const torch::Tensor& sin, int64_t heads) {
+    auto [out, p] = AttentionForward(Layout(qkv, cos, sin, heads), qkv.options());
+    ctx->save_for_backward({qkv, cos, sin, p});
+    ctx->saved_data["heads"] = heads;
     return out;
   }
 
   static torch::autograd::variable_list backward(torch::autograd::AutogradContext* ctx,
                                                  torch::autograd::variable_list grads) {
     const auto saved = ctx->get_saved_variables();
-    const torch::Tensor &q = saved[0], &k = saved[1], &v = saved[2], &p = saved[3];
-    const torch::Tensor grad_out = grads[0].contiguous();
-    const int64_t slices = q.size(0);
-    const int n = static_cast<int>(q.size(1)), m = static_cast<int>(k.size(1)),
-              d = static_cast<int>(q.size(2));
-    const float scale = static_cast<float>(1.0 / std::sqrt(static_cast<double>(d)));
-    torch::Tensor dq = torch::empty_like(q), dk = torch::empty_like(k), dv = torch::empty_like(v);
-    const float *qd = q.data_ptr<float>(), *kd = k.data_ptr<float>(), *vd = v.data_ptr<float>(),
-                *pd = p.data_ptr<float>(), *god = grad_out.data_ptr<float>();
-    float *dqd = dq.data_ptr<float>(), *dkd = dk.data_ptr<float>(), *dvd = dv.data_ptr<float>();
-    {
-      SingleThreadedBlas single;
-      at::parallel_for(0, slices, 1, [&](int64_t begin, int64_t end) {
-        torch::Tensor dp = torch::empty({n, m}, q.options()),
-                      ds = torch::empty({n, m}, q.options());
-        float *dpd = dp.data_ptr<float>(), *dsd = ds.data_ptr<float>();
-        for (int64_t i = begin; i < end; ++i) {
-          const float *qi = qd + i * n * d, *ki = kd + i * m * d, *vi = vd + i * m * d,
-                      *pi = pd + i * n * m, *goi = god + i * n * d;
-          RowMajorGemm(true, false, m, d, n, 1.0f, pi, m, goi, d, 0.0f, dvd + i * m * d, d);
-          RowMajorGemm(false, true, n, m, d, 1.0f, goi, d, vi, d, 0.0f, dpd, m);  // dP = dO V^T
-          // dS = P * (dP - rowsum(dP * P)), ATen's vectorised softmax backward on the slice.
-          at::_softmax_backward_data_out(ds, dp, Slice2d(const_cast<float*>(pi), n, m), 1,
-                                         torch::kFloat32);
-          RowMajorGemm(false, false, n, d, m, scale, dsd, m, ki, d, 0.0f, dqd + i * n * d, d);
-          RowMajorGemm(true, false, m, d, n, scale, dsd, m, qi, d, 0.0f, dkd + i * m * d, d);
-        }
-      });
-    }
-    return {dq, dk, dv};
+    const AttentionLayout layout =
+        Layout(saved[0], saved[1], saved[2], ctx->saved_data["heads"].toInt());
+    torch::Tensor dqkv = torch::empty_like(saved[0]);
+    float* g = dqkv.data_ptr<float>();
+    const int64_t c = layout.heads * layout.d;
+    AttentionBackward(layout, saved[3], grads[0].contiguous(), g, 3 * c, g + c, 3 * c, g + 2 * c,
+                      3 * c);
+    return {dqkv, torch::Tensor(), torch::Tensor(), torch::Tensor()};
   }
 };
 
+// Attention of q (B x N x C) over k, v (B x M x C), RoPE rows B x 1 x N x d and B x 1 x M x d
+// (empty: none). Returns B x N x C.
+class FusedCrossAttention : public torch::autograd::Function<FusedCrossAttention> {
+ public:
+  static AttentionLayout Layout(const torch::autograd::variable_list& t, int64_t heads) {
+    AttentionLayout l;
+    const int64_t c = t[0].size(2);
+    l.batch = t[0].size(0), l.heads = heads, l.n = t[0].size(1), l.m = t[1].size(1),
+    l.d = c / heads;
+    l.q = t[0].data_ptr<float>(), l.k = t[1].data_ptr<float>(), l.v = t[2].data_ptr<float>();
+    l.q_row = l.k_row = l.v_row = c;
+    l.q_cos = DataOrNull(t[3]), l.q_sin = DataOrNull(t[4]);
+    l.k_cos = DataOrNull(t[5]), l.k_sin = DataOrNull(t[6]);
+    return l;
+  }
+
+  static torch::Tensor forward(torch::autograd::AutogradContext* ctx, const torch::Tensor& q,
+                               const torch::Tensor& k, const torch::Tensor& v,
+                               const torch::Tensor& q_cos, const torch::Tensor& q_sin,
+                               const torch::Tensor& k_cos, const torch::Tensor& k_sin,
+                               int64_t heads) {
+    const torch::autograd::variable_list inputs = {q, k, v, q_cos, q_sin, k_cos, k_sin};
+    auto [out, p] = AttentionForward(Layout(inputs, heads), q.options());
+    torch::autograd::variable_list saved = inputs;
+    saved.push_back(p);
+    ctx->save_for_backward(saved);
+    ctx->saved_data["heads"] = heads;
+    return out;
+  }
+
+  static torch::autograd::variable_list backward(torch::autograd::AutogradContext* ctx,
+                                                 torch::autograd::variable_list grads) {
+    const auto saved = ctx->get_saved_variables();
+    const AttentionLayout layout = Layout(saved, ctx->saved_data["heads"].toInt());
+    torch::Tensor dq = torch::empty_like(saved[0]), dk = torch::empty_like(saved[1]),
+                  dv = torch::empty_like(saved[2]);
+    const int64_t c = layout.heads * layout.d;
+    AttentionBackward(layout, saved[7], grads[0].contiguous(), dq.data_ptr<float>(), c,
+                      dk.data_ptr<float>(), c, dv.data_ptr<float>(), c);
+    return {dq, dk, dv, {}, {}, {}, {}, {}};
+  }
+};
+
+// Whether the fused kernels take these activations (CPU float32, BLAS found, int-sized slices).
+bool FusedAttentionApplies(const torch::Tensor& x, int64_t n, int64_t m, int64_t d) {
+  return FusedCpuKernelsEnabled() && kernels::HaveSgemm() && x.device().is_cpu() &&
+         x.scalar_type() == torch::kFloat32 && n * m < (int64_t{1} << 31) &&
+         n * d < (int64_t{1} << 31);
+}
+
+torch::Tensor ContiguousOrEmpty(const torch::Tensor& t) {
+  return t.defined() ? t.contiguous() : torch::empty({0});
+}
+
+class GeluFunction : public torch::autograd::Function<GeluFunction> {
+ public:
+  static constexpr int64_t kGrain = 1 << 15;
+
+  static torch::Tensor forward(torch::autograd::AutogradContext* ctx, const torch::Tensor& x) {
+    torch::Tensor y = torch::empty_like(x);
+    const float* xd = x.data_ptr<float>();
+    float* yd = y.data_ptr<float>();
+    at::parallel_for(0, x.numel(), kGrain, [&](int64_t begin, int64_t end) {
+      kernels::GeluForward(xd + begin, yd + begin, end - begin);
+    });
+    ctx->save_for_backward({x});
+    return y;
+  }
+
+  static torch::autograd::variable_list backward(torch::autograd::AutogradContext* ctx,
+                                                 torch::autograd::variable_list grads) {
+    const torch::Tensor x = ctx->get_saved_variables()[0];
+    const torch::Tensor dy = grads[0].contiguous();
+    torch::Tensor dx = torch::empty_like(x);
+    const float *xd = x.data_ptr<float>(), *dyd = dy.data_ptr<float>();
+    float* dxd = dx.data_ptr<float>();
+    at::parallel_for(0, x.numel(), kGrain, [&](int64_t begin, int64_t end) {
+      kernels::GeluBackward(xd + begin, dyd + begin, dxd + begin, end - begin);
+    });
+    return {dx};
+  }
+};
+
+std::atomic<bool> g_fused_cpu_kernels{true};
+
 }  // namespace
+
+void UseFusedCpuKernels(bool enable) { g_fused_cpu_kernels = enable; }
+bool FusedCpuKernelsEnabled() { return g_fused_cpu_kernels; }
+
+torch::Tensor Gelu(const torch::Tensor& x) {
+  if (!FusedCpuKernelsEnabled() || !x.device().is_cpu() || x.scalar_type() != torch::kFloat32 ||
+      !x.is_contiguous())
+    return torch::gelu(x);
+  return GeluFunction::apply(x);
+}
 
 torch::Tensor AttentionCore(const torch::Tensor& q, const torch::Tensor& k, const torch::Tensor& v,
                             bool use_fused) {
   const auto b = q.size(0), heads = q.size(1), n = q.size(2), d = q.size(3), m = k.size(2);
-  const bool fusable = use_fused && Sgemm() && q.device().is_cpu() &&
-                       q.scalar_type() == torch::kFloat32 && k.scalar_type() == torch::kFloat32 &&
-                       v.scalar_type() == torch::kFloat32 && n * m * d < (int64_t{1} << 31);
-  if (!fusable) {
+  if (!use_fused || !FusedAttentionApplies(q, n, m, d) || k.scalar_type() != torch::kFloat32 ||
+      v.scalar_type() != torch::kFloat32) {
     const double scale = 1.0 / std::sqrt(static_cast<double>(d));
     const torch::Tensor weights = torch::softmax(torch::matmul(q * scale, k.transpose(-2, -1)), -1);
     return torch::matmul(weights, v);
   }
-  const torch::Tensor out = FusedAttention::apply(q.reshape({b * heads, n, d}).contiguous(),
-                                                  k.reshape({b * heads, m, d}).contiguous(),
-                                                  v.reshape({b * heads, m, d}).contiguous());
-  return out.view({b, heads, n, d});
+  // Token-major B x T x (heads * d), the layout the fused kernels read.
+  auto tokens = [&](const torch::Tensor& t) {
+    return t.transpose(1, 2).contiguous().view({b, t.size(2), heads * d});
+  };
+  const torch::Tensor none = torch::empty({0});
+  const torch::Tensor out =
+      FusedCrossAttention::apply(tokens(q), tokens(k), tokens(v), none, none, none, none, heads);
+  return out.view({b, n, heads, d}).transpose(1, 2);
 }
 
 // ---- configuration ----
@@ -307,7 +429,7 @@ MlpImpl::MlpImpl(int dim, int hidden) {
   fc2 = register_module("fc2", Linear(hidden, dim));
 }
 
-torch::Tensor MlpImpl::forward(const torch::Tensor& x) { return fc2(torch::gelu(fc1(x))); }
+torch::Tensor MlpImpl::forward(const torch::Tensor& x) { return fc2(Gelu(fc1(x))); }
 
 AttentionImpl::AttentionImpl(int dim, int heads_in) : heads(heads_in) {
   qkv = register_module("qkv", Linear(dim, 3 * dim));
@@ -316,6 +438,10 @@ AttentionImpl::AttentionImpl(int dim, int heads_in) : heads(heads_in) {
 
 torch::Tensor AttentionImpl::forward(const torch::Tensor& x, const RopeRows& rope) {
   const auto b = x.size(0), n = x.size(1), c = x.size(2);
+  if (FusedAttentionApplies(x, n, n, c / heads)) {
+    return proj(FusedSelfAttention::apply(qkv(x).contiguous(), ContiguousOrEmpty(rope.cos),
+                                          ContiguousOrEmpty(rope.sin), heads));
+  }
   const torch::Tensor qkv_heads = qkv(x).view({b, n, 3, heads, c / heads}).permute({2, 0, 3, 1, 4});
   torch::Tensor q = qkv_heads[0], k = qkv_heads[1];
   const torch::Tensor v = qkv_heads[2];
@@ -335,6 +461,12 @@ CrossAttentionImpl::CrossAttentionImpl(int dim, int heads_in) : heads(heads_in) 
 
 torch::Tensor CrossAttentionImpl::forward(const torch::Tensor& query, const torch::Tensor& memory,
                                           const RopeRows& query_rope, const RopeRows& memory_rope) {
+  if (FusedAttentionApplies(query, query.size(1), memory.size(1), query.size(2) / heads)) {
+    return proj(FusedCrossAttention::apply(
+        projq(query).contiguous(), projk(memory).contiguous(), projv(memory).contiguous(),
+        ContiguousOrEmpty(query_rope.cos), ContiguousOrEmpty(query_rope.sin),
+        ContiguousOrEmpty(memory_rope.cos), ContiguousOrEmpty(memory_rope.sin), heads));
+  }
   torch::Tensor q = SplitHeads(projq(query), heads), k = SplitHeads(projk(memory), heads);
   const torch::Tensor v = SplitHeads(projv(memory), heads);
   if (query_rope.cos.defined()) {

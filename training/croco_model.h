@@ -38,8 +38,9 @@ struct CrocoConfig {
 
 // RoPE 2D tables for one head width on the model's patch grid: half of each head's channels are
 // rotated by the y position, half by x, with base frequency `base` (relative positions only). The
-// tables are built once; Gather picks the rows of the given token positions once per forward, and
-// Apply is two multiplies, one flip and one add.
+// tables are built once; Gather picks the rows of the given token positions once per forward. The
+// fused attention kernels rotate q and k inside the attention (no extra pass); Apply is the
+// reference (two multiplies, one flip and one add), used off the fused path.
 class Rope2d {
  public:
   Rope2d() = default;
@@ -58,14 +59,30 @@ class Rope2d {
 };
 
 // The attention core softmax(q k^T / sqrt(d)) v for q: B x heads x N x d and k, v: B x heads x M x
-// d (any strides), returned B x heads x N x d. On CPU float32 it is one autograd function whose
-// forward and backward run each (batch, head) slice's products (BLAS sgemm, single-threaded),
-// softmax and softmax backward while the slice is in cache, the slices in parallel on ATen's
-// threads: ATen's bmm runs these 196 x 64 products one after another with multi-threaded BLAS,
-// which cost a fifth of a vitb_small step (docs/benchmarks.md). Elsewhere, or with
-// use_fused = false, it is the composite of matmul and softmax (the reference).
+// d (any strides), returned B x heads x N x d. On CPU float32 it runs the fused kernels (below);
+// elsewhere, with use_fused = false or with the reference kernels selected (UseFusedCpuKernels),
+// it is the composite of matmul and softmax (the reference).
+//
+// The attention modules call the fused kernels directly on their projections (no head split, no
+// copies): one autograd function per attention whose forward and backward run each (batch, head)
+// slice's RoPE rotation, products (BLAS sgemm, single-threaded), softmax and softmax backward
+// while the slice is in cache, the slices in parallel on ATen's threads (training/cpu_kernels.h).
+// ATen's bmm runs these 196 x 64 products one after another with multi-threaded BLAS and RoPE as
+// separate multiplies, flips and adds; together they cost a fifth of a vitb_small step
+// (docs/benchmarks.md).
 torch::Tensor AttentionCore(const torch::Tensor& q, const torch::Tensor& k, const torch::Tensor& v,
                             bool use_fused = true);
+
+// Exact (erf) GELU. On contiguous CPU float32 it is one autograd function over the vectorised
+// kernels of training/cpu_kernels.h (ATen 1.13's GELU costs 15 ns per element here, over 3 s of a
+// vitb_small step); elsewhere, or with the reference kernels selected, torch::gelu.
+torch::Tensor Gelu(const torch::Tensor& x);
+
+// Process-wide choice between the fused CPU kernels (AttentionCore's fused path, Gelu's kernels;
+// the default) and ATen's composite operators (the reference, for tests and same-run
+// benchmarks). Results agree to float rounding (tests/training/croco_model_test.cc).
+void UseFusedCpuKernels(bool enable);
+bool FusedCpuKernelsEnabled();
 
 // Per-forward RoPE rows for a token sequence (undefined tensors for cosine embeddings).
 struct RopeRows {

@@ -7,6 +7,8 @@
 // (docs/benchmarks.md), and LibTorch defaults to one thread there. Every xvc binary that runs
 // LibTorch calls ConfigureTorchThreads first.
 
+#include <cstddef>
+#include <cstdint>
 #include <string>
 
 namespace xvc {
@@ -24,6 +26,49 @@ struct TorchThreadOptions {
 // Applies the options: torch::set_num_threads and, when OpenBLAS is loaded,
 // openblas_set_num_threads.
 void ConfigureTorchThreads(const TorchThreadOptions& options);
+
+// How idle threads of the two pools wait. LibTorch's elementwise operators run on libgomp's pool,
+// its matrix products on OpenBLAS's own; on 2 cores a pool that spins after its work takes a
+// core from the other. Measured on a vitb_small step at batch 16 (docs/benchmarks.md): libgomp
+// active waiting 32.9 s, the defaults 23.1 s, OpenBLAS threads sleeping at once
+// (OPENBLAS_THREAD_TIMEOUT=1) 19.3 s. Both libraries read these settings from the environment
+// when they load, before main, so this sets the missing ones (never overriding the user's) and
+// re-executes the program (same pid, same arguments). Call it first thing in main. A set
+// XVC_THREAD_ENVIRONMENT (the re-executed process has it) turns it off. Returns when nothing
+// needed changing or exec failed (the program then runs with the defaults: slower, not wrong).
+void EnsureThreadWaitEnvironment(char** argv);
+
+// A caching allocator for LibTorch's CPU tensors. Large blocks (>= min_cached_bytes) come from
+// 2 MiB-aligned anonymous mappings with transparent huge pages requested, and go back to a free
+// list of their size class instead of to the kernel, so that the tensors a training step allocates
+// again at every step (activations, gradients, attention weights) reuse memory that is already
+// mapped. Why: glibc returns such blocks to the kernel with munmap, and each first touch of a
+// 4 KiB page then costs a page fault; on the 2-core dev VM that is about 9 us per page, 80 ms for
+// one 38 MB activation, and several seconds per vitb_small step (docs/benchmarks.md). Small blocks
+// go to malloc as before. Thread-safe; blocks outlive the allocator's uninstall (they carry their
+// own deleter).
+struct CachingAllocatorOptions {
+  size_t min_cached_bytes = size_t{1} << 20;
+  // Bytes kept in the free lists at most; a miss that would go over releases all of them first.
+  // 0 = half the machine's physical memory.
+  size_t max_cached_bytes = 0;
+
+  std::string Check() const;
+};
+
+struct CachingAllocatorStats {
+  int64_t hits = 0, misses = 0;  // large-block requests served from the cache / mapped anew
+  int64_t releases = 0;          // times the cache was emptied to stay under its bound
+  size_t bytes_in_use = 0;       // large blocks handed out (size-class bytes)
+  size_t bytes_cached = 0;       // large blocks in the free lists
+};
+
+// Makes the caching allocator LibTorch's CPU allocator (enable = true) or puts the default one
+// back (false). The first call fixes the options; later calls only switch.
+void UseCachingCpuAllocator(bool enable, const CachingAllocatorOptions& options = {});
+CachingAllocatorStats CachingCpuAllocatorStats();
+// Returns the cached free blocks to the kernel.
+void ReleaseCachedCpuMemory();
 
 // The real file behind the BLAS the process loaded (symlinks resolved), e.g.
 // "/usr/lib/x86_64-linux-gnu/openblas-pthread/libblas.so.3", or "" when none is mapped yet.

@@ -534,6 +534,8 @@ TrainSummary Train(const TrainOptions& options) {
   TorchThreadOptions threads;
   threads.intra_op_threads = options.threads;
   ConfigureTorchThreads(threads);
+  UseCachingCpuAllocator(options.caching_allocator);
+  UseFusedCpuKernels(options.fused_cpu_kernels);
   const fs::path run_dir = fs::absolute(options.run_dir);
   fs::create_directories(run_dir);
   const std::vector<PairSample> pairs = CollectPairs(options.data);

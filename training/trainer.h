@@ -58,6 +58,11 @@ struct TrainOptions {
   int64_t figure_every = 0;  // completion PNG and loss curve every n steps (0 = at the end only)
   int64_t log_every = 10;
   int threads = 0;  // LibTorch threads (0 = all cores)
+  // LibTorch's CPU tensors from xvc's caching allocator (training/torch_runtime.h): a
+  // vitb_small step at batch 16 spends several seconds in page faults without it on the dev VM.
+  bool caching_allocator = true;
+  // The fused CPU kernels (attention core, GELU) or ATen's composite operators (reference).
+  bool fused_cpu_kernels = true;
   // Start from these weights (a plain state dict: an xvc export, or a naver/croco checkpoint
   // re-saved by scripts/croco-checkpoint-to-state-dict) instead of a fresh initialisation; ignored
   // when resuming from a checkpoint of the run.

@@ -13,6 +13,7 @@
 
 #include "geometry/file_util.h"
 #include "tests/test_util.h"
+#include "training/cpu_kernels.h"
 
 namespace xvc::croco {
 namespace {
@@ -181,6 +182,142 @@ TEST(AttentionCore, FusedEqualsCompositeForwardAndBackward) {
                   torch::randn({1, 2, 16, 8}));
     EXPECT_EQ(get(), before);
   }
+}
+
+// The fused attention modules (RoPE, products, softmax and their backward in one function per
+// attention, heads read in place from the projections) against the reference path (Rope2d::Apply,
+// head split, composite attention): outputs and the gradients of the inputs and of every
+// parameter, for self-attention on a masked sequence and for cross-attention between sequences
+// of different lengths, RoPE and none.
+TEST(AttentionModules, FusedEqualsReferenceWithRope) {
+  torch::manual_seed(5);
+  const int dim = 96, heads = 3, grid = 14;
+  const Rope2d rope(dim / heads, grid, 100.0);
+  const int64_t b = 2, n = 37, m = 196;
+  const torch::Tensor index_n = torch::randperm(grid * grid).narrow(0, 0, n).repeat({b, 1});
+  const torch::Tensor index_m = torch::arange(m).repeat({b, 1});
+  const auto [cos_n, sin_n] = rope.Gather(index_n);
+  const auto [cos_m, sin_m] = rope.Gather(index_m);
+  Attention self(dim, heads);
+  CrossAttention cross(dim, heads);
+  const torch::Tensor x0 = torch::randn({b, n, dim}), y0 = torch::randn({b, m, dim});
+  const torch::Tensor g = torch::randn({b, n, dim});
+  for (const bool with_rope : {true, false}) {
+    const RopeRows rows_n = with_rope ? RopeRows{cos_n, sin_n} : RopeRows{};
+    const RopeRows rows_m = with_rope ? RopeRows{cos_m, sin_m} : RopeRows{};
+    std::map<std::string, torch::Tensor> results[2];
+    for (const bool fused : {false, true}) {
+      UseFusedCpuKernels(fused);
+      const torch::Tensor x = x0.clone().requires_grad_(), y = y0.clone().requires_grad_();
+      for (auto& p : self->parameters()) p.mutable_grad() = torch::Tensor();
+      for (auto& p : cross->parameters()) p.mutable_grad() = torch::Tensor();
+      const torch::Tensor a = self(x, rows_n);
+      const torch::Tensor c = cross(a, y, rows_n, rows_m);
+      ((a + c) * g).sum().backward();
+      auto& r = results[fused];
+      r["self out"] = a.detach();
+      r["cross out"] = c.detach();
+      r["dx"] = x.grad();
+      r["dy"] = y.grad();
+      for (const auto& item : self->named_parameters())
+        r["self." + item.key()] = item.value().grad();
+      for (const auto& item : cross->named_parameters())
+        r["cross." + item.key()] = item.value().grad();
+    }
+    UseFusedCpuKernels(true);
+    for (const auto& [name, reference] : results[0]) {
+      const torch::Tensor& value = results[1].at(name);
+      ASSERT_TRUE(value.defined()) << name;
+      const double scale = reference.abs().max().item<double>();
+      EXPECT_LT((value - reference).abs().max().item<double>(), 2e-5 * std::max(1.0, scale))
+          << name << (with_rope ? " (RoPE)" : " (no RoPE)");
+    }
+  }
+}
+
+// The whole tiny network, forward and backward, fused against reference: same loss, same
+// gradients of every parameter.
+TEST(CrocoNet, FusedKernelsGiveTheReferenceLossAndGradients) {
+  torch::manual_seed(6);
+  CrocoNet net(CrocoConfig::Preset("tiny"));
+  const torch::Tensor img1 = torch::randn({2, 3, 224, 224}), img2 = torch::randn({2, 3, 224, 224});
+  const torch::Tensor mask = net->RandomMask(2);
+  std::map<std::string, torch::Tensor> grads[2];
+  double losses[2];
+  for (const bool fused : {false, true}) {
+    UseFusedCpuKernels(fused);
+    net->zero_grad();
+    const CrocoOutput out = net->forward(img1, img2, mask);
+    const torch::Tensor loss = MaskedMseLoss(out.prediction, out.mask, out.target);
+    loss.backward();
+    losses[fused] = loss.item<double>();
+    for (const auto& item : net->named_parameters())
+      grads[fused][item.key()] = item.value().grad().clone();
+  }
+  UseFusedCpuKernels(true);
+  EXPECT_NEAR(losses[1], losses[0], 1e-5 * losses[0]);
+  for (const auto& [name, reference] : grads[0]) {
+    const double scale = reference.abs().max().item<double>();
+    EXPECT_LT((grads[1].at(name) - reference).abs().max().item<double>(),
+              1e-4 * std::max(scale, 1e-3))
+        << name;
+  }
+}
+
+// Row softmax and its backward against ATen's, with large and very negative scores (exp
+// underflow) in the rows.
+TEST(CpuKernels, SoftmaxRowsMatchAten) {
+  torch::manual_seed(7);
+  torch::Tensor x = torch::randn({13, 197}) * 20;
+  x.index_put_({0, 5}, 500.0f);
+  const torch::Tensor expected = torch::softmax(x, 1);
+  torch::Tensor p = x.clone();
+  kernels::SoftmaxRows(p.data_ptr<float>(), 13, 197);
+  EXPECT_TRUE(torch::allclose(p, expected, 1e-5, 1e-7));
+  const torch::Tensor dp = torch::randn({13, 197});
+  const torch::Tensor expected_ds = at::_softmax_backward_data(dp, expected, 1, torch::kFloat32);
+  torch::Tensor ds = dp.clone();
+  kernels::SoftmaxRowsBackward(p.data_ptr<float>(), ds.data_ptr<float>(), 13, 197);
+  EXPECT_TRUE(torch::allclose(ds, expected_ds, 1e-5, 1e-6));
+}
+
+// The vectorised exp and GELU kernels against double-precision references, over the range
+// activations take (and the tails, where erf saturates and exp underflows), forward and
+// backward, through the autograd function and with the reference switch.
+TEST(Gelu, KernelsMatchDoublePrecisionForwardAndBackward) {
+  for (float a = -90.0f; a <= 0.0f; a += 0.0137f) {
+    const double truth = std::exp(static_cast<double>(std::max(a, -87.0f)));
+    ASSERT_NEAR(kernels::ExpNonPositive(a), truth, 2.5e-7 * truth) << a;
+  }
+  torch::manual_seed(4);
+  const torch::Tensor special =
+      torch::tensor({0.0f, 1e-8f, -1e-8f, 0.5f, -0.5f, 3.0f, -3.0f, 6.0f, -6.0f, 10.0f, -10.0f,
+                     14.0f, -14.0f, 40.0f, -40.0f, 1e4f, -1e4f});
+  const torch::Tensor x0 = torch::cat({torch::randn({200003}) * 3, special});
+  const torch::Tensor g = torch::randn({x0.numel()});
+  // The reference: exact GELU and its derivative in double precision.
+  const torch::Tensor xd = x0.to(torch::kFloat64).requires_grad_();
+  const torch::Tensor yd = torch::gelu(xd);
+  (yd * g.to(torch::kFloat64)).sum().backward();
+  const torch::Tensor scale = x0.abs().clamp_min(1).to(torch::kFloat64);
+  for (const bool fused : {true, false}) {
+    UseFusedCpuKernels(fused);
+    const torch::Tensor x = x0.clone().requires_grad_();
+    const torch::Tensor y = Gelu(x);
+    (y * g).sum().backward();
+    const double forward_error = ((y.to(torch::kFloat64) - yd) / scale).abs().max().item<double>();
+    const double backward_error =
+        ((x.grad().to(torch::kFloat64) - xd.grad()) / (g.abs().clamp_min(1).to(torch::kFloat64)))
+            .abs()
+            .max()
+            .item<double>();
+    EXPECT_LT(forward_error, 5e-7) << (fused ? "fused" : "reference");
+    EXPECT_LT(backward_error, 1e-6) << (fused ? "fused" : "reference");
+  }
+  UseFusedCpuKernels(true);
+  // Non-contiguous input takes ATen's path and agrees.
+  const torch::Tensor m = torch::randn({64, 48}).t();
+  EXPECT_TRUE(torch::allclose(Gelu(m), torch::gelu(m), 1e-5, 1e-6));
 }
 
 TEST(CrocoNet, PatchLayoutAndMaskedNormalisedLoss) {

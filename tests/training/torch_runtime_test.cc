@@ -30,5 +30,50 @@ TEST(TorchRuntime, LoadsOpenBlas) {
   EXPECT_GT(MeasureMatmulGflops(256, 3), 1.0);
 }
 
+// The caching allocator hands a freed large block to the next request of its size class (no
+// new mapping), keeps small ones on malloc, computes right through both, respects its bound, and
+// switches back to LibTorch's default allocator.
+TEST(TorchRuntime, CachingAllocatorReusesLargeBlocks) {
+  CachingAllocatorOptions options;
+  options.max_cached_bytes = size_t{64} << 20;
+  UseCachingCpuAllocator(true, options);
+  ReleaseCachedCpuMemory();
+  const CachingAllocatorStats start = CachingCpuAllocatorStats();
+  void* first = nullptr;
+  {
+    const torch::Tensor a = torch::full({1000, 2000}, 2.0f);  // 8 MB
+    first = a.data_ptr();
+    EXPECT_EQ(reinterpret_cast<uintptr_t>(first) % 64, 0u);
+    EXPECT_EQ(CachingCpuAllocatorStats().bytes_in_use - start.bytes_in_use, size_t{8} << 20)
+        << "8 MB + header rounds up to four 2 MiB pages";
+  }
+  EXPECT_EQ(CachingCpuAllocatorStats().bytes_cached, size_t{8} << 20);
+  const torch::Tensor b = torch::ones({1000, 1999});  // same size class
+  EXPECT_EQ(b.data_ptr(), first);
+  const torch::Tensor c = b * 3 + torch::ones({1000, 1999});
+  EXPECT_EQ(c.sum().item<double>(), 4.0 * 1000 * 1999);
+  const torch::Tensor small = torch::arange(100).to(torch::kFloat32);  // malloc'ed
+  EXPECT_EQ(small.sum().item<float>(), 4950.0f);
+  CachingAllocatorStats now = CachingCpuAllocatorStats();
+  EXPECT_EQ(now.hits - start.hits, 1);
+  EXPECT_GE(now.misses - start.misses, 2);
+  // Over the 64 MiB bound: freed blocks beyond it go back to the kernel.
+  {
+    std::vector<torch::Tensor> many;
+    for (int i = 0; i < 10; ++i) many.push_back(torch::empty({int64_t{10} << 20}));  // 40 MB
+  }
+  now = CachingCpuAllocatorStats();
+  EXPECT_LE(now.bytes_cached, options.max_cached_bytes);
+  ReleaseCachedCpuMemory();
+  EXPECT_EQ(CachingCpuAllocatorStats().bytes_cached, 0u);
+  UseCachingCpuAllocator(false);
+  const CachingAllocatorStats before_default = CachingCpuAllocatorStats();
+  const torch::Tensor d = torch::ones({int64_t{4} << 20});
+  EXPECT_EQ(d.sum().item<double>(), double{int64_t{4} << 20});
+  EXPECT_EQ(CachingCpuAllocatorStats().misses, before_default.misses) << "default allocator back";
+  EXPECT_EQ(CachingCpuAllocatorStats().bytes_in_use, before_default.bytes_in_use);
+  EXPECT_THROW(UseCachingCpuAllocator(true, CachingAllocatorOptions{1, 0}), std::invalid_argument);
+}
+
 }  // namespace
 }  // namespace xvc
