@@ -16,6 +16,7 @@
 #include <cstdio>
 #include <memory>
 
+#include "training/cpu_kernels.h"
 #include "training/croco_model.h"
 #include "training/torch_runtime.h"
 #include "training/trainer.h"
@@ -101,7 +102,7 @@ int main(int argc, char** argv) {
   struct Result {
     std::string label;
     int batch;
-    double seconds_per_step, flops;
+    double seconds_per_step, fastest_step, flops;
   };
   std::vector<Result> results;
   for (const std::string& preset : presets) {
@@ -122,12 +123,17 @@ int main(int argc, char** argv) {
         optimizer.step();
         return Now() - start;
       };
-      std::vector<double> total(runtimes.size(), 0);
-      for (int s = 0; s <= steps; ++s) {  // step 0 warms up each runtime
-        for (size_t r = 0; r < runtimes.size(); ++r) {
-          runtimes[r].Apply();
+      // The runtimes one after the other, each after its own warm-up step and with the caching
+      // allocator's free lists emptied first (interleaving their steps slowed both).
+      std::vector<double> total(runtimes.size(), 0), fastest(runtimes.size(), 1e30);
+      for (size_t r = 0; r < runtimes.size(); ++r) {
+        ReleaseCachedCpuMemory();
+        runtimes[r].Apply();
+        for (int s = 0; s <= steps; ++s) {
           const double seconds = step();
-          if (s > 0) total[r] += seconds;
+          if (s == 0) continue;
+          total[r] += seconds;
+          fastest[r] = std::min(fastest[r], seconds);
         }
       }
       if (!profile.empty()) {
@@ -139,33 +145,43 @@ int main(int argc, char** argv) {
       const double flops = 3 * ForwardFlopsPerPair(net->config) * batch;
       for (size_t r = 0; r < runtimes.size(); ++r) {
         results.push_back({preset + " batch " + std::to_string(batch) + " " + runtimes[r].name,
-                           batch, total[r] / steps, flops});
+                           batch, total[r] / steps, fastest[r], flops});
       }
-      // RoPE alone: the same Apply calls a forward makes (q and k of every attention), timed on
-      // tensors of the same shapes; the backward of an elementwise op costs about the same again.
+      // RoPE: the rotations the fused attention makes in a forward (q and k of every attention,
+      // every (batch, head) slice), timed alone on rows of the same shapes with the same threads.
+      // The backward recomputes them and rotates the gradients back, about twice that again.
       double rope = 0;
       if (net->config.UsesRope()) {
-        torch::NoGradGuard no_grad;
         const CrocoConfig& c = net->config;
-        const int n = c.NumPatches(), visible = n - c.NumMasked();
-        Rope2d enc(c.enc_dim / c.enc_heads, c.GridSize(), c.RopeBase());
-        Rope2d dec(c.dec_dim / c.dec_heads, c.GridSize(), c.RopeBase());
-        auto time_apply = [&](const Rope2d& r, int heads, int dim, int tokens, int calls) {
-          const torch::Tensor index =
-              torch::arange(tokens).unsqueeze(0).expand({batch, tokens}).contiguous();
-          const auto [cos, sin] = r.Gather(index);
-          const torch::Tensor t = torch::randn({batch, heads, tokens, dim / heads});
+        const int64_t n = c.NumPatches(), visible = n - c.NumMasked();
+        auto time_rotations = [&](int heads, int dim, int64_t slice_rows, int calls) {
+          const int d = dim / heads;
+          const int64_t slices = int64_t{batch} * heads;
+          const torch::Tensor x = torch::randn({slices * slice_rows, d}),
+                              cos = torch::randn({slice_rows, d}),
+                              sin = torch::randn({slice_rows, d});
+          torch::Tensor y = torch::empty({slices * slice_rows, d});
           const double start = Now();
-          for (int k = 0; k < calls; ++k) Rope2d::Apply(t, cos, sin);
+          for (int k = 0; k < calls; ++k) {
+            at::parallel_for(0, slices, 1, [&](int64_t begin, int64_t end) {
+              for (int64_t i = begin; i < end; ++i)
+                kernels::RotateRows(x.data_ptr<float>() + i * slice_rows * d, d,
+                                    cos.data_ptr<float>(), sin.data_ptr<float>(),
+                                    static_cast<int>(slice_rows), d,
+                                    y.data_ptr<float>() + i * slice_rows * d);
+            });
+          }
           return Now() - start;
         };
-        rope = time_apply(enc, c.enc_heads, c.enc_dim, visible, 2 * c.enc_depth) +
-               time_apply(enc, c.enc_heads, c.enc_dim, n, 2 * c.enc_depth) +
-               time_apply(dec, c.dec_heads, c.dec_dim, n, 4 * c.dec_depth);
+        // Per layer: encoder self-attention on image 1's visible and image 2's tokens (q and k);
+        // decoder self-attention (q, k) and cross-attention (q, and k of the memory).
+        rope = time_rotations(c.enc_heads, c.enc_dim, visible, 2 * c.enc_depth) +
+               time_rotations(c.enc_heads, c.enc_dim, n, 2 * c.enc_depth) +
+               time_rotations(c.dec_heads, c.dec_dim, n, 4 * c.dec_depth);
       }
       std::printf(
-          "%s batch %d: RoPE forward %.1f ms/step (%.1f%% of xvc's step, about twice that "
-          "with its backward)\n",
+          "%s batch %d: RoPE rotations %.1f ms per forward (%.1f%% of xvc's step; the backward "
+          "about twice that again)\n",
           preset.c_str(), batch, 1000 * rope, 100 * rope / (total.back() / steps));
       std::fflush(stdout);
     }
@@ -179,6 +195,7 @@ int main(int argc, char** argv) {
         "%.0f%% of torch::mm",
         r.label.c_str(), r.seconds_per_step, 2.0 * r.batch / r.seconds_per_step, r.flops / 1e9,
         r.flops / r.seconds_per_step / 1e9, 100 * r.flops / r.seconds_per_step / 1e9 / peak);
+    std::printf(" (fastest step %.2f s)", r.fastest_step);
     if (reference && i % 2 == 1)
       std::printf("; %.2fx the reference's speed",
                   results[i - 1].seconds_per_step / r.seconds_per_step);

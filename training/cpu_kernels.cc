@@ -71,27 +71,6 @@ void RowMajorGemm(bool trans_a, bool trans_b, int rows, int cols, int inner, flo
   Sgemm()(&tb, &ta, &cols, &rows, &inner, &alpha, b, &lb, a, &la, &beta, c, &lc);
 }
 
-// ---- RoPE rows ----
-
-// y = R(x) for `rows` rows of d floats (x at x_stride, y contiguous).
-void RotateRows(const float* x, int64_t x_stride, const float* cos, const float* sin, int rows,
-                int d, float* y) {
-  const int quarter = d / 4;
-  for (int i = 0; i < rows; ++i) {
-    const float* xi = x + i * x_stride;
-    const float *ci = cos + static_cast<int64_t>(i) * d, *si = sin + static_cast<int64_t>(i) * d;
-    float* yi = y + static_cast<int64_t>(i) * d;
-    for (int half = 0; half < d; half += 2 * quarter) {
-      const int a = half, b = half + quarter;
-#pragma omp simd
-      for (int r = 0; r < quarter; ++r) {
-        yi[a + r] = ci[a + r] * xi[a + r] + si[a + r] * xi[b + r];
-        yi[b + r] = ci[b + r] * xi[b + r] + si[b + r] * xi[a + r];
-      }
-    }
-  }
-}
-
 // dx = R^T(dy): dx[j] = c[j] dy[j] + s[p(j)] dy[p(j)] (dy contiguous, dx at dx_stride).
 void RotateRowsTransposed(const float* dy, const float* cos, const float* sin, int rows, int d,
                           float* dx, int64_t dx_stride) {
@@ -112,6 +91,24 @@ void RotateRowsTransposed(const float* dy, const float* cos, const float* sin, i
 }
 
 }  // namespace
+
+void RotateRows(const float* x, int64_t x_stride, const float* cos, const float* sin, int rows,
+                int d, float* y) {
+  const int quarter = d / 4;
+  for (int i = 0; i < rows; ++i) {
+    const float* xi = x + i * x_stride;
+    const float *ci = cos + static_cast<int64_t>(i) * d, *si = sin + static_cast<int64_t>(i) * d;
+    float* yi = y + static_cast<int64_t>(i) * d;
+    for (int half = 0; half < d; half += 2 * quarter) {
+      const int a = half, b = half + quarter;
+#pragma omp simd
+      for (int r = 0; r < quarter; ++r) {
+        yi[a + r] = ci[a + r] * xi[a + r] + si[a + r] * xi[b + r];
+        yi[b + r] = ci[b + r] * xi[b + r] + si[b + r] * xi[a + r];
+      }
+    }
+  }
+}
 
 bool HaveSgemm() { return Sgemm() != nullptr; }
 

@@ -50,6 +50,11 @@ void AttentionSliceBackward(const AttentionSlice& slice, const float* p, const f
                             int64_t dout_stride, float* dq, int64_t dq_stride, float* dk,
                             int64_t dk_stride, float* dv, int64_t dv_stride, float* workspace);
 
+// y = R(x) for `rows` rows of d floats (x at x_stride, y contiguous), cos and sin rows x d
+// contiguous.
+void RotateRows(const float* x, int64_t x_stride, const float* cos, const float* sin, int rows,
+                int d, float* y);
+
 // Whether the loaded BLAS exports sgemm_ (looked up once; libtorch links the system BLAS).
 bool HaveSgemm();
 

@@ -24,7 +24,8 @@ namespace xvc {
 namespace {
 // Chosen by bench_train on a vitb_small step (training/torch_runtime.h).
 constexpr std::pair<const char*, const char*> kThreadWaitSettings[] = {
-    {"OPENBLAS_THREAD_TIMEOUT", "1"},
+    {"OPENBLAS_THREAD_TIMEOUT", "1"},  // OpenBLAS workers sleep right after their work
+    {"GOMP_SPINCOUNT", "10000"},       // libgomp workers spin ~10k turns, not 300k, then sleep
 };
 }  // namespace
 

@@ -29,9 +29,11 @@ void ConfigureTorchThreads(const TorchThreadOptions& options);
 
 // How idle threads of the two pools wait. LibTorch's elementwise operators run on libgomp's pool,
 // its matrix products on OpenBLAS's own; on 2 cores a pool that spins after its work takes a
-// core from the other. Measured on a vitb_small step at batch 16 (docs/benchmarks.md): libgomp
-// active waiting 32.9 s, the defaults 23.1 s, OpenBLAS threads sleeping at once
-// (OPENBLAS_THREAD_TIMEOUT=1) 19.3 s. Both libraries read these settings from the environment
+// core from the other. Measured with bench_train (docs/benchmarks.md): a vitb_small step at batch
+// 16 took 32.9 s with libgomp waiting actively, 23.1 s with the defaults, 19.3 s with OpenBLAS's
+// threads sleeping right after their work (OPENBLAS_THREAD_TIMEOUT=1) and 18.8 s with libgomp's
+// spinning shortened too (GOMP_SPINCOUNT=10000); a tiny-preset step went from 0.22 to 0.12 s with
+// the second. Both libraries read these settings from the environment
 // when they load, before main, so this sets the missing ones (never overriding the user's) and
 // re-executes the program (same pid, same arguments). Call it first thing in main. A set
 // XVC_THREAD_ENVIRONMENT (the re-executed process has it) turns it off. Returns when nothing
