@@ -442,5 +442,52 @@ json.dump(out, open(sys.argv[3], "w"))
   EXPECT_THROW(LoadStateDict(back, dir.File("missing.pt")), std::runtime_error);
 }
 
+// scripts/croco-checkpoint-to-state-dict on a checkpoint in naver/croco's layout (a dict with
+// 'model', an argparse 'args', 'epoch' and an optimiser state, written by Python's torch.save):
+// the plain state dict it writes loads into the network with the checkpoint's tensors; a file
+// without a model state dict is refused with its name.
+TEST(StateDict, CheckpointScriptReSavesNaverLayout) {
+  test::TempDir dir;
+  torch::manual_seed(10);
+  CrocoNet net(CrocoConfig::Preset("tiny"));
+  SaveStateDict(net, dir.File("export.pt"));
+  test::WriteText(dir.File("make.py"), R"py(
+import argparse, sys, torch
+sd = torch.load(sys.argv[1])
+args = argparse.Namespace(model="CroCoNet(enc_embed_dim=96, dec_embed_dim=64)", lr=1.5e-4)
+torch.save({"model": {k: v * 3 for k, v in sd.items()}, "args": args, "epoch": 5,
+            "optimizer": {"state": {}, "param_groups": []}}, sys.argv[2])
+torch.save({"epoch": 5, "note": "no model here"}, sys.argv[3])
+)py");
+  auto run = [](const std::string& command, std::string* output) {
+    FILE* pipe = popen((command + " 2>&1").c_str(), "r");
+    if (pipe == nullptr) return -1;
+    char buffer[4096];
+    while (size_t n = fread(buffer, 1, sizeof(buffer), pipe)) output->append(buffer, n);
+    return pclose(pipe);
+  };
+  std::string output;
+  ASSERT_EQ(run("/usr/bin/python3 " + dir.File("make.py") + " " + dir.File("export.pt") + " " +
+                    dir.File("checkpoint.pth") + " " + dir.File("not-a-checkpoint.pth"),
+                &output),
+            0)
+      << output;
+  const std::string script = test::SourceDir() + "/scripts/croco-checkpoint-to-state-dict";
+  output.clear();
+  ASSERT_EQ(run(script + " " + dir.File("checkpoint.pth") + " " + dir.File("plain.pt"), &output), 0)
+      << output;
+  EXPECT_NE(output.find("args:"), std::string::npos) << output;
+  CrocoNet back(CrocoConfig::Preset("tiny"));
+  LoadStateDict(back, dir.File("plain.pt"));
+  for (const auto& item : net->named_parameters()) {
+    EXPECT_TRUE(torch::allclose(back->named_parameters()[item.key()], item.value() * 3))
+        << item.key();
+  }
+  output.clear();
+  EXPECT_NE(run(script + " " + dir.File("not-a-checkpoint.pth") + " " + dir.File("x.pt"), &output),
+            0);
+  EXPECT_NE(output.find("not-a-checkpoint.pth"), std::string::npos) << output;
+}
+
 }  // namespace
 }  // namespace xvc::croco
