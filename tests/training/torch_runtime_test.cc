@@ -1,7 +1,17 @@
 #include "training/torch_runtime.h"
 
 #include <gtest/gtest.h>
+#include <sys/wait.h>
 #include <torch/torch.h>
+#include <unistd.h>
+
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <iterator>
+#include <string>
+#include <tuple>
 
 namespace xvc {
 namespace {
@@ -28,6 +38,50 @@ TEST(TorchRuntime, LoadsOpenBlas) {
   EXPECT_EQ(BlasKind(), "openblas")
       << "loaded BLAS: " << LoadedBlasLibrary() << " (run ./scripts/setup, which selects OpenBLAS)";
   EXPECT_GT(MeasureMatmulGflops(256, 3), 1.0);
+}
+
+// Helper for the next test: in the re-executed process, writes the thread-wait variables it sees.
+TEST(TorchRuntime, WritesThreadEnvironmentForTheReexecTest) {
+  const char* out = std::getenv("XVC_TEST_THREAD_ENV_OUT");
+  if (out == nullptr) GTEST_SKIP() << "run by ThreadWaitEnvironmentReexecutes only";
+  auto value = [](const char* name) {
+    const char* v = std::getenv(name);
+    return std::string(v ? v : "unset");
+  };
+  std::ofstream(out) << value("OPENBLAS_THREAD_TIMEOUT") << " " << value("GOMP_SPINCOUNT") << " "
+                     << value("XVC_THREAD_ENVIRONMENT");
+}
+
+// Helper for the next test: the program whose main calls EnsureThreadWaitEnvironment, re-executed
+// into the writer above.
+TEST(TorchRuntime, ReexecChildForTheTest) {
+  const char* out = std::getenv("XVC_TEST_THREAD_ENV_OUT");
+  if (out == nullptr) GTEST_SKIP() << "run by ThreadWaitEnvironmentReexecutes only";
+  std::string self = std::filesystem::read_symlink("/proc/self/exe").string();
+  std::string filter = "--gtest_filter=TorchRuntime.WritesThreadEnvironmentForTheReexecTest";
+  char* argv[] = {self.data(), filter.data(), nullptr};
+  EnsureThreadWaitEnvironment(argv);
+  std::ofstream(out) << "not re-executed";
+}
+
+// EnsureThreadWaitEnvironment re-executes the program with the missing settings (the libraries
+// read them at load time), keeps a value the user exported, and does nothing once marked.
+TEST(TorchRuntime, ThreadWaitEnvironmentReexecutes) {
+  const std::string out = ::testing::TempDir() + "/xvc_thread_env.txt";
+  const std::string self = std::filesystem::read_symlink("/proc/self/exe").string();
+  auto run_child = [&](const std::string& extra_env) {
+    std::remove(out.c_str());
+    const std::string command =
+        "env -u OPENBLAS_THREAD_TIMEOUT -u GOMP_SPINCOUNT -u XVC_THREAD_ENVIRONMENT " + extra_env +
+        " XVC_TEST_THREAD_ENV_OUT=" + out + " " + self +
+        " --gtest_filter=TorchRuntime.ReexecChildForTheTest > /dev/null 2>&1";
+    EXPECT_EQ(std::system(command.c_str()), 0) << command;
+    std::ifstream in(out);
+    return std::string((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  };
+  EXPECT_EQ(run_child(""), "1 10000 1");
+  EXPECT_EQ(run_child("OPENBLAS_THREAD_TIMEOUT=7"), "7 10000 1") << "the user's value wins";
+  EXPECT_EQ(run_child("XVC_THREAD_ENVIRONMENT=1"), "not re-executed");
 }
 
 // The caching allocator hands a freed large block to the next request of its size class (no
