@@ -2,6 +2,7 @@
 
 #include <c10/core/CPUAllocator.h>
 #include <dlfcn.h>
+#include <malloc.h>
 #include <sys/mman.h>
 #include <torch/torch.h>
 #include <unistd.h>
@@ -232,6 +233,12 @@ CachingAllocatorStats CachingCpuAllocatorStats() {
 
 void ReleaseCachedCpuMemory() {
   if (g_caching_allocator) g_caching_allocator->ReleaseCached();
+}
+
+bool TuneMallocForImageBuffers() {
+  static const bool tuned =
+      mallopt(M_MMAP_THRESHOLD, 4 << 20) == 1 && mallopt(M_TRIM_THRESHOLD, 256 << 20) == 1;
+  return tuned;
 }
 
 std::string LoadedBlasLibrary() {

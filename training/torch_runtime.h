@@ -72,6 +72,14 @@ CachingAllocatorStats CachingCpuAllocatorStats();
 // Returns the cached free blocks to the kernel.
 void ReleaseCachedCpuMemory();
 
+// glibc malloc for the data loader's image buffers (OpenCV's decoded and jittered images, 0.2-0.6
+// MB each, allocated and freed for every sample): a fixed mmap threshold of 4 MiB and a trim
+// threshold of 256 MiB, so that freed buffers stay in their thread's arena instead of going back
+// to the kernel and faulting in again. On the dev VM the loader went from 634 to 1,931-2,092
+// images/s (docs/benchmarks.md). Process-wide and permanent (it turns off glibc's adaptive
+// threshold), applied once; the trainer's data loader calls it. Returns whether glibc accepted.
+bool TuneMallocForImageBuffers();
+
 // The real file behind the BLAS the process loaded (symlinks resolved), e.g.
 // "/usr/lib/x86_64-linux-gnu/openblas-pthread/libblas.so.3", or "" when none is mapped yet.
 std::string LoadedBlasLibrary();

@@ -120,6 +120,7 @@ class Loader {
       total += w;
       cumulative_.push_back(total);
     }
+    TuneMallocForImageBuffers();  // the workers' image buffers stay mapped (torch_runtime.h)
     for (int k = 0; k < std::max(1, options.workers); ++k)
       threads_.emplace_back([this] { Work(); });
   }

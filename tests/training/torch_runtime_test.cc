@@ -129,5 +129,11 @@ TEST(TorchRuntime, CachingAllocatorReusesLargeBlocks) {
   EXPECT_THROW(UseCachingCpuAllocator(true, CachingAllocatorOptions{1, 0}), std::invalid_argument);
 }
 
+// glibc accepts the loader's malloc thresholds (the effect is measured by bench_train).
+TEST(TorchRuntime, TunesMallocForImageBuffers) {
+  EXPECT_TRUE(TuneMallocForImageBuffers());
+  EXPECT_TRUE(TuneMallocForImageBuffers());  // once; the second call reports the first
+}
+
 }  // namespace
 }  // namespace xvc
