@@ -19,7 +19,7 @@ xvc_add_test(NAME stages/fixtures_test SRCS stages/fixtures_test.cc stages/pipel
 # The end-to-end tests run the stage binaries: build them first.
 add_dependencies(stages_pipeline_test xvc-ingest xvc-merge xvc-overlap xvc-render xvc-report xvc-run xvc-select xvc-visibility)
 xvc_add_test(NAME training/torch_runtime_test SRCS training/torch_runtime_test.cc DEPS xvc::training)
-xvc_add_test(NAME training/croco_model_test SRCS training/croco_model_test.cc DEPS xvc::training xvc::geometry nlohmann_json::nlohmann_json)
+xvc_add_test(NAME training/croco_model_test SRCS training/croco_model_test.cc stages/pipeline_util.cc DEPS xvc::training xvc::geometry nlohmann_json::nlohmann_json)
 xvc_add_test(NAME geometry/camera_models_test SRCS geometry/camera_models_test.cc DEPS xvc::geometry opencv_calib3d)
 xvc_add_test(NAME geometry/colmap_test SRCS geometry/colmap_test.cc stages/pipeline_util.cc DEPS xvc::runtime)
 xvc_add_test(NAME geometry/kapture_test SRCS geometry/kapture_test.cc DEPS xvc::geometry)

@@ -9,6 +9,7 @@
 #include <fstream>
 #include <iterator>
 #include <map>
+#include <memory>
 #include <sstream>
 #include <stdexcept>
 
@@ -101,8 +102,8 @@ void ForEachSlice(const AttentionLayout& layout, F f) {
       static_cast<int>(layout.n), static_cast<int>(layout.m), static_cast<int>(layout.d));
   SingleThreadedBlas single;
   at::parallel_for(0, layout.batch * layout.heads, 1, [&](int64_t begin, int64_t end) {
-    std::vector<float> workspace(floats);
-    for (int64_t i = begin; i < end; ++i) f(i, workspace.data());
+    const std::unique_ptr<float[]> workspace(new float[floats]);  // every use writes it first
+    for (int64_t i = begin; i < end; ++i) f(i, workspace.get());
   });
 }
 

@@ -12,6 +12,7 @@
 #include <nlohmann/json.hpp>
 
 #include "geometry/file_util.h"
+#include "tests/stages/pipeline_util.h"
 #include "tests/test_util.h"
 #include "training/cpu_kernels.h"
 
@@ -398,16 +399,11 @@ out = {k: [list(v.shape), float(v.double().sum()), str(v.dtype)] for k, v in sd.
 torch.save({k: v * 2 for k, v in sd.items()}, sys.argv[2])
 json.dump(out, open(sys.argv[3], "w"))
 )py");
-  const std::string command = "/usr/bin/python3 " + dir.File("check.py") + " " +
-                              dir.File("export.pt") + " " + dir.File("doubled.pt") + " " +
-                              dir.File("summary.json") + " 2>&1";
-  FILE* pipe = popen(command.c_str(), "r");
-  ASSERT_NE(pipe, nullptr);
-  std::string output;
-  char buffer[4096];
-  while (size_t n = fread(buffer, 1, sizeof(buffer), pipe)) output.append(buffer, n);
-  ASSERT_EQ(pclose(pipe), 0) << "Debian's python3-torch must be installed (scripts/setup does): "
-                             << output;
+  const test::CommandResult python =
+      test::RunCommand("/usr/bin/python3 " + dir.File("check.py") + " " + dir.File("export.pt") +
+                       " " + dir.File("doubled.pt") + " " + dir.File("summary.json"));
+  ASSERT_EQ(python.exit_code, 0)
+      << "Debian's python3-torch must be installed (scripts/setup does): " << python.output;
   const nlohmann::json summary = nlohmann::json::parse(ReadFileToString(dir.File("summary.json")));
   size_t compared = 0;
   for (const auto& item : net->named_parameters()) {
@@ -459,34 +455,25 @@ torch.save({"model": {k: v * 3 for k, v in sd.items()}, "args": args, "epoch": 5
             "optimizer": {"state": {}, "param_groups": []}}, sys.argv[2])
 torch.save({"epoch": 5, "note": "no model here"}, sys.argv[3])
 )py");
-  auto run = [](const std::string& command, std::string* output) {
-    FILE* pipe = popen((command + " 2>&1").c_str(), "r");
-    if (pipe == nullptr) return -1;
-    char buffer[4096];
-    while (size_t n = fread(buffer, 1, sizeof(buffer), pipe)) output->append(buffer, n);
-    return pclose(pipe);
-  };
-  std::string output;
-  ASSERT_EQ(run("/usr/bin/python3 " + dir.File("make.py") + " " + dir.File("export.pt") + " " +
-                    dir.File("checkpoint.pth") + " " + dir.File("not-a-checkpoint.pth"),
-                &output),
-            0)
-      << output;
+  const test::CommandResult made =
+      test::RunCommand("/usr/bin/python3 " + dir.File("make.py") + " " + dir.File("export.pt") +
+                       " " + dir.File("checkpoint.pth") + " " + dir.File("not-a-checkpoint.pth"));
+  ASSERT_EQ(made.exit_code, 0) << made.output;
   const std::string script = test::SourceDir() + "/scripts/croco-checkpoint-to-state-dict";
-  output.clear();
-  ASSERT_EQ(run(script + " " + dir.File("checkpoint.pth") + " " + dir.File("plain.pt"), &output), 0)
-      << output;
-  EXPECT_NE(output.find("args:"), std::string::npos) << output;
+  const test::CommandResult converted =
+      test::RunCommand(script + " " + dir.File("checkpoint.pth") + " " + dir.File("plain.pt"));
+  ASSERT_EQ(converted.exit_code, 0) << converted.output;
+  EXPECT_NE(converted.output.find("args:"), std::string::npos) << converted.output;
   CrocoNet back(CrocoConfig::Preset("tiny"));
   LoadStateDict(back, dir.File("plain.pt"));
   for (const auto& item : net->named_parameters()) {
     EXPECT_TRUE(torch::allclose(back->named_parameters()[item.key()], item.value() * 3))
         << item.key();
   }
-  output.clear();
-  EXPECT_NE(run(script + " " + dir.File("not-a-checkpoint.pth") + " " + dir.File("x.pt"), &output),
-            0);
-  EXPECT_NE(output.find("not-a-checkpoint.pth"), std::string::npos) << output;
+  const test::CommandResult refused =
+      test::RunCommand(script + " " + dir.File("not-a-checkpoint.pth") + " " + dir.File("x.pt"));
+  EXPECT_NE(refused.exit_code, 0);
+  EXPECT_NE(refused.output.find("not-a-checkpoint.pth"), std::string::npos) << refused.output;
 }
 
 }  // namespace
