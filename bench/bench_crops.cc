@@ -80,8 +80,8 @@ int main(int argc, char** argv) {
       // Matching source: decode grey + SIFT matching + fit.
       cv::Mat grey1, grey2;
       matching.decode += bench::Seconds([&] {
-        grey1 = cv::imread(path1, cv::IMREAD_GRAYSCALE);
-        grey2 = cv::imread(path2, cv::IMREAD_GRAYSCALE);
+        grey1 = cv::imread(path1, cv::IMREAD_GRAYSCALE | cv::IMREAD_IGNORE_ORIENTATION);
+        grey2 = cv::imread(path2, cv::IMREAD_GRAYSCALE | cv::IMREAD_IGNORE_ORIENTATION);
       });
       matching.match += bench::Seconds([&] { correspondences = MatchImages(grey1, grey2, {}); });
       PairCrops matched;
@@ -93,8 +93,8 @@ int main(int argc, char** argv) {
       // Extraction of the geometry crops, and its floor.
       cv::Mat colour1, colour2;
       extract_decode += bench::Seconds([&] {
-        colour1 = cv::imread(path1, cv::IMREAD_COLOR);
-        colour2 = cv::imread(path2, cv::IMREAD_COLOR);
+        colour1 = cv::imread(path1, cv::IMREAD_COLOR | cv::IMREAD_IGNORE_ORIENTATION);
+        colour2 = cv::imread(path2, cv::IMREAD_COLOR | cv::IMREAD_IGNORE_ORIENTATION);
       });
       std::vector<cv::Mat> cut;
       extract_cut += bench::Seconds([&] {
@@ -109,8 +109,8 @@ int main(int argc, char** argv) {
       });
       extracted += static_cast<int>(crops.crops.size());
       floor_decode += bench::Seconds([&] {
-        colour1 = cv::imread(path1, cv::IMREAD_COLOR);
-        colour2 = cv::imread(path2, cv::IMREAD_COLOR);
+        colour1 = cv::imread(path1, cv::IMREAD_COLOR | cv::IMREAD_IGNORE_ORIENTATION);
+        colour2 = cv::imread(path2, cv::IMREAD_COLOR | cv::IMREAD_IGNORE_ORIENTATION);
       });
       const cv::Mat same_size = colour1(cv::Rect(0, 0, 256, 256)).clone();
       floor_encode += bench::Seconds([&] {

@@ -3,4 +3,5 @@ xvc_add_library(NAME cropping
     correspondence.cc
     crops.cc
     extract.cc
+    tracks.cc
   DEPS xvc::geometry Ceres::ceres opencv_core opencv_imgproc opencv_imgcodecs opencv_features2d opencv_calib3d)

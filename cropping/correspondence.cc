@@ -6,6 +6,7 @@
 #include <opencv2/features2d.hpp>
 #include <opencv2/imgproc.hpp>
 #include <sstream>
+#include <unordered_map>
 
 #include "geometry/render.h"
 
@@ -45,6 +46,138 @@ cv::Mat Grey(const cv::Mat& image) {
   cv::Mat grey;
   cv::cvtColor(image, grey, image.channels() == 4 ? cv::COLOR_BGRA2GRAY : cv::COLOR_BGR2GRAY);
   return grey;
+}
+
+// A similarity (pixel2 = s R pixel1 + t) fitted by least squares to a few correspondences
+// (Umeyama's closed form in 2D); returns false when degenerate.
+struct Similarity2d {
+  Eigen::Matrix2d scaled_rotation = Eigen::Matrix2d::Identity();
+  Eigen::Vector2d translation = Eigen::Vector2d::Zero();
+  Eigen::Vector2d operator()(const Eigen::Vector2d& p) const {
+    return scaled_rotation * p + translation;
+  }
+};
+bool FitSimilarity(const std::vector<Eigen::Vector2d>& from, const std::vector<Eigen::Vector2d>& to,
+                   Similarity2d* similarity) {
+  const size_t n = from.size();
+  if (n < 2) return false;
+  Eigen::Vector2d mean_from = Eigen::Vector2d::Zero(), mean_to = Eigen::Vector2d::Zero();
+  for (size_t k = 0; k < n; ++k) {
+    mean_from += from[k];
+    mean_to += to[k];
+  }
+  mean_from /= static_cast<double>(n);
+  mean_to /= static_cast<double>(n);
+  double a = 0, b = 0, norm = 0;
+  for (size_t k = 0; k < n; ++k) {
+    const Eigen::Vector2d p = from[k] - mean_from, q = to[k] - mean_to;
+    a += p.dot(q);
+    b += p.x() * q.y() - p.y() * q.x();
+    norm += p.squaredNorm();
+  }
+  if (!(norm > 1e-9)) return false;
+  similarity->scaled_rotation << a / norm, -b / norm, b / norm, a / norm;
+  similarity->translation = mean_to - similarity->scaled_rotation * mean_from;
+  return similarity->scaled_rotation.allFinite();
+}
+
+// Guided densification (matched-image pixels, OpenCV convention): each unmatched keypoint of image
+// 1 is predicted in image 2 by a similarity fitted to its nearest verified neighbours (verified
+// matches and SfM tracks), and matched only among the unused keypoints of image 2 that lie both
+// near that prediction and near its epipolar line; the best descriptor must pass a ratio test
+// among those candidates and an absolute distance. Verified neighbours that disagree among
+// themselves (a discontinuity, a repeated structure) predict nothing, and nothing is added there.
+void Densify(const std::vector<cv::KeyPoint>& keypoints1, const cv::Mat& descriptors1,
+             const std::vector<cv::KeyPoint>& keypoints2, const cv::Mat& descriptors2,
+             const Eigen::Matrix3d& fundamental, const std::vector<Correspondence>* anchors,
+             double scale1, double scale2, int max_side2, const ImageMatchingOptions& options,
+             std::vector<int>* match_of1, std::vector<char>* used2,
+             std::vector<Correspondence>* result, ImageMatchingStats* stats) {
+  std::vector<Eigen::Vector2d> anchor1, anchor2;
+  for (const Correspondence& c : *result) {
+    anchor1.push_back(c.pixel1.cast<double>());
+    anchor2.push_back(c.pixel2.cast<double>());
+  }
+  if (anchors) {
+    for (const Correspondence& c : *anchors) {
+      anchor1.push_back(c.pixel1.cast<double>() / scale1 - Eigen::Vector2d(0.5, 0.5));
+      anchor2.push_back(c.pixel2.cast<double>() / scale2 - Eigen::Vector2d(0.5, 0.5));
+    }
+  }
+  if (static_cast<int>(anchor1.size()) < options.local_neighbours) return;
+  const double search_px = std::max(4.0, options.guided_radius_share * max_side2);
+  // Image-2 keypoints bucketed on a grid of search-radius cells.
+  std::unordered_map<int64_t, std::vector<int>> cells2;
+  auto cell_key = [&](double x, double y) {
+    return (static_cast<int64_t>(std::floor(y / search_px)) << 32) ^
+           static_cast<int64_t>(static_cast<uint32_t>(static_cast<int32_t>(std::floor(x / search_px))));
+  };
+  for (size_t j = 0; j < keypoints2.size(); ++j)
+    cells2[cell_key(keypoints2[j].pt.x, keypoints2[j].pt.y)].push_back(static_cast<int>(j));
+
+  const int k_neighbours = options.local_neighbours;
+  std::vector<std::pair<double, int>> nearest;
+  std::vector<Eigen::Vector2d> from, to;
+  for (size_t i = 0; i < keypoints1.size(); ++i) {
+    if ((*match_of1)[i] >= 0) continue;
+    const Eigen::Vector2d p1(keypoints1[i].pt.x, keypoints1[i].pt.y);
+    nearest.clear();
+    for (size_t a = 0; a < anchor1.size(); ++a)
+      nearest.emplace_back((anchor1[a] - p1).squaredNorm(), static_cast<int>(a));
+    std::partial_sort(nearest.begin(), nearest.begin() + k_neighbours, nearest.end());
+    const double radius = options.local_radius_share * max_side2;
+    if (nearest[k_neighbours - 1].first > radius * radius) continue;
+    from.clear();
+    to.clear();
+    for (int k = 0; k < k_neighbours; ++k) {
+      from.push_back(anchor1[nearest[k].second]);
+      to.push_back(anchor2[nearest[k].second]);
+    }
+    Similarity2d local;
+    if (!FitSimilarity(from, to, &local)) continue;
+    double worst = 0;
+    for (int k = 0; k < k_neighbours; ++k) worst = std::max(worst, (local(from[k]) - to[k]).norm());
+    if (worst > 2 * search_px) continue;  // the neighbours disagree: no reliable prediction
+    const Eigen::Vector2d predicted = local(p1);
+    const Eigen::Vector3d line = fundamental * Eigen::Vector3d(p1.x(), p1.y(), 1.0);
+    const double norm = std::hypot(line.x(), line.y());
+    if (!(norm > 0)) continue;
+    float best = std::numeric_limits<float>::max(), second = best;
+    int best_j = -1;
+    const cv::Mat d1 = descriptors1.row(static_cast<int>(i));
+    for (int dy = -1; dy <= 1; ++dy) {
+      for (int dx = -1; dx <= 1; ++dx) {
+        const auto bucket =
+            cells2.find(cell_key(predicted.x() + dx * search_px, predicted.y() + dy * search_px));
+        if (bucket == cells2.end()) continue;
+        for (int j : bucket->second) {
+          if ((*used2)[j]) continue;
+          const Eigen::Vector2d p2(keypoints2[j].pt.x, keypoints2[j].pt.y);
+          if ((p2 - predicted).norm() > search_px) continue;
+          if (std::abs(line.dot(Eigen::Vector3d(p2.x(), p2.y(), 1.0))) / norm >
+              options.guided_epipolar_px)
+            continue;
+          const float d = static_cast<float>(cv::norm(d1, descriptors2.row(j), cv::NORM_L2));
+          if (d < best) {
+            second = best;
+            best = d;
+            best_j = j;
+          } else if (d < second) {
+            second = d;
+          }
+        }
+      }
+    }
+    if (best_j < 0 || best > options.guided_max_descriptor_distance) continue;
+    if (second != std::numeric_limits<float>::max() && best >= options.guided_ratio * second)
+      continue;
+    (*used2)[best_j] = 1;
+    (*match_of1)[i] = best_j;
+    result->push_back({Eigen::Vector2f(keypoints1[i].pt.x, keypoints1[i].pt.y),
+                       Eigen::Vector2f(keypoints2[best_j].pt.x, keypoints2[best_j].pt.y),
+                       MatchKind::kDensified});
+    ++stats->densified;
+  }
 }
 
 }  // namespace
@@ -96,7 +229,7 @@ std::vector<Correspondence> DepthCorrespondences(
       Eigen::Vector2f pixel2;
       if (TrueMatch(depth1_m, camera1, rotation, cam2_from_cam1.translation, depth2_m, camera2, x,
                     y, options.relative_tolerance, &pixel2)) {
-        result.push_back({Eigen::Vector2f(x + 0.5f, y + 0.5f), pixel2});
+        result.push_back({Eigen::Vector2f(x + 0.5f, y + 0.5f), pixel2, MatchKind::kDepth});
       }
     }
   }
@@ -135,12 +268,19 @@ std::string ImageMatchingOptions::Check() const {
   if (!(ransac_threshold_px > 0)) problem << "ransac_threshold_px must be > 0; ";
   if (!(guided_epipolar_px > 0)) problem << "guided_epipolar_px must be > 0; ";
   if (max_image_side_px < 64) problem << "max_image_side_px must be >= 64; ";
+  if (local_neighbours < 3) problem << "local_neighbours must be >= 3; ";
+  if (!(local_radius_share > 0)) problem << "local_radius_share must be > 0; ";
+  if (!(guided_radius_share > 0 && guided_radius_share < 1))
+    problem << "guided_radius_share must be in (0, 1); ";
+  if (!(guided_max_descriptor_distance > 0))
+    problem << "guided_max_descriptor_distance must be > 0; ";
   return Joined(problem);
 }
 
 std::vector<Correspondence> MatchImages(const cv::Mat& image1, const cv::Mat& image2,
                                         const ImageMatchingOptions& options,
-                                        ImageMatchingStats* stats) {
+                                        ImageMatchingStats* stats,
+                                        const std::vector<Correspondence>* anchors) {
   ImageMatchingStats local;
   if (!stats) stats = &local;
   *stats = {};
@@ -208,47 +348,14 @@ std::vector<Correspondence> MatchImages(const cv::Mat& image1, const cv::Mat& im
     if (!inlier_mask[k]) continue;
     match_of1[idx1[k]] = idx2[k];
     used2[idx2[k]] = 1;
-    result.push_back(
-        {Eigen::Vector2f(pts1[k].x, pts1[k].y), Eigen::Vector2f(pts2[k].x, pts2[k].y)});
+    result.push_back({Eigen::Vector2f(pts1[k].x, pts1[k].y), Eigen::Vector2f(pts2[k].x, pts2[k].y),
+                      MatchKind::kVerified});
   }
   stats->verified = static_cast<int>(result.size());
-
-  // Densification: each unmatched keypoint of image 1 against the unused keypoints of image 2 near
-  // its epipolar line, with a relaxed ratio among those candidates.
-  for (size_t i = 0; i < v1.keypoints.size(); ++i) {
-    if (match_of1[i] >= 0) continue;
-    const Eigen::Vector3d line =
-        fundamental * Eigen::Vector3d(v1.keypoints[i].pt.x, v1.keypoints[i].pt.y, 1.0);
-    const double norm = std::hypot(line.x(), line.y());
-    if (!(norm > 0)) continue;
-    float best = std::numeric_limits<float>::max(), second = best;
-    int best_j = -1;
-    const cv::Mat d1 = v1.descriptors.row(static_cast<int>(i));
-    for (size_t j = 0; j < v2.keypoints.size(); ++j) {
-      if (used2[j]) continue;
-      const cv::Point2f& p = v2.keypoints[j].pt;
-      if (std::abs(line.x() * p.x + line.y() * p.y + line.z()) / norm > options.guided_epipolar_px)
-        continue;
-      const float d =
-          static_cast<float>(cv::norm(d1, v2.descriptors.row(static_cast<int>(j)), cv::NORM_L2));
-      if (d < best) {
-        second = best;
-        best = d;
-        best_j = static_cast<int>(j);
-      } else if (d < second) {
-        second = d;
-      }
-    }
-    // A lone candidate must still be a good descriptor match on its own.
-    const bool accept = best_j >= 0 && (second == std::numeric_limits<float>::max()
-                                            ? best < 200.0f
-                                            : best < options.guided_ratio * second);
-    if (!accept) continue;
-    used2[best_j] = 1;
-    result.push_back({Eigen::Vector2f(v1.keypoints[i].pt.x, v1.keypoints[i].pt.y),
-                      Eigen::Vector2f(v2.keypoints[best_j].pt.x, v2.keypoints[best_j].pt.y)});
-    ++stats->densified;
-  }
+  if (options.densify) Densify(v1.keypoints, v1.descriptors, v2.keypoints, v2.descriptors,
+                               fundamental, anchors, v1.scale, v2.scale,
+                               std::max(v2.grey.cols, v2.grey.rows), options, &match_of1, &used2,
+                               &result, stats);
   // Back to original pixels (OpenCV keypoint coordinates put pixel centres at integers: +0.5).
   for (Correspondence& c : result) {
     c.pixel1 = (c.pixel1.array() + 0.5f) * static_cast<float>(v1.scale);

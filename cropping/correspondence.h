@@ -5,7 +5,10 @@
 //   agrees with image 2's depth there (so occluded points are dropped);
 // - image matching (any dataset, no geometry needed): SIFT keypoints spread over a grid of cells,
 //   ratio-tested mutual nearest neighbours, verified by a RANSAC fundamental matrix, then
-//   densified per cell by epipolar-guided matching of the remaining keypoints.
+//   densified: each remaining keypoint of image 1 is predicted in image 2 by a similarity fitted to
+//   its nearest verified neighbours (verified matches and, when given, SfM tracks) and matched
+//   only among keypoints near that prediction and near its epipolar line. (Epipolar guidance alone
+//   let repeated structure through: against SfM tracks about half of such matches were wrong.)
 
 #include <opencv2/core.hpp>
 #include <string>
@@ -46,8 +49,17 @@ struct ImageMatchingOptions {
   int max_keypoints_per_cell = 150;  // strongest SIFT responses kept per cell
   double ratio = 0.8;                // Lowe's ratio test
   double ransac_threshold_px = 2.0;  // fundamental-matrix inlier distance
-  double guided_ratio = 0.9;         // densification: relaxed ratio among epipolar candidates
+  bool densify = true;               // add guided matches (kind kDensified) to the verified ones
+  double guided_ratio = 0.9;         // densification: relaxed ratio among the candidates
   double guided_epipolar_px = 2.0;   // densification: distance to the epipolar line
+  // Densification: the prediction comes from this many nearest verified neighbours, all within
+  // local_radius_share of image 2's longer side; candidates lie within guided_radius_share of it
+  // from the prediction; the best descriptor (OpenCV SIFT, L2, norm about 512) must be closer than
+  // guided_max_descriptor_distance.
+  int local_neighbours = 8;
+  double local_radius_share = 0.15;
+  double guided_radius_share = 0.02;
+  double guided_max_descriptor_distance = 250;
   int max_image_side_px = 1600;      // larger images are matched at reduced size
   std::string Check() const;
 };
@@ -56,10 +68,13 @@ struct ImageMatchingStats {
   int keypoints1 = 0, keypoints2 = 0, ratio_matches = 0, verified = 0, densified = 0;
 };
 
-// Correspondences between two images (8-bit, grey or BGR) by image matching alone.
+// Correspondences between two images (8-bit, grey or BGR) by image matching; `anchors` (original
+// pixels, e.g. SfM tracks) join the verified matches as neighbours for the densification and are
+// not returned.
 std::vector<Correspondence> MatchImages(const cv::Mat& image1, const cv::Mat& image2,
                                         const ImageMatchingOptions& options,
-                                        ImageMatchingStats* stats = nullptr);
+                                        ImageMatchingStats* stats = nullptr,
+                                        const std::vector<Correspondence>* anchors = nullptr);
 
 // Ground truth for a crop pair (rendered scenes, ARKitScenes with a mesh): the share of crop-1
 // pixels whose true match lies inside crop 2 and is not occluded, over every `stride`-th pixel.

@@ -4,21 +4,13 @@
 
 #include <algorithm>
 #include <cmath>
+#include <map>
 #include <numeric>
 #include <opencv2/calib3d.hpp>
 #include <sstream>
 
 namespace xvc {
 namespace {
-
-Eigen::Matrix2d RotationY(int rotation_deg) {
-  // pixel2 = R pixel1 with y down: a positive angle turns +x towards +y (clockwise on screen).
-  const double a = rotation_deg * M_PI / 180.0;
-  Eigen::Matrix2d r;
-  r << std::round(std::cos(a)), -std::round(std::sin(a)), std::round(std::sin(a)),
-      std::round(std::cos(a));
-  return r;
-}
 
 double Median(std::vector<double> values) {
   if (values.empty()) return 0;
@@ -27,27 +19,42 @@ double Median(std::vector<double> values) {
   return values[mid];
 }
 
-// Residual of one correspondence for the crop model pixel2 = centre2 + exp(log_scale) R d1, where
-// d1 is the offset of pixel1 from the centre of crop 1 (pixels).
+// Wraps an angle to (-180, 180] degrees.
+double WrapDeg(double angle_deg) {
+  double a = std::fmod(angle_deg, 360.0);
+  if (a <= -180) a += 360;
+  if (a > 180) a -= 360;
+  return a;
+}
+
+// Residual of one correspondence for the crop model pixel2 = centre2 + exp(log_scale) R(angle) d1,
+// where d1 is the offset of pixel1 from the centre of crop 1 (pixels) and R turns +x towards +y
+// (y down) for a positive angle (radians).
 struct CropModelResidual {
-  CropModelResidual(const Eigen::Vector2d& rotated_offset1, const Eigen::Vector2d& pixel2)
-      : offset_(rotated_offset1), pixel2_(pixel2) {}
+  CropModelResidual(const Eigen::Vector2d& offset1, const Eigen::Vector2d& pixel2)
+      : offset_(offset1), pixel2_(pixel2) {}
   template <typename T>
-  bool operator()(const T* centre2, const T* log_scale, T* residual) const {
+  bool operator()(const T* centre2, const T* log_scale, const T* angle, T* residual) const {
     const T scale = exp(log_scale[0]);
-    residual[0] = centre2[0] + scale * T(offset_.x()) - T(pixel2_.x());
-    residual[1] = centre2[1] + scale * T(offset_.y()) - T(pixel2_.y());
+    const T c = cos(angle[0]), s = sin(angle[0]);
+    residual[0] = centre2[0] + scale * (c * T(offset_.x()) - s * T(offset_.y())) - T(pixel2_.x());
+    residual[1] = centre2[1] + scale * (s * T(offset_.x()) + c * T(offset_.y())) - T(pixel2_.y());
     return true;
   }
   Eigen::Vector2d offset_, pixel2_;
 };
+
+bool IsVerifiedEvidence(const Correspondence& c) { return c.kind != MatchKind::kDensified; }
 
 }  // namespace
 
 std::string CropOptions::Check() const {
   std::ostringstream problem;
   if (crop_size_px < 0) problem << "crop_size_px must be >= 0 (0 = crop_share of the short side); ";
-  if (!(crop_share > 0 && crop_share <= 1)) problem << "crop_share must be in (0, 1]; ";
+  if (crop_shares.empty() && crop_size_px == 0)
+    problem << "crop_shares must list at least one share (or set crop_size_px); ";
+  for (double share : crop_shares)
+    if (!(share > 0 && share <= 1)) problem << "crop_shares must be in (0, 1]; ";
   if (!(grid_stride_share > 0 && grid_stride_share <= 1))
     problem << "grid_stride_share must be in (0, 1]; ";
   if (!(loss_scale_share > 0)) problem << "loss_scale_share must be > 0; ";
@@ -57,6 +64,9 @@ std::string CropOptions::Check() const {
   if (!(min_inlier_share >= 0 && min_inlier_share <= 1))
     problem << "min_inlier_share must be in [0, 1]; ";
   if (!(max_scale_change >= 1)) problem << "max_scale_change must be >= 1; ";
+  if (!(max_shift_share >= 0 && max_shift_share < 0.5))
+    problem << "max_shift_share must be in [0, 0.5); ";
+  if (min_verified_correspondences < 0) problem << "min_verified_correspondences must be >= 0; ";
   if (min_pair_correspondences < 3) problem << "min_pair_correspondences must be >= 3; ";
   if (max_crops_per_pair < 0) problem << "max_crops_per_pair must be >= 0; ";
   if (max_fit_correspondences < 10) problem << "max_fit_correspondences must be >= 10; ";
@@ -87,61 +97,88 @@ double EstimateInPlaneRotationDeg(const std::vector<Correspondence>& corresponde
   return std::atan2(similarity.at<double>(1, 0), similarity.at<double>(0, 0)) * 180.0 / M_PI;
 }
 
-int CropSidePx(const CropOptions& options, int width1, int height1) {
+int NearestQuarterTurnDeg(double angle_deg) {
+  if (!std::isfinite(angle_deg)) return 0;
+  const long quarter = std::lround(WrapDeg(angle_deg) / 90.0);
+  return static_cast<int>(((quarter % 4) + 4) % 4) * 90;
+}
+
+std::vector<int> CropSidesPx(const CropOptions& options, int width1, int height1) {
   const int short_side = std::min(width1, height1);
-  const int side = options.crop_size_px > 0
-                       ? options.crop_size_px
-                       : static_cast<int>(std::lround(options.crop_share * short_side));
-  return std::clamp(side, 1, std::max(1, short_side));
+  std::vector<int> sides;
+  auto add = [&](double side) {
+    sides.push_back(std::clamp(static_cast<int>(std::lround(side)), 1, std::max(1, short_side)));
+  };
+  if (options.crop_size_px > 0) {
+    add(options.crop_size_px);
+  } else {
+    for (double share : options.crop_shares) add(share * short_side);
+  }
+  std::sort(sides.begin(), sides.end(), std::greater<int>());
+  sides.erase(std::unique(sides.begin(), sides.end()), sides.end());
+  return sides;
 }
 
 bool FitMatchingCrop(const std::vector<Correspondence>& inside, const CropRect& rect1,
-                     int rotation_deg, int width2, int height2, const CropOptions& options,
-                     CropPair* crop, std::string* reason) {
+                     double rotation_prior_deg, int width2, int height2,
+                     const CropOptions& options, CropPair* crop, std::string* reason) {
   const int n = static_cast<int>(inside.size());
+  crop->rect1 = rect1;
+  crop->support = n;
   if (n < options.min_support) {
     *reason = "support";
     return false;
   }
   const Eigen::Vector2d centre1(0.5 * (rect1.left + rect1.right), 0.5 * (rect1.top + rect1.bottom));
   const double side1 = rect1.width();
-  const Eigen::Matrix2d rotation = RotationY(rotation_deg);
   std::vector<Eigen::Vector2d> offsets(n), pixels2(n);
   for (int i = 0; i < n; ++i) {
-    offsets[i] = rotation * (inside[i].pixel1.cast<double>() - centre1);
+    offsets[i] = inside[i].pixel1.cast<double>() - centre1;
     pixels2[i] = inside[i].pixel2.cast<double>();
   }
-  // Robust start: the median distance ratio over spread-out pairs, then the median centre.
-  std::vector<double> ratios;
+  // Robust start: median distance ratio and median direction change over spread-out pairs of
+  // correspondences (angles taken relative to the pair's rotation, so a wrap never splits them),
+  // then the median centre.
+  const double prior = WrapDeg(std::isfinite(rotation_prior_deg) ? rotation_prior_deg : 0.0);
+  std::vector<double> ratios, turns;
   const int step = std::max(1, n / 2);
   for (int i = 0; i < n; ++i) {
     const int j = (i + step) % n;
-    const double d1 = (offsets[i] - offsets[j]).norm();
-    if (d1 > 0.05 * side1) ratios.push_back((pixels2[i] - pixels2[j]).norm() / d1);
+    const Eigen::Vector2d d1 = offsets[i] - offsets[j], d2 = pixels2[i] - pixels2[j];
+    if (d1.norm() <= 0.05 * side1 || d2.norm() <= 0) continue;
+    ratios.push_back(d2.norm() / d1.norm());
+    const double turn = (std::atan2(d2.y(), d2.x()) - std::atan2(d1.y(), d1.x())) * 180.0 / M_PI;
+    turns.push_back(WrapDeg(turn - prior));
   }
   double scale = ratios.empty() ? 1.0 : std::clamp(Median(ratios), 1e-3, 1e3);
+  double angle[1] = {(prior + (turns.empty() ? 0.0 : Median(turns))) * M_PI / 180.0};
+  auto mapped = [&](const Eigen::Vector2d& offset, double s, double a) {
+    const double c = std::cos(a), si = std::sin(a);
+    return Eigen::Vector2d(s * (c * offset.x() - si * offset.y()),
+                           s * (si * offset.x() + c * offset.y()));
+  };
   std::vector<double> cx, cy;
   for (int i = 0; i < n; ++i) {
-    cx.push_back(pixels2[i].x() - scale * offsets[i].x());
-    cy.push_back(pixels2[i].y() - scale * offsets[i].y());
+    const Eigen::Vector2d m = mapped(offsets[i], scale, angle[0]);
+    cx.push_back(pixels2[i].x() - m.x());
+    cy.push_back(pixels2[i].y() - m.y());
   }
   double centre2[2] = {Median(cx), Median(cy)};
-  double log_scale[1] = {std::clamp(std::log(scale), -std::log(1.9 * options.max_scale_change),
-                                    std::log(1.9 * options.max_scale_change))};
+  const double log_bound = std::log(2.0 * options.max_scale_change);
+  double log_scale[1] = {std::clamp(std::log(scale), -0.95 * log_bound, 0.95 * log_bound)};
 
   // The fit uses an evenly spread subset (a dense geometric source gives thousands per crop; a few
-  // hundred determine three parameters as well); the inlier share below counts all of them.
+  // hundred determine four parameters as well); the inlier share below counts all of them.
   const int fit_step =
       std::max(1, (n + options.max_fit_correspondences - 1) / options.max_fit_correspondences);
   ceres::Problem problem;
   for (int i = 0; i < n; i += fit_step) {
-    problem.AddResidualBlock(new ceres::AutoDiffCostFunction<CropModelResidual, 2, 2, 1>(
+    problem.AddResidualBlock(new ceres::AutoDiffCostFunction<CropModelResidual, 2, 2, 1, 1>(
                                  new CropModelResidual(offsets[i], pixels2[i])),
                              new ceres::CauchyLoss(options.loss_scale_share * side1 * scale),
-                             centre2, log_scale);
+                             centre2, log_scale, angle);
   }
   // The size change is bounded a little beyond what is accepted, which also keeps exp() finite.
-  const double log_bound = std::log(2.0 * options.max_scale_change);
   problem.SetParameterLowerBound(log_scale, 0, -log_bound);
   problem.SetParameterUpperBound(log_scale, 0, log_bound);
   ceres::Solver::Options solver;
@@ -152,26 +189,32 @@ bool FitMatchingCrop(const std::vector<Correspondence>& inside, const CropRect& 
   ceres::Solver::Summary summary;
   ceres::Solve(solver, &problem, &summary);
   scale = std::exp(log_scale[0]);
-
-  crop->rect1 = rect1;
-  crop->rotation_deg = rotation_deg;
-  crop->support = n;
   crop->scale = scale;
-  if (!std::isfinite(scale) || scale > options.max_scale_change ||
-      scale < 1.0 / options.max_scale_change) {
+  crop->angle_deg = WrapDeg(angle[0] * 180.0 / M_PI);
+  crop->rotation_deg = NearestQuarterTurnDeg(crop->angle_deg);
+  if (!std::isfinite(scale) || !std::isfinite(centre2[0]) || !std::isfinite(centre2[1]) ||
+      scale > options.max_scale_change || scale < 1.0 / options.max_scale_change) {
     *reason = "scale";
     return false;
   }
   const int side2 = std::max(1, static_cast<int>(std::lround(side1 * scale)));
-  crop->rect2.left = static_cast<int>(std::lround(centre2[0] - 0.5 * side2));
-  crop->rect2.top = static_cast<int>(std::lround(centre2[1] - 0.5 * side2));
-  crop->rect2.right = crop->rect2.left + side2;
-  crop->rect2.bottom = crop->rect2.top + side2;
+  int left = static_cast<int>(std::lround(centre2[0] - 0.5 * side2));
+  int top = static_cast<int>(std::lround(centre2[1] - 0.5 * side2));
+  // A crop 2 that leaves image 2 by a little is moved inside (its content shifts by that much).
+  const int max_shift = static_cast<int>(std::floor(options.max_shift_share * side2));
+  auto shift_into = [&](int* start, int extent) {
+    if (side2 > extent) return;
+    if (*start < 0 && -*start <= max_shift) *start = 0;
+    if (*start + side2 > extent && *start + side2 - extent <= max_shift) *start = extent - side2;
+  };
+  shift_into(&left, width2);
+  shift_into(&top, height2);
+  crop->rect2 = {left, top, left + side2, top + side2};
   int inliers = 0;
   const double threshold = options.inlier_threshold_share * side2;
   for (int i = 0; i < n; ++i) {
-    const Eigen::Vector2d predicted(centre2[0] + scale * offsets[i].x(),
-                                    centre2[1] + scale * offsets[i].y());
+    const Eigen::Vector2d predicted =
+        Eigen::Vector2d(centre2[0], centre2[1]) + mapped(offsets[i], scale, angle[0]);
     if ((predicted - pixels2[i]).norm() < threshold) ++inliers;
   }
   crop->quality = static_cast<double>(inliers) / n;
@@ -186,53 +229,86 @@ bool FitMatchingCrop(const std::vector<Correspondence>& inside, const CropRect& 
   return true;
 }
 
+std::string PairCrops::CandidateCounts() const {
+  std::ostringstream text;
+  text << candidates << " candidates: " << rejected_support << " short of support, "
+       << rejected_inliers << " inconsistent, " << rejected_scale << " with too large a scale change, "
+       << rejected_outside << " leaving image 2, " << overlapping << " overlapping a better crop, "
+       << crops.size() << " kept";
+  return text.str();
+}
+
 PairCrops GenerateCrops(const std::vector<Correspondence>& correspondences, int width1, int height1,
                         int width2, int height2, const CropOptions& options) {
   PairCrops result;
   result.num_correspondences = static_cast<int>(correspondences.size());
+  std::vector<Correspondence> verified;
+  for (const Correspondence& c : correspondences)
+    if (IsVerifiedEvidence(c)) verified.push_back(c);
+  result.num_verified = static_cast<int>(verified.size());
   if (result.num_correspondences < options.min_pair_correspondences) {
     result.skip_reason = "too few correspondences";
     return result;
   }
-  result.rotation_estimate_deg = EstimateInPlaneRotationDeg(correspondences);
-  result.rotation_deg = SnapRotationDeg(result.rotation_estimate_deg);
+  if (result.num_verified < options.min_verified_correspondences) {
+    result.skip_reason = "too few verified correspondences";
+    return result;
+  }
+  result.rotation_estimate_deg =
+      EstimateInPlaneRotationDeg(verified.size() >= 8 ? verified : correspondences);
 
-  const int side = CropSidePx(options, width1, height1);
-  const int stride = std::max(1, static_cast<int>(std::lround(side * options.grid_stride_share)));
-  auto positions = [&](int extent) {
-    const int room = extent - side;
-    const int count = room / stride + 1;
-    const int offset = (room - (count - 1) * stride) / 2;
-    std::vector<int> p(count);
-    for (int k = 0; k < count; ++k) p[k] = offset + k * stride;
-    return p;
-  };
+  // Correspondences by image-1 row, so each candidate takes its band with a binary search.
+  std::vector<Correspondence> by_row = correspondences;
+  std::sort(by_row.begin(), by_row.end(), [](const Correspondence& a, const Correspondence& b) {
+    return a.pixel1.y() < b.pixel1.y();
+  });
   std::vector<CropPair> accepted;
   std::vector<Correspondence> inside;
-  for (int top : positions(height1)) {
-    for (int left : positions(width1)) {
-      const CropRect rect1{left, top, left + side, top + side};
-      inside.clear();
-      for (const Correspondence& c : correspondences)
-        if (rect1.Contains(c.pixel1)) inside.push_back(c);
-      CropPair crop;
-      std::string reason;
-      if (FitMatchingCrop(inside, rect1, result.rotation_deg, width2, height2, options, &crop,
-                          &reason)) {
-        accepted.push_back(crop);
-      } else if (reason == "support") {
-        ++result.rejected_support;
-      } else if (reason == "inliers") {
-        ++result.rejected_inliers;
-      } else if (reason == "scale") {
-        ++result.rejected_scale;
-      } else {
-        ++result.rejected_outside;
+  for (const int side : CropSidesPx(options, width1, height1)) {
+    const int stride = std::max(1, static_cast<int>(std::lround(side * options.grid_stride_share)));
+    auto positions = [&](int extent) {
+      const int room = extent - side;
+      const int count = room / stride + 1;
+      const int offset = (room - (count - 1) * stride) / 2;
+      std::vector<int> p(count);
+      for (int k = 0; k < count; ++k) p[k] = offset + k * stride;
+      return p;
+    };
+    for (int top : positions(height1)) {
+      const auto first = std::lower_bound(
+          by_row.begin(), by_row.end(), static_cast<float>(top),
+          [](const Correspondence& c, float y) { return c.pixel1.y() < y; });
+      for (int left : positions(width1)) {
+        const CropRect rect1{left, top, left + side, top + side};
+        inside.clear();
+        for (auto it = first; it != by_row.end() && it->pixel1.y() < rect1.bottom; ++it)
+          if (rect1.Contains(it->pixel1)) inside.push_back(*it);
+        ++result.candidates;
+        CropPair crop;
+        std::string reason;
+        if (FitMatchingCrop(inside, rect1, result.rotation_estimate_deg, width2, height2, options,
+                            &crop, &reason)) {
+          accepted.push_back(crop);
+        } else if (reason == "support") {
+          ++result.rejected_support;
+        } else if (reason == "inliers") {
+          ++result.rejected_inliers;
+        } else if (reason == "scale") {
+          ++result.rejected_scale;
+        } else {
+          ++result.rejected_outside;
+        }
       }
     }
   }
-  // Most consistent first; ties by support, then grid position (deterministic).
+  // Most consistent first, in bands of 0.1 of inlier share (small crops with a handful of
+  // matches would otherwise beat large ones on noise); then the larger crop, the better support,
+  // the grid position (deterministic).
   std::sort(accepted.begin(), accepted.end(), [](const CropPair& a, const CropPair& b) {
+    const int band_a = static_cast<int>(std::floor(a.quality * 10 + 1e-9));
+    const int band_b = static_cast<int>(std::floor(b.quality * 10 + 1e-9));
+    if (band_a != band_b) return band_a > band_b;
+    if (a.rect1.width() != b.rect1.width()) return a.rect1.width() > b.rect1.width();
     if (a.quality != b.quality) return a.quality > b.quality;
     if (a.support != b.support) return a.support > b.support;
     if (a.rect1.top != b.rect1.top) return a.rect1.top < b.rect1.top;
@@ -240,13 +316,28 @@ PairCrops GenerateCrops(const std::vector<Correspondence>& correspondences, int 
   });
   for (const CropPair& crop : accepted) {
     if (options.max_crops_per_pair > 0 &&
-        static_cast<int>(result.crops.size()) >= options.max_crops_per_pair)
-      break;
+        static_cast<int>(result.crops.size()) >= options.max_crops_per_pair) {
+      ++result.overlapping;
+      continue;
+    }
     const bool overlaps =
         std::any_of(result.crops.begin(), result.crops.end(),
                     [&](const CropPair& kept) { return kept.rect1.Overlaps(crop.rect1); });
-    if (!overlaps) result.crops.push_back(crop);
+    if (overlaps) {
+      ++result.overlapping;
+    } else {
+      result.crops.push_back(crop);
+    }
   }
+  std::map<int, int> turns;
+  for (const CropPair& crop : result.crops) ++turns[crop.rotation_deg];
+  result.rotation_deg = NearestQuarterTurnDeg(result.rotation_estimate_deg);
+  int most = 0;
+  for (const auto& [turn, count] : turns)
+    if (count > most) {
+      most = count;
+      result.rotation_deg = turn;
+    }
   if (result.crops.empty()) result.skip_reason = "no consistent crop";
   return result;
 }

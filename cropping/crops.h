@@ -1,22 +1,35 @@
 #pragma once
-// Crop generation per pair (CroCo v2, Sec. 3.1): a grid of square crops in image 1; for each, the
-// axis-aligned square in image 2 that best explains the correspondences falling in the crop (a
-// robust fit of centre and size with Ceres); the kept crops are the most consistent ones that do
-// not overlap in image 1.
+// Crop generation per pair (CroCo v2, Sec. 3.1): grids of square crops in image 1 at several sizes;
+// for each, a robust similarity fit (centre, scale and a free in-plane rotation, with Ceres) of the
+// correspondences falling in the crop; crop 2 is the axis-aligned square in image 2 centred on the
+// image of crop 1's centre with the fitted side, and its rotation is the quarter turn nearest to the
+// fitted angle (the release format stores quarter turns only; the residual rotation, at most 45
+// degrees, stays in the pixels). The kept crops are the most consistent ones that do not overlap in
+// image 1.
 //
 // Frames and units: pixel positions follow COLMAP's convention (the upper-left image corner is
 // (0, 0), pixel centres at +0.5); crop rectangles are integer pixel bounds [left, right) x
 // [top, bottom), as PIL's Image.crop and naver/croco's crops_release.txt use them.
 
 #include <Eigen/Core>
+#include <cstdint>
 #include <string>
 #include <vector>
 
 namespace xvc {
 
+// Where a correspondence comes from. Verified evidence (everything but kDensified) gates a pair.
+enum class MatchKind : uint8_t {
+  kVerified,   // image matching, geometrically verified (fundamental-matrix RANSAC inlier)
+  kDensified,  // image matching, added by guided densification (locally checked, not verified)
+  kTrack,      // two observations of one SfM 3D point
+  kDepth,      // reprojected through depth from a mesh (occlusion-checked)
+};
+
 // A correspondence between two images, pixel positions in each.
 struct Correspondence {
   Eigen::Vector2f pixel1, pixel2;
+  MatchKind kind = MatchKind::kVerified;
 };
 
 struct CropRect {
@@ -38,9 +51,12 @@ struct CropRect {
 };
 
 struct CropOptions {
-  // Side of the crops in image 1, in source pixels. 0 = `crop_share` of the shorter image side.
+  // Side of the crops in image 1, in source pixels: one size. 0 = the sizes in `crop_shares`.
   int crop_size_px = 0;
-  double crop_share = 0.5;
+  // Crop sides in image 1 as shares of the shorter image side; every size gets its own grid. The
+  // largest crops win ties in consistency, smaller ones fill what is left, so a pair yields more
+  // crops than one size's non-overlapping ceiling (4 on 4:3 images at 0.5).
+  std::vector<double> crop_shares = {0.5, 0.35, 0.25};
   // Grid stride as a share of the crop side: 0.25 tries 4 positions per crop width.
   double grid_stride_share = 0.25;
   // Robust fit: Cauchy loss scale and inlier threshold, as shares of the crop-2 side.
@@ -50,9 +66,14 @@ struct CropOptions {
   // the two crops beyond this factor either way.
   int min_support = 12;
   double min_inlier_share = 0.6;
-  double max_scale_change = 2.0;
-  // The pair is skipped below this many correspondences in all.
+  double max_scale_change = 3.0;
+  // A crop 2 that leaves image 2 by at most this share of its side is moved inside.
+  double max_shift_share = 0.1;
+  // The pair is skipped below this many correspondences in all, or below this many verified ones
+  // (tracks, verified matches, depth; densified matches do not count: on a pair with a wrong
+  // fundamental matrix they are many and wrong).
   int min_pair_correspondences = 30;
+  int min_verified_correspondences = 30;
   int max_crops_per_pair = 0;  // 0 = as many as fit without overlap
   // The robust fit uses at most this many of a crop's correspondences (evenly spread).
   int max_fit_correspondences = 400;
@@ -63,6 +84,7 @@ struct CropOptions {
 struct CropPair {
   CropRect rect1, rect2;
   int rotation_deg = 0;    // multiple of 90, crop 2 is turned by it (counter-clockwise) to match
+  double angle_deg = 0;    // the fitted in-plane rotation (pixel2 ~ s R(angle) pixel1 + t, y down)
   double quality = 0;      // inlier share of the fit
   int support = 0;         // correspondences inside crop 1
   double scale = 1;        // side 2 / side 1 as fitted (before rounding)
@@ -71,31 +93,40 @@ struct CropPair {
 
 struct PairCrops {
   std::vector<CropPair> crops;
-  int rotation_deg = 0;
-  double rotation_estimate_deg = 0;  // the fitted in-plane rotation before snapping
+  int rotation_deg = 0;              // the most common quarter turn among the crops
+  double rotation_estimate_deg = 0;  // the pair's in-plane rotation (similarity RANSAC)
   int num_correspondences = 0;
+  int num_verified = 0;  // correspondences that are verified evidence (not densified)
   std::string
       skip_reason;  // "" when the pair yielded crops; else why not (a short, countable text)
-  // Candidate rejections by reason, over the grid (for the statistics).
-  int rejected_support = 0, rejected_inliers = 0, rejected_scale = 0, rejected_outside = 0;
+  // Candidate rejections by reason, over the grids of every size (for the statistics); the
+  // accepted candidates that overlap a better one are `overlapping`.
+  int candidates = 0, rejected_support = 0, rejected_inliers = 0, rejected_scale = 0,
+      rejected_outside = 0, overlapping = 0;
+  // "N candidates: a short of support, b inconsistent, ..." (adds up to `candidates`).
+  std::string CandidateCounts() const;
 };
 
 // naver/croco's rule: an angle within [-60, 60] degrees is no rotation; any other is rounded to the
 // nearest multiple of 90 (result in {0, 90, 180, 270}).
 int SnapRotationDeg(double angle_deg);
 
+// The quarter turn (0, 90, 180, 270) nearest to an angle; the residual is at most 45 degrees.
+int NearestQuarterTurnDeg(double angle_deg);
+
 // The in-plane rotation phi of image 2 relative to image 1 (pixel2 ~ s R(phi) pixel1 + t, y down),
 // by a RANSAC similarity fit; 0 with fewer than 3 correspondences.
 double EstimateInPlaneRotationDeg(const std::vector<Correspondence>& correspondences);
 
-// The crop side in image 1 for an image of this size.
-int CropSidePx(const CropOptions& options, int width1, int height1);
+// The crop sides in image 1 for an image of this size, largest first, distinct.
+std::vector<int> CropSidesPx(const CropOptions& options, int width1, int height1);
 
-// Fits the square in image 2 that matches `rect1` given the correspondences inside it; returns
-// false with `reason` set when rejected ("support", "inliers", "scale", "outside").
+// Fits the square in image 2 that matches `rect1` given the correspondences inside it, starting
+// from the in-plane rotation `rotation_prior_deg` (the pair's estimate); returns false with
+// `reason` set when rejected ("support", "inliers", "scale", "outside").
 bool FitMatchingCrop(const std::vector<Correspondence>& inside, const CropRect& rect1,
-                     int rotation_deg, int width2, int height2, const CropOptions& options,
-                     CropPair* crop, std::string* reason);
+                     double rotation_prior_deg, int width2, int height2,
+                     const CropOptions& options, CropPair* crop, std::string* reason);
 
 // The whole per-pair procedure.
 PairCrops GenerateCrops(const std::vector<Correspondence>& correspondences, int width1, int height1,

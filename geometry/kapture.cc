@@ -1,7 +1,9 @@
 #include "geometry/kapture.h"
 
 #include <cmath>
+#include <cstring>
 #include <filesystem>
+#include <fstream>
 #include <regex>
 
 #include "geometry/error.h"
@@ -203,6 +205,85 @@ KaptureDataset ReadKapture(const std::string& root) {
     });
   }
   return dataset;
+}
+
+KaptureObservations ReadKaptureObservations(const std::string& root) {
+  KaptureObservations result;
+  const std::string path = (fs::path(root) / "reconstruction" / "observations.txt").string();
+  if (!fs::exists(path)) return result;
+  auto integer = [&](const std::string& field, int line, const char* what) {
+    char* end = nullptr;
+    const long long value = std::strtoll(field.c_str(), &end, 10);
+    if (field.empty() || *end != '\0' || value < 0)
+      throw DataError(path, LineLocation(line),
+                      std::string(what) + " '" + field + "' is not a non-negative integer");
+    return static_cast<int64_t>(value);
+  };
+  ForEachRow(path, false, [&](const std::vector<std::string>& f, int line) {
+    if (f.size() < 2 || f.size() % 2 != 0)
+      throw DataError(path, LineLocation(line),
+                      "expected point3d_id, keypoints_type, then (image_path, feature_id) pairs; "
+                      "found " +
+                          std::to_string(f.size()) + " fields");
+    KaptureObservations::Track track;
+    track.point3d_id = integer(f[0], line, "point3d_id");
+    track.keypoints_type = f[1];
+    for (size_t k = 2; k + 1 < f.size(); k += 2)
+      track.views.push_back({f[k], integer(f[k + 1], line, "feature_id")});
+    result.tracks.push_back(std::move(track));
+  });
+  return result;
+}
+
+std::optional<std::vector<Eigen::Vector2d>> ReadKaptureKeypoints(const std::string& root,
+                                                                 const std::string& type,
+                                                                 const std::string& image_path) {
+  const fs::path folder = fs::path(root) / "reconstruction" / "keypoints" / type;
+  const fs::path file = folder / (image_path + ".kpt");
+  const std::string layout_path = (folder / "keypoints.txt").string();
+  if (!fs::exists(layout_path) || !fs::is_regular_file(file)) return std::nullopt;
+  std::string dtype;
+  int64_t columns = 0;
+  ForEachRow(layout_path, false, [&](const std::vector<std::string>& f, int line) {
+    if (f.size() != 3)
+      throw DataError(layout_path, LineLocation(line),
+                      "expected name, dtype, dsize; found " + std::to_string(f.size()) + " fields");
+    dtype = f[1];
+    columns = std::strtoll(f[2].c_str(), nullptr, 10);
+  });
+  size_t element = 0;
+  if (dtype == "float" || dtype == "float32" || dtype == "<f4") element = 4;
+  if (dtype == "double" || dtype == "float64" || dtype == "<f8") element = 8;
+  if (element == 0)
+    throw DataError(layout_path, "", "keypoint dtype '" + dtype + "' is not float32 or float64");
+  if (columns < 2 || columns > 4096)
+    throw DataError(layout_path, "", "keypoint dsize must be in [2, 4096]");
+  const uintmax_t bytes = fs::file_size(file);
+  const uintmax_t row = element * static_cast<uintmax_t>(columns);
+  if (bytes % row != 0)
+    throw DataError(file.string(), "",
+                    std::to_string(bytes) + " bytes is not a whole number of " +
+                        std::to_string(columns) + "-column " + dtype + " keypoints");
+  std::ifstream in(file, std::ios::binary);
+  std::vector<char> data(bytes);
+  if (!in.read(data.data(), static_cast<std::streamsize>(bytes)))
+    throw DataError(file.string(), "", "cannot read the keypoint file");
+  std::vector<Eigen::Vector2d> keypoints(bytes / row);
+  for (size_t k = 0; k < keypoints.size(); ++k) {
+    const char* p = data.data() + k * row;
+    if (element == 4) {
+      float xy[2];
+      std::memcpy(xy, p, sizeof(xy));
+      keypoints[k] = Eigen::Vector2d(xy[0], xy[1]);
+    } else {
+      double xy[2];
+      std::memcpy(xy, p, sizeof(xy));
+      keypoints[k] = Eigen::Vector2d(xy[0], xy[1]);
+    }
+    if (!keypoints[k].allFinite())
+      throw DataError(file.string(), "keypoint " + std::to_string(k), "non-finite position");
+  }
+  return keypoints;
 }
 
 }  // namespace xvc

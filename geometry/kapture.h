@@ -55,6 +55,33 @@ struct KaptureDataset {
 // is also a sensor id, an unknown camera model.
 KaptureDataset ReadKapture(const std::string& root);
 
+// reconstruction/observations.txt: for each 3D point (its row index in points3d.txt), the
+// keypoints that observe it, as (image path relative to sensors/records_data/, keypoint index).
+struct KaptureObservations {
+  struct View {
+    std::string image_path;
+    int64_t keypoint_id = 0;
+  };
+  struct Track {
+    int64_t point3d_id = 0;
+    std::string keypoints_type;  // e.g. "SIFT": the folder under reconstruction/keypoints/
+    std::vector<View> views;
+  };
+  std::vector<Track> tracks;  // file order
+};
+
+// Reads `root`/reconstruction/observations.txt; an empty result when the file is absent. Throws
+// DataError naming the file and line for an odd field count or a non-integer id.
+KaptureObservations ReadKaptureObservations(const std::string& root);
+
+// The keypoint positions (pixels, the first two columns) of one image from
+// `root`/reconstruction/keypoints/<type>/<image_path>.kpt, whose dtype and columns are given by
+// keypoints.txt beside it. Nothing when the keypoint files are absent; DataError for a file whose
+// size does not match its declared layout or a dtype other than float32/float64.
+std::optional<std::vector<Eigen::Vector2d>> ReadKaptureKeypoints(const std::string& root,
+                                                                 const std::string& type,
+                                                                 const std::string& image_path);
+
 // Splits one kapture line on commas and strips each field (exposed for tests).
 std::vector<std::string> SplitKaptureLine(const std::string& line);
 

@@ -14,11 +14,20 @@ int main(int argc, char** argv) {
   CropsStageOptions options;
   AddCommonOptions(&app, &common);
   app.add_option("--source", options.source,
-                 "Correspondences: auto (geometry where a mesh exists, else matching), geometry "
-                 "(mesh depth reprojection) or matching (SIFT, verified and densified)");
+                 "Correspondences: auto (geometry where a mesh exists, else tracks+matching where "
+                 "the SfM model has observations, else matching), geometry (mesh depth "
+                 "reprojection), tracks (SfM observations), matching (SIFT, verified, densified "
+                 "under local checks) or tracks+matching")
+      ->capture_default_str();
+  app.add_option("--holdout-share", options.holdout_share,
+                 "Share of the SfM points held out of the fit to score the crops")
+      ->capture_default_str();
   app.add_option("--crop-size-px", options.crop.crop_size_px,
-                 "Crop side in image 1, source pixels (0 = crop-share of the short side)");
-  app.add_option("--crop-share", options.crop.crop_share, "Crop side as a share of the short side");
+                 "One crop side in image 1, source pixels (0 = the sizes of --crop-shares)");
+  app.add_option("--crop-shares", options.crop.crop_shares,
+                 "Crop sides as shares of the short side, one grid each (e.g. 0.5,0.35,0.25)")
+      ->delimiter(',')
+      ->capture_default_str();
   app.add_option("--grid-stride-share", options.crop.grid_stride_share,
                  "Grid stride as a share of the crop side");
   app.add_option("--min-support", options.crop.min_support,
@@ -29,8 +38,12 @@ int main(int argc, char** argv) {
                  "Inlier distance as a share of the crop-2 side");
   app.add_option("--max-scale-change", options.crop.max_scale_change,
                  "Reject a crop whose size changes more than this factor between the images");
+  app.add_option("--max-shift-share", options.crop.max_shift_share,
+                 "Move a crop 2 that leaves image 2 by at most this share of its side inside");
   app.add_option("--min-pair-correspondences", options.crop.min_pair_correspondences,
                  "Skip a pair with fewer correspondences");
+  app.add_option("--min-verified-correspondences", options.crop.min_verified_correspondences,
+                 "Skip a pair with fewer verified correspondences (tracks, verified matches)");
   app.add_option("--max-crops-per-pair", options.crop.max_crops_per_pair,
                  "Keep at most this many crops per pair (0 = no limit)");
   app.add_option("--depth-stride-px", options.depth.stride_px,
@@ -44,6 +57,8 @@ int main(int argc, char** argv) {
                  "Matching: fundamental-matrix inlier distance");
   app.add_option("--match-max-side-px", options.matching.max_image_side_px,
                  "Matching: larger images are matched at reduced size");
+  app.add_flag("--densify,!--no-densify", options.matching.densify,
+               "Matching: add guided matches predicted by verified neighbours");
   app.add_flag("--ground-truth,!--no-ground-truth", options.ground_truth,
                "Record each crop's true share where the scene has a mesh");
   return StageMain(&app, argc, argv, [&] {

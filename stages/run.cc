@@ -21,6 +21,7 @@ int main(int argc, char** argv) {
   app.add_option("--bin-dir", options.bin_dir, "Folder of the xvc-<stage> binaries");
   app.add_flag("--dry-run", options.dry_run, "Print the plan (commands) without running");
   app.add_option("--from", options.from, "Start at this step");
+  app.add_option("--until", options.until, "Stop after this step (with --from: a range)");
   app.add_option("--only", options.only, "Run only this step");
   app.add_flag("--force", force, "Pass --force to every catalogue stage");
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");

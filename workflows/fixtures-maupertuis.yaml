@@ -8,13 +8,12 @@ datasets: [../data-manifests/fixture-maupertuis-colmap.yaml, ../data-manifests/f
 steps:
   - stage: ingest
   - stage: visibility
-    args: {frustum-far-m: 10}
+    args: {frustum-far-m: 20}  # SfM units, not metres: 20 reaches across the room
   - stage: overlap
     args: {min-iou: 0.05}
   - stage: select
     args: {min-score: 0.05, suppress-iou: 0.75}
   - stage: crops
-    args: {source: matching}
   - stage: extract
     args: {out: crops}
   - stage: export

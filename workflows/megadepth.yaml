@@ -13,7 +13,6 @@ steps:
   - stage: select
     args: {min-score: 0.1, suppress-iou: 0.75}
   - stage: crops
-    args: {source: matching}
   - stage: extract
     args: {out: MegaDepth_crops}
   - stage: export

@@ -9,6 +9,7 @@ xvc_add_library(NAME runtime
     render_stage.cc
     report.cc
     sfm_ingest.cc
+    scene_tracks.cc
     sfm_stage.cc
     sqlite.cc
     stage.cc

@@ -107,6 +107,16 @@ CREATE TABLE crops (
 CREATE INDEX crops_by_pair ON crops(pair_id);
 )sql";
 
+// v3: crop quality on held-out SfM observations and the pairs' verified evidence.
+const char* kMigrationV3 = R"sql(
+ALTER TABLE crops ADD COLUMN track_precision REAL;
+ALTER TABLE crops ADD COLUMN track_covisible REAL;
+ALTER TABLE crops ADD COLUMN track_count INTEGER NOT NULL DEFAULT 0;
+ALTER TABLE crops ADD COLUMN angle REAL;
+ALTER TABLE crop_pairs ADD COLUMN num_verified INTEGER NOT NULL DEFAULT 0;
+ALTER TABLE crop_pairs ADD COLUMN shared_tracks INTEGER NOT NULL DEFAULT 0;
+)sql";
+
 }  // namespace
 
 PinholeCamera ImageRecord::Pinhole() const {
@@ -210,7 +220,7 @@ void Catalogue::Migrate() {
     throw std::runtime_error(path() + ": catalogue schema version " + std::to_string(version) +
                              " is newer than this build's " + std::to_string(kSchemaVersion));
   }
-  const char* migrations[] = {kMigrationV1, kMigrationV2};
+  const char* migrations[] = {kMigrationV1, kMigrationV2, kMigrationV3};
   for (; version < kSchemaVersion; ++version) {
     db_.Execute(migrations[version]);
     db_.Execute("UPDATE meta SET value = '" + std::to_string(version + 1) +
@@ -496,7 +506,8 @@ void Catalogue::ReplaceCrops(int64_t scene_id, const std::vector<CropPairRecord>
       .Run();
   Statement insert_pair = db_.Prepare(
       "INSERT INTO crop_pairs(pair_id, status, reason, source, rotation, rotation_estimate, "
-      "num_correspondences, reversed) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)");
+      "num_correspondences, reversed, num_verified, shared_tracks) VALUES (?1, ?2, ?3, ?4, ?5, "
+      "?6, ?7, ?8, ?9, ?10)");
   for (const CropPairRecord& p : pairs) {
     insert_pair.Bind(1, p.pair_id)
         .Bind(2, p.status)
@@ -506,12 +517,14 @@ void Catalogue::ReplaceCrops(int64_t scene_id, const std::vector<CropPairRecord>
         .Bind(6, p.rotation_estimate_deg)
         .Bind(7, p.num_correspondences)
         .Bind(8, p.reversed ? 1 : 0)
+        .Bind(9, p.num_verified)
+        .Bind(10, p.shared_tracks)
         .Run();
   }
   Statement insert = db_.Prepare(
       "INSERT INTO crops(pair_id, l1, t1, r1, b1, l2, t2, r2, b2, rotation, quality, support, "
-      "true_share, path1, path2) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, "
-      "?14, ?15)");
+      "true_share, path1, path2, track_precision, track_covisible, track_count, angle) VALUES (?1, "
+      "?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17, ?18, ?19)");
   for (const CropRecord& c : crops) {
     insert.Bind(1, c.pair_id)
         .Bind(2, c.rect1.left)
@@ -531,16 +544,27 @@ void Catalogue::ReplaceCrops(int64_t scene_id, const std::vector<CropPairRecord>
       insert.BindNull(13);
     }
     insert.Bind(14, c.path1.empty() ? std::optional<std::string>() : c.path1)
-        .Bind(15, c.path2.empty() ? std::optional<std::string>() : c.path2)
-        .Run();
+        .Bind(15, c.path2.empty() ? std::optional<std::string>() : c.path2);
+    auto bind_optional = [&](int index, const std::optional<double>& value) {
+      if (value) {
+        insert.Bind(index, *value);
+      } else {
+        insert.BindNull(index);
+      }
+    };
+    bind_optional(16, c.track_precision);
+    bind_optional(17, c.track_covisible);
+    insert.Bind(18, c.track_count);
+    bind_optional(19, c.angle_deg);
+    insert.Run();
   }
 }
 
 std::vector<CropRecord> Catalogue::Crops(int64_t scene_id) {
   Statement s = db_.Prepare(
       "SELECT c.crop_id, c.pair_id, l1, t1, r1, b1, l2, t2, r2, b2, rotation, quality, support, "
-      "true_share, path1, path2 FROM crops c JOIN pairs p USING (pair_id) WHERE p.scene_id = ?1 "
-      "ORDER BY c.crop_id");
+      "true_share, path1, path2, track_precision, track_covisible, track_count, angle FROM crops c "
+      "JOIN pairs p USING (pair_id) WHERE p.scene_id = ?1 ORDER BY c.crop_id");
   s.Bind(1, scene_id);
   std::vector<CropRecord> result;
   while (s.Step()) {
@@ -557,6 +581,10 @@ std::vector<CropRecord> Catalogue::Crops(int64_t scene_id) {
     if (!s.ColumnIsNull(13)) c.true_share = s.ColumnDouble(13);
     c.path1 = s.ColumnText(14);
     c.path2 = s.ColumnText(15);
+    if (!s.ColumnIsNull(16)) c.track_precision = s.ColumnDouble(16);
+    if (!s.ColumnIsNull(17)) c.track_covisible = s.ColumnDouble(17);
+    c.track_count = static_cast<int>(s.ColumnInt(18));
+    if (!s.ColumnIsNull(19)) c.angle_deg = s.ColumnDouble(19);
     result.push_back(c);
   }
   return result;
@@ -565,14 +593,15 @@ std::vector<CropRecord> Catalogue::Crops(int64_t scene_id) {
 std::vector<CropPairRecord> Catalogue::CropPairs(int64_t scene_id) {
   Statement s = db_.Prepare(
       "SELECT c.pair_id, status, reason, source, rotation, rotation_estimate, num_correspondences, "
-      "reversed FROM crop_pairs c JOIN pairs p USING (pair_id) WHERE p.scene_id = ?1 ORDER BY "
-      "c.pair_id");
+      "reversed, num_verified, shared_tracks FROM crop_pairs c JOIN pairs p USING (pair_id) WHERE "
+      "p.scene_id = ?1 ORDER BY c.pair_id");
   s.Bind(1, scene_id);
   std::vector<CropPairRecord> result;
   while (s.Step()) {
     result.push_back({s.ColumnInt(0), s.ColumnText(1), s.ColumnText(2), s.ColumnText(3),
                       static_cast<int>(s.ColumnInt(4)), s.ColumnDouble(5),
-                      static_cast<int>(s.ColumnInt(6)), s.ColumnInt(7) != 0});
+                      static_cast<int>(s.ColumnInt(6)), s.ColumnInt(7) != 0,
+                      static_cast<int>(s.ColumnInt(8)), static_cast<int>(s.ColumnInt(9))});
   }
   return result;
 }

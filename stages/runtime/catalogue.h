@@ -81,6 +81,8 @@ struct CropPairRecord {
   // True when the crops' image 1 is the pair's image2_id (imported pairs keep their file's order
   // while pairs store image1_id < image2_id).
   bool reversed = false;
+  int num_verified = 0;   // correspondences that are verified evidence (tracks, verified matches)
+  int shared_tracks = 0;  // 3D points of the SfM model both images observe (0 without a model)
 };
 
 struct CropRecord {
@@ -91,6 +93,12 @@ struct CropRecord {
   int support = 0;        // correspondences inside crop 1
   std::optional<double> true_share;  // ground-truth share (rendered scenes), see docs/catalogue.md
   std::string path1, path2;          // the extracted JPEGs (absolute), "" until extracted
+  // Held-out SfM observations (see cropping/tracks.h): precision = share of the co-visible
+  // observations in crop 1 whose image-2 observation lies in crop 2; covisible = share of crop 1's
+  // observations that image 2 observes at all; count = co-visible observations scored.
+  std::optional<double> track_precision, track_covisible;
+  int track_count = 0;
+  std::optional<double> angle_deg;  // fitted in-plane rotation before the quarter turn
 };
 
 struct StageRunRecord {
@@ -107,7 +115,7 @@ struct StageRunRecord {
 
 class Catalogue {
  public:
-  static constexpr int kSchemaVersion = 2;
+  static constexpr int kSchemaVersion = 3;
 
   // Opens or creates the catalogue and migrates it to kSchemaVersion. Throws when the file is newer
   // than this build or is not an xvc catalogue.

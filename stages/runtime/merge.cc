@@ -91,16 +91,19 @@ MergeSummary MergeCatalogues(const std::string& target, const std::vector<std::s
           "ON m.image1_id = m1.dst_id AND m.image2_id = m2.dst_id");
       db.Execute(
           "INSERT INTO main.crop_pairs(pair_id, status, reason, source, rotation, "
-          "rotation_estimate, num_correspondences, reversed) SELECT pm.dst_id, c.status, c.reason, "
-          "c.source, c.rotation, c.rotation_estimate, c.num_correspondences, c.reversed FROM "
+          "rotation_estimate, num_correspondences, reversed, num_verified, shared_tracks) SELECT "
+          "pm.dst_id, c.status, c.reason, c.source, c.rotation, c.rotation_estimate, "
+          "c.num_correspondences, c.reversed, c.num_verified, c.shared_tracks FROM "
           "src.crop_pairs c JOIN "
           "pair_map pm ON pm.src_id = c.pair_id ORDER BY c.pair_id");
       // Crop ids are renumbered; the extracted files keep their paths (they stay where the shard
       // wrote them).
       db.Execute(
           "INSERT INTO main.crops(pair_id, l1, t1, r1, b1, l2, t2, r2, b2, rotation, quality, "
-          "support, true_share, path1, path2) SELECT pm.dst_id, l1, t1, r1, b1, l2, t2, r2, b2, "
-          "rotation, quality, support, true_share, path1, path2 FROM src.crops c JOIN pair_map pm "
+          "support, true_share, path1, path2, track_precision, track_covisible, track_count, angle) "
+          "SELECT pm.dst_id, l1, t1, r1, b1, l2, t2, r2, b2, rotation, quality, support, "
+          "true_share, path1, path2, track_precision, track_covisible, track_count, angle FROM "
+          "src.crops c JOIN pair_map pm "
           "ON pm.src_id = c.pair_id ORDER BY c.crop_id");
       summary.crops += db.Changes();
       db.Execute(

@@ -191,7 +191,7 @@ nlohmann::json CropStatistics(Catalogue* catalogue, const DatasetRecord& dataset
     else
       skipped[pairs.ColumnText(1)] = pairs.ColumnInt(2);
   }
-  std::vector<double> quality, true_share, side1;
+  std::vector<double> quality, true_share, side1, precision, covisible;
   std::map<int, int64_t> rotations;
   int64_t extracted = 0;
   struct Sample {
@@ -201,13 +201,15 @@ nlohmann::json CropStatistics(Catalogue* catalogue, const DatasetRecord& dataset
   };
   std::vector<Sample> samples;
   Statement rows = catalogue->db().Prepare(
-      "SELECT s.name, c.quality, c.true_share, c.rotation, c.r1 - c.l1, c.path1, c.path2 FROM "
-      "crops c JOIN pairs p USING (pair_id) JOIN scenes s ON s.scene_id = p.scene_id WHERE "
-      "s.dataset_id = ?1 ORDER BY c.crop_id");
+      "SELECT s.name, c.quality, c.true_share, c.rotation, c.r1 - c.l1, c.path1, c.path2, "
+      "c.track_precision, c.track_covisible FROM crops c JOIN pairs p USING (pair_id) JOIN scenes s "
+      "ON s.scene_id = p.scene_id WHERE s.dataset_id = ?1 ORDER BY c.crop_id");
   rows.Bind(1, dataset.dataset_id);
   while (rows.Step()) {
     quality.push_back(rows.ColumnDouble(1));
     if (!rows.ColumnIsNull(2)) true_share.push_back(rows.ColumnDouble(2));
+    if (!rows.ColumnIsNull(7)) precision.push_back(rows.ColumnDouble(7));
+    if (!rows.ColumnIsNull(8)) covisible.push_back(rows.ColumnDouble(8));
     ++rotations[static_cast<int>(rows.ColumnInt(3))];
     side1.push_back(static_cast<double>(rows.ColumnInt(4)));
     if (!rows.ColumnIsNull(5) && !rows.ColumnIsNull(6)) {
@@ -220,6 +222,11 @@ nlohmann::json CropStatistics(Catalogue* catalogue, const DatasetRecord& dataset
   if (quality.empty() && skipped.empty()) return nullptr;
   crops["pairs_with_crops"] = pairs_ok;
   crops["pairs_skipped"] = skipped;
+  int64_t pairs_cut = pairs_ok;
+  for (const auto& [reason, count] : skipped.items()) pairs_cut += count.get<int64_t>();
+  crops["pairs_cut"] = pairs_cut;
+  crops["crops_per_pair"] =
+      pairs_cut > 0 ? static_cast<double>(quality.size()) / pairs_cut : 0.0;
   crops["crops"] = quality.size();
   crops["extracted"] = extracted;
   nlohmann::json rotation_counts = nlohmann::json::object();
@@ -241,6 +248,14 @@ nlohmann::json CropStatistics(Catalogue* catalogue, const DatasetRecord& dataset
   crops["crop_side_px"] = quantiles(side1);
   crops["true_share"] = quantiles(true_share);
   crops["true_share_histogram"] = Bin(true_share, 0, 1, bins);
+  crops["track_precision"] = quantiles(precision);
+  crops["track_precision_histogram"] = Bin(precision, 0, 1, bins);
+  crops["track_precision_below_half"] =
+      precision.empty() ? 0.0
+                        : static_cast<double>(std::count_if(precision.begin(), precision.end(),
+                                                            [](double x) { return x < 0.5; })) /
+                              precision.size();
+  crops["track_covisible"] = quantiles(covisible);
   nlohmann::json shown = nlohmann::json::array();
   const size_t count = std::min<size_t>(samples.size(), static_cast<size_t>(gallery));
   for (size_t k = 0; k < count; ++k) {
@@ -399,8 +414,16 @@ std::string RenderReportHtml(const nlohmann::json& report) {
          << HistogramSvg(d["histograms"]["score"], "score") << "</div>\n";
     if (!d["crops"].is_null()) {
       const auto& c = d["crops"];
+      if (c["crops"].get<int64_t>() == 0)
+        html << "<p class='warning'><b>Warning:</b> " << c["pairs_cut"]
+             << " selected pairs went through the crop stage and none yielded a crop (reasons "
+                "below).</p>";
+      char yield[160];
+      std::snprintf(yield, sizeof(yield), " (%.2f crop pairs per selected pair)",
+                    c["crops_per_pair"].get<double>());
       html << "<h3>Crops</h3><p>" << c["crops"] << " crop pairs from " << c["pairs_with_crops"]
-           << " pairs, " << c["extracted"] << " extracted. Rotations:";
+           << " of " << c["pairs_cut"] << " pairs" << yield << ", " << c["extracted"]
+           << " extracted. Rotations:";
       for (const auto& [rotation, count] : c["rotations"].items())
         html << " " << Escape(rotation) << "&deg; &times;" << count;
       html << ".";
@@ -420,6 +443,21 @@ std::string RenderReportHtml(const nlohmann::json& report) {
             c["true_share"]["median"].get<double>(), c["true_share"]["mean"].get<double>());
         html << line;
       }
+      if (!c["track_precision"].is_null()) {
+        char line[512];
+        std::snprintf(
+            line, sizeof(line),
+            "<p>Held-out SfM observations (share of crop 1's co-visible observations whose "
+            "image-2 observation lies inside crop 2): min %.3f, 10th percentile %.3f, median "
+            "%.3f, mean %.3f; %.1f %% of crops below 0.5. Co-visible share (what a sparse model "
+            "lets any crop reach): median %.3f.</p>",
+            c["track_precision"]["min"].get<double>(), c["track_precision"]["p10"].get<double>(),
+            c["track_precision"]["median"].get<double>(),
+            c["track_precision"]["mean"].get<double>(),
+            100 * c["track_precision_below_half"].get<double>(),
+            c["track_covisible"].is_null() ? 0.0 : c["track_covisible"]["median"].get<double>());
+        html << line;
+      }
       html << "<div class='plots'>"
            << CountsSvg(c["quality_histogram"].get<std::vector<int64_t>>(), 0, 1,
                         "crop fit inlier share")
@@ -427,6 +465,10 @@ std::string RenderReportHtml(const nlohmann::json& report) {
                    ? std::string()
                    : CountsSvg(c["true_share_histogram"].get<std::vector<int64_t>>(), 0, 1,
                                "true share (ground truth)"))
+           << (c["track_precision"].is_null()
+                   ? std::string()
+                   : CountsSvg(c["track_precision_histogram"].get<std::vector<int64_t>>(), 0, 1,
+                               "precision on held-out SfM tracks"))
            << "</div>\n";
       if (!c["gallery"].empty()) html << GalleryHtml(c["gallery"]);
     }

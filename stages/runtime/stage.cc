@@ -78,6 +78,7 @@ std::string StageSummary::OneLine(const std::string& stage) const {
     line += "\n  failed x" + std::to_string(count) + ": " + reason;
   for (const auto& [reason, count] : item_skips)
     line += "\n  " + item_label + " skipped x" + std::to_string(count) + ": " + reason;
+  for (const std::string& warning : warnings) line += "\n  warning: " + warning;
   return line;
 }
 

@@ -79,6 +79,7 @@ struct StageSummary {
   // count.
   std::map<std::string, int> item_skips;
   std::string item_label = "items";
+  std::vector<std::string> warnings;  // printed after the counts, "warning: ..."
   double seconds = 0;
   int ExitCode() const { return failed > 0 ? kExitUnitsFailed : kExitOk; }
   std::string OneLine(const std::string& stage) const;

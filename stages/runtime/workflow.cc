@@ -223,6 +223,9 @@ int RunWorkflow(const Workflow& workflow, const RunWorkflowOptions& options) {
     throw std::invalid_argument("no step named '" + name + "' in " + workflow.path);
   };
   if (!options.from.empty()) first = find(options.from);
+  if (!options.until.empty()) last = find(options.until) + 1;
+  if (first >= last)
+    throw std::invalid_argument("--from " + options.from + " comes after --until " + options.until);
   if (!options.only.empty()) {
     first = find(options.only);
     last = first + 1;

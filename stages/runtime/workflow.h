@@ -52,7 +52,8 @@ struct RunWorkflowOptions {
   std::string bin_dir;
   bool dry_run = false;
   std::string from;  // start at this step
-  std::string only;  // run only this step
+  std::string only;   // run only this step
+  std::string until;  // stop after this step
   std::vector<std::string>
       extra_stage_args;  // appended to every stage that accepts them (e.g. --force)
 };

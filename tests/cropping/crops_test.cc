@@ -10,6 +10,7 @@
 
 #include "cropping/correspondence.h"
 #include "cropping/extract.h"
+#include "cropping/tracks.h"
 #include "geometry/error.h"
 #include "geometry/file_util.h"
 #include "tests/test_util.h"
@@ -117,6 +118,7 @@ TEST(GenerateCrops, KeptCropsAreConsistentInsideAndDisjointInImage1) {
         matches.push_back({Eigen::Vector2f(x, y), p2});
     }
   CropOptions options;
+  options.crop_shares = {0.5};
   const PairCrops result = GenerateCrops(matches, 640, 480, 640, 480, options);
   ASSERT_TRUE(result.skip_reason.empty()) << result.skip_reason;
   EXPECT_EQ(result.rotation_deg, 0);
@@ -136,6 +138,74 @@ TEST(GenerateCrops, KeptCropsAreConsistentInsideAndDisjointInImage1) {
   matches.resize(10);
   EXPECT_EQ(GenerateCrops(matches, 640, 480, 640, 480, options).skip_reason,
             "too few correspondences");
+}
+
+// Several crop sizes fill what one size leaves: the same translated pair yields more disjoint
+// crops, each still consistent, and the candidate counts add up.
+TEST(GenerateCrops, SeveralSizesRaiseTheYieldAndCountEveryCandidate) {
+  std::vector<Correspondence> matches;
+  for (int y = 2; y < 480; y += 4)
+    for (int x = 2; x < 640; x += 4) {
+      const Eigen::Vector2f p2(x - 60.0f, y + 40.0f);
+      if (p2.x() >= 0 && p2.y() >= 0 && p2.x() < 640 && p2.y() < 480)
+        matches.push_back({Eigen::Vector2f(x, y), p2});
+    }
+  CropOptions one;
+  one.crop_shares = {0.5};
+  CropOptions several;  // the defaults: 0.5, 0.35, 0.25
+  const PairCrops a = GenerateCrops(matches, 640, 480, 640, 480, one);
+  const PairCrops b = GenerateCrops(matches, 640, 480, 640, 480, several);
+  EXPECT_GT(b.crops.size(), a.crops.size() + 2);
+  for (const PairCrops* r : {&a, &b}) {
+    EXPECT_EQ(r->candidates, r->rejected_support + r->rejected_inliers + r->rejected_scale +
+                                 r->rejected_outside + r->overlapping +
+                                 static_cast<int>(r->crops.size()))
+        << r->CandidateCounts();
+  }
+  for (size_t i = 0; i < b.crops.size(); ++i) {
+    EXPECT_NEAR(b.crops[i].rect2.left, b.crops[i].rect1.left - 60, 1);
+    for (size_t j = 0; j < i; ++j) EXPECT_FALSE(b.crops[i].rect1.Overlaps(b.crops[j].rect1));
+  }
+  EXPECT_EQ(b.crops[0].rect1.width(), 240) << "the largest crops come first";
+}
+
+// The fit recovers any in-plane rotation (not only quarter turns) and reports the nearest quarter
+// turn, from a prior that is off by up to 45 degrees.
+TEST(FitMatchingCrop, RecoversFreeRotation) {
+  for (int angle : {-40, -17, 25, 57, 130, -150}) {
+    SCOPED_TRACE("angle " + std::to_string(angle));
+    const CropRect rect1{200, 150, 400, 350};
+    const auto matches = SimilarityMatches({300, 250}, {500, 400}, 0.8f, angle, 800, 600, 1000,
+                                           800, 0.2, 3000, 40 + angle);
+    std::vector<Correspondence> inside;
+    for (const auto& c : matches)
+      if (rect1.Contains(c.pixel1)) inside.push_back(c);
+    CropPair crop;
+    std::string reason;
+    const double prior = NearestQuarterTurnDeg(angle) + (angle % 2 ? 20 : -20);
+    ASSERT_TRUE(
+        FitMatchingCrop(inside, rect1, prior, 1000, 800, CropOptions(), &crop, &reason))
+        << reason;
+    EXPECT_NEAR(crop.angle_deg, angle, 0.5);
+    EXPECT_NEAR(crop.scale, 0.8, 0.01);
+    EXPECT_EQ(crop.rotation_deg, NearestQuarterTurnDeg(angle));
+    EXPECT_NEAR(0.5 * (crop.rect2.left + crop.rect2.right), 500, 1.0);
+    EXPECT_GT(crop.quality, 0.75);
+  }
+  EXPECT_EQ(NearestQuarterTurnDeg(44), 0);
+  EXPECT_EQ(NearestQuarterTurnDeg(46), 90);
+  EXPECT_EQ(NearestQuarterTurnDeg(-46), 270);
+  EXPECT_EQ(NearestQuarterTurnDeg(179), 180);
+}
+
+// Densified matches are no verified evidence: a pair with nothing else is skipped for it.
+TEST(GenerateCrops, DensifiedMatchesAloneDoNotPassTheGate) {
+  auto matches = SimilarityMatches({320, 240}, {320, 240}, 1.0f, 0, 640, 480, 640, 480, 0, 400, 9);
+  for (auto& c : matches) c.kind = MatchKind::kDensified;
+  EXPECT_EQ(GenerateCrops(matches, 640, 480, 640, 480, CropOptions()).skip_reason,
+            "too few verified correspondences");
+  for (size_t k = 0; k < 40; ++k) matches[k].kind = MatchKind::kTrack;
+  EXPECT_EQ(GenerateCrops(matches, 640, 480, 640, 480, CropOptions()).skip_reason, "");
 }
 
 TEST(CropOptions, CheckNamesTheField) {
@@ -186,6 +256,46 @@ TEST(MatchImagesAndExtract, QuarterTurnIsFoundAndUndone) {
     cv::absdiff(crop1, PrepareCrop(image2, c.rect2, 0, 256), difference);
     EXPECT_GT(cv::mean(difference)[0], 20.0);
   }
+}
+
+// The held-out tracks are a fixed part of the point ids, the same for every pair and run; shared
+// tracks split by it; a crop is scored on the co-visible observations inside it.
+TEST(Tracks, HoldOutSplitAndCropScore) {
+  int held = 0;
+  for (int64_t id = 0; id < 20000; ++id) held += IsHeldOutTrack(id, 0.25);
+  EXPECT_NEAR(held / 20000.0, 0.25, 0.01);
+  EXPECT_EQ(IsHeldOutTrack(12345, 0.25), IsHeldOutTrack(12345, 0.25));
+  EXPECT_FALSE(IsHeldOutTrack(7, 0));
+
+  std::vector<Observation> a, b;
+  for (int64_t id = 0; id < 400; ++id) {
+    a.push_back({Eigen::Vector2f(id % 20 * 10 + 5, id / 20 * 10 + 5), id});
+    if (id % 2 == 0) b.push_back({Eigen::Vector2f(id % 20 * 10 + 105, id / 20 * 10 + 5), id});
+  }
+  b.push_back({Eigen::Vector2f(1, 1), 5000});
+  NormaliseObservations(&a);
+  NormaliseObservations(&b);
+  const SharedTracks shared = ShareTracks(a, b, 0.25);
+  EXPECT_EQ(shared.num_shared(), 200);
+  EXPECT_GT(shared.held_out.size(), 30u);
+  EXPECT_LT(shared.held_out.size(), 70u);
+  // Scoring on all observations: crop 1 holds ids with x, y < 100 (100 observations, half seen by
+  // image 2); crop 2 is the true translation (precision 1) or off by 50 px (2 of 5 columns inside).
+  const SharedTracks all = ShareTracks(a, b, 0);
+  const CropRect rect1{0, 0, 100, 100};
+  const CropTrackScore right = ScoreCropWithTracks(a, all.fit, rect1, CropRect{100, 0, 200, 100});
+  EXPECT_EQ(right.in_crop1, 100);
+  EXPECT_EQ(right.covisible, 50);
+  EXPECT_DOUBLE_EQ(*right.precision(), 1.0);
+  EXPECT_DOUBLE_EQ(*right.covisible_share(), 0.5);
+  const CropTrackScore off = ScoreCropWithTracks(a, all.fit, rect1, CropRect{150, 0, 250, 100});
+  EXPECT_DOUBLE_EQ(*off.precision(), 0.4);  // 2 of its 5 co-visible columns stay inside
+  EXPECT_FALSE(ScoreCropWithTracks(a, all.fit, CropRect{300, 300, 310, 310}, rect1).precision());
+  // Agreement of matches with the tracks: a right match and a wrong one.
+  const std::vector<Correspondence> matches = {{{5, 5}, {105, 5}}, {{25, 5}, {300, 300}}};
+  const MatchAgreement agreement = AgreeWithTracks(matches, all.fit, 3, 5);
+  EXPECT_EQ(agreement.checkable, 2);
+  EXPECT_EQ(agreement.correct, 1);
 }
 
 TEST(PrepareCrop, SizeInterpolationAndCounterClockwiseTurn) {

@@ -79,7 +79,7 @@ TEST_F(CropStages, GroundTruthShareOnTheRenderedScenes) {
   const std::vector<double> geometry = TrueShares(catalogue);
   ASSERT_GE(geometry.size(), 30u);
   EXPECT_GE(geometry.front(), 0.25);
-  EXPECT_GE(Median(geometry), 0.6);
+  EXPECT_GE(Median(geometry), 0.9);
   std::printf("geometry: %zu crops, true share min %.3f median %.3f\n", geometry.size(),
               geometry.front(), Median(geometry));
   {
@@ -121,6 +121,43 @@ TEST_F(CropStages, GroundTruthShareOnTheRenderedScenes) {
 
 // Extraction writes CroCo's layout; the check command finds missing and orphaned files; export then
 // import then extract reproduces the same crops, byte for byte.
+// At ARKitScenes' lowres_wide size (256x192) the crops are small (96 px at half the short side)
+// and the ground truth must hold as well.
+TEST(CropStagesLowRes, GroundTruthShareAt256x192) {
+  test::TempDir dir;
+  test::CommandResult r =
+      RunStage("render", {"--root", dir.File("raw"), "--frames", "80", "--fps", "10", "--cell-m",
+                          "0.05", "--width", "256", "--height", "192", "--no-lowres",
+                          "--log-level", "warn", "--no-progress", "--scenes", "42000001",
+                          "42000002"});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  test::WriteText(dir.File("manifest.yaml"),
+                  "name: lowres\nkind: arkitscenes\nroot: raw\nscenes: [\"42000001\", "
+                  "\"42000002\"]\n");
+  const std::string catalogue = dir.File("c.sqlite");
+  for (const std::vector<std::string>& step : std::vector<std::vector<std::string>>{
+           {"ingest", "--manifest", dir.File("manifest.yaml"), "--frames-asset", "vga_wide",
+            "--subsampling", "motion"},
+           {"visibility"},
+           {"overlap", "--min-iou", "0.05"},
+           {"select"},
+           {"crops"}}) {
+    std::vector<std::string> args(step.begin() + 1, step.end());
+    args.insert(args.end(), {"--catalogue", catalogue, "--no-progress", "--log-level", "warn"});
+    r = RunStage(step[0], args);
+    ASSERT_EQ(r.exit_code, 0) << step[0] << ": " << r.output;
+  }
+  Catalogue c(catalogue);
+  Statement s = c.db().Prepare("SELECT true_share FROM crops WHERE true_share IS NOT NULL "
+                               "ORDER BY true_share");
+  std::vector<double> shares;
+  while (s.Step()) shares.push_back(s.ColumnDouble(0));
+  ASSERT_GE(shares.size(), 20u);
+  std::printf("[figures] 256x192: %zu crops, true share min %.3f median %.3f\n", shares.size(),
+              shares.front(), Median(shares));
+  EXPECT_GE(Median(shares), 0.7);
+}
+
 TEST_F(CropStages, ExtractCheckExportImportRoundTrip) {
   test::TempDir dir;
   const std::string catalogue = CopyOfBase(dir);

@@ -5,7 +5,10 @@
 // catalogue unchanged.
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <cstdio>
 #include <cstdlib>
+#include <fstream>
 #include <filesystem>
 #include <map>
 #include <regex>
@@ -14,6 +17,7 @@
 #include "geometry/pose.h"
 #include "pairing/overlap.h"
 #include "stages/runtime/catalogue.h"
+#include "stages/runtime/crops_stages.h"
 #include "tests/stages/pipeline_util.h"
 #include "tests/test_util.h"
 
@@ -79,27 +83,54 @@ TEST(FixtureWorkflows, MaupertuisAsColmapAndAsKaptureGoFromIngestToCrops) {
   }
   EXPECT_GE(selected, 1);
 
-  // Every selected pair went through the crop stage with real SIFT matches on the photos: it has
-  // crops, extracted as JPEG files, or a recorded reason. (On maupertuis the one selected pair,
-  // 00-03, is turned about 40 degrees in the image plane, which no axis-aligned crop pair fits, so
-  // it is skipped with "no consistent crop" after ~1,800 matches.)
+  // Every selected pair went through the crop stage on the real photos and yielded crops: the SfM
+  // tracks (COLMAP's 2D points; kapture's observations, projected as it has no keypoint files) and
+  // SIFT matches, fitted with free rotation (the selected pair 00-03 is turned about 40 degrees in
+  // the image plane), extracted as JPEG files and listed.
   for (const int64_t scene : {colmap_scene, kapture_scene}) {
     std::set<int64_t> selected_ids, cropped_ids;
     for (const PairRecord& p : catalogue.Pairs(scene))
       if (p.selected) selected_ids.insert(p.pair_id);
+    EXPECT_FALSE(selected_ids.empty());
     for (const CropPairRecord& cp : catalogue.CropPairs(scene)) {
       cropped_ids.insert(cp.pair_id);
-      EXPECT_EQ(cp.source, "matching");
-      if (cp.status == "skipped") {
-        EXPECT_FALSE(cp.reason.empty());
-        EXPECT_GT(cp.num_correspondences, 100) << "SIFT matches on the real photos";
-      }
+      EXPECT_EQ(cp.source, "tracks+matching");
+      EXPECT_EQ(cp.status, "ok") << cp.reason;
+      EXPECT_GT(cp.shared_tracks, 100);
     }
     EXPECT_EQ(cropped_ids, selected_ids);
-    for (const CropRecord& c : catalogue.Crops(scene)) {
+    const std::vector<CropRecord> crops = catalogue.Crops(scene);
+    EXPECT_GE(crops.size(), selected_ids.size());
+    for (const CropRecord& c : crops) {
       EXPECT_TRUE(fs::exists(c.path1)) << c.path1;
       EXPECT_TRUE(fs::exists(c.path2)) << c.path2;
     }
+  }
+  {
+    std::ifstream listing(work + "/crops/listing.txt");
+    int lines = 0;
+    for (std::string line; std::getline(listing, line);) lines += !line.empty() && line[0] != '#';
+    EXPECT_EQ(lines, static_cast<int>(catalogue.Crops(colmap_scene).size() +
+                                      catalogue.Crops(kapture_scene).size()));
+  }
+  // Every candidate pair scoring >= 0.05, selected or not, scored on held-out SfM observations.
+  for (const std::string dataset : {"maupertuis-colmap", "maupertuis-kapture"}) {
+    const SceneRecord scene = catalogue.Scenes(dataset)[0];
+    const SceneCropEvaluation e = EvaluateSceneCrops(&catalogue, scene, CropsStageOptions(), 0.05);
+    std::vector<double> p = e.precisions;
+    std::sort(p.begin(), p.end());
+    const double median = p.empty() ? 0 : p[p.size() / 2];
+    const double below =
+        p.empty() ? 1 : std::count_if(p.begin(), p.end(), [](double x) { return x < 0.5; }) /
+                            static_cast<double>(p.size());
+    std::printf("[figures] %s: %d pairs, %d crops (%.2f per pair), median precision %.3f, %.1f %% "
+                "below 0.5 (%zu scored)\n",
+                dataset.c_str(), e.pairs, e.crops, e.pairs ? double(e.crops) / e.pairs : 0.0,
+                median, 100 * below, p.size());
+    ASSERT_GT(e.pairs, 0) << dataset;
+    EXPECT_GE(static_cast<double>(e.crops) / e.pairs, 3.0) << dataset;
+    EXPECT_GE(median, 0.85) << dataset;
+    EXPECT_LE(below, 0.05) << dataset;
   }
   EXPECT_TRUE(fs::exists(work + "/crops_release.txt"));
   EXPECT_TRUE(fs::exists(work + "/report.html"));

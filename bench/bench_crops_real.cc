@@ -1,0 +1,88 @@
+// Crop generation on real photographs: every candidate pair of each scene scoring at least
+// --min-score (selected or not) cut with the crop stage's own per-pair code, on one thread (the
+// cost per core) or on all (--threads 0), with the time split into decoding, matching (SIFT,
+// verification, densification, tracks) and fitting, and the crops scored on held-out SfM tracks.
+//
+//   build/bench/bench_crops_real --catalogue <catalogue after xvc-overlap> [--min-score 0.05]
+//       [--source auto] [--max-side 1600] [--threads 1]
+#include <CLI/CLI.hpp>
+#include <tbb/global_control.h>
+
+#include <algorithm>
+#include <cstdio>
+
+#include "stages/runtime/catalogue.h"
+#include "stages/runtime/crops_stages.h"
+
+using namespace xvc;
+
+namespace {
+double Median(std::vector<double> v) {
+  if (v.empty()) return 0;
+  std::sort(v.begin(), v.end());
+  return v[v.size() / 2];
+}
+}  // namespace
+
+int main(int argc, char** argv) {
+  std::string catalogue_path;
+  double min_score = 0.05;
+  int threads = 1;
+  CropsStageOptions options;
+  CLI::App app("Crop generation on real photos: yield, precision on held-out tracks, cost split");
+  app.add_option("--catalogue", catalogue_path, "A catalogue after xvc-overlap")->required();
+  app.add_option("--min-score", min_score, "Cut every candidate pair scoring at least this")
+      ->capture_default_str();
+  app.add_option("--source", options.source, "Correspondence source (as xvc-crops)")
+      ->capture_default_str();
+  app.add_option("--max-side", options.matching.max_image_side_px,
+                 "Match images at most this large (longer side, pixels)")
+      ->capture_default_str();
+  app.add_option("--min-support", options.crop.min_support)->capture_default_str();
+  app.add_option("--min-inlier-share", options.crop.min_inlier_share)->capture_default_str();
+  app.add_option("--crop-shares", options.crop.crop_shares)->delimiter(',')->capture_default_str();
+  app.add_option("--keypoints-per-cell", options.matching.max_keypoints_per_cell)
+      ->capture_default_str();
+  app.add_option("--match-ratio", options.matching.ratio)->capture_default_str();
+  app.add_option("--guided-radius-share", options.matching.guided_radius_share)
+      ->capture_default_str();
+  app.add_option("--holdout-share", options.holdout_share)->capture_default_str();
+  app.add_option("--threads", threads, "Worker threads (0 = all cores)")->capture_default_str();
+  bool verbose = false;
+  app.add_flag("--verbose", verbose, "One line per pair");
+  CLI11_PARSE(app, argc, argv);
+  std::unique_ptr<tbb::global_control> limit;
+  if (threads > 0)
+    limit = std::make_unique<tbb::global_control>(tbb::global_control::max_allowed_parallelism,
+                                                  threads);
+  Catalogue catalogue(catalogue_path);
+  for (const SceneRecord& scene : catalogue.Scenes()) {
+    const SceneCropEvaluation e = EvaluateSceneCrops(&catalogue, scene, options, min_score);
+    const double cpu = e.decode_s + e.match_s + e.fit_s + e.score_s;
+    std::printf(
+        "%s/%s (%s): %d pairs, %d with crops, %d crops (%.2f per pair); precision median %.3f, "
+        "%.1f %% below 0.5 (%zu scored); co-visible median %.3f\n",
+        scene.dataset.c_str(), scene.name.c_str(), e.source.c_str(), e.pairs, e.pairs_with_crops,
+        e.crops, e.pairs ? static_cast<double>(e.crops) / e.pairs : 0.0, Median(e.precisions),
+        e.precisions.empty()
+            ? 0.0
+            : 100.0 * std::count_if(e.precisions.begin(), e.precisions.end(),
+                                    [](double p) { return p < 0.5; }) /
+                  e.precisions.size(),
+        e.precisions.size(), Median(e.covisible));
+    std::printf(
+        "  wall %.2f s on %d thread(s): %.2f crop pairs/s, %.2f pairs/s; per core: %.2f crop "
+        "pairs/s; time: decode %.0f %%, match %.0f %%, fit %.0f %%, score %.0f %% (%.2f s of "
+        "work)\n",
+        e.wall_s, threads, e.crops / e.wall_s, e.pairs / e.wall_s, cpu > 0 ? e.crops / cpu : 0.0,
+        100 * e.decode_s / cpu, 100 * e.match_s / cpu, 100 * e.fit_s / cpu, 100 * e.score_s / cpu,
+        cpu);
+    for (const auto& [reason, count] : e.skips) std::printf("  skipped x%d: %s\n", count, reason.c_str());
+    if (verbose)
+      for (const PairCropOutcome& o : e.outcomes)
+        std::printf("  pair %lld: %s %s: %zu crops; %s\n", static_cast<long long>(o.record.pair_id),
+                    o.record.status.c_str(), o.record.reason.c_str(), o.crops.size(),
+                    o.detail.c_str());
+  }
+  return 0;
+}

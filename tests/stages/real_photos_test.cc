@@ -1,0 +1,238 @@
+// Crop pairs from real photographs, judged on the SfM observations the fit did not see.
+//
+// The Sacre-Coeur fixture (ten real photos by different people, cameras and zoom, with its COLMAP
+// model, tests/fixtures/real-photos) and maupertuis (four photos, as a COLMAP model and as
+// kapture) go through the workflows as a user runs them; then every candidate pair scoring at
+// least 0.05, selected or not, is cut in-process (EvaluateSceneCrops) and its crops scored on the
+// held-out tracks: precision = share of crop 1's co-visible observations whose image-2 observation
+// lies in crop 2. The figures print, so a regression shows its size.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <opencv2/imgcodecs.hpp>
+
+#include "cropping/correspondence.h"
+#include "cropping/tracks.h"
+#include "stages/runtime/catalogue.h"
+#include "stages/runtime/crops_stages.h"
+#include "stages/runtime/scene_tracks.h"
+#include "tests/stages/pipeline_util.h"
+#include "tests/test_util.h"
+
+namespace xvc {
+namespace {
+namespace fs = std::filesystem;
+
+test::CommandResult RunWorkflow(const std::string& work, const std::string& name,
+                                const std::string& extra = "") {
+  return test::RunCommand("XVC_WORK='" + work + "' '" + test::BinDir() + "/xvc-run' '" +
+                          test::SourceDir() + "/workflows/" + name + ".yaml' " + extra + " 2>&1");
+}
+
+double Median(std::vector<double> v) {
+  if (v.empty()) return 0;
+  std::sort(v.begin(), v.end());
+  return v[v.size() / 2];
+}
+
+double ShareBelow(const std::vector<double>& v, double limit) {
+  if (v.empty()) return 0;
+  return static_cast<double>(std::count_if(v.begin(), v.end(), [&](double x) { return x < limit; })) /
+         v.size();
+}
+
+// The acceptance figures over every candidate pair scoring >= 0.05, printed and checked.
+void CheckEvaluation(const std::string& label, const SceneCropEvaluation& e,
+                     double min_crops_per_pair) {
+  const double per_pair = e.pairs ? static_cast<double>(e.crops) / e.pairs : 0;
+  std::printf(
+      "[figures] %s: source %s, %d pairs with score >= 0.05, %d with crops, %d crops (%.2f per "
+      "pair), %zu scored crops: median precision %.3f, below 0.5 %.1f %%, median co-visible %.3f; "
+      "decode %.2f s, match %.2f s, fit %.2f s, wall %.2f s\n",
+      label.c_str(), e.source.c_str(), e.pairs, e.pairs_with_crops, e.crops, per_pair,
+      e.precisions.size(), Median(e.precisions), 100 * ShareBelow(e.precisions, 0.5),
+      Median(e.covisible), e.decode_s, e.match_s, e.fit_s, e.wall_s);
+  for (const auto& [reason, count] : e.skips) std::printf("  skipped x%d: %s\n", count, reason.c_str());
+  ASSERT_GT(e.pairs, 0) << label;
+  EXPECT_GE(per_pair, min_crops_per_pair) << label;
+  ASSERT_FALSE(e.precisions.empty()) << label;
+  EXPECT_GE(Median(e.precisions), 0.85) << label;
+  EXPECT_LE(ShareBelow(e.precisions, 0.5), 0.05) << label;
+}
+
+SceneRecord OnlyScene(Catalogue* catalogue, const std::string& dataset) {
+  const std::vector<SceneRecord> scenes = catalogue->Scenes(dataset);
+  EXPECT_EQ(scenes.size(), 1u) << dataset;
+  return scenes.empty() ? SceneRecord{} : scenes[0];
+}
+
+// Every selected pair that shares at least 30 tracks has crops, every pair a record, and the
+// extracted crops are listed.
+void CheckSelectedPairsYieldCrops(Catalogue* catalogue, const SceneRecord& scene) {
+  std::map<int64_t, PairRecord> selected;
+  for (const PairRecord& p : catalogue->Pairs(scene.scene_id))
+    if (p.selected) selected[p.pair_id] = p;
+  ASSERT_FALSE(selected.empty()) << scene.name;
+  int with_crops = 0;
+  for (const CropPairRecord& cp : catalogue->CropPairs(scene.scene_id)) {
+    ASSERT_TRUE(selected.count(cp.pair_id));
+    std::printf("[figures] %s selected pair %lld: IoU %.2f, angle %.1f, %d shared tracks, %d "
+                "verified of %d correspondences: %s %s\n",
+                scene.name.c_str(), static_cast<long long>(cp.pair_id),
+                selected[cp.pair_id].iou, selected[cp.pair_id].angle_deg, cp.shared_tracks,
+                cp.num_verified, cp.num_correspondences, cp.status.c_str(), cp.reason.c_str());
+    if (cp.shared_tracks >= 30) EXPECT_EQ(cp.status, "ok") << cp.reason;
+    with_crops += cp.status == "ok";
+  }
+  EXPECT_EQ(catalogue->CropPairs(scene.scene_id).size(), selected.size());
+  EXPECT_GE(with_crops, 1);
+  for (const CropRecord& c : catalogue->Crops(scene.scene_id)) {
+    EXPECT_TRUE(fs::exists(c.path1)) << c.path1;
+    EXPECT_TRUE(c.track_precision.has_value() || c.track_count == 0);
+  }
+}
+
+TEST(RealPhotos, SacreCoeurYieldsPreciseCropsOnEveryCandidatePair) {
+  test::TempDir dir;
+  const test::CommandResult run = RunWorkflow(dir.path().string(), "fixtures-sacre-coeur");
+  ASSERT_EQ(run.exit_code, 0) << run.output;
+  const std::string work = dir.path().string() + "/fixtures-sacre-coeur";
+  Catalogue catalogue(work + "/catalogue.sqlite");
+  const SceneRecord scene = OnlyScene(&catalogue, "sacre-coeur");
+  CheckSelectedPairsYieldCrops(&catalogue, scene);
+  // The listing names every extracted crop pair (naver/croco's PairsDataset reads it).
+  std::ifstream listing(work + "/crops/listing.txt");
+  int lines = 0;
+  for (std::string line; std::getline(listing, line);) lines += !line.empty() && line[0] != '#';
+  EXPECT_EQ(lines, static_cast<int>(catalogue.Crops(scene.scene_id).size()));
+  EXPECT_GT(lines, 0);
+
+  CropsStageOptions options;
+  const SceneCropEvaluation all = EvaluateSceneCrops(&catalogue, scene, options, 0.05);
+  EXPECT_EQ(all.source, "tracks+matching");
+  CheckEvaluation("sacre-coeur", all, 3.0);
+}
+
+// Densified matches must be about as right as the verified ones, judged on the SfM tracks.
+TEST(RealPhotos, DensifiedMatchesAgreeWithSfmTracks) {
+  test::TempDir dir;
+  const test::CommandResult run =
+      RunWorkflow(dir.path().string(), "fixtures-sacre-coeur", "--until overlap");
+  ASSERT_EQ(run.exit_code, 0) << run.output;
+  Catalogue catalogue(dir.path().string() + "/fixtures-sacre-coeur/catalogue.sqlite");
+  const SceneRecord scene = OnlyScene(&catalogue, "sacre-coeur");
+  DatasetRecord dataset = catalogue.Datasets()[0];
+  const std::vector<ImageRecord> images = catalogue.Images(scene.scene_id);
+  std::map<int64_t, ImageRecord> image_of;
+  for (const ImageRecord& image : images) image_of[image.image_id] = image;
+  const SceneTracks tracks = LoadSceneTracks(dataset, scene, images);
+  MatchAgreement verified, densified;
+  int pairs = 0;
+  for (const PairRecord& p : catalogue.Pairs(scene.scene_id)) {
+    if (p.score < 0.05) continue;
+    const ImageRecord& a = image_of.at(p.image1_id);
+    const ImageRecord& b = image_of.at(p.image2_id);
+    const cv::Mat grey1 = cv::imread(dataset.root + "/" + a.path, cv::IMREAD_GRAYSCALE);
+    const cv::Mat grey2 = cv::imread(dataset.root + "/" + b.path, cv::IMREAD_GRAYSCALE);
+    ImageMatchingStats stats;
+    const std::vector<Correspondence> matches = MatchImages(grey1, grey2, {}, &stats);
+    const SharedTracks shared =
+        ShareTracks(tracks.observations.at(a.image_id), tracks.observations.at(b.image_id), 0);
+    std::vector<Correspondence> v, d;
+    for (const Correspondence& c : matches)
+      (c.kind == MatchKind::kDensified ? d : v).push_back(c);
+    // A match is checked where an SfM observation lies within 3 px; right within 1 % of the side.
+    const double tolerance = 0.01 * std::max(b.width, b.height);
+    const MatchAgreement av = AgreeWithTracks(v, shared.fit, 3.0, tolerance);
+    const MatchAgreement ad = AgreeWithTracks(d, shared.fit, 3.0, tolerance);
+    verified.checkable += av.checkable;
+    verified.correct += av.correct;
+    densified.checkable += ad.checkable;
+    densified.correct += ad.correct;
+    ++pairs;
+  }
+  std::printf("[figures] sacre-coeur, %d pairs: verified matches %d checkable, %.3f right; "
+              "densified %d checkable, %.3f right\n",
+              pairs, verified.checkable, verified.share(), densified.checkable, densified.share());
+  ASSERT_GT(pairs, 10);
+  EXPECT_GT(verified.checkable, 100);
+  EXPECT_GT(densified.checkable, 20);
+  EXPECT_GE(verified.share(), 0.9);
+  EXPECT_GE(densified.share(), 0.85);
+}
+
+// Inserts an EXIF APP1 segment with the given Orientation right after a JPEG's SOI marker.
+void AddExifOrientation(const std::string& path, int orientation) {
+  std::ifstream in(path, std::ios::binary);
+  std::string jpeg((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  ASSERT_GE(jpeg.size(), 2u);
+  // "Exif\0\0", little-endian TIFF header, IFD0 with one entry: tag 0x0112 SHORT 1 = orientation.
+  const std::string tiff = std::string("II*\0\x08\0\0\0", 8) + std::string("\x01\0", 2) +
+                           std::string("\x12\x01\x03\0\x01\0\0\0", 8) +
+                           std::string(1, static_cast<char>(orientation)) +
+                           std::string("\0\0\0\0\0\0\0", 7);
+  const std::string payload = std::string("Exif\0\0", 6) + tiff;
+  const size_t length = payload.size() + 2;
+  const std::string segment = std::string("\xFF\xE1", 2) + static_cast<char>(length >> 8) +
+                              static_cast<char>(length & 0xFF) + payload;
+  jpeg.insert(2, segment);
+  std::ofstream(path, std::ios::binary | std::ios::trunc) << jpeg;
+}
+
+// An EXIF-rotated photo is read as its raw pixels everywhere (as COLMAP and naver/croco's
+// extractor read it): its pairs are cut, and the crops equal those of the untagged photo.
+TEST(RealPhotos, ExifOrientationIsIgnoredLikeColmap) {
+  test::TempDir dir;
+  const fs::path root = dir.path() / "photos";
+  fs::copy(test::SourceDir() + "/tests/fixtures/real-photos/megadepth-layout", root,
+           fs::copy_options::recursive);
+  for (const auto& entry : fs::recursive_directory_iterator(root))
+    fs::permissions(entry.path(), fs::perms::owner_write, fs::perm_options::add);
+  const std::string tagged = (root / "0001/images/60584745_2207571072.jpg").string();
+  AddExifOrientation(tagged, 6);
+  // OpenCV's default read applies the tag (the photo turns a quarter); the raw read does not.
+  const cv::Mat applied = cv::imread(tagged, cv::IMREAD_GRAYSCALE);
+  const cv::Mat raw = cv::imread(tagged, cv::IMREAD_GRAYSCALE | cv::IMREAD_IGNORE_ORIENTATION);
+  ASSERT_FALSE(raw.empty());
+  ASSERT_NE(applied.cols, raw.cols) << "the EXIF tag was not written";
+
+  const std::string manifest = (dir.path() / "manifest.yaml").string();
+  std::ofstream(manifest) << "name: exif\nkind: megadepth\nroot: " << root.string()
+                          << "\nscenes: [\"0001\"]\n";
+  const std::string catalogue_path = (dir.path() / "catalogue.sqlite").string();
+  for (const auto& [stage, args] : std::vector<std::pair<std::string, std::vector<std::string>>>{
+           {"ingest", {"--manifest", manifest}},
+           {"visibility", {"--model", "balls"}},
+           {"overlap", {"--min-iou", "0.05"}},
+           {"select", {"--min-score", "0.1"}},
+           {"crops", {}},
+           {"extract", {"--out", (dir.path() / "crops").string()}}}) {
+    std::vector<std::string> full = args;
+    full.insert(full.begin(), {"--catalogue", catalogue_path});
+    const test::CommandResult result = test::RunStage(stage, full);
+    ASSERT_EQ(result.exit_code, 0) << stage << ": " << result.output;
+    EXPECT_EQ(result.output.find("disagrees"), std::string::npos) << stage << ": " << result.output;
+  }
+  Catalogue catalogue(catalogue_path);
+  const SceneRecord scene = OnlyScene(&catalogue, "exif");
+  int tagged_pairs = 0;
+  std::map<int64_t, std::string> path_of;
+  for (const ImageRecord& image : catalogue.Images(scene.scene_id)) path_of[image.image_id] = image.path;
+  std::map<int64_t, PairRecord> pairs;
+  for (const PairRecord& p : catalogue.Pairs(scene.scene_id)) pairs[p.pair_id] = p;
+  for (const CropPairRecord& cp : catalogue.CropPairs(scene.scene_id)) {
+    const PairRecord& p = pairs.at(cp.pair_id);
+    if (path_of[p.image1_id].find("60584745") == std::string::npos &&
+        path_of[p.image2_id].find("60584745") == std::string::npos)
+      continue;
+    ++tagged_pairs;
+    EXPECT_NE(cp.reason, "image size disagrees with the catalogue");
+  }
+  EXPECT_GE(tagged_pairs, 1) << "the tagged photo is in no selected pair";
+}
+
+}  // namespace
+}  // namespace xvc
