@@ -10,16 +10,23 @@ int main(int argc, char** argv) {
       "neighbours.",
       "select");
   CommonStageOptions common;
-  SelectionOptions options;
+  SelectStageOptions options;
   AddCommonOptions(&app, &common);
-  app.add_option("--min-score", options.min_score, "Stop when no remaining pair scores above this");
-  app.add_option("--suppress-iou", options.suppress_iou,
-                 "Drop images with IoU above this to a selected image");
+  app.add_option("--min-score", options.selection.min_score,
+                 "Stop when no remaining pair scores above this")
+      ->capture_default_str();
+  app.add_option("--suppress-iou", options.selection.suppress_iou,
+                 "Drop images with IoU above this to a selected image")
+      ->capture_default_str();
+  app.add_option("--min-shared-tracks", options.min_shared_tracks,
+                 "Never select a pair whose images share fewer SfM tracks (0 = off; scenes with an "
+                 "SfM model only)")
+      ->capture_default_str();
   return StageMain(&app, argc, argv, [&] {
     SetUpLogging(common.log_level);
     for (const std::string& problem : {common.Check(), options.Check()})
       if (!problem.empty()) throw std::invalid_argument(problem);
-    SPDLOG_INFO("xvc-select configuration: {}", ToJson(options).dump());
+    SPDLOG_INFO("xvc-select configuration: {}", options.ToJson().dump());
     const StageSummary summary = RunSelect(options, common);
     SPDLOG_INFO("{}", summary.OneLine("select"));
     return summary.ExitCode();

@@ -6,6 +6,8 @@
 
 #include "stages/runtime/stages.h"
 
+#include "stages/runtime/scene_tracks.h"
+
 namespace xvc {
 
 std::string OverlapStageOptions::Check() const {
@@ -23,8 +25,17 @@ nlohmann::json OverlapStageOptions::ToJson() const {
           {"same_session_factor", same_session_factor}};
 }
 
-nlohmann::json ToJson(const SelectionOptions& options) {
-  return {{"min_score", options.min_score}, {"suppress_iou", options.suppress_iou}};
+std::string SelectStageOptions::Check() const {
+  if (const std::string problem = selection.Check(); !problem.empty()) return problem;
+  if (min_shared_tracks < 0)
+    return "--min-shared-tracks must be >= 0, got " + std::to_string(min_shared_tracks);
+  return "";
+}
+
+nlohmann::json SelectStageOptions::ToJson() const {
+  return {{"min_score", selection.min_score},
+          {"suppress_iou", selection.suppress_iou},
+          {"min_shared_tracks", min_shared_tracks}};
 }
 
 StageSummary RunOverlap(const OverlapStageOptions& options, const CommonStageOptions& common) {
@@ -99,9 +110,13 @@ StageSummary RunOverlap(const OverlapStageOptions& options, const CommonStageOpt
   return summary;
 }
 
-StageSummary RunSelect(const SelectionOptions& options, const CommonStageOptions& common) {
+StageSummary RunSelect(const SelectStageOptions& options, const CommonStageOptions& common) {
   Catalogue catalogue(common.catalogue);
-  StageContext context{"select", "overlap", ToJson(options), common, {}};
+  std::map<std::string, DatasetRecord> datasets;
+  for (const DatasetRecord& d : catalogue.Datasets()) datasets[d.name] = d;
+  std::unordered_map<int64_t, SceneRecord> scene_of;
+  for (const SceneRecord& s : catalogue.Scenes(common.dataset)) scene_of[s.scene_id] = s;
+  StageContext context{"select", "overlap", options.ToJson(), common, {}};
   int not_eligible = 0;
   const std::vector<WorkUnit> units =
       SelectUnits(context, catalogue.Scenes(common.dataset), &not_eligible);
@@ -123,16 +138,48 @@ StageSummary RunSelect(const SelectionOptions& options, const CommonStageOptions
         }
         std::sort(image_ids.begin(), image_ids.end());
         for (int64_t id : image_ids) index(id);
-        for (const PairRecord& p : pairs) {
-          candidates.push_back({index(p.image1_id), index(p.image2_id), static_cast<float>(p.iou),
-                                static_cast<float>(p.angle_deg), static_cast<float>(p.score)});
+        // The optional track gate: pairs sharing too few SfM tracks keep their IoU (suppression)
+        // but can never be picked.
+        std::vector<char> gated(pairs.size(), 0);
+        int num_gated = 0;
+        if (options.min_shared_tracks > 0) {
+          const SceneRecord& scene = scene_of.at(unit.scene_id);
+          const SceneTracks tracks = LoadSceneTracks(datasets.at(unit.dataset), scene,
+                                                     catalogue.Images(unit.scene_id));
+          if (tracks.observations.empty()) {
+            SPDLOG_WARN("{}: --min-shared-tracks {} ignored: the scene has no SfM observations",
+                        unit.name, options.min_shared_tracks);
+          } else {
+            static const std::vector<Observation> kNone;
+            auto of = [&](int64_t id) -> const std::vector<Observation>& {
+              const auto it = tracks.observations.find(id);
+              return it == tracks.observations.end() ? kNone : it->second;
+            };
+            for (size_t k = 0; k < pairs.size(); ++k) {
+              const int shared =
+                  ShareTracks(of(pairs[k].image1_id), of(pairs[k].image2_id), 0).num_shared();
+              if (shared < options.min_shared_tracks) {
+                gated[k] = 1;
+                ++num_gated;
+              }
+            }
+          }
         }
-        const std::vector<size_t> selected =
-            SelectDiversePairs(static_cast<uint32_t>(index_of_image.size()), candidates, options);
+        for (size_t k = 0; k < pairs.size(); ++k) {
+          const PairRecord& p = pairs[k];
+          candidates.push_back({index(p.image1_id), index(p.image2_id), static_cast<float>(p.iou),
+                                static_cast<float>(p.angle_deg),
+                                gated[k] ? -1.0f : static_cast<float>(p.score)});
+        }
+        const std::vector<size_t> selected = SelectDiversePairs(
+            static_cast<uint32_t>(index_of_image.size()), candidates, options.selection);
         std::vector<int64_t> selected_ids;
         for (size_t k : selected) selected_ids.push_back(pairs[k].pair_id);
-        const std::string text = std::to_string(selected_ids.size()) + " pairs selected of " +
-                                 std::to_string(pairs.size());
+        std::string text = std::to_string(selected_ids.size()) + " pairs selected of " +
+                           std::to_string(pairs.size());
+        if (options.min_shared_tracks > 0)
+          text += " (" + std::to_string(num_gated) + " sharing fewer than " +
+                  std::to_string(options.min_shared_tracks) + " SfM tracks not eligible)";
         return
             [selected_ids = std::move(selected_ids), text, scene_id = unit.scene_id](Catalogue& c) {
               c.SetSelected(scene_id, selected_ids);

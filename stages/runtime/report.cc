@@ -256,6 +256,26 @@ nlohmann::json CropStatistics(Catalogue* catalogue, const DatasetRecord& dataset
                                                             [](double x) { return x < 0.5; })) /
                               precision.size();
   crops["track_covisible"] = quantiles(covisible);
+  // How the overlap model's IoU of the pairs that went through the crop stage relates to the SfM
+  // tracks their images share (ball IoU overstates the overlap of sparse web-photo models).
+  {
+    Statement shared = catalogue->db().Prepare(
+        "SELECT p.iou, c.shared_tracks FROM crop_pairs c JOIN pairs p USING (pair_id) JOIN scenes s "
+        "ON s.scene_id = p.scene_id WHERE s.dataset_id = ?1 AND c.source LIKE '%tracks%'");
+    shared.Bind(1, dataset.dataset_id);
+    std::vector<double> iou_weak, iou_strong, tracks;
+    while (shared.Step()) {
+      const int64_t n = shared.ColumnInt(1);
+      tracks.push_back(static_cast<double>(n));
+      (n < 30 ? iou_weak : iou_strong).push_back(shared.ColumnDouble(0));
+    }
+    if (!tracks.empty()) {
+      crops["shared_tracks"] = quantiles(tracks);
+      crops["pairs_under_30_tracks"] = iou_weak.size();
+      crops["iou_under_30_tracks"] = quantiles(iou_weak);
+      crops["iou_30_tracks_or_more"] = quantiles(iou_strong);
+    }
+  }
   nlohmann::json shown = nlohmann::json::array();
   const size_t count = std::min<size_t>(samples.size(), static_cast<size_t>(gallery));
   for (size_t k = 0; k < count; ++k) {
@@ -456,6 +476,20 @@ std::string RenderReportHtml(const nlohmann::json& report) {
             c["track_precision"]["mean"].get<double>(),
             100 * c["track_precision_below_half"].get<double>(),
             c["track_covisible"].is_null() ? 0.0 : c["track_covisible"]["median"].get<double>());
+        html << line;
+      }
+      if (c.contains("shared_tracks")) {
+        char line[512];
+        auto median = [&](const char* key) {
+          return c[key].is_null() ? 0.0 : c[key]["median"].get<double>();
+        };
+        std::snprintf(line, sizeof(line),
+                      "<p>SfM tracks shared by the pairs' images: median %.0f; %d pairs share fewer "
+                      "than 30 (their median overlap IoU %.2f, against %.2f for the others). "
+                      "<code>xvc-select --min-shared-tracks N</code> keeps such pairs out of the "
+                      "selection.</p>",
+                      median("shared_tracks"), c["pairs_under_30_tracks"].get<int>(),
+                      median("iou_under_30_tracks"), median("iou_30_tracks_or_more"));
         html << line;
       }
       html << "<div class='plots'>"

@@ -61,7 +61,17 @@ struct OverlapStageOptions {
 StageSummary RunOverlap(const OverlapStageOptions& options, const CommonStageOptions& common);
 
 // ---- xvc-select: greedy diverse selection ----
-StageSummary RunSelect(const SelectionOptions& options, const CommonStageOptions& common);
-nlohmann::json ToJson(const SelectionOptions& options);
+struct SelectStageOptions {
+  SelectionOptions selection;
+  // Where the scene has an SfM model with observations (COLMAP, MegaDepth, kapture): a candidate
+  // whose two images share fewer SfM tracks than this is never selected (it still suppresses its
+  // images' neighbours through its IoU). 0 = the paper's rule, the overlap model's IoU alone. Ball
+  // IoU overstates the overlap of sparse web-photo models: on the bundled Sacre-Coeur photos the
+  // selected pairs had ball IoU 0.60 and 0.49 but shared 51 and 12 tracks.
+  int min_shared_tracks = 0;
+  std::string Check() const;
+  nlohmann::json ToJson() const;
+};
+StageSummary RunSelect(const SelectStageOptions& options, const CommonStageOptions& common);
 
 }  // namespace xvc

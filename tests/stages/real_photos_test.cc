@@ -114,6 +114,24 @@ TEST(RealPhotos, SacreCoeurYieldsPreciseCropsOnEveryCandidatePair) {
   const SceneCropEvaluation all = EvaluateSceneCrops(&catalogue, scene, options, 0.05);
   EXPECT_EQ(all.source, "tracks+matching");
   CheckEvaluation("sacre-coeur", all, 3.0);
+
+  // The track gate: with --min-shared-tracks 30 no selected pair is one the ball model overrates,
+  // and every one yields crops.
+  for (const auto& [stage, args] : std::vector<std::pair<std::string, std::vector<std::string>>>{
+           {"select", {"--min-score", "0.1", "--min-shared-tracks", "30"}}, {"crops", {}}}) {
+    std::vector<std::string> full = args;
+    full.insert(full.begin(), {"--catalogue", work + "/catalogue.sqlite"});
+    const test::CommandResult r = test::RunStage(stage, full);
+    ASSERT_EQ(r.exit_code, 0) << r.output;
+  }
+  Catalogue gated(work + "/catalogue.sqlite");
+  int selected = 0;
+  for (const CropPairRecord& cp : gated.CropPairs(scene.scene_id)) {
+    ++selected;
+    EXPECT_GE(cp.shared_tracks, 30);
+    EXPECT_EQ(cp.status, "ok") << cp.reason;
+  }
+  EXPECT_GE(selected, 2);
 }
 
 // Densified matches must be about as right as the verified ones, judged on the SfM tracks.
