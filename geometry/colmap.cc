@@ -328,6 +328,21 @@ ColmapModel ReadColmapModel(const std::string& dir) {
 }
 
 void ValidateColmapModel(const ColmapModel& model, const std::string& dir) {
+  auto check_magnitude = [&](const Eigen::Vector3d& v, const std::string& what) {
+    for (int k = 0; k < 3; ++k) {
+      if (!(std::abs(v[k]) <= kMaxSceneCoordinate)) {
+        std::ostringstream text;
+        text << what << ": coordinate " << v[k] << " is beyond +-" << kMaxSceneCoordinate
+             << " (a corrupt value? scene coordinates of that size break the spatial indexes)";
+        throw DataError(dir, "", text.str());
+      }
+    }
+  };
+  for (const auto& [id, point] : model.points)
+    check_magnitude(point.xyz, "point3D " + std::to_string(id));
+  for (const auto& [id, image] : model.images)
+    check_magnitude(image.cam_from_world.translation,
+                    "image " + std::to_string(id) + " (" + image.name + ") translation");
   for (const auto& [id, image] : model.images) {
     if (!model.cameras.count(image.camera_id))
       throw DataError(dir, "",

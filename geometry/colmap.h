@@ -55,8 +55,13 @@ ColmapModel ReadColmapBinary(const std::string& dir);
 void WriteColmapText(const std::string& dir, const ColmapModel& model);
 void WriteColmapBinary(const std::string& dir, const ColmapModel& model);
 
-// Checks cross-references (cameras of images, 3D point ids of observations); throws DataError
-// naming `dir`.
+// Largest accepted magnitude of a scene coordinate (points, camera translations), in the model's
+// units: beyond it a value is taken for corruption (1e39 does not even fit a float, which the
+// visibility indexes use).
+inline constexpr double kMaxSceneCoordinate = 1e7;
+
+// Checks cross-references (cameras of images, 3D point ids of observations) and coordinate
+// magnitudes (kMaxSceneCoordinate); throws DataError naming `dir`.
 void ValidateColmapModel(const ColmapModel& model, const std::string& dir);
 
 }  // namespace xvc

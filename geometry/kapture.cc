@@ -6,6 +6,7 @@
 #include <fstream>
 #include <regex>
 
+#include "geometry/colmap.h"
 #include "geometry/error.h"
 #include "geometry/file_util.h"
 
@@ -199,9 +200,13 @@ KaptureDataset ReadKapture(const std::string& root) {
         throw DataError(
             points_path, LineLocation(line),
             "expected X, Y, Z[, R, G, B], found " + std::to_string(f.size()) + " fields");
-      dataset.points3d.emplace_back(Number(f[0], points_path, line, "X"),
-                                    Number(f[1], points_path, line, "Y"),
-                                    Number(f[2], points_path, line, "Z"));
+      const Eigen::Vector3d point(Number(f[0], points_path, line, "X"),
+                                  Number(f[1], points_path, line, "Y"),
+                                  Number(f[2], points_path, line, "Z"));
+      if (!(point.cwiseAbs().maxCoeff() <= kMaxSceneCoordinate))
+        throw DataError(points_path, LineLocation(line),
+                        "a coordinate is beyond +-1e7 (a corrupt value?)");
+      dataset.points3d.push_back(point);
     });
   }
   return dataset;

@@ -78,13 +78,14 @@ std::vector<PairCandidate> ComputeCandidatePairs(
   const uint32_t max_point = MaxPointId(visible);
 
   // Inverted index in CSR form: for every point, the images that see it, in increasing image order.
-  std::vector<uint32_t> offsets(static_cast<size_t>(max_point) + 2, 0);
+  // Offsets are 64-bit: a scene's visible ids can sum past 2^32 (10^5 images seeing 5*10^4 points).
+  std::vector<uint64_t> offsets(static_cast<size_t>(max_point) + 2, 0);
   for (const VisibleSet& set : visible)
     for (uint32_t p : set) ++offsets[p + 1];
   for (size_t p = 1; p < offsets.size(); ++p) offsets[p] += offsets[p - 1];
   std::vector<uint32_t> images_of_point(offsets.back());
   {
-    std::vector<uint32_t> cursor(offsets.begin(), offsets.end() - 1);
+    std::vector<uint64_t> cursor(offsets.begin(), offsets.end() - 1);
     for (uint32_t i = 0; i < num_images; ++i)
       for (uint32_t p : visible[i]) images_of_point[cursor[p]++] = i;
   }

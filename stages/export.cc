@@ -15,7 +15,7 @@ int main(int argc, char** argv) {
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");
   return StageMain(&app, argc, argv, [&] {
     SetUpLogging(log_level);
-    Catalogue catalogue(catalogue_path);
+    Catalogue catalogue(catalogue_path, Catalogue::OpenMode::kExisting);
     const int lines = ExportCropsRelease(&catalogue, dataset, out);
     SPDLOG_INFO("xvc-export: {} crop lines written to {}", lines, out);
     return kExitOk;

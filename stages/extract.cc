@@ -29,7 +29,7 @@ int main(int argc, char** argv) {
       if (!problem.empty()) throw std::invalid_argument(problem);
     if (prune && !check) throw std::invalid_argument("--prune goes with --check");
     if (check) {
-      Catalogue catalogue(common.catalogue);
+      Catalogue catalogue(common.catalogue, Catalogue::OpenMode::kExisting);
       const ExtractionCheck result = CheckExtraction(&catalogue, options.out, prune);
       for (const std::string& path : result.missing) SPDLOG_ERROR("missing: {}", path);
       for (const std::string& path : result.orphaned)

@@ -3,6 +3,7 @@
 #include <chrono>
 #include <cstdio>
 #include <ctime>
+#include <filesystem>
 #include <nlohmann/json.hpp>
 #include <stdexcept>
 
@@ -187,7 +188,13 @@ VisibleSet DecodeSortedIds(const std::vector<uint8_t>& blob) {
   return ids;
 }
 
-Catalogue::Catalogue(const std::string& path) : db_(path, /*create=*/true) {
+Catalogue::Catalogue(const std::string& path, OpenMode mode)
+    : db_(mode == OpenMode::kExisting && !std::filesystem::exists(path)
+              ? throw std::runtime_error(path +
+                                         ": no such catalogue (xvc-ingest or xvc-import-crops "
+                                         "creates one; check --catalogue)")
+              : path,
+          /*create=*/mode == OpenMode::kCreate) {
   db_.Execute("PRAGMA journal_mode = WAL");
   db_.Execute("PRAGMA synchronous = NORMAL");
   Migrate();

@@ -117,9 +117,13 @@ class Catalogue {
  public:
   static constexpr int kSchemaVersion = 3;
 
-  // Opens or creates the catalogue and migrates it to kSchemaVersion. Throws when the file is newer
-  // than this build or is not an xvc catalogue.
-  explicit Catalogue(const std::string& path);
+  // kCreate: ingest and import start catalogues; kExisting: every later stage, so that a mistyped
+  // --catalogue is an error naming the path instead of an empty new file and "0 units".
+  enum class OpenMode { kCreate, kExisting };
+
+  // Opens (or, with kCreate, creates) the catalogue and migrates it to kSchemaVersion. Throws when
+  // the file is missing (kExisting), newer than this build or not an xvc catalogue.
+  explicit Catalogue(const std::string& path, OpenMode mode = OpenMode::kCreate);
 
   Database& db() { return db_; }
   const std::string& path() const { return db_.path(); }

@@ -269,7 +269,7 @@ PairCropOutcome CutPairCrops(const CropsStageOptions& options, const std::string
 }
 
 StageSummary RunCrops(const CropsStageOptions& options, const CommonStageOptions& common) {
-  Catalogue catalogue(common.catalogue);
+  Catalogue catalogue(common.catalogue, Catalogue::OpenMode::kExisting);
   std::map<std::string, DatasetRecord> datasets;
   for (const DatasetRecord& d : catalogue.Datasets()) datasets[d.name] = d;
   const std::vector<SceneRecord> scenes = catalogue.Scenes(common.dataset);
@@ -481,7 +481,7 @@ nlohmann::json ExtractOptions::ToJson() const {
 }
 
 StageSummary RunExtract(const ExtractOptions& options, const CommonStageOptions& common) {
-  Catalogue catalogue(common.catalogue);
+  Catalogue catalogue(common.catalogue, Catalogue::OpenMode::kExisting);
   const fs::path out = fs::absolute(options.out).lexically_normal();
   fs::create_directories(out);
   // Temporaries left by a killed run: never listed, safe to drop.

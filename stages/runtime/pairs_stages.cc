@@ -39,7 +39,7 @@ nlohmann::json SelectStageOptions::ToJson() const {
 }
 
 StageSummary RunOverlap(const OverlapStageOptions& options, const CommonStageOptions& common) {
-  Catalogue catalogue(common.catalogue);
+  Catalogue catalogue(common.catalogue, Catalogue::OpenMode::kExisting);
   StageContext context{"overlap", "visibility", options.ToJson(), common, {}};
   std::map<std::string, std::string> kind_of_dataset;
   for (const DatasetRecord& d : catalogue.Datasets()) kind_of_dataset[d.name] = d.kind;
@@ -73,17 +73,16 @@ StageSummary RunOverlap(const OverlapStageOptions& options, const CommonStageOpt
         progress.Finish();
         std::vector<PairRecord> pairs;
         pairs.reserve(candidates.size());
-        // Paper Sec. 3.1 (IndoorVL): the overlap of two images of the same capture session counts
-        // x0.8.
+        // Paper Sec. 3.1 (IndoorVL): the score of two images of the same capture session counts
+        // x0.8, to favour pairs taken months apart. The stored IoU stays the true overlap: the
+        // selection's suppression (IoU > 0.75) must see that two frames a second apart are
+        // redundant; the factor belongs to the ranking.
         const double factor = options.same_session_factor >= 0 ? options.same_session_factor
                               : kind_of_dataset.at(unit.dataset) == "kapture" ? 0.8
                                                                               : 1.0;
         for (PairCandidate c : candidates) {
-          if (factor != 1.0 && images[c.image1].session == images[c.image2].session) {
-            c.iou = static_cast<float>(c.iou * factor);
-            c.score = static_cast<float>(CrocoScore(c.iou, c.angle_deg));
-            if (c.iou < options.overlap.min_iou) continue;
-          }
+          if (factor != 1.0 && images[c.image1].session == images[c.image2].session)
+            c.score = static_cast<float>(factor * CrocoScore(c.iou, c.angle_deg));
           PairRecord p;
           p.scene_id = unit.scene_id;
           p.image1_id = images[c.image1].image_id;
@@ -111,7 +110,7 @@ StageSummary RunOverlap(const OverlapStageOptions& options, const CommonStageOpt
 }
 
 StageSummary RunSelect(const SelectStageOptions& options, const CommonStageOptions& common) {
-  Catalogue catalogue(common.catalogue);
+  Catalogue catalogue(common.catalogue, Catalogue::OpenMode::kExisting);
   std::map<std::string, DatasetRecord> datasets;
   for (const DatasetRecord& d : catalogue.Datasets()) datasets[d.name] = d;
   std::unordered_map<int64_t, SceneRecord> scene_of;

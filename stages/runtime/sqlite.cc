@@ -66,8 +66,12 @@ Statement& Statement::Bind(int index, const std::string& value) {
   return *this;
 }
 Statement& Statement::BindBlob(int index, const void* data, size_t size) {
-  if (sqlite3_bind_blob64(statement_, index, data, size, SQLITE_TRANSIENT) != SQLITE_OK)
-    db_->Fail("bind");
+  // An empty blob must stay a blob: SQLite binds a null pointer (what an empty vector's data() may
+  // be) as NULL, which a NOT NULL column refuses (an image that sees nothing is not an error).
+  const int status = size == 0 || data == nullptr
+                         ? sqlite3_bind_zeroblob(statement_, index, 0)
+                         : sqlite3_bind_blob64(statement_, index, data, size, SQLITE_TRANSIENT);
+  if (status != SQLITE_OK) db_->Fail("bind");
   return *this;
 }
 Statement& Statement::BindNull(int index) {

@@ -1,5 +1,7 @@
 #include "stages/runtime/stage.h"
 
+#include <algorithm>
+
 #include <spdlog/sinks/stdout_color_sinks.h>
 #include <spdlog/spdlog.h>
 #include <tbb/global_control.h>
@@ -110,6 +112,15 @@ std::vector<WorkUnit> SelectUnits(const StageContext& context,
       continue;
     }
     units.push_back({name, scene.scene_id, scene.dataset, scene.name});
+  }
+  // A named unit that matches no scene is a typo, not an empty run.
+  for (const std::string& wanted : context.common.units) {
+    const bool found = std::any_of(scenes.begin(), scenes.end(), [&](const SceneRecord& s) {
+      return wanted == s.Unit() || wanted == s.name;
+    });
+    if (!found)
+      throw std::invalid_argument("--units: no scene '" + wanted + "' in " +
+                                  context.common.catalogue);
   }
   return units;
 }

@@ -43,7 +43,7 @@ struct ShardSpec {
 };
 
 struct CommonStageOptions {
-  std::string catalogue;           // the catalogue file (created when missing)
+  std::string catalogue;           // the catalogue file (only ingest and import create one)
   bool force = false;              // redo units even when done with the same configuration
   std::string shard;               // "K/N": only this shard's units
   std::vector<std::string> units;  // only these units ("<dataset>/<scene>" or "<scene>")

@@ -51,8 +51,8 @@ StageSummary RunVisibility(const VisibilityStageOptions& options, const CommonSt
 // ---- xvc-overlap: candidate pairs with IoU, angle and score ----
 struct OverlapStageOptions {
   OverlapOptions overlap;
-  // IoU factor for two images of the same capture session (paper: 0.8 for IndoorVL); < 0 = auto:
-  // 0.8 for kapture datasets, 1 for the others.
+  // Score factor for two images of the same capture session (paper: 0.8 for IndoorVL); < 0 = auto:
+  // 0.8 for kapture datasets, 1 for the others. The stored IoU stays the true one (suppression).
   double same_session_factor = -1.0;
 
   std::string Check() const;

@@ -85,7 +85,7 @@ nlohmann::json VisibilityStageOptions::ToJson() const {
 
 StageSummary RunVisibility(const VisibilityStageOptions& options,
                            const CommonStageOptions& common) {
-  Catalogue catalogue(common.catalogue);
+  Catalogue catalogue(common.catalogue, Catalogue::OpenMode::kExisting);
   StageContext context{"visibility", "ingest", options.ToJson(), common, {}};
   int not_eligible = 0;
   const std::vector<WorkUnit> units =

@@ -159,5 +159,23 @@ TEST(Colmap, MalformedModelsAreDataErrors) {
             std::string::npos);
 }
 
+// A huge coordinate (1e39 overflows the float the visibility indexes use; 1e300 in a binary model)
+// is a named data error at read time, not a library assertion in a later stage.
+TEST(Colmap, HugeCoordinatesAreDataErrors) {
+  test::TempDir dir;
+  fs::create_directories(dir.File("txt"));
+  test::WriteText(dir.File("txt/cameras.txt"), "1 PINHOLE 100 100 50 50 50 50\n");
+  test::WriteText(dir.File("txt/images.txt"), "1 1 0 0 0 0 0 0 1 a.jpg\n10 20 5\n");
+  test::WriteText(dir.File("txt/points3D.txt"), "5 1e39 0 1 0 0 0 0.5 1 0\n");
+  std::string e = ErrorOf([&] { ReadColmapText(dir.File("txt")); });
+  EXPECT_NE(e.find("point3D 5: coordinate 1e+39 is beyond"), std::string::npos) << e;
+  ColmapModel model = ReadColmapText(Maupertuis());
+  model.points.begin()->second.xyz.x() = 1e300;
+  WriteColmapBinary(dir.File("bin"), model);
+  e = ErrorOf([&] { ReadColmapBinary(dir.File("bin")); });
+  EXPECT_NE(e.find("is beyond"), std::string::npos) << e;
+  EXPECT_NE(e.find(dir.File("bin")), std::string::npos) << e;
+}
+
 }  // namespace
 }  // namespace xvc

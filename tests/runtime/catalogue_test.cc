@@ -1,4 +1,5 @@
 #include "stages/runtime/catalogue.h"
+#include "stages/runtime/report.h"
 
 #include <gtest/gtest.h>
 
@@ -91,6 +92,38 @@ TEST(Catalogue, ImagesRoundTripAndCascade) {
   // EnsureScene leaves an existing scene alone.
   catalogue.EnsureScene(dataset, "s1", "other");
   EXPECT_EQ(catalogue.Scenes()[0].geometry_path, "s1/mesh.ply");
+}
+
+// An image that sees nothing (a frame facing no mesh, a camera inside a ball) is stored as an empty
+// set, not refused by the NOT NULL column, and reads back empty beside its neighbours.
+TEST(Catalogue, EmptyVisibleSetIsStored) {
+  test::TempDir dir;
+  Catalogue catalogue(dir.File("c.sqlite"));
+  const int64_t dataset = catalogue.UpsertDataset("d", "arkitscenes", "/data");
+  const int64_t scene = catalogue.UpsertScene(dataset, "s1", "s1", "s1/mesh.ply");
+  const std::vector<int64_t> ids = catalogue.ReplaceImages(scene, {Image("a.png"), Image("b.png")});
+  ASSERT_NO_THROW(catalogue.ReplaceVisibility(scene, {{ids[0], {}}, {ids[1], {3, 4}}}));
+  const auto sets = catalogue.Visibility(scene);
+  ASSERT_EQ(sets.size(), 2u);
+  EXPECT_TRUE(sets.at(ids[0]).empty());
+  EXPECT_EQ(sets.at(ids[1]), (VisibleSet{3, 4}));
+}
+
+// Names end up in the report page: quotes of either kind, angle brackets and ampersands are
+// escaped, so a folder named to inject an attribute or a script stays text.
+TEST(Report, EscapesEveryNameInThePage) {
+  test::TempDir dir;
+  Catalogue catalogue(dir.File("c.sqlite"));
+  const int64_t dataset = catalogue.UpsertDataset("x' onload='alert(4)", "arkitscenes", "/data");
+  const int64_t scene = catalogue.UpsertScene(dataset, "<script>alert(5)</script>", "s", "m.ply");
+  catalogue.ReplaceImages(scene, {Image("a\" onerror=\"alert(6).png")});
+  ReportOptions options;
+  options.html_path = dir.File("report.html");
+  const std::string html = RenderReportHtml(BuildReport(&catalogue, options));
+  EXPECT_EQ(html.find("' onload='"), std::string::npos);
+  EXPECT_EQ(html.find("<script>alert"), std::string::npos);
+  EXPECT_EQ(html.find("\" onerror=\""), std::string::npos);
+  EXPECT_NE(html.find("x&#39; onload=&#39;alert(4)"), std::string::npos);
 }
 
 // The visibility blob coding is lossless, including large gaps and an empty set.

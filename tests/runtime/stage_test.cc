@@ -2,13 +2,40 @@
 
 #include <gtest/gtest.h>
 
+#include <filesystem>
 #include <set>
 
 #include "geometry/error.h"
+#include "stages/runtime/catalogue.h"
 #include "tests/test_util.h"
 
 namespace xvc {
 namespace {
+
+// A mistyped --catalogue for a stage after ingest is an error naming the path (no empty file is
+// left behind), and a --units entry that matches no scene is an error, not an empty run.
+TEST(StageInputs, MissingCatalogueAndUnknownUnitsAreErrors) {
+  test::TempDir dir;
+  const std::string typo = dir.File("catalouge.sqlite");
+  try {
+    Catalogue catalogue(typo, Catalogue::OpenMode::kExisting);
+    FAIL() << "opened a missing catalogue";
+  } catch (const std::runtime_error& error) {
+    EXPECT_NE(std::string(error.what()).find(typo), std::string::npos) << error.what();
+  }
+  EXPECT_FALSE(std::filesystem::exists(typo));
+
+  Catalogue catalogue(dir.File("c.sqlite"));
+  const int64_t dataset = catalogue.UpsertDataset("d", "arkitscenes", "/data");
+  catalogue.UpsertScene(dataset, "s1", "s1", "");
+  StageContext context{"visibility", "ingest", {}, {}, {}};
+  context.common.catalogue = dir.File("c.sqlite");
+  context.common.units = {"d/s1"};
+  int not_eligible = 0;
+  EXPECT_EQ(SelectUnits(context, catalogue.Scenes(), &not_eligible).size(), 1u);
+  context.common.units = {"d/nosuch"};
+  EXPECT_THROW(SelectUnits(context, catalogue.Scenes(), &not_eligible), std::invalid_argument);
+}
 
 // Shards partition any unit list: every unit lands in exactly one shard.
 TEST(Shard, PartitionsUnits) {

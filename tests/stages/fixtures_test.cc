@@ -68,18 +68,19 @@ TEST(FixtureWorkflows, MaupertuisAsColmapAndAsKaptureGoFromIngestToCrops) {
   }
 
   // Both overlap models produce scored pairs and a selection; the kapture pairs are of one session,
-  // so their IoU carries the x0.8 factor (never above 0.8).
+  // so their score carries the x0.8 factor while their IoU stays the true overlap (suppression).
   const std::vector<PairRecord> colmap_pairs = catalogue.Pairs(colmap_scene);
   const std::vector<PairRecord> kapture_pairs = catalogue.Pairs(kapture_scene);
   ASSERT_FALSE(colmap_pairs.empty());
   ASSERT_FALSE(kapture_pairs.empty());
-  for (const PairRecord& p : kapture_pairs) EXPECT_LE(p.iou, 0.8 + 1e-9);
   int selected = 0;
-  for (const auto* pairs : {&colmap_pairs, &kapture_pairs}) {
-    for (const PairRecord& p : *pairs) {
-      selected += p.selected;
-      EXPECT_NEAR(p.score, CrocoScore(p.iou, p.angle_deg), 1e-6);
-    }
+  for (const PairRecord& p : colmap_pairs) {
+    selected += p.selected;
+    EXPECT_NEAR(p.score, CrocoScore(p.iou, p.angle_deg), 1e-6);
+  }
+  for (const PairRecord& p : kapture_pairs) {
+    selected += p.selected;
+    EXPECT_NEAR(p.score, 0.8 * CrocoScore(p.iou, p.angle_deg), 1e-6);
   }
   EXPECT_GE(selected, 1);
 

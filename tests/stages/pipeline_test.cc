@@ -15,6 +15,7 @@
 
 #include "geometry/colmap.h"
 #include "geometry/file_util.h"
+#include "pairing/overlap.h"
 #include "stages/runtime/catalogue.h"
 #include "tests/stages/pipeline_util.h"
 #include "tests/test_util.h"
@@ -344,9 +345,12 @@ TEST(Workflow, ValidatesAndPlans) {
   EXPECT_EQ(r.exit_code, 0) << r.output;
   EXPECT_TRUE(fs::exists(dir.File("raw/4001/.xvc-render.json")));
   EXPECT_FALSE(fs::exists(dir.File("work/c.sqlite")));
-  r = RunStage("run", {wf, "--from",
-                       "overlap"});  // nothing ingested yet: overlap has no units, select neither
-  EXPECT_EQ(r.exit_code, 0) << r.output;
+  // Nothing ingested yet: a stage after ingest refuses to create the catalogue (a mistyped
+  // --catalogue must not become an empty file and "0 units").
+  r = RunStage("run", {wf, "--from", "overlap"});
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("no such catalogue"), std::string::npos) << r.output;
+  EXPECT_FALSE(fs::exists(dir.File("work/c.sqlite")));
   r = RunStage("run", {wf});
   EXPECT_EQ(r.exit_code, 0) << r.output;
   EXPECT_TRUE(fs::exists(dir.File("work/r.html")));
@@ -467,8 +471,8 @@ TEST(Pipeline, IngestsMegaDepthColmapAndKaptureLayouts) {
   EXPECT_EQ(RunStage("overlap", {"--catalogue", catalogue}).exit_code, 0);
   EXPECT_EQ(RunStage("select", {"--catalogue", catalogue}).exit_code, 0);
   {
-    // kapture: images of one capture session (maupertuis' timestamps 1..4 s) count x0.8 (paper,
-    // IndoorVL).
+    // kapture: images of one capture session (maupertuis' timestamps 1..4 s) score x0.8 (paper,
+    // IndoorVL); the stored IoU is the true overlap, which the selection's suppression uses.
     Catalogue check(catalogue);
     const int64_t indoor = scenes.at("indoor/maupertuis").scene_id;
     const auto sets = check.Visibility(indoor);
@@ -480,7 +484,8 @@ TEST(Pipeline, IngestsMegaDepthColmapAndKaptureLayouts) {
       std::vector<uint32_t> both;
       std::set_intersection(a.begin(), a.end(), b.begin(), b.end(), std::back_inserter(both));
       const double raw = static_cast<double>(both.size()) / (a.size() + b.size() - both.size());
-      EXPECT_NEAR(p.iou, 0.8 * raw, 1e-6);
+      EXPECT_NEAR(p.iou, raw, 1e-6);
+      EXPECT_NEAR(p.score, 0.8 * CrocoScore(raw, p.angle_deg), 1e-6);
     }
   }
   r = RunStage("visibility", {"--catalogue", catalogue, "--dataset", "indoor", "--model", "balls"});
