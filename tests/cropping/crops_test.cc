@@ -108,8 +108,9 @@ TEST(FitMatchingCrop, RejectsWithReasons) {
   EXPECT_EQ(reason, "outside");
 }
 
-TEST(GenerateCrops, KeptCropsAreConsistentInsideAndDisjointInImage1) {
-  // A pure translation by (-60, 40): every crop of image 1 whose image lies inside image 2 matches.
+// A pure translation by (-60, 40) between two 640x480 images, sampled every 4 px: every crop of
+// image 1 whose image lies inside image 2 matches.
+std::vector<Correspondence> TranslatedMatches() {
   std::vector<Correspondence> matches;
   for (int y = 2; y < 480; y += 4)
     for (int x = 2; x < 640; x += 4) {
@@ -117,6 +118,11 @@ TEST(GenerateCrops, KeptCropsAreConsistentInsideAndDisjointInImage1) {
       if (p2.x() >= 0 && p2.y() >= 0 && p2.x() < 640 && p2.y() < 480)
         matches.push_back({Eigen::Vector2f(x, y), p2});
     }
+  return matches;
+}
+
+TEST(GenerateCrops, KeptCropsAreConsistentInsideAndDisjointInImage1) {
+  std::vector<Correspondence> matches = TranslatedMatches();
   CropOptions options;
   options.crop_shares = {0.5};
   const PairCrops result = GenerateCrops(matches, 640, 480, 640, 480, options);
@@ -143,13 +149,7 @@ TEST(GenerateCrops, KeptCropsAreConsistentInsideAndDisjointInImage1) {
 // Several crop sizes fill what one size leaves: the same translated pair yields more disjoint
 // crops, each still consistent, and the candidate counts add up.
 TEST(GenerateCrops, SeveralSizesRaiseTheYieldAndCountEveryCandidate) {
-  std::vector<Correspondence> matches;
-  for (int y = 2; y < 480; y += 4)
-    for (int x = 2; x < 640; x += 4) {
-      const Eigen::Vector2f p2(x - 60.0f, y + 40.0f);
-      if (p2.x() >= 0 && p2.y() >= 0 && p2.x() < 640 && p2.y() < 480)
-        matches.push_back({Eigen::Vector2f(x, y), p2});
-    }
+  const std::vector<Correspondence> matches = TranslatedMatches();
   CropOptions one;
   one.crop_shares = {0.5};
   CropOptions several;  // the defaults: 0.5, 0.35, 0.25
