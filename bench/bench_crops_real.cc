@@ -5,9 +5,9 @@
 //
 //   build/bench/bench_crops_real --catalogue <catalogue after xvc-overlap> [--min-score 0.05]
 //       [--source auto] [--max-side 1600] [--threads 1]
-#include <CLI/CLI.hpp>
 #include <tbb/global_control.h>
 
+#include <CLI/CLI.hpp>
 #include <algorithm>
 #include <cstdio>
 
@@ -64,11 +64,11 @@ int main(int argc, char** argv) {
         "%.1f %% below 0.5 (%zu scored); co-visible median %.3f\n",
         scene.dataset.c_str(), scene.name.c_str(), e.source.c_str(), e.pairs, e.pairs_with_crops,
         e.crops, e.pairs ? static_cast<double>(e.crops) / e.pairs : 0.0, Median(e.precisions),
-        e.precisions.empty()
-            ? 0.0
-            : 100.0 * std::count_if(e.precisions.begin(), e.precisions.end(),
-                                    [](double p) { return p < 0.5; }) /
-                  e.precisions.size(),
+        e.precisions.empty() ? 0.0
+                             : 100.0 *
+                                   std::count_if(e.precisions.begin(), e.precisions.end(),
+                                                 [](double p) { return p < 0.5; }) /
+                                   e.precisions.size(),
         e.precisions.size(), Median(e.covisible));
     std::printf(
         "  wall %.2f s on %d thread(s): %.2f crop pairs/s, %.2f pairs/s; per core: %.2f crop "
@@ -77,7 +77,8 @@ int main(int argc, char** argv) {
         e.wall_s, threads, e.crops / e.wall_s, e.pairs / e.wall_s, cpu > 0 ? e.crops / cpu : 0.0,
         100 * e.decode_s / cpu, 100 * e.match_s / cpu, 100 * e.fit_s / cpu, 100 * e.score_s / cpu,
         cpu);
-    for (const auto& [reason, count] : e.skips) std::printf("  skipped x%d: %s\n", count, reason.c_str());
+    for (const auto& [reason, count] : e.skips)
+      std::printf("  skipped x%d: %s\n", count, reason.c_str());
     if (verbose)
       for (const PairCropOutcome& o : e.outcomes)
         std::printf("  pair %lld: %s %s: %zu crops; %s\n", static_cast<long long>(o.record.pair_id),

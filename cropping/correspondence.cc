@@ -110,7 +110,8 @@ void Densify(const std::vector<cv::KeyPoint>& keypoints1, const cv::Mat& descrip
   std::unordered_map<int64_t, std::vector<int>> cells2;
   auto cell_key = [&](double x, double y) {
     return (static_cast<int64_t>(std::floor(y / search_px)) << 32) ^
-           static_cast<int64_t>(static_cast<uint32_t>(static_cast<int32_t>(std::floor(x / search_px))));
+           static_cast<int64_t>(
+               static_cast<uint32_t>(static_cast<int32_t>(std::floor(x / search_px))));
   };
   for (size_t j = 0; j < keypoints2.size(); ++j)
     cells2[cell_key(keypoints2[j].pt.x, keypoints2[j].pt.y)].push_back(static_cast<int>(j));
@@ -352,10 +353,10 @@ std::vector<Correspondence> MatchImages(const cv::Mat& image1, const cv::Mat& im
                       MatchKind::kVerified});
   }
   stats->verified = static_cast<int>(result.size());
-  if (options.densify) Densify(v1.keypoints, v1.descriptors, v2.keypoints, v2.descriptors,
-                               fundamental, anchors, v1.scale, v2.scale,
-                               std::max(v2.grey.cols, v2.grey.rows), options, &match_of1, &used2,
-                               &result, stats);
+  if (options.densify)
+    Densify(v1.keypoints, v1.descriptors, v2.keypoints, v2.descriptors, fundamental, anchors,
+            v1.scale, v2.scale, std::max(v2.grey.cols, v2.grey.rows), options, &match_of1, &used2,
+            &result, stats);
   // Back to original pixels (OpenCV keypoint coordinates put pixel centres at integers: +0.5).
   for (Correspondence& c : result) {
     c.pixel1 = (c.pixel1.array() + 0.5f) * static_cast<float>(v1.scale);

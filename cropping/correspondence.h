@@ -60,7 +60,7 @@ struct ImageMatchingOptions {
   double local_radius_share = 0.15;
   double guided_radius_share = 0.02;
   double guided_max_descriptor_distance = 250;
-  int max_image_side_px = 1600;      // larger images are matched at reduced size
+  int max_image_side_px = 1600;  // larger images are matched at reduced size
   std::string Check() const;
 };
 

@@ -120,8 +120,8 @@ std::vector<int> CropSidesPx(const CropOptions& options, int width1, int height1
 }
 
 bool FitMatchingCrop(const std::vector<Correspondence>& inside, const CropRect& rect1,
-                     double rotation_prior_deg, int width2, int height2,
-                     const CropOptions& options, CropPair* crop, std::string* reason) {
+                     double rotation_prior_deg, int width2, int height2, const CropOptions& options,
+                     CropPair* crop, std::string* reason) {
   const int n = static_cast<int>(inside.size());
   crop->rect1 = rect1;
   crop->support = n;
@@ -232,9 +232,9 @@ bool FitMatchingCrop(const std::vector<Correspondence>& inside, const CropRect& 
 std::string PairCrops::CandidateCounts() const {
   std::ostringstream text;
   text << candidates << " candidates: " << rejected_support << " short of support, "
-       << rejected_inliers << " inconsistent, " << rejected_scale << " with too large a scale change, "
-       << rejected_outside << " leaving image 2, " << overlapping << " overlapping a better crop, "
-       << crops.size() << " kept";
+       << rejected_inliers << " inconsistent, " << rejected_scale
+       << " with too large a scale change, " << rejected_outside << " leaving image 2, "
+       << overlapping << " overlapping a better crop, " << crops.size() << " kept";
   return text.str();
 }
 
@@ -275,9 +275,9 @@ PairCrops GenerateCrops(const std::vector<Correspondence>& correspondences, int 
       return p;
     };
     for (int top : positions(height1)) {
-      const auto first = std::lower_bound(
-          by_row.begin(), by_row.end(), static_cast<float>(top),
-          [](const Correspondence& c, float y) { return c.pixel1.y() < y; });
+      const auto first =
+          std::lower_bound(by_row.begin(), by_row.end(), static_cast<float>(top),
+                           [](const Correspondence& c, float y) { return c.pixel1.y() < y; });
       for (int left : positions(width1)) {
         const CropRect rect1{left, top, left + side, top + side};
         inside.clear();

@@ -2,8 +2,8 @@
 // Crop generation per pair (CroCo v2, Sec. 3.1): grids of square crops in image 1 at several sizes;
 // for each, a robust similarity fit (centre, scale and a free in-plane rotation, with Ceres) of the
 // correspondences falling in the crop; crop 2 is the axis-aligned square in image 2 centred on the
-// image of crop 1's centre with the fitted side, and its rotation is the quarter turn nearest to the
-// fitted angle (the release format stores quarter turns only; the residual rotation, at most 45
+// image of crop 1's centre with the fitted side, and its rotation is the quarter turn nearest to
+// the fitted angle (the release format stores quarter turns only; the residual rotation, at most 45
 // degrees, stays in the pixels). The kept crops are the most consistent ones that do not overlap in
 // image 1.
 //
@@ -125,8 +125,8 @@ std::vector<int> CropSidesPx(const CropOptions& options, int width1, int height1
 // from the in-plane rotation `rotation_prior_deg` (the pair's estimate); returns false with
 // `reason` set when rejected ("support", "inliers", "scale", "outside").
 bool FitMatchingCrop(const std::vector<Correspondence>& inside, const CropRect& rect1,
-                     double rotation_prior_deg, int width2, int height2,
-                     const CropOptions& options, CropPair* crop, std::string* reason);
+                     double rotation_prior_deg, int width2, int height2, const CropOptions& options,
+                     CropPair* crop, std::string* reason);
 
 // The whole per-pair procedure.
 PairCrops GenerateCrops(const std::vector<Correspondence>& correspondences, int width1, int height1,

@@ -17,8 +17,9 @@ bool IsHeldOutTrack(int64_t point_id, double holdout_share) {
 }
 
 void NormaliseObservations(std::vector<Observation>* observations) {
-  std::stable_sort(observations->begin(), observations->end(),
-                   [](const Observation& a, const Observation& b) { return a.point_id < b.point_id; });
+  std::stable_sort(
+      observations->begin(), observations->end(),
+      [](const Observation& a, const Observation& b) { return a.point_id < b.point_id; });
   observations->erase(std::unique(observations->begin(), observations->end(),
                                   [](const Observation& a, const Observation& b) {
                                     return a.point_id == b.point_id;

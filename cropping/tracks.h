@@ -1,10 +1,10 @@
 #pragma once
 // SfM tracks as correspondences and as held-out truth for crop pairs.
 //
-// An SfM model (COLMAP images.txt / images.bin POINTS2D, kapture observations + keypoints) says which
-// 2D points of which images observe the same 3D point. Two observations of one 3D point in two
-// images are a verified correspondence that no image matcher produced: bundle adjustment accepted
-// them with a small reprojection error. They serve two purposes here:
+// An SfM model (COLMAP images.txt / images.bin POINTS2D, kapture observations + keypoints) says
+// which 2D points of which images observe the same 3D point. Two observations of one 3D point in
+// two images are a verified correspondence that no image matcher produced: bundle adjustment
+// accepted them with a small reprojection error. They serve two purposes here:
 // - as a correspondence source for the crop fit (`kind = kTrack`), and
 // - as held-out truth: a deterministic part of the 3D points (chosen by a hash of the point id, so
 //   the same points in every pair and on every run) is never given to the fit; the crops are then

@@ -202,7 +202,14 @@ Catalogue::Catalogue(const std::string& path, OpenMode mode)
 
 int Catalogue::SchemaVersion() {
   Statement s = db_.Prepare("SELECT value FROM meta WHERE key = 'schema_version'");
-  return s.Step() ? std::stoi(s.ColumnText(0)) : 0;
+  if (!s.Step()) return 0;
+  const std::string text = s.ColumnText(0);
+  char* end = nullptr;
+  const long version = std::strtol(text.c_str(), &end, 10);
+  if (text.empty() || *end != '\0' || version < 0)
+    throw std::runtime_error(path() + ": catalogue schema version '" + text +
+                             "' is not a number (a damaged catalogue, or not one of xvc's)");
+  return static_cast<int>(version);
 }
 
 void Catalogue::Migrate() {

@@ -76,10 +76,9 @@ std::string CropsStageOptions::Check() const {
   std::ostringstream problem;
   if (source != "auto" && source != "geometry" && source != "matching" && source != "tracks" &&
       source != "tracks+matching")
-    problem << "source must be auto, geometry, tracks, matching or tracks+matching (got '"
-            << source << "'); ";
-  if (!(holdout_share >= 0 && holdout_share < 1))
-    problem << "holdout_share must be in [0, 1); ";
+    problem << "source must be auto, geometry, tracks, matching or tracks+matching (got '" << source
+            << "'); ";
+  if (!(holdout_share >= 0 && holdout_share < 1)) problem << "holdout_share must be in [0, 1); ";
   for (const std::string& p : {crop.Check(), depth.Check(), matching.Check()})
     if (!p.empty()) problem << p << "; ";
   if (ground_truth_stride < 1) problem << "ground_truth_stride must be >= 1; ";
@@ -152,11 +151,11 @@ PairCropOutcome CutPairCrops(const CropsStageOptions& options, const std::string
   };
   const bool use_matching = source == "matching" || source == "tracks+matching";
   const bool use_tracks = source == "tracks" || source == "tracks+matching";
-  const bool have_tracks = observations1 && observations2 && !observations1->empty() &&
-                           !observations2->empty();
+  const bool have_tracks =
+      observations1 && observations2 && !observations1->empty() && !observations2->empty();
   if (use_tracks && !have_tracks && source == "tracks")
-    return skip("no SfM observations", "the model has no observations of " + image1.path +
-                                           " or " + image2.path);
+    return skip("no SfM observations",
+                "the model has no observations of " + image1.path + " or " + image2.path);
   try {
     // The images: decoded for matching (raw pixels: EXIF orientation is ignored, as COLMAP and
     // naver/croco's extractor do); for the other sources a structural check is enough.
@@ -200,14 +199,14 @@ PairCropOutcome CutPairCrops(const CropsStageOptions& options, const std::string
     record.shared_tracks = shared.num_shared();
     std::vector<Correspondence> correspondences;
     if (source == "geometry") {
-      correspondences = DepthCorrespondences(depth1, image1.Pinhole(), image1.cam_from_world,
-                                             depth2, image2.Pinhole(), image2.cam_from_world,
-                                             options.depth);
+      correspondences =
+          DepthCorrespondences(depth1, image1.Pinhole(), image1.cam_from_world, depth2,
+                               image2.Pinhole(), image2.cam_from_world, options.depth);
     }
     if (use_tracks) correspondences = shared.fit;
     if (use_matching) {
-      const std::vector<Correspondence> matches = MatchImages(
-          grey1, grey2, options.matching, nullptr, use_tracks ? &shared.fit : nullptr);
+      const std::vector<Correspondence> matches =
+          MatchImages(grey1, grey2, options.matching, nullptr, use_tracks ? &shared.fit : nullptr);
       correspondences.insert(correspondences.end(), matches.begin(), matches.end());
     }
     outcome.match_s = seconds_since(start);
@@ -235,8 +234,8 @@ PairCropOutcome CutPairCrops(const CropsStageOptions& options, const std::string
           evaluation1.push_back(o);
     }
     std::vector<Correspondence> evaluation_matches = shared.held_out;
-    if (!use_tracks) evaluation_matches.insert(evaluation_matches.end(), shared.fit.begin(),
-                                               shared.fit.end());
+    if (!use_tracks)
+      evaluation_matches.insert(evaluation_matches.end(), shared.fit.begin(), shared.fit.end());
     record.status = "ok";
     for (const CropPair& c : crops.crops) {
       CropRecord crop;
@@ -248,9 +247,9 @@ PairCropOutcome CutPairCrops(const CropsStageOptions& options, const std::string
       crop.support = c.support;
       if (options.ground_truth && !depth1.empty()) {
         crop.true_share =
-            TrueCropShare(depth1, image1.Pinhole(), image1.cam_from_world, depth2,
-                          image2.Pinhole(), image2.cam_from_world, c.rect1, c.rect2,
-                          options.ground_truth_stride, options.depth.relative_tolerance);
+            TrueCropShare(depth1, image1.Pinhole(), image1.cam_from_world, depth2, image2.Pinhole(),
+                          image2.cam_from_world, c.rect1, c.rect2, options.ground_truth_stride,
+                          options.depth.relative_tolerance);
       }
       if (have_tracks) {
         const CropTrackScore score =
@@ -315,8 +314,8 @@ StageSummary RunCrops(const CropsStageOptions& options, const CommonStageOptions
         SceneTracks tracks;
         if (!pairs.empty() && wants_tracks && KindHasTracks(dataset.kind))
           tracks = LoadSceneTracks(dataset, scene, image_list);
-        const std::string source = ResolveCropSource(options.source, dataset.kind, has_mesh,
-                                                     !tracks.observations.empty());
+        const std::string source =
+            ResolveCropSource(options.source, dataset.kind, has_mesh, !tracks.observations.empty());
         if (source == "geometry" && !has_mesh) {
           throw std::runtime_error("source 'geometry' needs a scene mesh, and dataset kind '" +
                                    dataset.kind + "' has none here; use source 'matching'");
@@ -328,8 +327,8 @@ StageSummary RunCrops(const CropsStageOptions& options, const CommonStageOptions
                                    " has none; use source 'matching'");
         }
         if (!tracks.observations.empty())
-          SPDLOG_INFO("{}: {} SfM observations of {} points ({}), {} images without any",
-                      unit.name, tracks.num_observations, tracks.num_points, tracks.positions,
+          SPDLOG_INFO("{}: {} SfM observations of {} points ({}), {} images without any", unit.name,
+                      tracks.num_observations, tracks.num_points, tracks.positions,
                       tracks.images_without_observations);
 
         std::unique_ptr<EmbreeScene> mesh_scene;
@@ -429,10 +428,10 @@ SceneCropEvaluation EvaluateSceneCrops(Catalogue* catalogue, const SceneRecord& 
   };
   evaluation.outcomes.resize(pairs.size());
   auto cut = [&](size_t k) {
-    evaluation.outcomes[k] = CutPairCrops(
-        options, evaluation.source, dataset.root, images.at(pairs[k].image1_id),
-        images.at(pairs[k].image2_id), observations_of(pairs[k].image1_id),
-        observations_of(pairs[k].image2_id), mesh_scene.get());
+    evaluation.outcomes[k] =
+        CutPairCrops(options, evaluation.source, dataset.root, images.at(pairs[k].image1_id),
+                     images.at(pairs[k].image2_id), observations_of(pairs[k].image1_id),
+                     observations_of(pairs[k].image2_id), mesh_scene.get());
     evaluation.outcomes[k].record.pair_id = pairs[k].pair_id;
   };
   if (parallel) {

@@ -75,10 +75,10 @@ PairCropOutcome CutPairCrops(const CropsStageOptions& options, const std::string
 struct SceneCropEvaluation {
   std::string source;
   int pairs = 0, pairs_with_crops = 0, crops = 0;
-  std::vector<double> precisions;    // track precision of every crop that has one
-  std::vector<double> covisible;     // co-visible share of every crop that has one
-  std::vector<double> true_shares;   // ground truth of every crop that has one
-  std::map<std::string, int> skips;  // skipped pairs by reason
+  std::vector<double> precisions;         // track precision of every crop that has one
+  std::vector<double> covisible;          // co-visible share of every crop that has one
+  std::vector<double> true_shares;        // ground truth of every crop that has one
+  std::map<std::string, int> skips;       // skipped pairs by reason
   std::vector<PairCropOutcome> outcomes;  // per pair, in pair order
   double decode_s = 0, match_s = 0, fit_s = 0, score_s = 0, wall_s = 0;
 };

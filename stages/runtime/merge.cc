@@ -100,7 +100,8 @@ MergeSummary MergeCatalogues(const std::string& target, const std::vector<std::s
       // wrote them).
       db.Execute(
           "INSERT INTO main.crops(pair_id, l1, t1, r1, b1, l2, t2, r2, b2, rotation, quality, "
-          "support, true_share, path1, path2, track_precision, track_covisible, track_count, angle) "
+          "support, true_share, path1, path2, track_precision, track_covisible, track_count, "
+          "angle) "
           "SELECT pm.dst_id, l1, t1, r1, b1, l2, t2, r2, b2, rotation, quality, support, "
           "true_share, path1, path2, track_precision, track_covisible, track_count, angle FROM "
           "src.crops c JOIN pair_map pm "

@@ -4,9 +4,8 @@
 
 #include <unordered_map>
 
-#include "stages/runtime/stages.h"
-
 #include "stages/runtime/scene_tracks.h"
+#include "stages/runtime/stages.h"
 
 namespace xvc {
 
@@ -143,8 +142,8 @@ StageSummary RunSelect(const SelectStageOptions& options, const CommonStageOptio
         int num_gated = 0;
         if (options.min_shared_tracks > 0) {
           const SceneRecord& scene = scene_of.at(unit.scene_id);
-          const SceneTracks tracks = LoadSceneTracks(datasets.at(unit.dataset), scene,
-                                                     catalogue.Images(unit.scene_id));
+          const SceneTracks tracks =
+              LoadSceneTracks(datasets.at(unit.dataset), scene, catalogue.Images(unit.scene_id));
           if (tracks.observations.empty()) {
             SPDLOG_WARN("{}: --min-shared-tracks {} ignored: the scene has no SfM observations",
                         unit.name, options.min_shared_tracks);

@@ -205,7 +205,8 @@ nlohmann::json CropStatistics(Catalogue* catalogue, const DatasetRecord& dataset
   std::vector<Sample> samples;
   Statement rows = catalogue->db().Prepare(
       "SELECT s.name, c.quality, c.true_share, c.rotation, c.r1 - c.l1, c.path1, c.path2, "
-      "c.track_precision, c.track_covisible FROM crops c JOIN pairs p USING (pair_id) JOIN scenes s "
+      "c.track_precision, c.track_covisible FROM crops c JOIN pairs p USING (pair_id) JOIN scenes "
+      "s "
       "ON s.scene_id = p.scene_id WHERE s.dataset_id = ?1 ORDER BY c.crop_id");
   rows.Bind(1, dataset.dataset_id);
   while (rows.Step()) {
@@ -228,8 +229,7 @@ nlohmann::json CropStatistics(Catalogue* catalogue, const DatasetRecord& dataset
   int64_t pairs_cut = pairs_ok;
   for (const auto& [reason, count] : skipped.items()) pairs_cut += count.get<int64_t>();
   crops["pairs_cut"] = pairs_cut;
-  crops["crops_per_pair"] =
-      pairs_cut > 0 ? static_cast<double>(quality.size()) / pairs_cut : 0.0;
+  crops["crops_per_pair"] = pairs_cut > 0 ? static_cast<double>(quality.size()) / pairs_cut : 0.0;
   crops["crops"] = quality.size();
   crops["extracted"] = extracted;
   nlohmann::json rotation_counts = nlohmann::json::object();
@@ -263,7 +263,8 @@ nlohmann::json CropStatistics(Catalogue* catalogue, const DatasetRecord& dataset
   // tracks their images share (ball IoU overstates the overlap of sparse web-photo models).
   {
     Statement shared = catalogue->db().Prepare(
-        "SELECT p.iou, c.shared_tracks FROM crop_pairs c JOIN pairs p USING (pair_id) JOIN scenes s "
+        "SELECT p.iou, c.shared_tracks FROM crop_pairs c JOIN pairs p USING (pair_id) JOIN scenes "
+        "s "
         "ON s.scene_id = p.scene_id WHERE s.dataset_id = ?1 AND c.source LIKE '%tracks%'");
     shared.Bind(1, dataset.dataset_id);
     std::vector<double> iou_weak, iou_strong, tracks;
@@ -486,13 +487,14 @@ std::string RenderReportHtml(const nlohmann::json& report) {
         auto median = [&](const char* key) {
           return c[key].is_null() ? 0.0 : c[key]["median"].get<double>();
         };
-        std::snprintf(line, sizeof(line),
-                      "<p>SfM tracks shared by the pairs' images: median %.0f; %d pairs share fewer "
-                      "than 30 (their median overlap IoU %.2f, against %.2f for the others). "
-                      "<code>xvc-select --min-shared-tracks N</code> keeps such pairs out of the "
-                      "selection.</p>",
-                      median("shared_tracks"), c["pairs_under_30_tracks"].get<int>(),
-                      median("iou_under_30_tracks"), median("iou_30_tracks_or_more"));
+        std::snprintf(
+            line, sizeof(line),
+            "<p>SfM tracks shared by the pairs' images: median %.0f; %d pairs share fewer "
+            "than 30 (their median overlap IoU %.2f, against %.2f for the others). "
+            "<code>xvc-select --min-shared-tracks N</code> keeps such pairs out of the "
+            "selection.</p>",
+            median("shared_tracks"), c["pairs_under_30_tracks"].get<int>(),
+            median("iou_under_30_tracks"), median("iou_30_tracks_or_more"));
         html << line;
       }
       html << "<div class='plots'>"

@@ -84,8 +84,8 @@ SceneTracks LoadSceneTracks(const DatasetRecord& dataset, const SceneRecord& sce
           any_observed = true;
         } else {
           const ImageRecord& image = *image_of.at(image_id);
-          const auto projected = image.Intrinsics().Project(
-              image.cam_from_world * kapture.points3d[track.point3d_id]);
+          const auto projected =
+              image.Intrinsics().Project(image.cam_from_world * kapture.points3d[track.point3d_id]);
           if (!projected || projected->x() < 0 || projected->y() < 0 ||
               projected->x() >= image.width || projected->y() >= image.height)
             continue;
@@ -96,8 +96,8 @@ SceneTracks LoadSceneTracks(const DatasetRecord& dataset, const SceneRecord& sce
         ++tracks.num_observations;
       }
     }
-    tracks.positions = any_projected ? (any_observed ? "observations+projected" : "projected")
-                                     : "observations";
+    tracks.positions =
+        any_projected ? (any_observed ? "observations+projected" : "projected") : "observations";
   } else {
     const ColmapModel model = ReadColmapModel(path);
     tracks.num_points = static_cast<int64_t>(model.points.size());

@@ -51,7 +51,7 @@ Workflow ReadWorkflow(const std::string& path, const std::string& bin_dir);
 struct RunWorkflowOptions {
   std::string bin_dir;
   bool dry_run = false;
-  std::string from;  // start at this step
+  std::string from;   // start at this step
   std::string only;   // run only this step
   std::string until;  // stop after this step
   std::vector<std::string>

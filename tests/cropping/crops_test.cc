@@ -175,16 +175,15 @@ TEST(FitMatchingCrop, RecoversFreeRotation) {
   for (int angle : {-40, -17, 25, 57, 130, -150}) {
     SCOPED_TRACE("angle " + std::to_string(angle));
     const CropRect rect1{200, 150, 400, 350};
-    const auto matches = SimilarityMatches({300, 250}, {500, 400}, 0.8f, angle, 800, 600, 1000,
-                                           800, 0.2, 3000, 40 + angle);
+    const auto matches = SimilarityMatches({300, 250}, {500, 400}, 0.8f, angle, 800, 600, 1000, 800,
+                                           0.2, 3000, 40 + angle);
     std::vector<Correspondence> inside;
     for (const auto& c : matches)
       if (rect1.Contains(c.pixel1)) inside.push_back(c);
     CropPair crop;
     std::string reason;
     const double prior = NearestQuarterTurnDeg(angle) + (angle % 2 ? 20 : -20);
-    ASSERT_TRUE(
-        FitMatchingCrop(inside, rect1, prior, 1000, 800, CropOptions(), &crop, &reason))
+    ASSERT_TRUE(FitMatchingCrop(inside, rect1, prior, 1000, 800, CropOptions(), &crop, &reason))
         << reason;
     EXPECT_NEAR(crop.angle_deg, angle, 0.5);
     EXPECT_NEAR(crop.scale, 0.8, 0.01);
@@ -348,7 +347,7 @@ TEST(CropsRelease, RoundTripAndErrorsNameFileAndLine) {
       {"1, 2, 3, 4, 5, 6, 7, 8\n", "line 1: crop line before any pair header"},
       {"a.jpg, b.jpg\n", "line 1: a pair header needs 3 fields"},
       {"a.jpg, b.jpg, x\n", "line 1: rotation 'x' is not an integer"},
-      {"# c\na.jpg, b.jpg, 0\n1, 2, 3, 4, 5, 6, 7\n", "line 3: a pair header needs 3 fields"},
+      {"# c\na.jpg, b.jpg, 0\n1, 2, 3, 4, 5, 6, 7\n", "line 3: a crop line needs 8 fields"},
       {"a.jpg, b.jpg, 0\n1, 2, 3, 4, 5, 6, 7, 8, 9\n", "line 2: a crop line needs 8 integers"},
       {"a.jpg, b.jpg, 0\n1, 2, 3, 4, 5, 6, 7, z\n", "line 2: field 8 'z' is not an integer"},
       {"a.jpg, b.jpg, 0\n5, 2, 3, 4, 5, 6, 7, 8\n", "line 2: empty crop rectangle"},

@@ -2,6 +2,8 @@
 
 #include <gtest/gtest.h>
 
+#include <filesystem>
+
 #include "geometry/colmap.h"
 #include "geometry/error.h"
 #include "tests/test_util.h"
@@ -114,6 +116,49 @@ TEST(Kapture, MalformedFilesAreDataErrors) {
   test::WriteText(dir.File("k/sensors/rigs.txt"), "cam, cam, 1, 0, 0, 0, 0, 0, 0\n");
   EXPECT_NE(ErrorOf(dir.File("k")).find("rig id 'cam' is also a sensor id"), std::string::npos);
   EXPECT_NE(ErrorOf(dir.File("none")).find("not a kapture dataset"), std::string::npos);
+}
+
+// reconstruction/observations.txt and the keypoint files it refers to: maupertuis' real tracks
+// (1,039 points, each seen by 2 to 4 photos), and a written .kpt read back by its declared layout;
+// a file whose size does not match the layout is a named error.
+TEST(Kapture, ObservationsAndKeypoints) {
+  const KaptureObservations maupertuis = ReadKaptureObservations(Samples() + "/maupertuis/kapture");
+  ASSERT_EQ(maupertuis.tracks.size(), 1039u);
+  EXPECT_EQ(maupertuis.tracks[0].keypoints_type, "SIFT");
+  ASSERT_EQ(maupertuis.tracks[0].views.size(), 4u);
+  EXPECT_EQ(maupertuis.tracks[0].views[0].image_path, "01.jpg");
+  EXPECT_EQ(maupertuis.tracks[0].views[0].keypoint_id, 4561);
+  EXPECT_TRUE(ReadKaptureObservations(Samples() + "/berlin/kapture").tracks.empty());
+  // No keypoint files: nothing (the crop stage then projects the 3D points).
+  EXPECT_FALSE(ReadKaptureKeypoints(Samples() + "/maupertuis/kapture", "SIFT", "01.jpg"));
+
+  test::TempDir dir;
+  const std::string folder = dir.File("k/reconstruction/keypoints/SIFT");
+  std::filesystem::create_directories(folder + "/cam");
+  test::WriteText(folder + "/keypoints.txt", "# kapture format: 1.1\nSIFT, float32, 4\n");
+  const float rows[8] = {10.5f, 20.25f, 1.0f, 0.0f, 300.0f, 40.0f, 2.0f, 0.5f};
+  test::WriteText(folder + "/cam/a.jpg.kpt",
+                  std::string(reinterpret_cast<const char*>(rows), sizeof(rows)));
+  const auto keypoints = ReadKaptureKeypoints(dir.File("k"), "SIFT", "cam/a.jpg");
+  ASSERT_TRUE(keypoints);
+  ASSERT_EQ(keypoints->size(), 2u);
+  EXPECT_EQ((*keypoints)[1], Eigen::Vector2d(300.0, 40.0));
+  test::WriteText(folder + "/cam/a.jpg.kpt",
+                  std::string(reinterpret_cast<const char*>(rows), sizeof(rows) - 4));
+  try {
+    ReadKaptureKeypoints(dir.File("k"), "SIFT", "cam/a.jpg");
+    FAIL() << "a truncated keypoint file was read";
+  } catch (const DataError& e) {
+    EXPECT_NE(std::string(e.what()).find("a.jpg.kpt"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("not a whole number"), std::string::npos) << e.what();
+  }
+  test::WriteText(dir.File("k/reconstruction/observations.txt"), "0, SIFT, a.jpg\n");
+  try {
+    ReadKaptureObservations(dir.File("k"));
+    FAIL() << "an odd field count was accepted";
+  } catch (const DataError& e) {
+    EXPECT_NE(std::string(e.what()).find("observations.txt:line 1"), std::string::npos) << e.what();
+  }
 }
 
 }  // namespace

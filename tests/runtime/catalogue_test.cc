@@ -1,8 +1,8 @@
 #include "stages/runtime/catalogue.h"
-#include "stages/runtime/report.h"
 
 #include <gtest/gtest.h>
 
+#include "stages/runtime/report.h"
 #include "tests/test_util.h"
 
 namespace xvc {
@@ -55,6 +55,19 @@ TEST(Catalogue, RefusesNewerOrForeignFiles) {
     db.Execute("CREATE TABLE t (x)");
   }
   EXPECT_THROW(Catalogue(dir.File("other.sqlite")), std::runtime_error);
+  // A damaged version value names itself, not the parser ("stoi").
+  {
+    Catalogue catalogue(dir.File("abc.sqlite"));
+    catalogue.db().Execute("UPDATE meta SET value = 'abc' WHERE key = 'schema_version'");
+  }
+  try {
+    Catalogue catalogue(dir.File("abc.sqlite"));
+    FAIL();
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find("schema version 'abc' is not a number"),
+              std::string::npos)
+        << e.what();
+  }
 }
 
 // Images round-trip (pose, intrinsics); replacing a scene's images removes their visibility and

@@ -127,9 +127,8 @@ TEST(CropStagesLowRes, GroundTruthShareAt256x192) {
   test::TempDir dir;
   test::CommandResult r =
       RunStage("render", {"--root", dir.File("raw"), "--frames", "80", "--fps", "10", "--cell-m",
-                          "0.05", "--width", "256", "--height", "192", "--no-lowres",
-                          "--log-level", "warn", "--no-progress", "--scenes", "42000001",
-                          "42000002"});
+                          "0.05", "--width", "256", "--height", "192", "--no-lowres", "--log-level",
+                          "warn", "--no-progress", "--scenes", "42000001", "42000002"});
   ASSERT_EQ(r.exit_code, 0) << r.output;
   test::WriteText(dir.File("manifest.yaml"),
                   "name: lowres\nkind: arkitscenes\nroot: raw\nscenes: [\"42000001\", "
@@ -148,8 +147,9 @@ TEST(CropStagesLowRes, GroundTruthShareAt256x192) {
     ASSERT_EQ(r.exit_code, 0) << step[0] << ": " << r.output;
   }
   Catalogue c(catalogue);
-  Statement s = c.db().Prepare("SELECT true_share FROM crops WHERE true_share IS NOT NULL "
-                               "ORDER BY true_share");
+  Statement s = c.db().Prepare(
+      "SELECT true_share FROM crops WHERE true_share IS NOT NULL "
+      "ORDER BY true_share");
   std::vector<double> shares;
   while (s.Step()) shares.push_back(s.ColumnDouble(0));
   ASSERT_GE(shares.size(), 20u);

@@ -8,8 +8,8 @@
 #include <algorithm>
 #include <cstdio>
 #include <cstdlib>
-#include <fstream>
 #include <filesystem>
+#include <fstream>
 #include <map>
 #include <regex>
 #include <set>
@@ -121,13 +121,14 @@ TEST(FixtureWorkflows, MaupertuisAsColmapAndAsKaptureGoFromIngestToCrops) {
     std::vector<double> p = e.precisions;
     std::sort(p.begin(), p.end());
     const double median = p.empty() ? 0 : p[p.size() / 2];
-    const double below =
-        p.empty() ? 1 : std::count_if(p.begin(), p.end(), [](double x) { return x < 0.5; }) /
-                            static_cast<double>(p.size());
-    std::printf("[figures] %s: %d pairs, %d crops (%.2f per pair), median precision %.3f, %.1f %% "
-                "below 0.5 (%zu scored)\n",
-                dataset.c_str(), e.pairs, e.crops, e.pairs ? double(e.crops) / e.pairs : 0.0,
-                median, 100 * below, p.size());
+    const double below = p.empty() ? 1 : std::count_if(p.begin(), p.end(), [](double x) {
+                                           return x < 0.5;
+                                         }) / static_cast<double>(p.size());
+    std::printf(
+        "[figures] %s: %d pairs, %d crops (%.2f per pair), median precision %.3f, %.1f %% "
+        "below 0.5 (%zu scored)\n",
+        dataset.c_str(), e.pairs, e.crops, e.pairs ? double(e.crops) / e.pairs : 0.0, median,
+        100 * below, p.size());
     ASSERT_GT(e.pairs, 0) << dataset;
     EXPECT_GE(static_cast<double>(e.crops) / e.pairs, 3.0) << dataset;
     EXPECT_GE(median, 0.85) << dataset;

@@ -40,7 +40,8 @@ double Median(std::vector<double> v) {
 
 double ShareBelow(const std::vector<double>& v, double limit) {
   if (v.empty()) return 0;
-  return static_cast<double>(std::count_if(v.begin(), v.end(), [&](double x) { return x < limit; })) /
+  return static_cast<double>(
+             std::count_if(v.begin(), v.end(), [&](double x) { return x < limit; })) /
          v.size();
 }
 
@@ -55,7 +56,8 @@ void CheckEvaluation(const std::string& label, const SceneCropEvaluation& e,
       label.c_str(), e.source.c_str(), e.pairs, e.pairs_with_crops, e.crops, per_pair,
       e.precisions.size(), Median(e.precisions), 100 * ShareBelow(e.precisions, 0.5),
       Median(e.covisible), e.decode_s, e.match_s, e.fit_s, e.wall_s);
-  for (const auto& [reason, count] : e.skips) std::printf("  skipped x%d: %s\n", count, reason.c_str());
+  for (const auto& [reason, count] : e.skips)
+    std::printf("  skipped x%d: %s\n", count, reason.c_str());
   ASSERT_GT(e.pairs, 0) << label;
   EXPECT_GE(per_pair, min_crops_per_pair) << label;
   ASSERT_FALSE(e.precisions.empty()) << label;
@@ -79,11 +81,12 @@ void CheckSelectedPairsYieldCrops(Catalogue* catalogue, const SceneRecord& scene
   int with_crops = 0;
   for (const CropPairRecord& cp : catalogue->CropPairs(scene.scene_id)) {
     ASSERT_TRUE(selected.count(cp.pair_id));
-    std::printf("[figures] %s selected pair %lld: IoU %.2f, angle %.1f, %d shared tracks, %d "
-                "verified of %d correspondences: %s %s\n",
-                scene.name.c_str(), static_cast<long long>(cp.pair_id),
-                selected[cp.pair_id].iou, selected[cp.pair_id].angle_deg, cp.shared_tracks,
-                cp.num_verified, cp.num_correspondences, cp.status.c_str(), cp.reason.c_str());
+    std::printf(
+        "[figures] %s selected pair %lld: IoU %.2f, angle %.1f, %d shared tracks, %d "
+        "verified of %d correspondences: %s %s\n",
+        scene.name.c_str(), static_cast<long long>(cp.pair_id), selected[cp.pair_id].iou,
+        selected[cp.pair_id].angle_deg, cp.shared_tracks, cp.num_verified, cp.num_correspondences,
+        cp.status.c_str(), cp.reason.c_str());
     if (cp.shared_tracks >= 30) EXPECT_EQ(cp.status, "ok") << cp.reason;
     with_crops += cp.status == "ok";
   }
@@ -160,8 +163,7 @@ TEST(RealPhotos, DensifiedMatchesAgreeWithSfmTracks) {
     const SharedTracks shared =
         ShareTracks(tracks.observations.at(a.image_id), tracks.observations.at(b.image_id), 0);
     std::vector<Correspondence> v, d;
-    for (const Correspondence& c : matches)
-      (c.kind == MatchKind::kDensified ? d : v).push_back(c);
+    for (const Correspondence& c : matches) (c.kind == MatchKind::kDensified ? d : v).push_back(c);
     // A match is checked where an SfM observation lies within 3 px; right within 1 % of the side.
     const double tolerance = 0.01 * std::max(b.width, b.height);
     const MatchAgreement av = AgreeWithTracks(v, shared.fit, 3.0, tolerance);
@@ -172,9 +174,10 @@ TEST(RealPhotos, DensifiedMatchesAgreeWithSfmTracks) {
     densified.correct += ad.correct;
     ++pairs;
   }
-  std::printf("[figures] sacre-coeur, %d pairs: verified matches %d checkable, %.3f right; "
-              "densified %d checkable, %.3f right\n",
-              pairs, verified.checkable, verified.share(), densified.checkable, densified.share());
+  std::printf(
+      "[figures] sacre-coeur, %d pairs: verified matches %d checkable, %.3f right; "
+      "densified %d checkable, %.3f right\n",
+      pairs, verified.checkable, verified.share(), densified.checkable, densified.share());
   ASSERT_GT(pairs, 10);
   EXPECT_GT(verified.checkable, 100);
   EXPECT_GT(densified.checkable, 20);
@@ -238,7 +241,8 @@ TEST(RealPhotos, ExifOrientationIsIgnoredLikeColmap) {
   const SceneRecord scene = OnlyScene(&catalogue, "exif");
   int tagged_pairs = 0;
   std::map<int64_t, std::string> path_of;
-  for (const ImageRecord& image : catalogue.Images(scene.scene_id)) path_of[image.image_id] = image.path;
+  for (const ImageRecord& image : catalogue.Images(scene.scene_id))
+    path_of[image.image_id] = image.path;
   std::map<int64_t, PairRecord> pairs;
   for (const PairRecord& p : catalogue.Pairs(scene.scene_id)) pairs[p.pair_id] = p;
   for (const CropPairRecord& cp : catalogue.CropPairs(scene.scene_id)) {
