@@ -88,12 +88,13 @@ std::vector<ReleaseCropPair> ReadCropsRelease(const std::string& path) {
     const std::vector<std::string> fields = SplitCommaSpace(line);
     if (fields.size() < 8) {
       if (fields.size() != 3)
-        throw DataError(path, where,
-                        fields.size() > 3
-                            ? "a crop line needs 8 fields 'l1, r1, t1, b1, l2, r2, t2, b2', found " +
-                                  std::to_string(fields.size())
-                            : "a pair header needs 3 fields 'img1, img2, rotation', found " +
-                                  std::to_string(fields.size()));
+        throw DataError(
+            path, where,
+            fields.size() > 3
+                ? "a crop line needs 8 fields 'l1, r1, t1, b1, l2, r2, t2, b2', found " +
+                      std::to_string(fields.size())
+                : "a pair header needs 3 fields 'img1, img2, rotation', found " +
+                      std::to_string(fields.size()));
       ReleaseCropPair pair;
       pair.image1 = fields[0];
       pair.image2 = fields[1];

@@ -118,6 +118,15 @@ ALTER TABLE crop_pairs ADD COLUMN num_verified INTEGER NOT NULL DEFAULT 0;
 ALTER TABLE crop_pairs ADD COLUMN shared_tracks INTEGER NOT NULL DEFAULT 0;
 )sql";
 
+// The path itself, after checking that a catalogue that must exist does.
+const std::string& CheckedCataloguePath(const std::string& path, bool must_exist) {
+  if (must_exist && !std::filesystem::exists(path))
+    throw std::runtime_error(path +
+                             ": no such catalogue (xvc-ingest or xvc-import-crops creates one; "
+                             "check --catalogue)");
+  return path;
+}
+
 }  // namespace
 
 PinholeCamera ImageRecord::Pinhole() const {
@@ -189,11 +198,7 @@ VisibleSet DecodeSortedIds(const std::vector<uint8_t>& blob) {
 }
 
 Catalogue::Catalogue(const std::string& path, OpenMode mode)
-    : db_(mode == OpenMode::kExisting && !std::filesystem::exists(path)
-              ? throw std::runtime_error(path +
-                                         ": no such catalogue (xvc-ingest or xvc-import-crops "
-                                         "creates one; check --catalogue)")
-              : path,
+    : db_(CheckedCataloguePath(path, mode == OpenMode::kExisting),
           /*create=*/mode == OpenMode::kCreate) {
   db_.Execute("PRAGMA journal_mode = WAL");
   db_.Execute("PRAGMA synchronous = NORMAL");

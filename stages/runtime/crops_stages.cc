@@ -153,7 +153,7 @@ PairCropOutcome CutPairCrops(const CropsStageOptions& options, const std::string
   const bool use_tracks = source == "tracks" || source == "tracks+matching";
   const bool have_tracks =
       observations1 && observations2 && !observations1->empty() && !observations2->empty();
-  if (use_tracks && !have_tracks && source == "tracks")
+  if (source == "tracks" && !have_tracks)
     return skip("no SfM observations",
                 "the model has no observations of " + image1.path + " or " + image2.path);
   try {
@@ -267,6 +267,67 @@ PairCropOutcome CutPairCrops(const CropsStageOptions& options, const std::string
   return outcome;
 }
 
+namespace {
+
+// What every pair of a scene shares for crop generation: the resolved source, the SfM
+// observations, the mesh and the images.
+struct PreparedScene {
+  std::string source;
+  SceneTracks tracks;
+  std::unique_ptr<EmbreeScene> mesh;
+  std::unordered_map<int64_t, ImageRecord> images;
+
+  const std::vector<Observation>* ObservationsOf(int64_t image_id) const {
+    const auto it = tracks.observations.find(image_id);
+    return it == tracks.observations.end() ? nullptr : &it->second;
+  }
+  PairCropOutcome Cut(const CropsStageOptions& options, const std::string& dataset_root,
+                      const PairRecord& pair) const {
+    PairCropOutcome outcome = CutPairCrops(
+        options, source, dataset_root, images.at(pair.image1_id), images.at(pair.image2_id),
+        ObservationsOf(pair.image1_id), ObservationsOf(pair.image2_id), mesh.get());
+    outcome.record.pair_id = pair.pair_id;
+    for (CropRecord& crop : outcome.crops) crop.pair_id = pair.pair_id;
+    return outcome;
+  }
+};
+
+// Reads what the scene's pairs need (nothing heavy when there are no pairs) and checks that the
+// requested source can run on it.
+PreparedScene PrepareScene(Catalogue* catalogue, const DatasetRecord& dataset,
+                           const SceneRecord& scene, const CropsStageOptions& options,
+                           bool has_pairs) {
+  PreparedScene prepared;
+  const bool has_mesh = dataset.kind == "arkitscenes" && !scene.geometry_path.empty();
+  const std::vector<ImageRecord> image_list = catalogue->Images(scene.scene_id);
+  for (const ImageRecord& image : image_list) prepared.images[image.image_id] = image;
+  // Tracks are read whatever the source: when they are not fitted they still score the crops.
+  if (has_pairs) prepared.tracks = LoadSceneTracks(dataset, scene, image_list);
+  prepared.source = ResolveCropSource(options.source, dataset.kind, has_mesh,
+                                      !prepared.tracks.observations.empty());
+  if (prepared.source == "geometry" && !has_mesh) {
+    throw std::runtime_error("source 'geometry' needs a scene mesh, and dataset kind '" +
+                             dataset.kind + "' has none here; use source 'matching'");
+  }
+  if ((prepared.source == "tracks" || prepared.source == "tracks+matching") && has_pairs &&
+      prepared.tracks.observations.empty()) {
+    throw std::runtime_error("source '" + prepared.source + "' needs SfM observations, and the " +
+                             dataset.kind + " model at " + scene.geometry_path +
+                             " has none; use source 'matching'");
+  }
+  if (!prepared.tracks.observations.empty())
+    SPDLOG_INFO("{}: {} SfM observations of {} points ({}), {} images without any", scene.Unit(),
+                prepared.tracks.num_observations, prepared.tracks.num_points,
+                prepared.tracks.positions, prepared.tracks.images_without_observations);
+  if (has_pairs && (prepared.source == "geometry" || (options.ground_truth && has_mesh))) {
+    prepared.mesh = std::make_unique<EmbreeScene>(
+        ReadPly((fs::path(dataset.root) / scene.geometry_path).string()));
+  }
+  return prepared;
+}
+
+}  // namespace
+
 StageSummary RunCrops(const CropsStageOptions& options, const CommonStageOptions& common) {
   Catalogue catalogue(common.catalogue, Catalogue::OpenMode::kExisting);
   std::map<std::string, DatasetRecord> datasets;
@@ -300,59 +361,19 @@ StageSummary RunCrops(const CropsStageOptions& options, const CommonStageOptions
       RunUnits(context, &catalogue, units, [&](const WorkUnit& unit) -> UnitWriter {
         const SceneRecord& scene = scene_of.at(unit.scene_id);
         const DatasetRecord& dataset = datasets.at(unit.dataset);
-        const bool has_mesh = dataset.kind == "arkitscenes" && !scene.geometry_path.empty();
-        std::vector<ImageRecord> image_list = catalogue.Images(unit.scene_id);
-        std::unordered_map<int64_t, ImageRecord> images;
-        for (const ImageRecord& image : image_list) images[image.image_id] = image;
         std::vector<PairRecord> pairs;
         for (const PairRecord& p : catalogue.Pairs(unit.scene_id))
           if (p.selected) pairs.push_back(p);
-
-        const bool wants_tracks = options.source == "auto" || options.source == "tracks" ||
-                                  options.source == "tracks+matching" ||
-                                  KindHasTracks(dataset.kind);
-        SceneTracks tracks;
-        if (!pairs.empty() && wants_tracks && KindHasTracks(dataset.kind))
-          tracks = LoadSceneTracks(dataset, scene, image_list);
-        const std::string source =
-            ResolveCropSource(options.source, dataset.kind, has_mesh, !tracks.observations.empty());
-        if (source == "geometry" && !has_mesh) {
-          throw std::runtime_error("source 'geometry' needs a scene mesh, and dataset kind '" +
-                                   dataset.kind + "' has none here; use source 'matching'");
-        }
-        if ((source == "tracks" || source == "tracks+matching") && !pairs.empty() &&
-            tracks.observations.empty()) {
-          throw std::runtime_error("source '" + source + "' needs SfM observations, and the " +
-                                   dataset.kind + " model at " + scene.geometry_path +
-                                   " has none; use source 'matching'");
-        }
-        if (!tracks.observations.empty())
-          SPDLOG_INFO("{}: {} SfM observations of {} points ({}), {} images without any", unit.name,
-                      tracks.num_observations, tracks.num_points, tracks.positions,
-                      tracks.images_without_observations);
-
-        std::unique_ptr<EmbreeScene> mesh_scene;
-        if (!pairs.empty() && (source == "geometry" || (options.ground_truth && has_mesh))) {
-          const TriangleMesh mesh =
-              ReadPly((fs::path(dataset.root) / scene.geometry_path).string());
-          mesh_scene = std::make_unique<EmbreeScene>(mesh);
-        }
-        auto observations_of = [&](int64_t image_id) -> const std::vector<Observation>* {
-          const auto it = tracks.observations.find(image_id);
-          return it == tracks.observations.end() ? nullptr : &it->second;
-        };
+        const PreparedScene prepared =
+            PrepareScene(&catalogue, dataset, scene, options, !pairs.empty());
+        const std::string& source = prepared.source;
 
         std::vector<PairCropOutcome> results(pairs.size());
         Progress progress("crops " + unit.name + " pairs", static_cast<int64_t>(pairs.size()),
                           common.progress);
         tbb::parallel_for(size_t{0}, pairs.size(), [&](size_t k) {
           progress.Tick();
-          const PairRecord& pair = pairs[k];
-          results[k] = CutPairCrops(options, source, dataset.root, images.at(pair.image1_id),
-                                    images.at(pair.image2_id), observations_of(pair.image1_id),
-                                    observations_of(pair.image2_id), mesh_scene.get());
-          results[k].record.pair_id = pair.pair_id;
-          for (CropRecord& crop : results[k].crops) crop.pair_id = pair.pair_id;
+          results[k] = prepared.Cut(options, dataset.root, pairs[k]);
           if (results[k].record.status != "ok")
             skips.Add(unit.name, {results[k].record.reason, results[k].detail});
         });
@@ -401,44 +422,21 @@ StageSummary RunCrops(const CropsStageOptions& options, const CommonStageOptions
 }
 
 SceneCropEvaluation EvaluateSceneCrops(Catalogue* catalogue, const SceneRecord& scene,
-                                       const CropsStageOptions& options, double min_score,
-                                       bool parallel) {
+                                       const CropsStageOptions& options, double min_score) {
   const auto wall_start = std::chrono::steady_clock::now();
   DatasetRecord dataset;
   for (const DatasetRecord& d : catalogue->Datasets())
     if (d.name == scene.dataset) dataset = d;
-  const std::vector<ImageRecord> image_list = catalogue->Images(scene.scene_id);
-  std::unordered_map<int64_t, ImageRecord> images;
-  for (const ImageRecord& image : image_list) images[image.image_id] = image;
   std::vector<PairRecord> pairs;
   for (const PairRecord& p : catalogue->Pairs(scene.scene_id))
     if (p.score >= min_score) pairs.push_back(p);
-  const bool has_mesh = dataset.kind == "arkitscenes" && !scene.geometry_path.empty();
-  const SceneTracks tracks = LoadSceneTracks(dataset, scene, image_list);
+  const PreparedScene prepared = PrepareScene(catalogue, dataset, scene, options, !pairs.empty());
   SceneCropEvaluation evaluation;
-  evaluation.source =
-      ResolveCropSource(options.source, dataset.kind, has_mesh, !tracks.observations.empty());
-  std::unique_ptr<EmbreeScene> mesh_scene;
-  if (has_mesh && (evaluation.source == "geometry" || options.ground_truth))
-    mesh_scene = std::make_unique<EmbreeScene>(
-        ReadPly((fs::path(dataset.root) / scene.geometry_path).string()));
-  auto observations_of = [&](int64_t image_id) -> const std::vector<Observation>* {
-    const auto it = tracks.observations.find(image_id);
-    return it == tracks.observations.end() ? nullptr : &it->second;
-  };
+  evaluation.source = prepared.source;
   evaluation.outcomes.resize(pairs.size());
-  auto cut = [&](size_t k) {
-    evaluation.outcomes[k] =
-        CutPairCrops(options, evaluation.source, dataset.root, images.at(pairs[k].image1_id),
-                     images.at(pairs[k].image2_id), observations_of(pairs[k].image1_id),
-                     observations_of(pairs[k].image2_id), mesh_scene.get());
-    evaluation.outcomes[k].record.pair_id = pairs[k].pair_id;
-  };
-  if (parallel) {
-    tbb::parallel_for(size_t{0}, pairs.size(), cut);
-  } else {
-    for (size_t k = 0; k < pairs.size(); ++k) cut(k);
-  }
+  tbb::parallel_for(size_t{0}, pairs.size(), [&](size_t k) {
+    evaluation.outcomes[k] = prepared.Cut(options, dataset.root, pairs[k]);
+  });
   for (const PairCropOutcome& outcome : evaluation.outcomes) {
     ++evaluation.pairs;
     evaluation.decode_s += outcome.decode_s;

@@ -82,9 +82,9 @@ struct SceneCropEvaluation {
   std::vector<PairCropOutcome> outcomes;  // per pair, in pair order
   double decode_s = 0, match_s = 0, fit_s = 0, score_s = 0, wall_s = 0;
 };
+// Pairs run in parallel on TBB's threads (limit them with tbb::global_control).
 SceneCropEvaluation EvaluateSceneCrops(Catalogue* catalogue, const SceneRecord& scene,
-                                       const CropsStageOptions& options, double min_score,
-                                       bool parallel = true);
+                                       const CropsStageOptions& options, double min_score);
 
 // ---- xvc-extract ----
 struct ExtractOptions {

@@ -40,34 +40,27 @@ TEST(Catalogue, CreatesSchemaWithWalAndForeignKeys) {
 // message.
 TEST(Catalogue, RefusesNewerOrForeignFiles) {
   test::TempDir dir;
-  {
-    Catalogue catalogue(dir.File("new.sqlite"));
-    catalogue.db().Execute("UPDATE meta SET value = '99' WHERE key = 'schema_version'");
-  }
-  try {
-    Catalogue catalogue(dir.File("new.sqlite"));
-    FAIL();
-  } catch (const std::runtime_error& e) {
-    EXPECT_NE(std::string(e.what()).find("newer than this build"), std::string::npos) << e.what();
+  // A newer version, and a damaged version value (named as such, not by the parser: "stoi").
+  for (const auto& [version, message] : std::vector<std::pair<std::string, std::string>>{
+           {"99", "newer than this build"}, {"abc", "schema version 'abc' is not a number"}}) {
+    const std::string path = dir.File("v" + version + ".sqlite");
+    {
+      Catalogue catalogue(path);
+      catalogue.db().Execute("UPDATE meta SET value = '" + version +
+                             "' WHERE key = 'schema_version'");
+    }
+    try {
+      Catalogue catalogue(path);
+      FAIL() << version;
+    } catch (const std::runtime_error& e) {
+      EXPECT_NE(std::string(e.what()).find(message), std::string::npos) << e.what();
+    }
   }
   {
     Database db(dir.File("other.sqlite"), true);
     db.Execute("CREATE TABLE t (x)");
   }
   EXPECT_THROW(Catalogue(dir.File("other.sqlite")), std::runtime_error);
-  // A damaged version value names itself, not the parser ("stoi").
-  {
-    Catalogue catalogue(dir.File("abc.sqlite"));
-    catalogue.db().Execute("UPDATE meta SET value = 'abc' WHERE key = 'schema_version'");
-  }
-  try {
-    Catalogue catalogue(dir.File("abc.sqlite"));
-    FAIL();
-  } catch (const std::runtime_error& e) {
-    EXPECT_NE(std::string(e.what()).find("schema version 'abc' is not a number"),
-              std::string::npos)
-        << e.what();
-  }
 }
 
 // Images round-trip (pose, intrinsics); replacing a scene's images removes their visibility and
