@@ -9,7 +9,7 @@ if(NOT CMAKE_BUILD_TYPE)
   set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
 endif()
 
-option(XVC_ASAN_ENABLED "Build with AddressSanitizer" OFF)
+option(XVC_ASAN_ENABLED "Build with AddressSanitizer and UndefinedBehaviorSanitizer (scripts/test-sanitizers)" OFF)
 option(XVC_NATIVE_ENABLED "Build with -march=native (Embree packet code benefits)" ON)
 option(XVC_BUILD_BENCH "Build the benchmarks in bench/" ON)
 
@@ -21,8 +21,10 @@ if(XVC_NATIVE_ENABLED)
   add_compile_options(-march=native)
 endif()
 if(XVC_ASAN_ENABLED)
-  add_compile_options(-fsanitize=address -fno-omit-frame-pointer)
-  add_link_options(-fsanitize=address)
+  # Undefined behaviour stops the program (no recovery), so a test that triggers it fails.
+  add_compile_options(-fsanitize=address,undefined -fno-sanitize-recover=undefined
+                      -fno-omit-frame-pointer)
+  add_link_options(-fsanitize=address,undefined)
 endif()
 
 # ---- Dependencies: all from Debian bookworm (./scripts/setup installs them) ----

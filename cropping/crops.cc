@@ -82,6 +82,8 @@ int SnapRotationDeg(double angle_deg) {
   return static_cast<int>(((quarter % 4) + 4) % 4) * 90;
 }
 
+int InverseQuarterTurn(int rotation_deg) { return (360 - SnapRotationDeg(rotation_deg)) % 360; }
+
 double EstimateInPlaneRotationDeg(const std::vector<Correspondence>& correspondences) {
   if (correspondences.size() < 3) return 0;
   std::vector<cv::Point2f> from, to;

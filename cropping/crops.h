@@ -111,6 +111,10 @@ struct PairCrops {
 // nearest multiple of 90 (result in {0, 90, 180, 270}).
 int SnapRotationDeg(double angle_deg);
 
+// The rotation of crop 1 relative to crop 2 when crop 2 is SnapRotationDeg(rotation_deg) relative
+// to crop 1: what a crop pair's rotation becomes when its two images swap places.
+int InverseQuarterTurn(int rotation_deg);
+
 // The quarter turn (0, 90, 180, 270) nearest to an angle; the residual is at most 45 degrees.
 int NearestQuarterTurnDeg(double angle_deg);
 

@@ -11,12 +11,6 @@
 namespace xvc {
 namespace {
 
-std::string Hex(int64_t value) {
-  std::ostringstream out;
-  out << std::hex << value;
-  return out.str();
-}
-
 bool ParseInt(const std::string& token, int* value) {
   const char* end = token.data() + token.size();
   const auto [ptr, error] = std::from_chars(token.data(), end, *value);
@@ -40,7 +34,20 @@ std::vector<std::string> SplitCommaSpace(const std::string& line) {
 
 }  // namespace
 
-std::string CrocoPairPath(int64_t index) { return Hex(index / 500) + "/" + Hex(index); }
+std::string CropFileStem(const std::string& dataset, const std::string& scene,
+                         const std::string& image1, const std::string& image2,
+                         const CropRect& rect1, const CropRect& rect2, int rotation_deg) {
+  // Fields joined by a byte no path or name holds in practice; lengths make it unambiguous anyway.
+  std::string key;
+  for (const std::string* field : {&dataset, &scene, &image1, &image2})
+    key += std::to_string(field->size()) + ":" + *field + '\0';
+  for (const CropRect& r : {rect1, rect2})
+    key += std::to_string(r.left) + "," + std::to_string(r.top) + "," + std::to_string(r.right) +
+           "," + std::to_string(r.bottom) + ";";
+  key += std::to_string(SnapRotationDeg(rotation_deg));
+  const std::string hash = HashHex(key);
+  return hash.substr(0, 3) + "/" + hash;
+}
 
 cv::Mat PrepareCrop(const cv::Mat& image, const CropRect& rect, int rotation_deg, int out_size) {
   XVC_CHECK(rect.InsideImage(image.cols, image.rows), "crop rectangle outside the image");

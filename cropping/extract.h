@@ -5,7 +5,8 @@
 // reimplemented): cut the rectangle, resize to out_size x out_size (Lanczos when the area shrinks
 // by more than 4x, else bicubic), then turn crop 2 counter-clockwise by its rotation (a multiple of
 // 90). Files are `<out>/<pair path>_1.jpg` and `_2.jpg`, listed one pair path per line in
-// `<out>/listing.txt` under a "# pair_path" header, which is what CroCo's PairsDataset reads.
+// `<out>/listing.txt` under a "# pair_path" header, which is what CroCo's PairsDataset reads
+// (naver/croco numbers its pair paths; xvc names them, see CropFileStem).
 
 #include <opencv2/core.hpp>
 #include <string>
@@ -15,9 +16,14 @@
 
 namespace xvc {
 
-// The pair path of crop `index` in CroCo's hexadecimal layout with 500 pairs per folder:
-// "<hex(index / 500)>/<hex(index)>", e.g. 1234 -> "2/4d2".
-std::string CrocoPairPath(int64_t index);
+// The pair path (file stem) of an extracted crop pair, named after what the crop is rather than a
+// catalogue's ids, so that shards and merges extracting into one folder never collide and the same
+// crop always gets the same name: "<3 hex digits>/<16 hex digits>", the 16 digits a 64-bit FNV-1a
+// hash of the dataset, the scene, both image paths (in extraction order), both rectangles and the
+// rotation, the 3 their first ones (4096 folders). CroCo's loader only needs unique pair paths.
+std::string CropFileStem(const std::string& dataset, const std::string& scene,
+                         const std::string& image1, const std::string& image2,
+                         const CropRect& rect1, const CropRect& rect2, int rotation_deg);
 
 // Cuts `rect` (which must lie inside the image), resizes it to out_size x out_size and turns it
 // counter-clockwise by rotation_deg (snapped to a multiple of 90). When the area shrinks by more

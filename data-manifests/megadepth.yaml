@@ -5,3 +5,6 @@ name: megadepth
 kind: megadepth
 root: ${MEGADEPTH}/MegaDepth_v1_SfM
 scene_glob: "[0-9][0-9][0-9][0-9]"
+# MegaDepth-1500's test scenes (0015, 0022) are left out automatically (docs/stages.md, "Benchmark test scenes are
+# never mined"); list your own evaluation scenes here too:
+# exclude_scenes: ["0008"]

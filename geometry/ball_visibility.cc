@@ -104,6 +104,7 @@ std::vector<std::vector<uint32_t>> VisiblePointsPerView(const BallScene& balls,
             const Eigen::Vector3d translation = view.cam_from_world.translation;
             const Eigen::Vector3f center = CameraCenterInWorld(view.cam_from_world).cast<float>();
             const double border = options.border_px;
+            const double max_radius = view.camera.MaxNormalizedRadius();
             std::vector<uint32_t>& visible = result[v];
             alignas(64) RTCRay16 packet;
             alignas(64) int valid[16];
@@ -131,7 +132,7 @@ std::vector<std::vector<uint32_t>> VisiblePointsPerView(const BallScene& balls,
                                                           : static_cast<uint32_t>(k);
               const Eigen::Vector3d p_cam = rotation * points[i].cast<double>() + translation;
               if (!(p_cam.z() > options.min_depth)) continue;
-              const auto pixel = view.camera.Project(p_cam);
+              const auto pixel = view.camera.Project(p_cam, max_radius);
               if (!pixel || pixel->x() < border || pixel->y() < border ||
                   pixel->x() >= view.camera.width - border ||
                   pixel->y() >= view.camera.height - border)

@@ -1,6 +1,7 @@
 #include "geometry/camera_models.h"
 
 #include <cmath>
+#include <limits>
 
 namespace xvc {
 namespace {
@@ -110,9 +111,36 @@ Eigen::Vector2d CameraIntrinsics::Distort(const Eigen::Vector2d& normalized) con
   return normalized;
 }
 
+double CameraIntrinsics::MaxNormalizedRadius() const {
+  constexpr double kInfinity = std::numeric_limits<double>::infinity();
+  if (model == "SIMPLE_PINHOLE" || model == "PINHOLE") return kInfinity;
+  const Eigen::Vector2d directions[3] = {{1, 0}, {0, 1}, {std::sqrt(0.5), std::sqrt(0.5)}};
+  constexpr double kStepRad = 0.025 * M_PI / 180, kLastRad = 89.95 * M_PI / 180;
+  double previous_radius = 0;
+  double previous[3] = {0, 0, 0};
+  for (double theta = kStepRad; theta <= kLastRad; theta += kStepRad) {
+    const double radius = std::tan(theta);
+    for (int d = 0; d < 3; ++d) {
+      const double distorted = Distort(directions[d] * radius).norm();
+      if (!(distorted > previous[d])) return previous_radius;
+      previous[d] = distorted;
+    }
+    previous_radius = radius;
+  }
+  return kInfinity;
+}
+
 std::optional<Eigen::Vector2d> CameraIntrinsics::Project(
     const Eigen::Vector3d& point_in_cam) const {
+  return Project(point_in_cam, MaxNormalizedRadius());
+}
+
+std::optional<Eigen::Vector2d> CameraIntrinsics::Project(const Eigen::Vector3d& point_in_cam,
+                                                         double max_normalized_radius) const {
   if (!(point_in_cam.z() > 1e-12)) return std::nullopt;
+  if (point_in_cam.head<2>().squaredNorm() >
+      max_normalized_radius * max_normalized_radius * point_in_cam.z() * point_in_cam.z())
+    return std::nullopt;
   const Eigen::Vector2d distorted = Distort(point_in_cam.head<2>() / point_in_cam.z());
   const Eigen::Vector4d k = PinholePart();
   return Eigen::Vector2d(k[0] * distorted.x() + k[2], k[1] * distorted.y() + k[3]);

@@ -29,8 +29,17 @@ struct CameraIntrinsics {
   // Empty when the parameter count matches the model and focal lengths are positive, else the
   // problem.
   std::string Check() const;
-  // Pixel of a point in the camera frame (OpenCV axes), with distortion; nothing behind the camera.
+  // Pixel of a point in the camera frame (OpenCV axes), with distortion; nothing behind the camera
+  // or beyond MaxNormalizedRadius() (where the distortion folds points back into the image).
   std::optional<Eigen::Vector2d> Project(const Eigen::Vector3d& point_in_cam) const;
+  // The same with the radius bound computed once by the caller (loops over many points).
+  std::optional<Eigen::Vector2d> Project(const Eigen::Vector3d& point_in_cam,
+                                         double max_normalized_radius) const;
+  // The largest radius sqrt(x^2 + y^2) of normalised coordinates up to which the distorted radius
+  // keeps growing (infinity for a pinhole, or when it grows up to 89.95 degrees off-axis): beyond
+  // it a polynomial distortion folds points back (SIMPLE_RADIAL k = -0.1 stops at 61 degrees).
+  // Found by stepping the off-axis angle by 0.025 degrees along three directions.
+  double MaxNormalizedRadius() const;
   // Adds the model's distortion to normalised coordinates (x/z, y/z).
   Eigen::Vector2d Distort(const Eigen::Vector2d& normalized) const;
   // The focal lengths and principal point (fx, fy, cx, cy) whatever the model.

@@ -1,5 +1,6 @@
 #include "geometry/file_util.h"
 
+#include <sys/stat.h>
 #include <unistd.h>
 
 #include <cerrno>
@@ -13,7 +14,22 @@
 
 namespace xvc {
 
+void RequireRegularFile(const std::string& path) {
+  struct stat info {};
+  if (::stat(path.c_str(), &info) != 0)
+    throw DataError(path, "", std::string("cannot open file: ") + std::strerror(errno));
+  if (S_ISREG(info.st_mode)) return;
+  const char* what = S_ISDIR(info.st_mode)    ? "a folder"
+                     : S_ISFIFO(info.st_mode) ? "a FIFO (named pipe)"
+                     : S_ISCHR(info.st_mode)  ? "a character device"
+                     : S_ISBLK(info.st_mode)  ? "a block device"
+                     : S_ISSOCK(info.st_mode) ? "a socket"
+                                              : "not a regular file";
+  throw DataError(path, "", std::string("is ") + what + ", not a regular file");
+}
+
 std::string ReadFileToString(const std::string& path) {
+  RequireRegularFile(path);
   std::ifstream in(path, std::ios::binary);
   if (!in) throw DataError(path, "", std::string("cannot open file: ") + std::strerror(errno));
   std::ostringstream buffer;
@@ -49,6 +65,18 @@ std::vector<std::string> ReadLines(const std::string& path) {
     pos = end + 1;
   }
   return lines;
+}
+
+bool StaysUnderBase(const std::string& relative) {
+  if (relative.empty()) return false;
+  const std::filesystem::path path(relative);
+  if (path.is_absolute() || path.has_root_name() || path.has_root_directory()) return false;
+  bool any = false;
+  for (const auto& part : path) {
+    if (part == "..") return false;
+    if (part != "." && !part.empty()) any = true;
+  }
+  return any;
 }
 
 std::vector<std::string> SplitTokens(const std::string& text, const char* separators) {

@@ -6,8 +6,13 @@
 
 namespace xvc {
 
-// The whole file as bytes. Throws DataError("cannot open") naming the path when it is missing or
-// unreadable.
+// Throws DataError naming the path when it is missing or not a regular file (a folder, a FIFO, a
+// device such as /dev/zero or /dev/urandom, a socket; symbolic links are followed), which would
+// hang a reader or exhaust memory.
+void RequireRegularFile(const std::string& path);
+
+// The whole file as bytes. Throws DataError naming the path when it is missing, not a regular file
+// or unreadable.
 std::string ReadFileToString(const std::string& path);
 
 // Writes `contents` to `path` through a temporary file in the same folder and a rename, so a reader
@@ -17,6 +22,11 @@ void WriteFileAtomically(const std::string& path, const std::string& contents);
 
 // The lines of a text file (without '\n' or a trailing '\r').
 std::vector<std::string> ReadLines(const std::string& path);
+
+// True for a relative path that stays below whatever folder it is joined to: not empty, not
+// absolute, no ".." component, not "." alone. Scene names and image paths read from manifests and
+// models must be such paths, so that nothing is read or written outside a dataset root.
+bool StaysUnderBase(const std::string& relative);
 
 // Splits on any run of the characters in `separators`, dropping empty tokens.
 std::vector<std::string> SplitTokens(const std::string& text, const char* separators = " \t");

@@ -86,6 +86,7 @@ ImageHeader CheckJpeg(const std::string& path) {
 }
 
 ImageHeader CheckImage(const std::string& path) {
+  RequireRegularFile(path);
   std::ifstream in(path, std::ios::binary);
   unsigned char magic[2] = {0, 0};
   in.read(reinterpret_cast<char*>(magic), 2);

@@ -1,9 +1,11 @@
 #include "geometry/kapture.h"
 
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <regex>
 
 #include "geometry/colmap.h"
@@ -142,8 +144,15 @@ KaptureDataset ReadKapture(const std::string& root) {
                         "a camera needs MODEL, width, height and parameters");
       CameraIntrinsics camera;
       camera.model = f[3];
-      camera.width = static_cast<int>(Number(f[4], sensors_path, line, "width"));
-      camera.height = static_cast<int>(Number(f[5], sensors_path, line, "height"));
+      // Sizes are whole pixel counts a decoder can hold (a cast of 1e20 to int is undefined).
+      for (int k : {4, 5}) {
+        const double size = Number(f[k], sensors_path, line, k == 4 ? "width" : "height");
+        if (!(size >= 1 && size <= 1e6 && size == std::floor(size)))
+          throw DataError(sensors_path, LineLocation(line),
+                          std::string(k == 4 ? "width" : "height") + " '" + f[k] +
+                              "' is not a whole number of pixels in [1, 1000000]");
+        (k == 4 ? camera.width : camera.height) = static_cast<int>(size);
+      }
       for (size_t k = 6; k < f.size(); ++k)
         camera.params.push_back(Number(f[k], sensors_path, line, "camera parameter"));
       if (camera.model != "UNKNOWN_CAMERA") {
@@ -170,6 +179,27 @@ KaptureDataset ReadKapture(const std::string& root) {
       const auto pose = Pose(f, 2, rigs_path, line);
       if (pose) dataset.rigs[f[0]][f[1]] = *pose;
     });
+    // A rig that contains itself through its members would make every pose lookup loop.
+    std::map<std::string, int> state;  // 0 unseen, 1 on the path, 2 done
+    std::vector<std::string> path;
+    std::function<void(const std::string&)> visit = [&](const std::string& rig) {
+      state[rig] = 1;
+      path.push_back(rig);
+      for (const auto& [member, pose] : dataset.rigs.at(rig)) {
+        if (!dataset.rigs.count(member)) continue;
+        if (state[member] == 1) {
+          std::string cycle;
+          for (auto it = std::find(path.begin(), path.end(), member); it != path.end(); ++it)
+            cycle += *it + " -> ";
+          throw DataError(rigs_path, "", "rigs contain each other: " + cycle + member);
+        }
+        if (state[member] == 0) visit(member);
+      }
+      path.pop_back();
+      state[rig] = 2;
+    };
+    for (const auto& [rig, members] : dataset.rigs)
+      if (state[rig] == 0) visit(rig);
   }
   const std::string trajectories_path = (sensors_dir / "trajectories.txt").string();
   if (fs::exists(trajectories_path)) {
@@ -263,6 +293,7 @@ std::optional<std::vector<Eigen::Vector2d>> ReadKaptureKeypoints(const std::stri
     throw DataError(layout_path, "", "keypoint dtype '" + dtype + "' is not float32 or float64");
   if (columns < 2 || columns > 4096)
     throw DataError(layout_path, "", "keypoint dsize must be in [2, 4096]");
+  RequireRegularFile(file.string());
   const uintmax_t bytes = fs::file_size(file);
   const uintmax_t row = element * static_cast<uintmax_t>(columns);
   if (bytes % row != 0)

@@ -2,6 +2,7 @@
 #include <spdlog/spdlog.h>
 
 #include "stages/runtime/crops_stages.h"
+#include "stages/runtime/json_text.h"
 
 int main(int argc, char** argv) {
   using namespace xvc;
@@ -65,7 +66,7 @@ int main(int argc, char** argv) {
     SetUpLogging(common.log_level);
     for (const std::string& problem : {common.Check(), options.Check()})
       if (!problem.empty()) throw std::invalid_argument(problem);
-    SPDLOG_INFO("xvc-crops configuration: {}", options.ToJson().dump());
+    SPDLOG_INFO("xvc-crops configuration: {}", JsonText(options.ToJson()));
     const StageSummary summary = RunCrops(options, common);
     SPDLOG_INFO("{}", summary.OneLine("crops"));
     return summary.ExitCode();

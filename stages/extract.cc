@@ -3,6 +3,7 @@
 #include <spdlog/spdlog.h>
 
 #include "stages/runtime/crops_stages.h"
+#include "stages/runtime/json_text.h"
 
 int main(int argc, char** argv) {
   using namespace xvc;
@@ -22,7 +23,8 @@ int main(int argc, char** argv) {
   app.add_flag("--check", check,
                "Only compare the catalogue with the files: missing, orphaned, listing; exit 3 on "
                "any problem");
-  app.add_flag("--prune", prune, "With --check: delete the orphaned files");
+  app.add_flag("--prune", prune,
+               "With --check: delete the orphaned files (only files xvc recorded as written)");
   return StageMain(&app, argc, argv, [&] {
     SetUpLogging(common.log_level);
     for (const std::string& problem : {common.Check(), options.Check()})
@@ -34,17 +36,20 @@ int main(int argc, char** argv) {
       for (const std::string& path : result.missing) SPDLOG_ERROR("missing: {}", path);
       for (const std::string& path : result.orphaned)
         SPDLOG_ERROR("{}: {}", prune ? "orphaned, removed" : "orphaned", path);
+      for (const std::string& path : result.foreign)
+        SPDLOG_WARN("not written by xvc (left alone): {}", path);
       for (const std::string& problem : result.listing_problems)
         SPDLOG_ERROR("listing: {}", problem);
       SPDLOG_INFO(
-          "xvc-extract --check: {} crops extracted, {} missing, {} orphaned, {} listing problems",
+          "xvc-extract --check: {} crops extracted, {} missing, {} orphaned, {} listing problems, "
+          "{} files xvc did not write",
           result.crops_extracted, result.missing.size(), result.orphaned.size(),
-          result.listing_problems.size());
+          result.listing_problems.size(), result.foreign.size());
       return result.ok() || (prune && result.missing.empty() && result.listing_problems.empty())
                  ? kExitOk
                  : kExitUnitsFailed;
     }
-    SPDLOG_INFO("xvc-extract configuration: {}", options.ToJson().dump());
+    SPDLOG_INFO("xvc-extract configuration: {}", JsonText(options.ToJson()));
     const StageSummary summary = RunExtract(options, common);
     SPDLOG_INFO("{}", summary.OneLine("extract"));
     return summary.ExitCode();

@@ -27,6 +27,11 @@ int main(int argc, char** argv) {
     SPDLOG_INFO(
         "xvc-import-crops: {} scenes, {} pairs, {} crops, {} images ({} not found under {})",
         s.scenes, s.pairs, s.crops, s.images, s.images_missing, options.root);
+    if (s.headers_flipped > 0)
+      SPDLOG_INFO(
+          "{} headers named their pair in the other order than its first header: their "
+          "crops were stored with the images swapped and the rotation inverted",
+          s.headers_flipped);
     return kExitOk;
   });
 }

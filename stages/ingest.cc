@@ -1,6 +1,7 @@
 // xvc-ingest: reads datasets in their on-disk format into the catalogue (datasets, scenes, images).
 #include <spdlog/spdlog.h>
 
+#include "stages/runtime/json_text.h"
 #include "stages/runtime/stages.h"
 
 int main(int argc, char** argv) {
@@ -41,7 +42,7 @@ int main(int argc, char** argv) {
     options.sfm.check_images = options.arkitscenes.check_images;
     for (const std::string& problem : {common.Check(), options.Check()})
       if (!problem.empty()) throw std::invalid_argument(problem);
-    SPDLOG_INFO("xvc-ingest configuration: {}", options.ToJson().dump());
+    SPDLOG_INFO("xvc-ingest configuration: {}", JsonText(options.ToJson()));
     const StageSummary summary = RunIngest(options, common);
     SPDLOG_INFO("{}", summary.OneLine("ingest"));
     return summary.ExitCode();

@@ -20,6 +20,11 @@ int main(int argc, char** argv) {
     SPDLOG_INFO(
         "xvc-merge: {} inputs, {} scenes, {} images, {} pairs, {} crops, {} stage runs into {}",
         s.inputs, s.scenes, s.images, s.pairs, s.crops, s.stage_runs, target);
+    if (s.scenes_unchanged > 0)
+      SPDLOG_INFO("{} scenes left as they were (the target holds the same runs)",
+                  s.scenes_unchanged);
+    for (const std::string& unit : s.kept_over_failed)
+      SPDLOG_WARN("{}: failed in an input, the target's good copy is kept", unit);
     return kExitOk;
   });
 }

@@ -2,6 +2,7 @@
 // score.
 #include <spdlog/spdlog.h>
 
+#include "stages/runtime/json_text.h"
 #include "stages/runtime/stages.h"
 
 int main(int argc, char** argv) {
@@ -24,7 +25,7 @@ int main(int argc, char** argv) {
     SetUpLogging(common.log_level);
     for (const std::string& problem : {common.Check(), options.Check()})
       if (!problem.empty()) throw std::invalid_argument(problem);
-    SPDLOG_INFO("xvc-overlap configuration: {}", options.ToJson().dump());
+    SPDLOG_INFO("xvc-overlap configuration: {}", JsonText(options.ToJson()));
     const StageSummary summary = RunOverlap(options, common);
     SPDLOG_INFO("{}", summary.OneLine("overlap"));
     return summary.ExitCode();

@@ -2,6 +2,7 @@
 // truth.
 #include <spdlog/spdlog.h>
 
+#include "stages/runtime/json_text.h"
 #include "stages/runtime/render_stage.h"
 
 int main(int argc, char** argv) {
@@ -36,7 +37,7 @@ int main(int argc, char** argv) {
     SetUpLogging(log_level);
     if (const std::string problem = options.Check(); !problem.empty())
       throw std::invalid_argument(problem);
-    SPDLOG_INFO("xvc-render configuration: {}", options.ToJson().dump());
+    SPDLOG_INFO("xvc-render configuration: {}", JsonText(options.ToJson()));
     const StageSummary summary = RunRender(options);
     SPDLOG_INFO("{}", summary.OneLine("render"));
     return summary.ExitCode();

@@ -27,7 +27,7 @@ int main(int argc, char** argv) {
       throw std::invalid_argument(problem);
     if (!std::filesystem::exists(catalogue_path))
       throw std::invalid_argument(catalogue_path + ": catalogue does not exist");
-    Catalogue catalogue(catalogue_path, Catalogue::OpenMode::kExisting);
+    Catalogue catalogue(catalogue_path, Catalogue::OpenMode::kReadOnly);
     const std::string json_path = WriteReport(&catalogue, options);
     SPDLOG_INFO("xvc-report: wrote {} and {}", options.html_path, json_path);
     return kExitOk;

@@ -1,6 +1,7 @@
 // xvc-select: CroCo v2's greedy diverse pair selection per scene (writes pairs.selected).
 #include <spdlog/spdlog.h>
 
+#include "stages/runtime/json_text.h"
 #include "stages/runtime/stages.h"
 
 int main(int argc, char** argv) {
@@ -26,7 +27,7 @@ int main(int argc, char** argv) {
     SetUpLogging(common.log_level);
     for (const std::string& problem : {common.Check(), options.Check()})
       if (!problem.empty()) throw std::invalid_argument(problem);
-    SPDLOG_INFO("xvc-select configuration: {}", options.ToJson().dump());
+    SPDLOG_INFO("xvc-select configuration: {}", JsonText(options.ToJson()));
     const StageSummary summary = RunSelect(options, common);
     SPDLOG_INFO("{}", summary.OneLine("select"));
     return summary.ExitCode();

@@ -55,6 +55,10 @@ int main(int argc, char** argv) {
                "Fused CPU attention and GELU kernels, or ATen's composite operators (reference)");
   app.add_option("--init", options.init_weights,
                  "Start from this state dict (xvc export or re-saved CroCo checkpoint)");
+  app.add_option("--on-data-change", options.on_data_change,
+                 "When --run-dir was started on other data: refuse (an error) or restart (a new "
+                 "run, its old checkpoints removed)")
+      ->check(CLI::IsMember({"refuse", "restart"}));
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");
   return StageMain(&app, argc, argv, [&] {
     SetUpLogging(log_level);

@@ -2,6 +2,7 @@
 // ARKitScenes).
 #include <spdlog/spdlog.h>
 
+#include "stages/runtime/json_text.h"
 #include "stages/runtime/stages.h"
 
 int main(int argc, char** argv) {
@@ -46,7 +47,7 @@ int main(int argc, char** argv) {
     SetUpLogging(common.log_level);
     for (const std::string& problem : {common.Check(), options.Check()})
       if (!problem.empty()) throw std::invalid_argument(problem);
-    SPDLOG_INFO("xvc-visibility configuration: {}", options.ToJson().dump());
+    SPDLOG_INFO("xvc-visibility configuration: {}", JsonText(options.ToJson()));
     const StageSummary summary = RunVisibility(options, common);
     SPDLOG_INFO("{}", summary.OneLine("visibility"));
     return summary.ExitCode();

@@ -1,6 +1,7 @@
 #include "training/croco_model.h"
 
 #include <dlfcn.h>
+#include <spdlog/spdlog.h>
 #include <unistd.h>
 
 #include <atomic>
@@ -13,7 +14,9 @@
 #include <sstream>
 #include <stdexcept>
 
+#include "geometry/file_util.h"
 #include "training/cpu_kernels.h"
+#include "training/torch_file.h"
 
 namespace xvc::croco {
 namespace {
@@ -730,29 +733,45 @@ void SaveStateDict(CrocoNet& net, const std::string& path) {
   std::filesystem::rename(temporary, target);
 }
 
+namespace {
+
+// A checked tensor of the file as a LibTorch tensor (copied out of the file's bytes).
+torch::Tensor ToTorch(const StoredTensor& stored, const std::string& path, const std::string& key) {
+  c10::ScalarType type;
+  switch (stored.type) {
+    case StoredType::kFloat32:
+      type = torch::kFloat32;
+      break;
+    case StoredType::kFloat64:
+      type = torch::kFloat64;
+      break;
+    case StoredType::kFloat16:
+      type = torch::kFloat16;
+      break;
+    case StoredType::kBFloat16:
+      type = torch::kBFloat16;
+      break;
+    default:
+      throw std::runtime_error(path + ": " + key + " holds " + StoredTypeName(stored.type) +
+                               " values; the model's weights are floating point");
+  }
+  const torch::Tensor storage = torch::from_blob(
+      const_cast<char*>(stored.data), {stored.storage_numel}, torch::TensorOptions().dtype(type));
+  return storage.as_strided(stored.sizes, stored.strides, stored.storage_offset)
+      .to(torch::kFloat32, /*non_blocking=*/false, /*copy=*/true);
+}
+
+}  // namespace
+
 void LoadStateDict(CrocoNet& net, const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw std::runtime_error(path + ": cannot open the state dict");
-  const std::vector<char> bytes((std::istreambuf_iterator<char>(in)),
-                                std::istreambuf_iterator<char>());
-  c10::IValue value;
-  try {
-    value = torch::pickle_load(bytes);
-  } catch (const std::exception& error) {
-    throw std::runtime_error(path + ": not a torch.save / pickle_save file: " +
-                             std::string(error.what()).substr(0, 300));
-  }
-  if (!value.isGenericDict()) throw std::runtime_error(path + ": expected a dict of tensors");
-  c10::Dict<c10::IValue, c10::IValue> dict = value.toGenericDict();
-  if (dict.contains(c10::IValue(std::string("model"))) &&
-      !dict.contains(c10::IValue(std::string("mask_token"))))
-    dict = dict.at(c10::IValue(std::string("model"))).toGenericDict();
+  // Read without LibTorch's unpickler: it cannot read an OrderedDict or a checkpoint with an
+  // argparse.Namespace, and it trusts storage offsets (a hostile file read out of bounds).
+  std::string used;
+  const std::map<std::string, StoredTensor> stored =
+      StateDictTensors(ReadTorchFile(path), path, &used);
   std::map<std::string, torch::Tensor> loaded;
-  for (const auto& entry : dict) {
-    if (!entry.key().isString() || !entry.value().isTensor())
-      throw std::runtime_error(path + ": expected a dict of name -> tensor");
-    loaded[entry.key().toStringRef()] = entry.value().toTensor();
-  }
+  for (const auto& [key, tensor] : stored) loaded[key] = ToTorch(tensor, path, key);
+  SPDLOG_INFO("{}: {} tensors from {}", path, loaded.size(), used);
   std::vector<std::string> problems;
   std::map<std::string, torch::Tensor> targets;
   for (const auto& item : net->named_parameters()) targets[item.key()] = item.value();

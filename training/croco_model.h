@@ -197,9 +197,11 @@ TORCH_MODULE(CrocoNet);
 // `torch.load` reads (a dict of tensors, like `torch.save(model.state_dict())`), written through a
 // temporary file and a rename.
 void SaveStateDict(CrocoNet& net, const std::string& path);
-// Loads such a file (from xvc or from Python's torch.save of a plain state dict) into `net`. Throws
-// std::runtime_error naming the file and every missing key, unexpected key or shape mismatch.
-// A top-level {"model": state_dict} (naver/croco's checkpoint layout) is accepted too.
+// Loads a state dict into `net`: xvc's export, Python's torch.save of a dict or an OrderedDict
+// (state_dict()), or a checkpoint holding one under 'model' (naver/croco's layout, with its
+// optimiser and argparse args), read by training/torch_file.h without executing the pickle and with
+// every tensor's bounds checked. Throws std::runtime_error naming the file and the problem: every
+// missing key, unexpected key or shape mismatch, a non-float tensor, a damaged or hostile file.
 void LoadStateDict(CrocoNet& net, const std::string& path);
 
 // Mean squared error over the masked patches; with `normalize_targets`, each target patch is

@@ -1,5 +1,6 @@
 #include "training/trainer.h"
 
+#include <signal.h>
 #include <spdlog/spdlog.h>
 #include <unistd.h>
 
@@ -11,6 +12,7 @@
 #include <filesystem>
 #include <fstream>
 #include <mutex>
+#include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <random>
@@ -73,6 +75,7 @@ void ColourJitter(cv::Mat* rgb, double jitter, std::mt19937_64* rng) {
 
 // Decodes, crops 224 (random or centre), jitters, normalises: 3 x 224 x 224.
 torch::Tensor LoadImage(const std::string& path, const DataOptions& options, std::mt19937_64* rng) {
+  RequireRegularFile(path);
   const cv::Mat bgr = cv::imread(path, cv::IMREAD_COLOR);
   if (bgr.empty()) throw std::runtime_error(path + ": cannot decode the image");
   if (bgr.cols < kTrainSize || bgr.rows < kTrainSize)
@@ -288,6 +291,39 @@ int64_t LoadCheckpoint(const fs::path& path, CrocoNet& net, torch::optim::AdamW&
   return step.item<int64_t>();
 }
 
+// Removes "checkpoint-*.pt.tmp.<pid>" files that a run killed while saving left behind (their
+// process is gone).
+void RemoveStaleCheckpointTemporaries(const fs::path& dir) {
+  if (!fs::exists(dir)) return;
+  for (const auto& entry : fs::directory_iterator(dir)) {
+    const std::string name = entry.path().filename().string();
+    const size_t at = name.rfind(".pt.tmp.");
+    if (!entry.is_regular_file() || name.rfind("checkpoint-", 0) != 0 || at == std::string::npos)
+      continue;
+    const std::string digits = name.substr(at + 8);
+    if (digits.empty() || digits.find_first_not_of("0123456789") != std::string::npos) continue;
+    const long pid = std::strtol(digits.c_str(), nullptr, 10);
+    if (pid != ::getpid() && ::kill(static_cast<pid_t>(pid), 0) == 0) continue;  // still saving
+    SPDLOG_INFO("removing {}, left by a run killed while saving a checkpoint",
+                entry.path().string());
+    fs::remove(entry.path());
+  }
+}
+
+// What a run trains on: the number of pairs and a fingerprint of their files in order (and of the
+// filters that chose them), written to <run>/data.json.
+nlohmann::json DataRecord(const std::vector<PairSample>& pairs, const DataOptions& data) {
+  std::string key;
+  for (const PairSample& p : pairs) key += p.image1 + '\t' + p.image2 + '\t' + p.dataset + '\n';
+  nlohmann::json weights = nlohmann::json::object();
+  for (const auto& [name, weight] : data.weights) weights[name] = weight;
+  key += weights.dump() + "\n" + std::to_string(data.augment) + " " + std::to_string(data.jitter);
+  return {{"pairs", pairs.size()},       {"fingerprint", HashHex(key)},
+          {"catalogue", data.catalogue}, {"listings", data.listings},
+          {"datasets", data.datasets},   {"min_quality", data.min_quality},
+          {"max_pairs", data.max_pairs}};
+}
+
 // Back to an 8-bit BGR image: 3 x H x W normalised -> H x W x 3.
 cv::Mat ToBgr(const torch::Tensor& image) {
   torch::Tensor t = image.detach().clone();
@@ -395,6 +431,8 @@ std::string TrainOptions::Check() const {
   if (checkpoint_every < 1 || keep_checkpoints < 1)
     problem << "checkpoint_every and keep_checkpoints must be >= 1; ";
   if (log_every < 1 || figure_every < 0) problem << "log_every must be >= 1, figure_every >= 0; ";
+  if (on_data_change != "refuse" && on_data_change != "restart")
+    problem << "on_data_change must be refuse or restart, not '" << on_data_change << "'; ";
   if (const std::string d = data.Check(); !d.empty()) problem << d << "; ";
   return Joined(problem);
 }
@@ -410,7 +448,7 @@ std::vector<PairSample> CollectPairs(const DataOptions& options) {
         "ON "
         "sc.scene_id = p.scene_id JOIN datasets d ON d.dataset_id = sc.dataset_id WHERE c.path1 IS "
         "NOT "
-        "NULL AND c.path2 IS NOT NULL AND p.selected = 1 AND c.quality >= ?1 ORDER BY c.crop_id");
+        "NULL AND c.path2 IS NOT NULL AND p.selected = 1 AND c.quality >= ?1 ORDER BY c.path1");
     s.Bind(1, options.min_quality);
     while (s.Step()) {
       PairSample p{s.ColumnText(0), s.ColumnText(1), s.ColumnText(2)};
@@ -563,11 +601,68 @@ TrainSummary Train(const TrainOptions& options) {
   torch::optim::AdamW optimizer(
       std::move(groups), torch::optim::AdamWOptions(0).betas({options.beta1, options.beta2}));
 
+  RemoveStaleCheckpointTemporaries(run_dir);
+  // The data this run trains on; a run started on other data is not resumed.
+  const nlohmann::json data_record = DataRecord(pairs, options.data);
+  const fs::path data_path = run_dir / "data.json";
+  if (!Checkpoints(run_dir).empty()) {
+    std::string started_on;
+    if (fs::exists(data_path)) {
+      try {
+        const nlohmann::json previous = nlohmann::json::parse(ReadFileToString(data_path.string()));
+        if (previous.value("fingerprint", "") != data_record["fingerprint"])
+          started_on = std::to_string(previous.value("pairs", 0)) + " pairs (fingerprint " +
+                       previous.value("fingerprint", std::string("?")) + ")";
+      } catch (const nlohmann::json::exception& error) {
+        started_on = "data that " + data_path.string() + " no longer describes (" +
+                     std::string(error.what()) + ")";
+      }
+    } else {
+      SPDLOG_WARN(
+          "{}: the run has checkpoints but no record of its data; resuming on the "
+          "current data and recording it",
+          run_dir.string());
+    }
+    if (!started_on.empty()) {
+      const std::string change = run_dir.string() + " was started on " + started_on +
+                                 "; the data now gives " + std::to_string(pairs.size()) +
+                                 " pairs (fingerprint " +
+                                 data_record["fingerprint"].get<std::string>() + ")";
+      if (options.on_data_change != "restart")
+        throw std::runtime_error(change +
+                                 ": not resuming. Use another --run-dir, or --on-data-change "
+                                 "restart to start this run anew on the new data");
+      SPDLOG_WARN("{}: starting anew (--on-data-change restart); its checkpoints are removed",
+                  change);
+      for (const auto& [step, path] : Checkpoints(run_dir)) fs::remove(path);
+      fs::remove(run_dir / "losses.csv");
+    }
+  }
+  WriteFileAtomically(data_path.string(), data_record.dump(2) + "\n");
+
   int64_t done_steps = 0;
   const auto checkpoints = Checkpoints(run_dir);
   if (!checkpoints.empty()) {
-    done_steps = LoadCheckpoint(checkpoints.back().second, net, optimizer);
-    SPDLOG_INFO("resuming from {} (step {})", checkpoints.back().second.string(), done_steps);
+    // The newest intact checkpoint: a damaged one (a disk error, a copy cut short) is set aside
+    // as <name>.damaged and the one before it is used.
+    std::vector<std::string> damaged;
+    bool resumed = false;
+    for (auto it = checkpoints.rbegin(); it != checkpoints.rend() && !resumed; ++it) {
+      try {
+        done_steps = LoadCheckpoint(it->second, net, optimizer);
+        resumed = true;
+        SPDLOG_INFO("resuming from {} (step {})", it->second.string(), done_steps);
+      } catch (const std::exception& error) {
+        SPDLOG_ERROR("{}; set aside as {}.damaged, trying the previous checkpoint", error.what(),
+                     it->second.filename().string());
+        fs::rename(it->second, it->second.string() + ".damaged");
+        damaged.push_back(it->second.string());
+      }
+    }
+    if (!resumed)
+      throw std::runtime_error(run_dir.string() + ": no intact checkpoint to resume from (" +
+                               std::to_string(damaged.size()) +
+                               " damaged, set aside as *.damaged); move them away to start anew");
   } else if (!options.init_weights.empty()) {
     LoadStateDict(net, options.init_weights);
     SPDLOG_INFO("initial weights from {}", options.init_weights);

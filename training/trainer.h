@@ -67,6 +67,9 @@ struct TrainOptions {
   // re-saved by scripts/croco-checkpoint-to-state-dict) instead of a fresh initialisation; ignored
   // when resuming from a checkpoint of the run.
   std::string init_weights;
+  // When run_dir holds checkpoints of a run started on other data (data.json's fingerprint of the
+  // pairs differs): "refuse" (an error naming both) or "restart" (checkpoints removed, a new run).
+  std::string on_data_change = "refuse";
   DataOptions data;
   std::string Check() const;
 };

@@ -8,6 +8,7 @@
 #include <stdexcept>
 
 #include "geometry/error.h"
+#include "stages/runtime/json_text.h"
 
 namespace xvc {
 namespace {
@@ -118,12 +119,33 @@ ALTER TABLE crop_pairs ADD COLUMN num_verified INTEGER NOT NULL DEFAULT 0;
 ALTER TABLE crop_pairs ADD COLUMN shared_tracks INTEGER NOT NULL DEFAULT 0;
 )sql";
 
-// The path itself, after checking that a catalogue that must exist does.
+// v4: the files xvc wrote (extracted crops), so that clean-up never touches anything else; the
+// scenes a manifest excluded (benchmark test scenes), for the report's leakage table.
+const char* kMigrationV4 = R"sql(
+CREATE TABLE written_files (
+  path TEXT PRIMARY KEY,
+  dataset TEXT NOT NULL,
+  scene TEXT NOT NULL,
+  recorded TEXT NOT NULL
+);
+CREATE INDEX written_files_by_unit ON written_files(dataset, scene);
+CREATE TABLE excluded_scenes (
+  dataset TEXT NOT NULL,
+  scene TEXT NOT NULL,
+  reason TEXT NOT NULL,
+  PRIMARY KEY (dataset, scene)
+);
+)sql";
+
+// The path itself, after checking that a catalogue that must exist does (or creating the folder
+// of one that is created).
 const std::string& CheckedCataloguePath(const std::string& path, bool must_exist) {
   if (must_exist && !std::filesystem::exists(path))
     throw std::runtime_error(path +
                              ": no such catalogue (xvc-ingest or xvc-import-crops creates one; "
                              "check --catalogue)");
+  const std::filesystem::path folder = std::filesystem::path(path).parent_path();
+  if (!must_exist && !folder.empty()) std::filesystem::create_directories(folder);
   return path;
 }
 
@@ -198,8 +220,24 @@ VisibleSet DecodeSortedIds(const std::vector<uint8_t>& blob) {
 }
 
 Catalogue::Catalogue(const std::string& path, OpenMode mode)
-    : db_(CheckedCataloguePath(path, mode == OpenMode::kExisting),
-          /*create=*/mode == OpenMode::kCreate) {
+    : db_(CheckedCataloguePath(path, mode != OpenMode::kCreate),
+          /*create=*/mode == OpenMode::kCreate, /*read_only=*/mode == OpenMode::kReadOnly) {
+  if (mode == OpenMode::kReadOnly) {
+    Statement has_meta =
+        db_.Prepare("SELECT COUNT(*) FROM sqlite_master WHERE type = 'table' AND name = 'meta'");
+    has_meta.Step();
+    if (has_meta.ColumnInt(0) == 0)
+      throw std::runtime_error(path + ": not an xvc catalogue (no meta table)");
+    const int version = SchemaVersion();
+    if (version != kSchemaVersion)
+      throw std::runtime_error(path + ": catalogue schema version " + std::to_string(version) +
+                               ", this build reads " + std::to_string(kSchemaVersion) +
+                               (version < kSchemaVersion
+                                    ? "; opened read-only it cannot be migrated: run "
+                                      "any stage on it (or on a writable copy) first"
+                                    : ""));
+    return;
+  }
   db_.Execute("PRAGMA journal_mode = WAL");
   db_.Execute("PRAGMA synchronous = NORMAL");
   Migrate();
@@ -239,7 +277,7 @@ void Catalogue::Migrate() {
     throw std::runtime_error(path() + ": catalogue schema version " + std::to_string(version) +
                              " is newer than this build's " + std::to_string(kSchemaVersion));
   }
-  const char* migrations[] = {kMigrationV1, kMigrationV2, kMigrationV3};
+  const char* migrations[] = {kMigrationV1, kMigrationV2, kMigrationV3, kMigrationV4};
   for (; version < kSchemaVersion; ++version) {
     db_.Execute(migrations[version]);
     db_.Execute("UPDATE meta SET value = '" + std::to_string(version + 1) +
@@ -363,7 +401,7 @@ std::vector<int64_t> Catalogue::ReplaceImages(int64_t scene_id,
         .Bind(3, image.width)
         .Bind(4, image.height)
         .Bind(5, image.camera_model)
-        .Bind(6, nlohmann::json(image.params).dump())
+        .Bind(6, JsonText(nlohmann::json(image.params)))
         .Bind(7, q.w())
         .Bind(8, q.x())
         .Bind(9, q.y())
@@ -633,6 +671,56 @@ void Catalogue::SetCropPaths(const std::vector<CropRecord>& crops) {
         .Bind(3, c.path2.empty() ? std::optional<std::string>() : c.path2)
         .Run();
   }
+}
+
+void Catalogue::RecordWrittenFiles(const std::string& dataset, const std::string& scene,
+                                   const std::vector<std::string>& paths) {
+  Statement insert = db_.Prepare(
+      "INSERT INTO written_files(path, dataset, scene, recorded) VALUES (?1, ?2, ?3, ?4) ON "
+      "CONFLICT(path) DO UPDATE SET dataset = excluded.dataset, scene = excluded.scene");
+  const std::string now = NowIso8601();
+  for (const std::string& path : paths)
+    insert.Bind(1, path).Bind(2, dataset).Bind(3, scene).Bind(4, now).Run();
+}
+
+std::vector<std::string> Catalogue::WrittenFiles(const std::string& prefix,
+                                                 const std::string& dataset,
+                                                 const std::string& scene) {
+  Statement s = db_.Prepare(
+      "SELECT path FROM written_files WHERE substr(path, 1, length(?1)) = ?1 AND (?2 = '' OR "
+      "(dataset = ?2 AND scene = ?3)) ORDER BY path");
+  s.Bind(1, prefix).Bind(2, dataset).Bind(3, scene);
+  std::vector<std::string> paths;
+  while (s.Step()) paths.push_back(s.ColumnText(0));
+  return paths;
+}
+
+bool Catalogue::IsWrittenFile(const std::string& path) {
+  Statement s = db_.Prepare("SELECT 1 FROM written_files WHERE path = ?1");
+  s.Bind(1, path);
+  return s.Step();
+}
+
+void Catalogue::ForgetWrittenFiles(const std::vector<std::string>& paths) {
+  Statement remove = db_.Prepare("DELETE FROM written_files WHERE path = ?1");
+  for (const std::string& path : paths) remove.Bind(1, path).Run();
+}
+
+void Catalogue::SetExcludedScenes(const std::string& dataset,
+                                  const std::map<std::string, std::string>& reasons) {
+  db_.Prepare("DELETE FROM excluded_scenes WHERE dataset = ?1").Bind(1, dataset).Run();
+  Statement insert =
+      db_.Prepare("INSERT INTO excluded_scenes(dataset, scene, reason) VALUES (?1, ?2, ?3)");
+  for (const auto& [scene, reason] : reasons)
+    insert.Bind(1, dataset).Bind(2, scene).Bind(3, reason).Run();
+}
+
+std::map<std::string, std::string> Catalogue::ExcludedScenes(const std::string& dataset) {
+  Statement s = db_.Prepare("SELECT scene, reason FROM excluded_scenes WHERE dataset = ?1");
+  s.Bind(1, dataset);
+  std::map<std::string, std::string> result;
+  while (s.Step()) result[s.ColumnText(0)] = s.ColumnText(1);
+  return result;
 }
 
 }  // namespace xvc

@@ -115,14 +115,17 @@ struct StageRunRecord {
 
 class Catalogue {
  public:
-  static constexpr int kSchemaVersion = 3;
+  static constexpr int kSchemaVersion = 4;
 
   // kCreate: ingest and import start catalogues; kExisting: every later stage, so that a mistyped
   // --catalogue is an error naming the path instead of an empty new file and "0 units".
-  enum class OpenMode { kCreate, kExisting };
+  // kReadOnly: readers (the report), which work on a catalogue on read-only media or owned by
+  // someone else; it must be at kSchemaVersion already (migrating writes).
+  enum class OpenMode { kCreate, kExisting, kReadOnly };
 
   // Opens (or, with kCreate, creates) the catalogue and migrates it to kSchemaVersion. Throws when
-  // the file is missing (kExisting), newer than this build or not an xvc catalogue.
+  // the file is missing (kExisting, kReadOnly), newer than this build or not an xvc catalogue, and
+  // with kReadOnly when it is older.
   explicit Catalogue(const std::string& path, OpenMode mode = OpenMode::kCreate);
 
   Database& db() { return db_; }
@@ -166,6 +169,22 @@ class Catalogue {
   std::vector<CropPairRecord> CropPairs(int64_t scene_id);
   // Sets path1 and path2 of these crops.
   void SetCropPaths(const std::vector<CropRecord>& crops);
+
+  // Files xvc wrote (absolute paths), recorded before they are written, so that cleaning up may
+  // remove what xvc wrote and nothing else. `dataset`/`scene` name the unit that wrote them.
+  void RecordWrittenFiles(const std::string& dataset, const std::string& scene,
+                          const std::vector<std::string>& paths);
+  // The recorded files whose path starts with `prefix`, of one unit (both names non-empty) or of
+  // all units (both empty).
+  std::vector<std::string> WrittenFiles(const std::string& prefix, const std::string& dataset = "",
+                                        const std::string& scene = "");
+  bool IsWrittenFile(const std::string& path);
+  void ForgetWrittenFiles(const std::vector<std::string>& paths);
+
+  // The scenes a dataset's manifest excluded (benchmark test scenes, exclude_scenes) and why.
+  void SetExcludedScenes(const std::string& dataset,
+                         const std::map<std::string, std::string>& reasons);
+  std::map<std::string, std::string> ExcludedScenes(const std::string& dataset);
 
   std::optional<StageRunRecord> FindStageRun(const std::string& stage, const std::string& unit);
   void RecordStageRun(const StageRunRecord& run);

@@ -1,10 +1,16 @@
 #include "stages/runtime/crops_stages.h"
 
+#include <fcntl.h>
+#include <signal.h>
 #include <spdlog/spdlog.h>
+#include <sys/file.h>
 #include <tbb/parallel_for.h>
+#include <unistd.h>
 
 #include <atomic>
+#include <cerrno>
 #include <chrono>
+#include <cstring>
 #include <filesystem>
 #include <mutex>
 #include <opencv2/imgcodecs.hpp>
@@ -18,6 +24,7 @@
 #include "geometry/file_util.h"
 #include "geometry/image_check.h"
 #include "geometry/mesh.h"
+#include "stages/runtime/json_text.h"
 #include "stages/runtime/scene_tracks.h"
 
 namespace xvc {
@@ -60,11 +67,6 @@ std::string CountsText(const std::map<std::string, int>& counts) {
 bool IsPinhole(const ImageRecord& image) {
   return (image.camera_model == "PINHOLE" && image.params.size() == 4) ||
          (image.camera_model == "SIMPLE_PINHOLE" && image.params.size() == 3);
-}
-
-bool IsTemporary(const std::string& name) {
-  static const std::regex pattern(R"(.*\.tmp\.[0-9]+$)");
-  return std::regex_match(name, pattern);
 }
 
 }  // namespace
@@ -166,6 +168,7 @@ PairCropOutcome CutPairCrops(const CropsStageOptions& options, const std::string
       int width = 0, height = 0;
       if (use_matching) {
         cv::Mat& grey = image == &image1 ? grey1 : grey2;
+        RequireRegularFile(path);
         grey = cv::imread(path, cv::IMREAD_GRAYSCALE | cv::IMREAD_IGNORE_ORIENTATION);
         if (grey.empty()) throw DataError(path, "", "cannot decode the image");
         width = grey.cols;
@@ -477,17 +480,101 @@ nlohmann::json ExtractOptions::ToJson() const {
           {"jpeg_quality", jpeg_quality}};
 }
 
+namespace {
+
+// The listing parts of every catalogue that extracted into `out`, one file per catalogue, so that
+// shards and separate catalogues sharing an output folder each contribute their crops and
+// listing.txt is their union.
+fs::path ListingPartsDir(const fs::path& out) { return out / ".xvc-listings"; }
+fs::path ListingPart(const fs::path& out, const std::string& catalogue_path) {
+  const std::string key =
+      HashHex(fs::weakly_canonical(fs::absolute(catalogue_path)).lexically_normal().string());
+  return ListingPartsDir(out) / ("catalogue-" + key + ".txt");
+}
+
+// Holds an exclusive flock on <out>/.xvc-listings/lock while listing parts are rewritten.
+class ListingLock {
+ public:
+  explicit ListingLock(const fs::path& out) {
+    fs::create_directories(ListingPartsDir(out));
+    const std::string path = (ListingPartsDir(out) / "lock").string();
+    fd_ = ::open(path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
+    if (fd_ < 0) throw DataError(path, "", std::string("cannot open: ") + std::strerror(errno));
+    while (::flock(fd_, LOCK_EX) != 0) {
+      if (errno != EINTR) {
+        const int error = errno;
+        ::close(fd_);
+        throw DataError(path, "", std::string("cannot lock: ") + std::strerror(error));
+      }
+    }
+  }
+  ~ListingLock() {
+    ::flock(fd_, LOCK_UN);
+    ::close(fd_);
+  }
+  ListingLock(const ListingLock&) = delete;
+  ListingLock& operator=(const ListingLock&) = delete;
+
+ private:
+  int fd_ = -1;
+};
+
+// The extracted crops under `out` (both files recorded), sorted by stem: (stem relative to out,
+// path1, path2).
+struct ExtractedCrop {
+  std::string stem, path1, path2;
+};
+std::vector<ExtractedCrop> ExtractedUnder(Catalogue* catalogue, const std::string& out,
+                                          const std::string& dataset) {
+  const std::string prefix = (fs::path(out) / "").string();
+  Statement s = catalogue->db().Prepare(
+      "SELECT c.path1, c.path2 FROM crops c JOIN pairs p USING (pair_id) JOIN scenes s ON "
+      "s.scene_id = p.scene_id JOIN datasets d ON d.dataset_id = s.dataset_id WHERE c.path1 IS "
+      "NOT NULL AND c.path2 IS NOT NULL AND (?1 = '' OR d.name = ?1)");
+  s.Bind(1, dataset);
+  std::vector<ExtractedCrop> result;
+  while (s.Step()) {
+    ExtractedCrop crop{"", s.ColumnText(0), s.ColumnText(1)};
+    if (crop.path1.rfind(prefix, 0) != 0 || crop.path1.size() < prefix.size() + 6) continue;
+    crop.stem = crop.path1.substr(prefix.size(), crop.path1.size() - prefix.size() - 6);
+    result.push_back(std::move(crop));
+  }
+  std::sort(result.begin(), result.end(),
+            [](const ExtractedCrop& a, const ExtractedCrop& b) { return a.stem < b.stem; });
+  result.erase(
+      std::unique(result.begin(), result.end(),
+                  [](const ExtractedCrop& a, const ExtractedCrop& b) { return a.stem == b.stem; }),
+      result.end());
+  return result;
+}
+
+// Removes the temporaries an interrupted run of xvc left under `out`: "<file>.tmp.<pid>" where
+// <file> is a file xvc records (or a listing file) and no process <pid> runs. Nothing else.
+void RemoveOwnTemporaries(Catalogue* catalogue, const fs::path& out) {
+  static const std::regex pattern(R"((.*)\.tmp\.([0-9]+)$)");
+  for (const auto& entry : fs::recursive_directory_iterator(out)) {
+    if (!entry.is_regular_file()) continue;
+    const std::string path = entry.path().string();
+    std::smatch match;
+    if (!std::regex_match(path, match, pattern)) continue;
+    const fs::path base = match[1].str();
+    const bool ours = catalogue->IsWrittenFile(base.string()) || base == out / "listing.txt" ||
+                      base.parent_path() == ListingPartsDir(out);
+    if (!ours) continue;
+    const long pid = std::strtol(match[2].str().c_str(), nullptr, 10);
+    if (pid > 0 && pid != ::getpid() && ::kill(static_cast<pid_t>(pid), 0) == 0) continue;
+    SPDLOG_INFO("removing the temporary {} left by an interrupted run", path);
+    fs::remove(entry.path());
+  }
+}
+
+}  // namespace
+
 StageSummary RunExtract(const ExtractOptions& options, const CommonStageOptions& common) {
   Catalogue catalogue(common.catalogue, Catalogue::OpenMode::kExisting);
   const fs::path out = fs::absolute(options.out).lexically_normal();
   fs::create_directories(out);
-  // Temporaries left by a killed run: never listed, safe to drop.
-  for (const auto& entry : fs::recursive_directory_iterator(out)) {
-    if (entry.is_regular_file() && IsTemporary(entry.path().filename().string())) {
-      SPDLOG_INFO("removing the temporary {} left by an interrupted run", entry.path().string());
-      fs::remove(entry.path());
-    }
-  }
+  RemoveOwnTemporaries(&catalogue, out);
   std::map<std::string, DatasetRecord> datasets;
   for (const DatasetRecord& d : catalogue.Datasets()) datasets[d.name] = d;
 
@@ -508,32 +595,50 @@ StageSummary RunExtract(const ExtractOptions& options, const CommonStageOptions&
         std::unordered_map<int64_t, bool> reversed;
         for (const CropPairRecord& p : catalogue.CropPairs(unit.scene_id))
           reversed[p.pair_id] = p.reversed;
+        // The pair's two images in extraction order.
+        auto images_of = [&](const PairRecord& pair) {
+          const bool swap = reversed.count(pair.pair_id) && reversed.at(pair.pair_id);
+          return std::make_pair(&images.at(swap ? pair.image2_id : pair.image1_id),
+                                &images.at(swap ? pair.image1_id : pair.image2_id));
+        };
 
-        // Crops grouped by pair: each pair's two images are decoded once.
+        // Crops grouped by pair: each pair's two images are decoded once. Every file this unit
+        // may write is recorded before it is written.
         std::vector<std::vector<size_t>> groups;
+        std::vector<std::string> stems(crops.size()), planned;
         {
           std::map<int64_t, std::vector<size_t>> by_pair;
           for (size_t k = 0; k < crops.size(); ++k) {
             crops[k].path1.clear();
             crops[k].path2.clear();
-            if (pair_of.count(crops[k].pair_id) && pair_of.at(crops[k].pair_id).selected)
-              by_pair[crops[k].pair_id].push_back(k);
+            const auto pair = pair_of.find(crops[k].pair_id);
+            if (pair == pair_of.end() || !pair->second.selected) continue;
+            by_pair[crops[k].pair_id].push_back(k);
+            const auto [image1, image2] = images_of(pair->second);
+            stems[k] = CropFileStem(unit.dataset, unit.scene, image1->path, image2->path,
+                                    crops[k].rect1, crops[k].rect2, crops[k].rotation_deg);
+            planned.push_back((out / stems[k]).string() + "_1.jpg");
+            planned.push_back((out / stems[k]).string() + "_2.jpg");
           }
           for (auto& [pair_id, members] : by_pair) groups.push_back(std::move(members));
+          Transaction transaction(&catalogue.db());
+          catalogue.RecordWrittenFiles(unit.dataset, unit.scene, planned);
+          transaction.Commit();
         }
         std::atomic<int> written{0};
         Progress progress("extract " + unit.name + " pairs", static_cast<int64_t>(groups.size()),
                           common.progress);
         tbb::parallel_for(size_t{0}, groups.size(), [&](size_t g) {
           progress.Tick();
-          const PairRecord& pair = pair_of.at(crops[groups[g][0]].pair_id);
-          const bool swap = reversed.count(pair.pair_id) && reversed.at(pair.pair_id);
-          const ImageRecord& image1 = images.at(swap ? pair.image2_id : pair.image1_id);
-          const ImageRecord& image2 = images.at(swap ? pair.image1_id : pair.image2_id);
+          const auto [image1, image2] = images_of(pair_of.at(crops[groups[g][0]].pair_id));
           cv::Mat pixels[2];
           int k = 0;
-          for (const ImageRecord* image : {&image1, &image2}) {
+          for (const ImageRecord* image : {image1, image2}) {
             const std::string path = (fs::path(dataset.root) / image->path).string();
+            if (!fs::is_regular_file(path)) {
+              skips.Add(unit.name, {"unreadable image", path + ": missing or not a regular file"});
+              return;
+            }
             pixels[k] = cv::imread(path, cv::IMREAD_COLOR | cv::IMREAD_IGNORE_ORIENTATION);
             if (pixels[k].empty()) {
               skips.Add(unit.name, {"unreadable image", path + ": cannot decode the image"});
@@ -558,7 +663,7 @@ StageSummary RunExtract(const ExtractOptions& options, const CommonStageOptions&
                         {"crop outside the image", "crop " + std::to_string(crop.crop_id)});
               continue;
             }
-            const std::string stem = (out / CrocoPairPath(crop.crop_id)).string();
+            const std::string stem = (out / stems[index]).string();
             const std::string path1 = stem + "_1.jpg", path2 = stem + "_2.jpg";
             WriteJpegAtomically(path1, PrepareCrop(pixels[0], crop.rect1, 0, options.size),
                                 options.jpeg_quality);
@@ -571,10 +676,26 @@ StageSummary RunExtract(const ExtractOptions& options, const CommonStageOptions&
           }
         });
         progress.Finish();
+        // Files this unit wrote earlier under `out` that no crop of it names any more (the crops
+        // were redone, a pair was deselected, an image became unreadable).
+        std::set<std::string> current;
+        for (const CropRecord& crop : crops) {
+          if (!crop.path1.empty()) current.insert(crop.path1);
+          if (!crop.path2.empty()) current.insert(crop.path2);
+        }
+        std::vector<std::string> stale;
+        for (const std::string& path :
+             catalogue.WrittenFiles((out / "").string(), unit.dataset, unit.scene))
+          if (!current.count(path)) stale.push_back(path);
         const std::string text = std::to_string(written.load()) + " crop pairs written of " +
-                                 std::to_string(crops.size()) + " crops";
-        return [crops = std::move(crops), text](Catalogue& c) {
+                                 std::to_string(crops.size()) + " crops" +
+                                 (stale.empty() ? std::string()
+                                                : ", " + std::to_string(stale.size()) +
+                                                      " stale files of earlier runs removed");
+        return [crops = std::move(crops), stale = std::move(stale), text](Catalogue& c) {
           c.SetCropPaths(crops);
+          for (const std::string& path : stale) fs::remove(path);
+          c.ForgetWrittenFiles(stale);
           return text;
         };
       });
@@ -586,39 +707,31 @@ StageSummary RunExtract(const ExtractOptions& options, const CommonStageOptions&
   return summary;
 }
 
-namespace {
-
-// The extracted crops under `out` (both files recorded), by crop id: (stem relative to out, path1,
-// path2).
-struct ExtractedCrop {
-  std::string stem, path1, path2;
-};
-std::vector<ExtractedCrop> ExtractedUnder(Catalogue* catalogue, const std::string& out,
-                                          const std::string& dataset) {
-  const std::string prefix = (fs::path(out) / "").string();
-  Statement s = catalogue->db().Prepare(
-      "SELECT c.path1, c.path2 FROM crops c JOIN pairs p USING (pair_id) JOIN scenes s ON "
-      "s.scene_id = p.scene_id JOIN datasets d ON d.dataset_id = s.dataset_id WHERE c.path1 IS "
-      "NOT NULL AND c.path2 IS NOT NULL AND (?1 = '' OR d.name = ?1) ORDER BY c.crop_id");
-  s.Bind(1, dataset);
-  std::vector<ExtractedCrop> result;
-  while (s.Step()) {
-    ExtractedCrop crop{"", s.ColumnText(0), s.ColumnText(1)};
-    if (crop.path1.rfind(prefix, 0) != 0 || crop.path1.size() < prefix.size() + 6) continue;
-    crop.stem = crop.path1.substr(prefix.size(), crop.path1.size() - prefix.size() - 6);
-    result.push_back(std::move(crop));
+int WriteListing(Catalogue* catalogue, const std::string& out_arg, const std::string& dataset) {
+  const fs::path out = fs::absolute(out_arg).lexically_normal();
+  ListingLock lock(out);
+  // This catalogue's part, then the union of every part whose two files are on disk.
+  std::string part;
+  for (const ExtractedCrop& crop : ExtractedUnder(catalogue, out.string(), dataset))
+    part += crop.stem + "\n";
+  WriteFileAtomically(ListingPart(out, catalogue->path()).string(), part);
+  std::set<std::string> stems;
+  for (const auto& entry : fs::directory_iterator(ListingPartsDir(out))) {
+    const std::string name = entry.path().filename().string();
+    if (!entry.is_regular_file() || name.rfind("catalogue-", 0) != 0 ||
+        entry.path().extension() != ".txt")
+      continue;
+    for (const std::string& stem : ReadLines(entry.path().string())) {
+      if (stem.empty() || stems.count(stem)) continue;
+      if (fs::is_regular_file(out / (stem + "_1.jpg")) &&
+          fs::is_regular_file(out / (stem + "_2.jpg")))
+        stems.insert(stem);
+    }
   }
-  return result;
-}
-
-}  // namespace
-
-int WriteListing(Catalogue* catalogue, const std::string& out, const std::string& dataset) {
   std::string text = "# pair_path\n";
-  const std::vector<ExtractedCrop> crops = ExtractedUnder(catalogue, out, dataset);
-  for (const ExtractedCrop& crop : crops) text += crop.stem + "\n";
-  WriteFileAtomically((fs::path(out) / "listing.txt").string(), text);
-  return static_cast<int>(crops.size());
+  for (const std::string& stem : stems) text += stem + "\n";
+  WriteFileAtomically((out / "listing.txt").string(), text);
+  return static_cast<int>(stems.size());
 }
 
 ExtractionCheck CheckExtraction(Catalogue* catalogue, const std::string& out_arg, bool prune) {
@@ -635,14 +748,33 @@ ExtractionCheck CheckExtraction(Catalogue* catalogue, const std::string& out_arg
       if (!fs::is_regular_file(path)) check.missing.push_back(path);
     }
   }
+  // Orphans: files this catalogue records as written under `out` that no crop names. Only these
+  // may be pruned; files xvc did not write are reported and left alone.
+  std::vector<std::string> forgotten;
+  for (const std::string& path : catalogue->WrittenFiles((fs::path(out) / "").string())) {
+    if (known.count(path) || !fs::exists(path)) continue;
+    check.orphaned.push_back(path);
+    if (prune) {
+      fs::remove(path);
+      forgotten.push_back(path);
+    }
+  }
+  if (!forgotten.empty()) {
+    Transaction transaction(&catalogue->db());
+    catalogue->ForgetWrittenFiles(forgotten);
+    transaction.Commit();
+  }
   const fs::path listing = fs::path(out) / "listing.txt";
   if (fs::exists(out)) {
-    for (const auto& entry : fs::recursive_directory_iterator(out)) {
-      if (!entry.is_regular_file() || entry.path() == listing) continue;
-      const std::string path = entry.path().lexically_normal().string();
-      if (known.count(path)) continue;
-      check.orphaned.push_back(path);
-      if (prune) fs::remove(entry.path());
+    for (auto it = fs::recursive_directory_iterator(out); it != fs::recursive_directory_iterator();
+         ++it) {
+      if (it->is_directory() && it->path() == ListingPartsDir(out)) {
+        it.disable_recursion_pending();
+        continue;
+      }
+      if (!it->is_regular_file() || it->path() == listing) continue;
+      const std::string path = it->path().lexically_normal().string();
+      if (!known.count(path) && !catalogue->IsWrittenFile(path)) check.foreign.push_back(path);
     }
   }
   if (!fs::exists(listing)) {
@@ -652,13 +784,16 @@ ExtractionCheck CheckExtraction(Catalogue* catalogue, const std::string& out_arg
     for (const std::string& line : ReadLines(listing.string())) {
       if (line.empty() || line[0] == '#') continue;
       listed.insert(line);
-      if (!stems.count(line)) check.listing_problems.push_back("listed but not extracted: " + line);
+      if (!fs::is_regular_file(fs::path(out) / (line + "_1.jpg")) ||
+          !fs::is_regular_file(fs::path(out) / (line + "_2.jpg")))
+        check.listing_problems.push_back("listed but not extracted: " + line);
     }
     for (const std::string& stem : stems)
       if (!listed.count(stem))
         check.listing_problems.push_back("extracted but not listed: " + stem);
   }
   std::sort(check.orphaned.begin(), check.orphaned.end());
+  std::sort(check.foreign.begin(), check.foreign.end());
   return check;
 }
 
@@ -679,19 +814,21 @@ int ExportCropsRelease(Catalogue* catalogue, const std::string& dataset, const s
   if (!catalogue->FindDataset(name))
     throw std::invalid_argument("no dataset '" + name + "' in " + catalogue->path());
   Statement s = catalogue->db().Prepare(
-      "SELECT c.pair_id, i1.path, i2.path, COALESCE(cp.reversed, 0), COALESCE(cp.rotation, "
-      "c.rotation), l1, r1, t1, b1, l2, r2, t2, b2 FROM crops c JOIN pairs p USING (pair_id) "
+      "SELECT c.pair_id, i1.path, i2.path, COALESCE(cp.reversed, 0), c.rotation, l1, r1, t1, "
+      "b1, l2, r2, t2, b2 FROM crops c JOIN pairs p USING (pair_id) "
       "JOIN images i1 ON i1.image_id = p.image1_id JOIN images i2 ON i2.image_id = p.image2_id "
       "JOIN scenes s ON s.scene_id = p.scene_id JOIN datasets d ON d.dataset_id = s.dataset_id "
       "LEFT JOIN crop_pairs cp ON cp.pair_id = c.pair_id WHERE p.selected = 1 AND d.name = ?1 "
       "ORDER BY s.name, p.pair_id, c.crop_id");
   s.Bind(1, name);
   std::vector<ReleaseCropPair> pairs;
-  int64_t last_pair = -1;
+  // One header per run of crops of the same pair and rotation (crops carry their own rotation).
+  int64_t last_pair = -1, last_rotation = 0;
   int lines = 0;
   while (s.Step()) {
-    if (s.ColumnInt(0) != last_pair) {
+    if (s.ColumnInt(0) != last_pair || s.ColumnInt(4) != last_rotation) {
       last_pair = s.ColumnInt(0);
+      last_rotation = s.ColumnInt(4);
       ReleaseCropPair pair;
       const bool swap = s.ColumnInt(3) != 0;
       pair.image1 = s.ColumnText(swap ? 2 : 1);
@@ -773,7 +910,14 @@ ImportSummary ImportCropsRelease(Catalogue* catalogue, const ImportCropsOptions&
     std::map<std::pair<int64_t, int64_t>, size_t> pair_index;
     std::vector<PairRecord> records;
     std::vector<CropPairRecord> crop_pairs;
-    std::vector<std::vector<std::pair<CropRect, CropRect>>> crops_of;
+    // Each crop keeps its own header's rotation; a header listing the pair in the other order than
+    // the first one had gets its rectangles swapped and its rotation inverted, so that rect1 is
+    // always on the pair's first image as the stored `reversed` flag says.
+    struct ImportedCrop {
+      CropRect rect1, rect2;
+      int rotation_deg = 0;
+    };
+    std::vector<std::vector<ImportedCrop>> crops_of;
     for (const ReleaseCropPair* pair : scene_pairs) {
       const int64_t a = ids[index_of.at(pair->image1)], b = ids[index_of.at(pair->image2)];
       if (a == b) {
@@ -798,8 +942,14 @@ ImportSummary ImportCropsRelease(Catalogue* catalogue, const ImportCropsOptions&
         crop_pairs.push_back(crop_pair);
         crops_of.emplace_back();
       }
-      auto& list = crops_of[it->second];
-      list.insert(list.end(), pair->crops.begin(), pair->crops.end());
+      const bool flipped = (a > b) != crop_pairs[it->second].reversed;
+      if (flipped) ++summary.headers_flipped;
+      for (const auto& [rect1, rect2] : pair->crops) {
+        if (flipped)
+          crops_of[it->second].push_back({rect2, rect1, InverseQuarterTurn(pair->rotation_deg)});
+        else
+          crops_of[it->second].push_back({rect1, rect2, pair->rotation_deg});
+      }
     }
     catalogue->ReplacePairs(scene_id, records);
     const std::vector<PairRecord> stored = catalogue->Pairs(scene_id);
@@ -809,12 +959,12 @@ ImportSummary ImportCropsRelease(Catalogue* catalogue, const ImportCropsOptions&
     for (size_t k = 0; k < records.size(); ++k) {
       crop_pairs[k].pair_id = pair_id.at({records[k].image1_id, records[k].image2_id});
       crop_pairs[k].num_correspondences = 0;
-      for (const auto& [rect1, rect2] : crops_of[k]) {
+      for (const ImportedCrop& imported : crops_of[k]) {
         CropRecord crop;
         crop.pair_id = crop_pairs[k].pair_id;
-        crop.rect1 = rect1;
-        crop.rect2 = rect2;
-        crop.rotation_deg = crop_pairs[k].rotation_deg;
+        crop.rect1 = imported.rect1;
+        crop.rect2 = imported.rect2;
+        crop.rotation_deg = imported.rotation_deg;
         crop.quality = 1.0;
         crops.push_back(crop);
       }
@@ -824,13 +974,14 @@ ImportSummary ImportCropsRelease(Catalogue* catalogue, const ImportCropsOptions&
                            {"pairs", records.size()},
                            {"crops", crops.size()},
                            {"images_missing", missing}};
-    catalogue->SetSceneInfo(scene_id, info.dump());
+    catalogue->SetSceneInfo(scene_id, JsonText(info));
     catalogue->SetSceneStatus(scene_id, "ok", "", "");
     // Recorded as this unit's crops run, so that xvc-extract's resume logic sees its input.
     StageRunRecord run;
     run.stage = "crops";
     run.unit = options.dataset + "/" + scene_name;
-    run.config = nlohmann::json({{"imported_from", fs::absolute(options.crops).string()}}).dump();
+    run.config =
+        JsonText(nlohmann::json({{"imported_from", fs::absolute(options.crops).string()}}));
     run.config_hash = HashHex(run.config + token_input);
     run.started = run.finished = NowIso8601();
     run.status = "done";

@@ -96,18 +96,24 @@ struct ExtractOptions {
 };
 StageSummary RunExtract(const ExtractOptions& options, const CommonStageOptions& common);
 
-// Writes <out>/listing.txt from the catalogue: every extracted crop under `out`, by crop id.
-// Returns the number of lines.
+// Writes this catalogue's part of <out>/listing.txt (its extracted crops under `out`, sorted by
+// pair path) to <out>/.xvc-listings/, then listing.txt as the sorted union of every catalogue's
+// part whose two files exist, under a file lock: shards and separate catalogues extracting into
+// one folder each add their crops. Returns the number of lines of listing.txt.
 int WriteListing(Catalogue* catalogue, const std::string& out, const std::string& dataset);
 
 struct ExtractionCheck {
-  int crops_extracted = 0;                    // crops whose files the catalogue records under `out`
-  std::vector<std::string> missing;           // recorded in the catalogue, absent on disk
-  std::vector<std::string> orphaned;          // on disk under `out`, unknown to the catalogue
-  std::vector<std::string> listing_problems;  // listing.txt lines that disagree with the catalogue
+  int crops_extracted = 0;           // crops whose files the catalogue records under `out`
+  std::vector<std::string> missing;  // recorded in the catalogue, absent on disk
+  // Written by xvc for this catalogue (recorded in written_files) and named by no crop any more.
+  std::vector<std::string> orphaned;
+  // Neither named by a crop nor recorded as written: never removed, only reported.
+  std::vector<std::string> foreign;
+  std::vector<std::string> listing_problems;  // listing.txt lines that disagree with the files
   bool ok() const { return missing.empty() && orphaned.empty() && listing_problems.empty(); }
 };
-// Compares the catalogue with the files under `out`; with `prune`, removes the orphans.
+// Compares the catalogue with the files under `out`; with `prune`, removes the orphans (and
+// nothing else: xvc removes only the files it recorded as written).
 ExtractionCheck CheckExtraction(Catalogue* catalogue, const std::string& out, bool prune);
 
 // ---- xvc-export / xvc-import-crops ----
@@ -126,6 +132,7 @@ struct ImportCropsOptions {
 };
 struct ImportSummary {
   int scenes = 0, pairs = 0, crops = 0, images = 0, images_missing = 0;
+  int headers_flipped = 0;  // headers naming a pair in the other order than its first header
 };
 // One transaction per scene; rerunning replaces the scenes it names.
 ImportSummary ImportCropsRelease(Catalogue* catalogue, const ImportCropsOptions& options);

@@ -3,6 +3,7 @@
 #include <filesystem>
 
 #include "geometry/error.h"
+#include "stages/runtime/json_text.h"
 #include "stages/runtime/manifest.h"
 #include "stages/runtime/sfm_ingest.h"
 #include "stages/runtime/stages.h"
@@ -61,7 +62,7 @@ UnitWriter ArkitScenesUnit(const DatasetManifest& manifest, const WorkUnit& unit
   return [=, name = manifest.name](Catalogue& c) {
     c.UpsertScene(c.FindDataset(name)->dataset_id, unit.scene, unit.scene, geometry);
     c.ReplaceImages(unit.scene_id, images);
-    c.SetSceneInfo(unit.scene_id, info.dump());
+    c.SetSceneInfo(unit.scene_id, JsonText(info));
     return message;
   };
 }
@@ -70,11 +71,16 @@ UnitWriter SfmUnitWriter(const DatasetManifest& manifest, const WorkUnit& unit, 
                          const SfmIngestOptions& options) {
   IngestedScene scene = ReadSfmUnit(manifest, sfm, options);
   const std::string message =
-      std::to_string(scene.images.size()) + " images from " + sfm.model_path;
+      std::to_string(scene.images.size()) + " images from " +
+      (sfm.kapture_roots.empty() ? sfm.model_path
+                                 : std::to_string(sfm.kapture_roots.size()) + " kapture roots");
+  // A scene group has no single geometry file: its 3D points and tracks are per root (frustum
+  // visibility and image matching need none).
+  const std::string geometry = sfm.kapture_roots.empty() ? sfm.model_path : "";
   return [=, name = manifest.name, scene = std::move(scene)](Catalogue& c) {
-    c.UpsertScene(c.FindDataset(name)->dataset_id, unit.scene, sfm.scene_path, sfm.model_path);
+    c.UpsertScene(c.FindDataset(name)->dataset_id, unit.scene, sfm.scene_path, geometry);
     c.ReplaceImages(unit.scene_id, scene.images);
-    c.SetSceneInfo(unit.scene_id, scene.info.dump());
+    c.SetSceneInfo(unit.scene_id, JsonText(scene.info));
     return message;
   };
 }
@@ -129,11 +135,17 @@ StageSummary RunIngest(const IngestOptions& options, const CommonStageOptions& c
       }
       const SfmUnit& sfm = sfm_units.at(unit.scene);
       const fs::path model = root / sfm.model_path;
-      if (manifest.kind == "kapture")
-        return FilesFingerprint({(model / "sensors" / "sensors.txt").string(),
-                                 (model / "sensors" / "rigs.txt").string(),
-                                 (model / "sensors" / "trajectories.txt").string(),
-                                 (model / "sensors" / "records_camera.txt").string()});
+      if (manifest.kind == "kapture") {
+        std::vector<std::string> files;
+        for (const std::string& kapture_root : sfm.kapture_roots.empty()
+                                                   ? std::vector<std::string>{sfm.model_path}
+                                                   : sfm.kapture_roots) {
+          for (const char* name :
+               {"sensors.txt", "rigs.txt", "trajectories.txt", "records_camera.txt"})
+            files.push_back((root / kapture_root / "sensors" / name).string());
+        }
+        return FilesFingerprint(files);
+      }
       return FilesFingerprint({(model / "cameras.bin").string(), (model / "images.bin").string(),
                                (model / "cameras.txt").string(), (model / "images.txt").string(),
                                (root / sfm.images_path).string()});
@@ -142,6 +154,26 @@ StageSummary RunIngest(const IngestOptions& options, const CommonStageOptions& c
       Transaction transaction(&catalogue.db());
       const int64_t dataset_id =
           catalogue.UpsertDataset(manifest.name, manifest.kind, manifest.root);
+      // Excluded scenes (benchmark test scenes, exclude_scenes) are never mined: recorded for the
+      // report, and removed with everything computed from them if an earlier run ingested them.
+      catalogue.SetExcludedScenes(manifest.name, manifest.excluded);
+      for (const auto& [folder, reason] : manifest.excluded)
+        SPDLOG_INFO("{}/{}: not mined: {}", manifest.name, folder, reason);
+      for (const SceneRecord& scene : catalogue.Scenes(manifest.name)) {
+        const std::string folder = scene.name.substr(0, scene.name.find('/'));
+        if (!manifest.excluded.count(folder) || !UnitSelected(common, manifest.name, scene.name))
+          continue;
+        SPDLOG_WARN("{}: now excluded ({}); its images, pairs and crops are removed from {}",
+                    scene.Unit(), manifest.excluded.at(folder), catalogue.path());
+        catalogue.db()
+            .Prepare("DELETE FROM scenes WHERE scene_id = ?1")
+            .Bind(1, scene.scene_id)
+            .Run();
+        catalogue.db()
+            .Prepare("DELETE FROM stage_runs WHERE unit = ?1")
+            .Bind(1, scene.Unit())
+            .Run();
+      }
       // Only this invocation's units get a row: a shard's catalogue holds its own scenes and no
       // others.
       for (const IngestUnit& u : expanded) {

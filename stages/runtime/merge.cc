@@ -24,14 +24,61 @@ MergeSummary MergeCatalogues(const std::string& target, const std::vector<std::s
     db.Prepare("ATTACH DATABASE ?1 AS src").Bind(1, input).Run();
     try {
       Transaction transaction(&db);
+      // Datasets: matched by name; the same name with another root or kind is another dataset,
+      // not a shard of this one.
+      {
+        Statement datasets = db.Prepare(
+            "SELECT s.name, s.kind, s.root, m.kind, m.root FROM src.datasets s JOIN main.datasets "
+            "m ON m.name = s.name WHERE m.root != s.root OR m.kind != s.kind");
+        if (datasets.Step()) {
+          throw std::runtime_error(
+              input + ": dataset '" + datasets.ColumnText(0) + "' is " + datasets.ColumnText(1) +
+              " at " + datasets.ColumnText(2) + " there but " + datasets.ColumnText(3) + " at " +
+              datasets.ColumnText(4) + " in " + target +
+              "; shards of one dataset share its root (rename one dataset in its manifest to "
+              "keep both)");
+        }
+      }
       db.Execute(
           "INSERT INTO datasets(name, kind, root) SELECT name, kind, root FROM src.datasets WHERE "
-          "true "
-          "ON CONFLICT(name) DO UPDATE SET kind = excluded.kind, root = excluded.root");
+          "true ON CONFLICT(name) DO NOTHING");
       {
         Statement datasets = db.Prepare("SELECT COUNT(*) FROM src.datasets");
         datasets.Step();
         summary.datasets += static_cast<int>(datasets.ColumnInt(0));
+      }
+      // Which of the input's scenes replace the target's: every new scene; not a failed one over
+      // a good one; not one whose stage runs are the target's already (the same results, merged
+      // before: merging again changes nothing, ids included).
+      db.Execute("CREATE TEMP TABLE take (src_id INTEGER PRIMARY KEY, unit TEXT NOT NULL)");
+      {
+        auto runs_of = [&](const char* schema, const std::string& unit) {
+          Statement runs = db.Prepare(std::string("SELECT stage || ' ' || run_token FROM ") +
+                                      schema + ".stage_runs WHERE unit = ?1 ORDER BY 1");
+          runs.Bind(1, unit);
+          std::vector<std::string> tokens;
+          while (runs.Step()) tokens.push_back(runs.ColumnText(0));
+          return tokens;
+        };
+        Statement scenes = db.Prepare(
+            "SELECT s.scene_id, sd.name || '/' || s.name, s.status, m.status FROM src.scenes s "
+            "JOIN src.datasets sd USING (dataset_id) JOIN main.datasets md ON md.name = sd.name "
+            "LEFT JOIN main.scenes m ON m.dataset_id = md.dataset_id AND m.name = s.name");
+        Statement take = db.Prepare("INSERT INTO temp.take VALUES (?1, ?2)");
+        while (scenes.Step()) {
+          const std::string unit = scenes.ColumnText(1);
+          if (!scenes.ColumnIsNull(3)) {
+            if (scenes.ColumnText(2) == "failed" && scenes.ColumnText(3) == "ok") {
+              summary.kept_over_failed.push_back(unit);
+              continue;
+            }
+            if (runs_of("src", unit) == runs_of("main", unit)) {
+              ++summary.scenes_unchanged;
+              continue;
+            }
+          }
+          take.Bind(1, scenes.ColumnInt(0)).Bind(2, unit).Run();
+        }
       }
       // Scene id map: src scene -> target scene (replacing any existing scene of the same name).
       db.Execute("CREATE TEMP TABLE scene_map (src_id INTEGER PRIMARY KEY, dst_id INTEGER)");
@@ -39,23 +86,20 @@ MergeSummary MergeCatalogues(const std::string& target, const std::vector<std::s
       db.Execute(
           "DELETE FROM main.scenes WHERE scene_id IN (SELECT m.scene_id FROM main.scenes m "
           "JOIN main.datasets md ON md.dataset_id = m.dataset_id JOIN src.scenes s ON s.name = "
-          "m.name "
+          "m.name JOIN temp.take t ON t.src_id = s.scene_id "
           "JOIN src.datasets sd ON sd.dataset_id = s.dataset_id AND sd.name = md.name)");
-      db.Execute(
-          "DELETE FROM main.stage_runs WHERE unit IN (SELECT sd.name || '/' || s.name FROM "
-          "src.scenes s "
-          "JOIN src.datasets sd USING (dataset_id))");
+      db.Execute("DELETE FROM main.stage_runs WHERE unit IN (SELECT unit FROM temp.take)");
       db.Execute(
           "INSERT INTO main.scenes(dataset_id, name, path, geometry_path, status, failed_stage, "
           "failure_reason, info) "
           "SELECT md.dataset_id, s.name, s.path, s.geometry_path, s.status, s.failed_stage, "
           "s.failure_reason, s.info "
-          "FROM src.scenes s JOIN src.datasets sd USING (dataset_id) JOIN main.datasets md ON "
-          "md.name = sd.name "
+          "FROM src.scenes s JOIN temp.take t ON t.src_id = s.scene_id JOIN src.datasets sd "
+          "USING (dataset_id) JOIN main.datasets md ON md.name = sd.name "
           "ORDER BY sd.name, s.name");
       db.Execute(
-          "INSERT INTO scene_map SELECT s.scene_id, m.scene_id FROM src.scenes s JOIN src.datasets "
-          "sd USING (dataset_id) "
+          "INSERT INTO scene_map SELECT s.scene_id, m.scene_id FROM src.scenes s JOIN temp.take t "
+          "ON t.src_id = s.scene_id JOIN src.datasets sd USING (dataset_id) "
           "JOIN main.datasets md ON md.name = sd.name JOIN main.scenes m ON m.dataset_id = "
           "md.dataset_id AND m.name = s.name");
       summary.scenes += db.Changes();
@@ -96,8 +140,8 @@ MergeSummary MergeCatalogues(const std::string& target, const std::vector<std::s
           "c.num_correspondences, c.reversed, c.num_verified, c.shared_tracks FROM "
           "src.crop_pairs c JOIN "
           "pair_map pm ON pm.src_id = c.pair_id ORDER BY c.pair_id");
-      // Crop ids are renumbered; the extracted files keep their paths (they stay where the shard
-      // wrote them).
+      // Crop ids of the scenes taken are new; the extracted files keep their paths (they stay
+      // where the shard wrote them, and are named after what the crops are).
       db.Execute(
           "INSERT INTO main.crops(pair_id, l1, t1, r1, b1, l2, t2, r2, b2, rotation, quality, "
           "support, true_share, path1, path2, track_precision, track_covisible, track_count, "
@@ -107,13 +151,27 @@ MergeSummary MergeCatalogues(const std::string& target, const std::vector<std::s
           "src.crops c JOIN pair_map pm "
           "ON pm.src_id = c.pair_id ORDER BY c.crop_id");
       summary.crops += db.Changes();
+      // Stage runs of the scenes taken, and of units that are no scene of the input (kept when
+      // the target has them already).
       db.Execute(
           "INSERT INTO main.stage_runs(stage, unit, config_hash, config, started, finished, "
           "status, message, run_token) "
           "SELECT stage, unit, config_hash, config, started, finished, status, message, run_token "
-          "FROM "
-          "src.stage_runs ORDER BY run_id");
+          "FROM src.stage_runs r WHERE unit IN (SELECT unit FROM temp.take) OR unit NOT IN "
+          "(SELECT sd.name || '/' || s.name FROM src.scenes s JOIN src.datasets sd USING "
+          "(dataset_id)) ORDER BY run_id ON CONFLICT(stage, unit) DO NOTHING");
       summary.stage_runs += db.Changes();
+      // The files the taken scenes' extraction wrote.
+      db.Execute(
+          "INSERT INTO main.written_files(path, dataset, scene, recorded) SELECT path, dataset, "
+          "scene, recorded FROM src.written_files WHERE dataset || '/' || scene IN (SELECT unit "
+          "FROM temp.take) ON CONFLICT(path) DO UPDATE SET dataset = excluded.dataset, scene = "
+          "excluded.scene");
+      db.Execute("DROP TABLE temp.take");
+      db.Execute(
+          "INSERT INTO main.excluded_scenes(dataset, scene, reason) SELECT dataset, scene, reason "
+          "FROM src.excluded_scenes WHERE true ON CONFLICT(dataset, scene) DO UPDATE SET reason = "
+          "excluded.reason");
       db.Execute("DROP TABLE temp.scene_map");
       db.Execute("DROP TABLE temp.image_map");
       db.Execute("DROP TABLE temp.pair_map");

@@ -12,6 +12,7 @@
 #include "geometry/embree_scene.h"
 #include "geometry/file_util.h"
 #include "geometry/render.h"
+#include "stages/runtime/json_text.h"
 
 namespace xvc {
 namespace fs = std::filesystem;
@@ -96,7 +97,7 @@ StageSummary RunRender(const RenderStageOptions& options) {
   StageSummary summary;
   summary.units = static_cast<int>(options.scenes.size());
   const auto start = std::chrono::steady_clock::now();
-  const std::string config_hash = HashHex(options.ToJson().dump());
+  const std::string config_hash = HashHex(JsonText(options.ToJson()));
   for (const std::string& video_id : options.scenes) {
     const fs::path dir = fs::path(options.root) / video_id;
     const fs::path marker = dir / ".xvc-render.json";
@@ -187,7 +188,7 @@ StageSummary RunRender(const RenderStageOptions& options) {
       done["config_hash"] = config_hash;
       done["vertices"] = room.mesh.NumVertices();
       done["faces"] = room.mesh.NumFaces();
-      WriteFileAtomically(marker.string(), done.dump(2));
+      WriteFileAtomically(marker.string(), JsonText(done, 2));
       SPDLOG_INFO("{}: {} frames, mesh of {} vertices / {} faces", video_id, options.frames,
                   room.mesh.NumVertices(), room.mesh.NumFaces());
       ++summary.done;

@@ -8,6 +8,9 @@
 #include <sstream>
 
 #include "geometry/file_util.h"
+#include "stages/runtime/benchmark_scenes.h"
+#include "stages/runtime/json_text.h"
+#include "stages/runtime/stage.h"
 
 namespace xvc {
 namespace {
@@ -375,9 +378,30 @@ nlohmann::json BuildReport(Catalogue* catalogue, const ReportOptions& options) {
       selected_total += num_selected;
       failed += scene.status != "ok";
     }
+    // Leakage: scenes excluded as benchmark test scenes (not mined), and scenes in the catalogue
+    // whose names are known test scenes (of the kind; any kind for imported crops, whose dataset
+    // kind is unknown), e.g. NAVER's released MegaDepth crops imported here.
+    nlohmann::json leakage = {{"excluded", nlohmann::json::array()},
+                              {"present", nlohmann::json::array()}};
+    for (const auto& [scene, reason] : catalogue->ExcludedScenes(dataset.name))
+      leakage["excluded"].push_back({{"scene", scene}, {"reason", reason}});
+    for (const auto& s : scenes) {
+      const std::string name = s["name"].get<std::string>();
+      const BenchmarkScene* known = BenchmarkSceneOf(dataset.kind, name);
+      if (!known && dataset.kind == kImportedCropsKind) {
+        for (const BenchmarkScene& b : KnownBenchmarkScenes())
+          if (!known) known = BenchmarkSceneOf(b.kind, name);
+      }
+      if (known)
+        leakage["present"].push_back({{"scene", name},
+                                      {"benchmark", known->benchmark},
+                                      {"source", known->source},
+                                      {"selected_pairs", s["selected_pairs"]}});
+    }
     datasets.push_back(
         {{"name", dataset.name},
          {"kind", dataset.kind},
+         {"leakage", leakage},
          {"root", dataset.root},
          {"scenes", scenes},
          {"num_scenes", scenes.size()},
@@ -431,6 +455,32 @@ std::string RenderReportHtml(const nlohmann::json& report) {
          << "</td></tr>\n";
   }
   html << "</table>\n";
+  // Benchmark leakage: known test scenes, excluded or (a leak) in the catalogue.
+  html << "<h2>Benchmark leakage</h2>";
+  bool any_leak_row = false;
+  std::ostringstream rows;
+  for (const auto& d : report["datasets"]) {
+    for (const auto& e : d["leakage"]["excluded"]) {
+      rows << "<tr><td class='l'>" << Escape(d["name"]) << "</td><td class='l'>"
+           << Escape(e["scene"]) << "</td><td class='l'>" << Escape(e["reason"])
+           << "</td><td class='l'>excluded, not mined</td></tr>\n";
+      any_leak_row = true;
+    }
+    for (const auto& p : d["leakage"]["present"]) {
+      rows << "<tr class='failed'><td class='l'>" << Escape(d["name"]) << "</td><td class='l'>"
+           << Escape(p["scene"]) << "</td><td class='l'>test scene of " << Escape(p["benchmark"])
+           << " (" << Escape(p["source"]) << ")</td><td class='l'><b>in the catalogue</b>, "
+           << p["selected_pairs"] << " selected pairs</td></tr>\n";
+      any_leak_row = true;
+    }
+  }
+  if (any_leak_row) {
+    html << "<table><tr><th class='l'>dataset</th><th class='l'>scene</th><th "
+            "class='l'>why</th><th class='l'>state</th></tr>\n"
+         << rows.str() << "</table>\n";
+  } else {
+    html << "<p>No scene of these datasets is a known benchmark test scene.</p>\n";
+  }
   for (const auto& d : report["datasets"]) {
     html << "<h2>" << Escape(d["name"]) << "</h2><div class='plots'>"
          << HistogramSvg(d["histograms"]["iou"], "IoU")
@@ -549,7 +599,7 @@ std::string WriteReport(Catalogue* catalogue, const ReportOptions& options) {
   const nlohmann::json report = BuildReport(catalogue, options);
   const std::string json_path =
       std::filesystem::path(options.html_path).replace_extension(".json").string();
-  WriteFileAtomically(json_path, report.dump(2));
+  WriteFileAtomically(json_path, JsonText(report, 2));
   WriteFileAtomically(options.html_path, RenderReportHtml(report));
   return json_path;
 }

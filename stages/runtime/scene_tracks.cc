@@ -57,6 +57,7 @@ SceneTracks LoadSceneTracks(const DatasetRecord& dataset, const SceneRecord& sce
     std::map<std::pair<std::string, std::string>, std::optional<std::vector<Eigen::Vector2d>>>
         keypoints;
     bool any_projected = false, any_observed = false;
+    std::unordered_map<int64_t, double> max_radius_of;  // image id -> MaxNormalizedRadius()
     for (const auto& track : observations.tracks) {
       if (track.point3d_id >= static_cast<int64_t>(kapture.points3d.size()))
         throw DataError(path + "/reconstruction/observations.txt", "",
@@ -84,8 +85,12 @@ SceneTracks LoadSceneTracks(const DatasetRecord& dataset, const SceneRecord& sce
           any_observed = true;
         } else {
           const ImageRecord& image = *image_of.at(image_id);
-          const auto projected =
-              image.Intrinsics().Project(image.cam_from_world * kapture.points3d[track.point3d_id]);
+          auto radius = max_radius_of.find(image_id);
+          if (radius == max_radius_of.end())
+            radius =
+                max_radius_of.emplace(image_id, image.Intrinsics().MaxNormalizedRadius()).first;
+          const auto projected = image.Intrinsics().Project(
+              image.cam_from_world * kapture.points3d[track.point3d_id], radius->second);
           if (!projected || projected->x() < 0 || projected->y() < 0 ||
               projected->x() >= image.width || projected->y() >= image.height)
             continue;

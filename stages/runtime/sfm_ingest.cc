@@ -5,6 +5,7 @@
 
 #include "geometry/colmap.h"
 #include "geometry/error.h"
+#include "geometry/file_util.h"
 #include "geometry/image_check.h"
 #include "geometry/kapture.h"
 #include "geometry/streetview.h"
@@ -44,6 +45,10 @@ void CheckImageFile(const fs::path& file, int width, int height, bool check) {
 ImageRecord PosedImage(const fs::path& root, const std::string& path,
                        const CameraIntrinsics& camera, const Rigid3d& cam_from_world,
                        const std::string& session, bool check) {
+  if (!StaysUnderBase(path))
+    throw DataError(
+        (root / path).lexically_normal().string(), "",
+        "image path '" + path + "' of the model leaves the dataset root (absolute or with '..')");
   CheckImageFile(root / path, camera.width, camera.height, check);
   ImageRecord image;
   image.path = path;
@@ -155,9 +160,18 @@ std::vector<SfmUnit> ExpandSfmScene(const DatasetManifest& manifest, const std::
     return units;
   }
   if (manifest.kind == "kapture") {
-    units.push_back({folder, folder,
+    const auto group = manifest.scene_groups.find(folder);
+    if (group != manifest.scene_groups.end()) {
+      const std::string& first = group->second.front();
+      SfmUnit unit{folder, first, first, first + "/sensors/records_data", group->second};
+      units.push_back(unit);
+      return units;
+    }
+    units.push_back({folder,
+                     folder,
                      fs::exists(root / folder / "sensors" / "sensors.txt") ? folder : "",
-                     folder + "/sensors/records_data"});
+                     folder + "/sensors/records_data",
+                     {}});
     return units;
   }
   const std::string images = folder + "/images";
@@ -194,39 +208,64 @@ IngestedScene ReadSfmUnit(const DatasetManifest& manifest, const SfmUnit& unit,
   if (manifest.kind == "streetview")
     return ReadStreetViewUnit(root / unit.scene_path, unit.scene_path, options);
   if (manifest.kind == "kapture") {
-    const KaptureDataset kapture = ReadKapture((root / unit.model_path).string());
-    std::vector<KaptureImageRecord> records = kapture.images;
-    std::stable_sort(records.begin(), records.end(),
-                     [](const auto& a, const auto& b) { return a.timestamp < b.timestamp; });
-    int64_t max_timestamp = 0;
-    for (const auto& r : records) max_timestamp = std::max(max_timestamp, r.timestamp);
-    const double seconds_per_tick = max_timestamp > 1e14 ? 1e-6 : max_timestamp > 1e11 ? 1e-3 : 1.0;
-    int session = 0, without_pose = 0, not_cameras = 0;
-    for (size_t k = 0; k < records.size(); ++k) {
-      const KaptureImageRecord& record = records[k];
-      if (k > 0 &&
-          (record.timestamp - records[k - 1].timestamp) * seconds_per_tick > options.session_gap_s)
-        ++session;
-      const auto sensor = kapture.sensors.find(record.device_id);
-      if (sensor == kapture.sensors.end() || !sensor->second.camera) {
-        ++not_cameras;
-        continue;
+    // One root, or every root of a scene group (each its own sessions, named after the root).
+    const bool grouped = !unit.kapture_roots.empty();
+    const std::vector<std::string> roots =
+        grouped ? unit.kapture_roots : std::vector<std::string>{unit.model_path};
+    size_t num_records = 0, num_points = 0;
+    int sessions = 0, without_pose = 0, not_cameras = 0;
+    nlohmann::json per_root = nlohmann::json::array();
+    for (const std::string& kapture_root : roots) {
+      if (!fs::exists(root / kapture_root / "sensors" / "sensors.txt"))
+        throw DataError((root / kapture_root).string(), "",
+                        "not a kapture root (sensors/sensors.txt is missing)");
+      const KaptureDataset kapture = ReadKapture((root / kapture_root).string());
+      const std::string images_path =
+          grouped ? kapture_root + "/sensors/records_data" : unit.images_path;
+      const std::string session_prefix = grouped ? kapture_root : unit.scene;
+      std::vector<KaptureImageRecord> records = kapture.images;
+      std::stable_sort(records.begin(), records.end(),
+                       [](const auto& a, const auto& b) { return a.timestamp < b.timestamp; });
+      int64_t max_timestamp = 0;
+      for (const auto& r : records) max_timestamp = std::max(max_timestamp, r.timestamp);
+      const double seconds_per_tick = max_timestamp > 1e14   ? 1e-6
+                                      : max_timestamp > 1e11 ? 1e-3
+                                                             : 1.0;
+      int session = 0;
+      const size_t images_before = scene.images.size();
+      for (size_t k = 0; k < records.size(); ++k) {
+        const KaptureImageRecord& record = records[k];
+        if (k > 0 && (record.timestamp - records[k - 1].timestamp) * seconds_per_tick >
+                         options.session_gap_s)
+          ++session;
+        const auto sensor = kapture.sensors.find(record.device_id);
+        if (sensor == kapture.sensors.end() || !sensor->second.camera) {
+          ++not_cameras;
+          continue;
+        }
+        const auto pose = kapture.SensorFromWorld(record.timestamp, record.device_id);
+        if (!pose) {
+          ++without_pose;
+          continue;
+        }
+        ImageRecord image =
+            PosedImage(root, images_path + "/" + record.image_path, *sensor->second.camera, *pose,
+                       session_prefix + "#" + std::to_string(session), options.check_images);
+        image.timestamp_s = record.timestamp * seconds_per_tick;
+        scene.images.push_back(image);
       }
-      const auto pose = kapture.SensorFromWorld(record.timestamp, record.device_id);
-      if (!pose) {
-        ++without_pose;
-        continue;
-      }
-      ImageRecord image =
-          PosedImage(root, unit.images_path + "/" + record.image_path, *sensor->second.camera,
-                     *pose, unit.scene + "#" + std::to_string(session), options.check_images);
-      image.timestamp_s = record.timestamp * seconds_per_tick;
-      scene.images.push_back(image);
+      num_records += records.size();
+      num_points += kapture.points3d.size();
+      sessions += records.empty() ? 0 : session + 1;
+      per_root.push_back({{"root", kapture_root},
+                          {"records", records.size()},
+                          {"images", scene.images.size() - images_before},
+                          {"sessions", records.empty() ? 0 : session + 1}});
     }
-    scene.info = {
-        {"records", records.size()},           {"without_pose", without_pose},
-        {"not_a_camera", not_cameras},         {"sessions", records.empty() ? 0 : session + 1},
-        {"points3d", kapture.points3d.size()}, {"images", scene.images.size()}};
+    scene.info = {{"records", num_records},      {"without_pose", without_pose},
+                  {"not_a_camera", not_cameras}, {"sessions", sessions},
+                  {"points3d", num_points},      {"images", scene.images.size()}};
+    if (grouped) scene.info["kapture_roots"] = per_root;
   } else {
     const ColmapModel model = ReadColmapModel((root / unit.model_path).string());
     for (const auto& [id, colmap_image] : model.images) {

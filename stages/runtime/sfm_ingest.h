@@ -8,7 +8,10 @@
 //              <scene>/sparse/<k>/ (one unit "<scene>/<k>" each);
 //   kapture:   <root>/<scene>/ is a kapture root (sensors/, reconstruction/), one unit "<scene>";
 //   images are
-//              sensors/records_data/<path>; cameras on rigs get rig pose x sensor_from_rig.
+//              sensors/records_data/<path>; cameras on rigs get rig pose x sensor_from_rig. A
+//              manifest's scene_groups make one unit of several kapture roots (a building's
+//              mapping and query sessions): images "<kapture root>/sensors/records_data/<path>",
+//              sessions "<kapture root>#<n>", so pairs across roots are cross-session.
 // The capture session of a kapture image: images sorted by timestamp start a new session after a
 // gap longer than `session_gap_s`; timestamps are taken as microseconds above 1e14, milliseconds
 // above 1e11, else seconds (NAVER's IndoorVL uses 16-digit microseconds). COLMAP and MegaDepth
@@ -39,6 +42,9 @@ struct SfmUnit {
   std::string
       model_path;  // relative to the root: the COLMAP model folder or the kapture root ("" if none)
   std::string images_path;  // relative to the root
+  // kapture scene groups: every kapture root of the scene (model_path is the first); empty for a
+  // scene of one root.
+  std::vector<std::string> kapture_roots;
 };
 
 // The units of one manifest scene folder. A folder without any model yields one unit with an empty

@@ -78,8 +78,8 @@ std::string SfmStageOptions::Check() const {
   std::ostringstream problem;
   if (images.empty()) problem << "images (the photo folder) is required; ";
   if (root.empty()) problem << "root (the dataset root to write) is required; ";
-  if (scene.empty() || scene.find('/') != std::string::npos)
-    problem << "scene must be one folder name; ";
+  if (scene.find('/') != std::string::npos || !StaysUnderBase(scene))
+    problem << "scene must be one folder name below the root (not '" << scene << "'); ";
   if (matcher != "exhaustive" && matcher != "sequential")
     problem << "matcher must be exhaustive or sequential; ";
   if (!FindCameraModel(camera_model))

@@ -1,12 +1,39 @@
 #include "stages/runtime/sqlite.h"
 
+#include <unistd.h>
+
+#include <cstdio>
+#include <filesystem>
 #include <stdexcept>
 
 namespace xvc {
 
-Database::Database(const std::string& path, bool create) : path_(path) {
-  const int flags = SQLITE_OPEN_READWRITE | (create ? SQLITE_OPEN_CREATE : 0) | SQLITE_OPEN_NOMUTEX;
-  if (sqlite3_open_v2(path.c_str(), &db_, flags, nullptr) != SQLITE_OK) {
+Database::Database(const std::string& path, bool create, bool read_only) : path_(path) {
+  int flags = (read_only ? SQLITE_OPEN_READONLY
+                         : SQLITE_OPEN_READWRITE | (create ? SQLITE_OPEN_CREATE : 0)) |
+              SQLITE_OPEN_NOMUTEX;
+  std::string name = path;
+  if (read_only) {
+    const std::string folder = std::filesystem::path(path).parent_path().string();
+    if (::access(path.c_str(), W_OK) != 0 ||
+        ::access(folder.empty() ? "." : folder.c_str(), W_OK) != 0) {
+      // Nothing may be written beside it (no -shm for WAL): read it as immutable. A URI needs
+      // '?', '#' and '%' escaped.
+      std::string escaped;
+      for (char c : std::filesystem::absolute(path).string()) {
+        if (c == '?' || c == '#' || c == '%') {
+          char hex[4];
+          std::snprintf(hex, sizeof(hex), "%%%02X", static_cast<unsigned char>(c));
+          escaped += hex;
+        } else {
+          escaped += c;
+        }
+      }
+      name = "file:" + escaped + "?immutable=1";
+      flags |= SQLITE_OPEN_URI;
+    }
+  }
+  if (sqlite3_open_v2(name.c_str(), &db_, flags, nullptr) != SQLITE_OK) {
     const std::string message = db_ ? sqlite3_errmsg(db_) : "out of memory";
     if (db_) sqlite3_close(db_);
     db_ = nullptr;

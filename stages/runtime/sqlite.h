@@ -17,7 +17,9 @@ class Database {
  public:
   // Opens (creating when `create` is true) the database at `path`, with foreign keys on and a 60 s
   // busy timeout (shards written by other processes may hold locks briefly).
-  Database(const std::string& path, bool create);
+  // With `read_only`, opens without write access; a file or folder this process cannot write is
+  // opened as immutable (SQLite then needs no -wal/-shm files beside it).
+  Database(const std::string& path, bool create, bool read_only = false);
   ~Database();
   Database(const Database&) = delete;
   Database& operator=(const Database&) = delete;

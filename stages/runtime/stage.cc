@@ -13,6 +13,7 @@
 
 #include "geometry/error.h"
 #include "geometry/file_util.h"
+#include "stages/runtime/json_text.h"
 
 namespace xvc {
 
@@ -112,7 +113,12 @@ std::vector<WorkUnit> SelectUnits(const StageContext& context,
     }
     units.push_back({name, scene.scene_id, scene.dataset, scene.name});
   }
-  // A named unit that matches no scene is a typo, not an empty run.
+  // A named dataset or unit that matches no scene is a typo, not an empty run.
+  if (!context.common.dataset.empty() &&
+      std::none_of(scenes.begin(), scenes.end(),
+                   [&](const SceneRecord& s) { return s.dataset == context.common.dataset; }))
+    throw std::invalid_argument("--dataset: no scene of a dataset '" + context.common.dataset +
+                                "' in " + context.common.catalogue);
   for (const std::string& wanted : context.common.units) {
     const bool found = std::any_of(scenes.begin(), scenes.end(), [&](const SceneRecord& s) {
       return wanted == s.Unit() || wanted == s.name;
@@ -144,7 +150,7 @@ std::string FilesFingerprint(const std::vector<std::string>& paths) {
 std::string UnitConfigHash(const StageContext& context, Catalogue* catalogue,
                            const WorkUnit& work_unit) {
   const std::string& unit = work_unit.name;
-  std::string material = context.stage + "\n" + context.config.dump();
+  std::string material = context.stage + "\n" + JsonText(context.config);
   if (context.input_fingerprint) material += "\n" + context.input_fingerprint(work_unit);
   if (!context.upstream_stage.empty()) {
     const auto upstream = catalogue->FindStageRun(context.upstream_stage, unit);
@@ -169,7 +175,7 @@ std::string NewRunToken() {
 
 StageSummary RunUnits(const StageContext& context, Catalogue* catalogue,
                       const std::vector<WorkUnit>& units, const UnitComputer& compute) {
-  SPDLOG_INFO("xvc-{} selection: {}", context.stage, context.common.ToJson().dump());
+  SPDLOG_INFO("xvc-{} selection: {}", context.stage, JsonText(context.common.ToJson()));
   StageSummary summary;
   summary.units = static_cast<int>(units.size());
   // --threads caps every TBB parallel region of the units (kernels that take an explicit count get
@@ -180,7 +186,7 @@ StageSummary RunUnits(const StageContext& context, Catalogue* catalogue,
                        static_cast<size_t>(context.common.threads));
   }
   const auto start = std::chrono::steady_clock::now();
-  const std::string config_text = context.config.dump();
+  const std::string config_text = JsonText(context.config);
   for (size_t k = 0; k < units.size(); ++k) {
     const WorkUnit& unit = units[k];
     const std::string hash = UnitConfigHash(context, catalogue, unit);
@@ -313,7 +319,7 @@ int StageMain(CLI::App* app, int argc, char** argv, const std::function<int()>& 
            {"flag", option->get_expected_min() == 0},
            {"multiple", option->get_expected_max() > 1 || option->get_items_expected_max() > 1}});
     }
-    std::cout << options.dump(2) << std::endl;
+    std::cout << JsonText(options, 2) << std::endl;
     return kExitOk;
   }
   try {

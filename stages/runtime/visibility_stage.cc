@@ -103,8 +103,11 @@ StageSummary RunVisibility(const VisibilityStageOptions& options,
         if (model == "mesh" && dataset.kind != "arkitscenes")
           throw std::runtime_error("dataset kind '" + dataset.kind +
                                    "' has no mesh for --model mesh");
-        if (scene.geometry_path.empty() && model != "pseudo")
-          throw std::runtime_error("scene has no geometry recorded (was it ingested?)");
+        // Frustums need only the cameras; a kapture scene group has no single geometry file.
+        if (scene.geometry_path.empty() && model != "pseudo" && model != "frustum")
+          throw std::runtime_error(
+              "scene has no geometry recorded (was it ingested? a kapture scene group has no "
+              "single point cloud: use --model frustum)");
         const auto start = std::chrono::steady_clock::now();
         const std::vector<ImageRecord> images = catalogue.Images(unit.scene_id);
         Progress progress("visibility " + unit.name + " images",

@@ -7,6 +7,7 @@
 #include <cmath>
 #include <opencv2/imgproc.hpp>
 #include <random>
+#include <set>
 
 #include "cropping/correspondence.h"
 #include "cropping/extract.h"
@@ -315,11 +316,36 @@ TEST(PrepareCrop, SizeInterpolationAndCounterClockwiseTurn) {
   EXPECT_THROW(PrepareCrop(image, CropRect{500, 0, 700, 200}, 0, 64), std::logic_error);
 }
 
-TEST(CrocoPairPath, HexLayoutWith500PairsPerFolder) {
-  EXPECT_EQ(CrocoPairPath(0), "0/0");
-  EXPECT_EQ(CrocoPairPath(499), "0/1f3");
-  EXPECT_EQ(CrocoPairPath(500), "1/1f4");
-  EXPECT_EQ(CrocoPairPath(1234), "2/4d2");
+TEST(CropFileStem, NamedByWhatTheCropIsNotByIds) {
+  const CropRect a{10, 20, 110, 120}, b{30, 40, 130, 140};
+  const std::string stem = CropFileStem("d", "s", "x.jpg", "y.jpg", a, b, 0);
+  ASSERT_EQ(stem.size(), 3u + 1 + 16);
+  EXPECT_EQ(stem.substr(0, 4), stem.substr(4, 3) + "/");
+  // The same crop always has the same name; any change of what it is changes it.
+  EXPECT_EQ(CropFileStem("d", "s", "x.jpg", "y.jpg", a, b, 0), stem);
+  EXPECT_EQ(CropFileStem("d", "s", "x.jpg", "y.jpg", a, b, 30), stem);  // snaps to no rotation
+  std::set<std::string> others = {stem};
+  others.insert(CropFileStem("e", "s", "x.jpg", "y.jpg", a, b, 0));
+  others.insert(CropFileStem("d", "t", "x.jpg", "y.jpg", a, b, 0));
+  others.insert(CropFileStem("d", "s", "y.jpg", "x.jpg", a, b, 0));
+  others.insert(CropFileStem("d", "s", "x.jpg", "y.jpg", b, a, 0));
+  others.insert(CropFileStem("d", "s", "x.jpg", "y.jpg", a, b, 90));
+  others.insert(CropFileStem("d", "s", "x.jpg", "y.jpg", a, CropRect{30, 40, 130, 141}, 0));
+  // Field boundaries are unambiguous: ("ds", "") differs from ("d", "s").
+  others.insert(CropFileStem("ds", "", "x.jpg", "y.jpg", a, b, 0));
+  EXPECT_EQ(others.size(), 8u);
+}
+
+TEST(InverseQuarterTurn, UndoesTheSnappedRotation) {
+  EXPECT_EQ(InverseQuarterTurn(0), 0);
+  EXPECT_EQ(InverseQuarterTurn(90), 270);
+  EXPECT_EQ(InverseQuarterTurn(-90), 90);
+  EXPECT_EQ(InverseQuarterTurn(180), 180);
+  EXPECT_EQ(InverseQuarterTurn(45), 0);
+  // Turning crop 2 by r and then the swapped pair's crop 2 by the inverse gives the same geometry:
+  // the images' relative orientation is (r + inverse) % 360 == 0.
+  for (int r : {0, 90, 180, 270, -90, 100, -170})
+    EXPECT_EQ((SnapRotationDeg(r) + InverseQuarterTurn(r)) % 360, 0) << r;
 }
 
 TEST(CropsRelease, RoundTripAndErrorsNameFileAndLine) {

@@ -86,6 +86,11 @@ TEST(Traj, BadLinesAreDataErrors) {
 
   message = ExpectDataError([&] { ReadTraj(dir.File("missing.traj")); });
   EXPECT_NE(message.find("cannot open"), std::string::npos) << message;
+  // A folder where the file should be is named as such (it read as "no poses").
+  std::filesystem::create_directories(dir.File("folder.traj"));
+  message = ExpectDataError([&] { ReadTraj(dir.File("folder.traj")); });
+  EXPECT_NE(message.find("folder.traj: is a folder, not a regular file"), std::string::npos)
+      << message;
 }
 
 // Unsorted rows come back sorted; a repeated timestamp is an error.

@@ -2,6 +2,7 @@
 
 #include <gtest/gtest.h>
 
+#include <cmath>
 #include <opencv2/calib3d.hpp>
 #include <random>
 
@@ -96,6 +97,37 @@ TEST(CameraModels, ModelsReduceToEachOther) {
   const CameraIntrinsics pinhole{"PINHOLE", 640, 480, {700, 710, 320, 240}};
   EXPECT_FALSE(pinhole.Project({0, 0, -1}));
   EXPECT_LT((*pinhole.Project({1, 2, 4}) - Eigen::Vector2d(320 + 175, 240 + 355)).norm(), 1e-12);
+}
+
+// A polynomial distortion folds far off-axis points back into the image: SIMPLE_RADIAL with k =
+// -0.1 maps a point 73 degrees off-axis near the principal point. Projection stops where the
+// distorted radius stops growing (r + k r^3: r = sqrt(-1 / (3k)), 61.3 degrees).
+TEST(CameraModels, NoProjectionBeyondTheMonotonicRadius) {
+  const CameraIntrinsics folded{"SIMPLE_RADIAL", 640, 480, {300, 320, 240, -0.1}};
+  EXPECT_NEAR(folded.MaxNormalizedRadius(), std::sqrt(1 / 0.3), 0.005);
+  const double far = std::tan(73 * M_PI / 180);
+  // Before the bound existed this "projected" inside the image.
+  const Eigen::Vector2d distorted = folded.Distort({far, 0});
+  EXPECT_LT(std::abs(300 * distorted.x()), 320);
+  EXPECT_FALSE(folded.Project({far, 0, 1}));
+  EXPECT_FALSE(folded.Project({0, far, 1}));
+  const double near = std::tan(45 * M_PI / 180);
+  ASSERT_TRUE(folded.Project({near, 0, 1}));
+  EXPECT_NEAR(folded.Project({near, 0, 1})->x(), 320 + 300 * near * (1 - 0.1 * near * near), 1e-9);
+  // RADIAL: r (1 + k1 r^2 + k2 r^4) grows while 1 + 3 k1 s + 5 k2 s^2 > 0 (s = r^2): k1 = -0.2,
+  // k2 = 0.01 stops at s = 2.
+  const CameraIntrinsics radial{"RADIAL", 640, 480, {300, 320, 240, -0.2, 0.01}};
+  EXPECT_NEAR(radial.MaxNormalizedRadius(), std::sqrt(2.0), 0.005);
+  // No bound without distortion or with a growing one.
+  EXPECT_TRUE(std::isinf(
+      CameraIntrinsics{"PINHOLE", 640, 480, {300, 300, 320, 240}}.MaxNormalizedRadius()));
+  EXPECT_TRUE(std::isinf(
+      CameraIntrinsics{"SIMPLE_RADIAL", 640, 480, {300, 320, 240, 0.1}}.MaxNormalizedRadius()));
+  // Fisheyes distort the angle: OPENCV_FISHEYE with a strongly negative k1 folds too.
+  const CameraIntrinsics fisheye{"OPENCV_FISHEYE", 640, 480, {300, 300, 320, 240, -0.3, 0, 0, 0}};
+  const double fisheye_bound = fisheye.MaxNormalizedRadius();
+  // theta (1 - 0.3 theta^2) grows while 1 - 0.9 theta^2 > 0: theta < 1.054 rad.
+  EXPECT_NEAR(std::atan(fisheye_bound), std::sqrt(1 / 0.9), 0.002);
 }
 
 }  // namespace

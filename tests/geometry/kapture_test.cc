@@ -10,6 +10,7 @@
 
 namespace xvc {
 namespace {
+namespace fs = std::filesystem;
 
 std::string Samples() { return test::FixturesDir() + "/kapture/samples"; }
 
@@ -103,6 +104,11 @@ TEST(Kapture, MalformedFilesAreDataErrors) {
   test::WriteText(sensors, "# kapture format: 1.1\ncam, , camera, PINHOLE, 10, 10, 5, 5, 5\n");
   EXPECT_NE(ErrorOf(dir.File("k")).find("line 2: sensor 'cam': PINHOLE takes 4 parameters"),
             std::string::npos);
+  // A size beyond any image (its cast to int was undefined and read as "size must be positive").
+  test::WriteText(sensors, "# kapture format: 1.1\ncam, , camera, PINHOLE, 1e20, 10, 5, 5, 5, 5\n");
+  EXPECT_NE(ErrorOf(dir.File("k")).find("line 2: width '1e20' is not a whole number of pixels"),
+            std::string::npos)
+      << ErrorOf(dir.File("k"));
   test::WriteText(sensors, "# kapture format: 1.1\ncam, , camera, PINHOLE, 10, 10, 5, 5, 5, 5\n");
   test::WriteText(dir.File("k/sensors/trajectories.txt"),
                   "# kapture format: 1.1\n1, cam, 0, 0, 0, 0, 1, 2, 3\n");
@@ -115,6 +121,28 @@ TEST(Kapture, MalformedFilesAreDataErrors) {
   EXPECT_FALSE(ReadKapture(dir.File("k")).SensorFromWorld(1, "cam"));
   test::WriteText(dir.File("k/sensors/rigs.txt"), "cam, cam, 1, 0, 0, 0, 0, 0, 0\n");
   EXPECT_NE(ErrorOf(dir.File("k")).find("rig id 'cam' is also a sensor id"), std::string::npos);
+  // Rigs that contain each other made every pose lookup grow without end (std::bad_alloc).
+  test::WriteText(dir.File("k/sensors/rigs.txt"),
+                  "rigA, rigB, 1, 0, 0, 0, 0, 0, 0\nrigB, rigC, 1, 0, 0, 0, 0, 0, 0\n"
+                  "rigB, cam, 1, 0, 0, 0, 0, 0, 0\nrigC, rigA, 1, 0, 0, 0, 0, 0, 0\n");
+  EXPECT_NE(ErrorOf(dir.File("k"))
+                .find("rigs.txt: rigs contain each other: rigA -> rigB -> "
+                      "rigC -> rigA"),
+            std::string::npos)
+      << ErrorOf(dir.File("k"));
+  test::WriteText(dir.File("k/sensors/rigs.txt"), "rigA, cam, 1, 0, 0, 0, 0, 0, 0\n");
+  EXPECT_NO_THROW(ReadKapture(dir.File("k")));
+  // A trajectories file that is a device or a folder is named, not read for ever.
+  fs::remove(dir.File("k/sensors/trajectories.txt"));
+  fs::create_symlink("/dev/zero", dir.File("k/sensors/trajectories.txt"));
+  EXPECT_NE(ErrorOf(dir.File("k"))
+                .find("trajectories.txt: is a character device, not a regular "
+                      "file"),
+            std::string::npos)
+      << ErrorOf(dir.File("k"));
+  fs::remove(dir.File("k/sensors/trajectories.txt"));
+  fs::create_directories(dir.File("k/sensors/trajectories.txt"));
+  EXPECT_NE(ErrorOf(dir.File("k")).find("trajectories.txt: is a folder"), std::string::npos);
   EXPECT_NE(ErrorOf(dir.File("none")).find("not a kapture dataset"), std::string::npos);
 }
 

@@ -1,9 +1,14 @@
 #include "geometry/mesh.h"
 
 #include <gtest/gtest.h>
+#include <sys/stat.h>
+
+#include <filesystem>
+#include <functional>
 
 #include "geometry/error.h"
 #include "geometry/file_util.h"
+#include "geometry/image_check.h"
 #include "tests/test_util.h"
 
 namespace xvc {
@@ -100,6 +105,31 @@ TEST(Ply, CorruptFilesAreDataErrors) {
                   "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\n");
   EXPECT_THROW(ReadPly(dir.File("hdr.ply")), DataError);
   EXPECT_THROW(ReadPly(dir.File("missing.ply")), DataError);
+}
+
+// Inputs that are not regular files hung a reader (a FIFO, /dev/urandom) or filled memory
+// (/dev/zero: 32 s and 2.1 GB): every reader now names them at once.
+TEST(Ply, NonRegularFilesAreNamedAtOnce) {
+  test::TempDir dir;
+  std::filesystem::create_symlink("/dev/zero", dir.File("zero.ply"));
+  std::filesystem::create_symlink("/dev/urandom", dir.File("random.pincam"));
+  ASSERT_EQ(::mkfifo(dir.File("frame.png").c_str(), 0644), 0);
+  auto error_of = [](const std::function<void()>& read) {
+    try {
+      read();
+    } catch (const DataError& e) {
+      return std::string(e.what());
+    }
+    return std::string("no error");
+  };
+  EXPECT_EQ(error_of([&] { ReadPly(dir.File("zero.ply")); }),
+            dir.File("zero.ply") + ": is a character device, not a regular file");
+  EXPECT_EQ(error_of([&] { ReadLines(dir.File("random.pincam")); }),
+            dir.File("random.pincam") + ": is a character device, not a regular file");
+  EXPECT_EQ(error_of([&] { CheckImage(dir.File("frame.png")); }),
+            dir.File("frame.png") + ": is a FIFO (named pipe), not a regular file");
+  EXPECT_EQ(error_of([&] { ReadFileToString(dir.path().string()); }),
+            dir.path().string() + ": is a folder, not a regular file");
 }
 
 // Found by the fuzzer: list counts and indices typed float (or out of range) must be rejected, not

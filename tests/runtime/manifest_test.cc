@@ -67,7 +67,60 @@ TEST(Manifest, ErrorsNameFileLineAndKey) {
   EXPECT_NE(ErrorOf(dir.File("none.yaml")).find("does not exist"), std::string::npos);
   unsetenv("XVC_UNSET_FOR_TEST");
   test::WriteText(path, "name: a\nkind: arkitscenes\nroot: ${XVC_UNSET_FOR_TEST}/raw\n");
-  EXPECT_NE(ErrorOf(path).find("XVC_UNSET_FOR_TEST"), std::string::npos);
+  // The error names the line of the key that uses the variable, not line 1.
+  EXPECT_NE(ErrorOf(path).find(":line 3: environment variable XVC_UNSET_FOR_TEST"),
+            std::string::npos)
+      << ErrorOf(path);
+  test::WriteText(path, "name: a\nkind: arkitscenes\nroot: no-such-folder\n");
+  EXPECT_NE(ErrorOf(path).find(":line 3: key 'root'"), std::string::npos) << ErrorOf(path);
+  // Scene entries stay below the root: no absolute paths, no '..'.
+  std::filesystem::create_directories(dir.File("raw/s1"));
+  for (const char* scene : {"../outside", "/etc", "s1/../..", "."}) {
+    test::WriteText(
+        path, std::string("name: a\nkind: arkitscenes\nroot: raw\nscenes: [\"") + scene + "\"]\n");
+    EXPECT_NE(ErrorOf(path).find(":line 4: key 'scenes': '" + std::string(scene) +
+                                 "' is not a folder below the root"),
+              std::string::npos)
+        << scene << ": " << ErrorOf(path);
+  }
+  test::WriteText(path, "name: a\nkind: arkitscenes\nroot: raw\nscenes: [\"s1\"]\n");
+  EXPECT_EQ(ErrorOf(path), "");
+  // scene_groups: kapture only, one way of naming scenes, roots below the root.
+  test::WriteText(path, "name: a\nkind: kapture\nroot: raw\nscene_groups:\n  b: [s1, s2]\n");
+  EXPECT_EQ(ErrorOf(path), "");
+  const DatasetManifest grouped = ReadManifest(path);
+  EXPECT_EQ(grouped.scenes, std::vector<std::string>{"b"});
+  EXPECT_EQ(grouped.scene_groups.at("b"), (std::vector<std::string>{"s1", "s2"}));
+  test::WriteText(path, "name: a\nkind: colmap\nroot: raw\nscene_groups:\n  b: [s1]\n");
+  EXPECT_NE(ErrorOf(path).find("only kapture datasets group roots"), std::string::npos);
+  test::WriteText(path, "name: a\nkind: kapture\nroot: raw\nscene_groups:\n  b: [s1, ../x]\n");
+  EXPECT_NE(ErrorOf(path).find(":line 5: key 'scene_groups': '../x' is not a folder below"),
+            std::string::npos)
+      << ErrorOf(path);
+  test::WriteText(path,
+                  "name: a\nkind: kapture\nroot: raw\nscenes: [s1]\nscene_groups:\n  b: [s1]\n");
+  EXPECT_NE(ErrorOf(path).find("give one of 'scenes', 'scene_glob' and 'scene_groups'"),
+            std::string::npos);
+  // Benchmark test scenes of the kind are left out, with the reason; so are exclude_scenes.
+  for (const char* scene : {"0015", "0022", "0100"})
+    std::filesystem::create_directories(dir.File(std::string("md/") + scene));
+  test::WriteText(path, "name: a\nkind: megadepth\nroot: md\nscene_glob: \"*\"\n");
+  DatasetManifest md = ReadManifest(path);
+  EXPECT_EQ(md.scenes, std::vector<std::string>{"0100"});
+  ASSERT_EQ(md.excluded.size(), 2u);
+  EXPECT_NE(md.excluded.at("0015").find("test scene of MegaDepth-1500"), std::string::npos);
+  test::WriteText(path,
+                  "name: a\nkind: megadepth\nroot: md\nscene_glob: \"*\"\n"
+                  "exclude_benchmarks: false\nexclude_scenes: [\"0100\"]\n");
+  md = ReadManifest(path);
+  EXPECT_EQ(md.scenes, (std::vector<std::string>{"0015", "0022"}));
+  EXPECT_EQ(md.excluded.at("0100"), "excluded by the manifest");
+  // The same folder names under another kind are not MegaDepth's.
+  test::WriteText(path, "name: a\nkind: colmap\nroot: md\nscene_glob: \"*\"\n");
+  EXPECT_EQ(ReadManifest(path).scenes.size(), 3u);
+  test::WriteText(path, "name: a\nkind: megadepth\nroot: md\nexclude_benchmarks: maybe\n");
+  EXPECT_NE(ErrorOf(path).find("key 'exclude_benchmarks': expected true or false"),
+            std::string::npos);
 }
 
 }  // namespace

@@ -1,6 +1,7 @@
 #include "stages/runtime/stage.h"
 
 #include <gtest/gtest.h>
+#include <unistd.h>
 
 #include <filesystem>
 #include <set>
@@ -35,6 +36,51 @@ TEST(StageInputs, MissingCatalogueAndUnknownUnitsAreErrors) {
   EXPECT_EQ(SelectUnits(context, catalogue.Scenes(), &not_eligible).size(), 1u);
   context.common.units = {"d/nosuch"};
   EXPECT_THROW(SelectUnits(context, catalogue.Scenes(), &not_eligible), std::invalid_argument);
+  // A mistyped --dataset: the catalogue lists no scene of it.
+  context.common.units.clear();
+  context.common.dataset = "nosuch";
+  try {
+    SelectUnits(context, catalogue.Scenes("nosuch"), &not_eligible);
+    FAIL() << "a dataset that matches nothing selected nothing without a word";
+  } catch (const std::invalid_argument& error) {
+    EXPECT_NE(std::string(error.what()).find("--dataset: no scene of a dataset 'nosuch'"),
+              std::string::npos)
+        << error.what();
+  }
+  context.common.dataset = "d";
+  EXPECT_EQ(SelectUnits(context, catalogue.Scenes("d"), &not_eligible).size(), 1u);
+}
+
+// A catalogue opened read-only (the report's mode) reads, refuses writes, and needs the current
+// schema; whether it is opened as immutable when its folder is not writable is checked end to end
+// by the report test (as an unprivileged user).
+TEST(StageInputs, ReadOnlyCatalogueReadsAndRefusesWrites) {
+  test::TempDir dir;
+  const std::string path = dir.File("c.sqlite");
+  {
+    Catalogue catalogue(path);
+    catalogue.UpsertDataset("d", "arkitscenes", "/data");
+  }
+  {
+    Catalogue catalogue(path, Catalogue::OpenMode::kReadOnly);
+    ASSERT_EQ(catalogue.Datasets().size(), 1u);
+    EXPECT_EQ(catalogue.Datasets()[0].name, "d");
+    EXPECT_THROW(catalogue.UpsertDataset("e", "arkitscenes", "/data"), std::runtime_error);
+  }
+  {
+    Catalogue catalogue(path);
+    catalogue.db().Execute("UPDATE meta SET value = '3' WHERE key = 'schema_version'");
+  }
+  try {
+    Catalogue catalogue(path, Catalogue::OpenMode::kReadOnly);
+    FAIL() << "read an old schema without migrating it";
+  } catch (const std::runtime_error& error) {
+    EXPECT_NE(std::string(error.what()).find("cannot be migrated"), std::string::npos)
+        << error.what();
+  }
+  EXPECT_THROW(Catalogue(dir.File("missing.sqlite"), Catalogue::OpenMode::kReadOnly),
+               std::runtime_error);
+  EXPECT_FALSE(std::filesystem::exists(dir.File("missing.sqlite")));
 }
 
 // Shards partition any unit list: every unit lands in exactly one shard.

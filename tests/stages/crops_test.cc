@@ -1,11 +1,17 @@
 // The crop stages end to end on the bundled rendered scenes (the demo's three rooms, rendered as
 // the demo renders them), where every pixel's true correspondence is known.
+#include "cropping/crops.h"
+
 #include <gtest/gtest.h>
 
 #include <algorithm>
 #include <filesystem>
+#include <map>
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
+#include <set>
+#include <sstream>
+#include <tuple>
 
 #include "cropping/extract.h"
 #include "geometry/file_util.h"
@@ -183,19 +189,31 @@ TEST_F(CropStages, ExtractCheckExportImportRoundTrip) {
   EXPECT_NE(r.output.find("0 done, 3 skipped"), std::string::npos) << r.output;
 
   fs::remove(out + "/" + listing[1] + "_2.jpg");
+  // Files xvc did not write are reported, never removed (prune once deleted a dataset's photos
+  // when --out was the dataset root); nor are temporaries that are not xvc's.
   test::WriteText(out + "/stray_1.jpg", "x");
+  test::WriteText(out + "/notes.txt.tmp.12345", "someone else's");
   r = RunStage("extract", {"--catalogue", catalogue, "--out", out, "--check"});
   EXPECT_EQ(r.exit_code, 3) << r.output;
   EXPECT_NE(r.output.find("missing: " + out + "/" + listing[1] + "_2.jpg"), std::string::npos)
       << r.output;
-  EXPECT_NE(r.output.find("orphaned: " + out + "/stray_1.jpg"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("not written by xvc (left alone): " + out + "/stray_1.jpg"),
+            std::string::npos)
+      << r.output;
   r = RunStage("extract", {"--catalogue", catalogue, "--out", out, "--check", "--prune"});
-  EXPECT_FALSE(fs::exists(out + "/stray_1.jpg"));
+  EXPECT_TRUE(fs::exists(out + "/stray_1.jpg"));
+  // A temporary of a file xvc records, left by a killed run, is removed by the next run.
+  test::WriteText(out + "/" + listing[2] + "_1.jpg.tmp.999999999", "half a JPEG");
   ASSERT_EQ(
       RunStage("extract", {"--catalogue", catalogue, "--out", out, "--force", "--no-progress"})
           .exit_code,
       0);
   EXPECT_EQ(RunStage("extract", {"--catalogue", catalogue, "--out", out, "--check"}).exit_code, 0);
+  EXPECT_FALSE(fs::exists(out + "/" + listing[2] + "_1.jpg.tmp.999999999"));
+  EXPECT_TRUE(fs::exists(out + "/notes.txt.tmp.12345"));
+  EXPECT_TRUE(fs::exists(out + "/stray_1.jpg"));
+  fs::remove(out + "/stray_1.jpg");
+  fs::remove(out + "/notes.txt.tmp.12345");
 
   // The report's crop section: counts, ground truth and a gallery of extracted pairs.
   r = RunStage("report", {"--catalogue", catalogue, "--out", dir.File("report.html")});
@@ -233,14 +251,244 @@ TEST_F(CropStages, ExtractCheckExportImportRoundTrip) {
   ASSERT_EQ(r.exit_code, 0) << r.output;
   const std::vector<std::string> listing2 = ReadLines(out2 + "/listing.txt");
   ASSERT_EQ(listing2.size(), listing.size());
-  // Both listings are in crop id order, which is the export's order in both catalogues.
+  // The two datasets' crops have other names (the dataset is part of a crop's name) but the same
+  // pixels.
+  std::multiset<std::string> pixels, pixels2;
   for (size_t k = 1; k < listing.size(); ++k) {
-    for (const char* suffix : {"_1.jpg", "_2.jpg"}) {
-      EXPECT_EQ(ReadFileToString(out + "/" + listing[k] + suffix),
-                ReadFileToString(out2 + "/" + listing2[k] + suffix))
-          << listing[k] << suffix;
+    pixels.insert(ReadFileToString(out + "/" + listing[k] + "_1.jpg") +
+                  ReadFileToString(out + "/" + listing[k] + "_2.jpg"));
+    pixels2.insert(ReadFileToString(out2 + "/" + listing2[k] + "_1.jpg") +
+                   ReadFileToString(out2 + "/" + listing2[k] + "_2.jpg"));
+  }
+  EXPECT_TRUE(pixels == pixels2);
+}
+
+// One crop line in a canonical orientation: the pair's images in name order, the rectangles and
+// rotation to match. (img1, img2, rotation, "l1, r1, t1, b1, l2, r2, t2, b2").
+using CanonicalCrop = std::tuple<std::string, std::string, int, std::string>;
+std::multiset<CanonicalCrop> CanonicalCrops(const std::vector<ReleaseCropPair>& pairs) {
+  std::multiset<CanonicalCrop> crops;
+  auto text = [](const CropRect& a, const CropRect& b) {
+    std::ostringstream out;
+    out << a.left << ", " << a.right << ", " << a.top << ", " << a.bottom << ", " << b.left << ", "
+        << b.right << ", " << b.top << ", " << b.bottom;
+    return out.str();
+  };
+  for (const ReleaseCropPair& pair : pairs) {
+    for (const auto& [rect1, rect2] : pair.crops) {
+      if (pair.image1 < pair.image2)
+        crops.insert(
+            {pair.image1, pair.image2, SnapRotationDeg(pair.rotation_deg), text(rect1, rect2)});
+      else
+        crops.insert(
+            {pair.image2, pair.image1, InverseQuarterTurn(pair.rotation_deg), text(rect2, rect1)});
     }
   }
+  return crops;
+}
+
+// A crops_release.txt that lists each pair in both orders (and once more with another rotation)
+// imports with every crop on its own images and with its own rotation: exporting gives the same
+// crops, and extraction cuts what the lines say. (Before, the pair's single 'reversed' flag was
+// applied to all its crops: half of them landed on the wrong image.)
+TEST_F(CropStages, ImportKeepsEachHeadersOrientationAndRotation) {
+  test::TempDir dir;
+  const std::string catalogue = CopyOfBase(dir);
+  ASSERT_EQ(RunStage("crops", {"--catalogue", catalogue, "--no-progress"}).exit_code, 0);
+  const std::string release = dir.File("release.txt");
+  ASSERT_EQ(RunStage("export", {"--catalogue", catalogue, "--out", release}).exit_code, 0);
+  const std::vector<ReleaseCropPair> mined = ReadCropsRelease(release);
+  ASSERT_GE(mined.size(), 10u);
+  // Each pair: its first crops as mined, the others under a header naming the images the other
+  // way round (rectangles swapped, rotation inverted), then one more crop turned by 90 degrees.
+  std::vector<ReleaseCropPair> doubled;
+  int flipped = 0;
+  for (const ReleaseCropPair& pair : mined) {
+    if (pair.crops.size() < 2) continue;
+    ReleaseCropPair first = pair, second;
+    first.crops.resize(pair.crops.size() / 2);
+    second.image1 = pair.image2;
+    second.image2 = pair.image1;
+    second.rotation_deg = InverseQuarterTurn(pair.rotation_deg);
+    for (size_t k = pair.crops.size() / 2; k < pair.crops.size(); ++k)
+      second.crops.emplace_back(pair.crops[k].second, pair.crops[k].first);
+    flipped += static_cast<int>(second.crops.size());
+    ReleaseCropPair turned = pair;
+    turned.rotation_deg = (SnapRotationDeg(pair.rotation_deg) + 90) % 360;
+    turned.crops.resize(1);
+    doubled.push_back(first);
+    doubled.push_back(second);
+    doubled.push_back(turned);
+  }
+  ASSERT_GE(flipped, 10);
+  const std::string input = dir.File("doubled.txt");
+  WriteCropsRelease(input, doubled);
+  const std::string imported = dir.File("imported.sqlite");
+  test::CommandResult r =
+      RunStage("import-crops", {"--catalogue", imported, "--crops", input, "--dataset", "again",
+                                "--root", dir_->File("raw")});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("other order than its first header"), std::string::npos) << r.output;
+  const std::string exported = dir.File("exported.txt");
+  ASSERT_EQ(RunStage("export", {"--catalogue", imported, "--out", exported}).exit_code, 0);
+  EXPECT_TRUE(CanonicalCrops(ReadCropsRelease(exported)) == CanonicalCrops(doubled));
+
+  // Extraction: no crop falls outside its image, and each pair of files is what its line cuts
+  // (canonical orientation: crop 1 from the first image unturned, crop 2 turned).
+  const std::string out = dir.File("crops");
+  r = RunStage("extract", {"--catalogue", imported, "--out", out, "--no-progress"});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_EQ(r.output.find("crop outside the image"), std::string::npos) << r.output;
+  Catalogue c(imported);
+  Statement s = c.db().Prepare(
+      "SELECT i1.path, i2.path, cp.reversed, c.rotation, l1, t1, r1, b1, l2, t2, r2, b2, "
+      "c.path1, c.path2 FROM crops c JOIN pairs p USING (pair_id) JOIN crop_pairs cp USING "
+      "(pair_id) JOIN images i1 ON i1.image_id = p.image1_id JOIN images i2 ON i2.image_id = "
+      "p.image2_id");
+  int checked = 0;
+  std::map<std::string, cv::Mat> decoded;
+  auto image = [&](const std::string& path) -> const cv::Mat& {
+    auto it = decoded.find(path);
+    if (it == decoded.end())
+      it = decoded.emplace(path, cv::imread(dir_->File("raw/" + path), cv::IMREAD_COLOR)).first;
+    return it->second;
+  };
+  while (s.Step()) {
+    const bool swap = s.ColumnInt(2) != 0;
+    const std::string first = s.ColumnText(swap ? 1 : 0), second = s.ColumnText(swap ? 0 : 1);
+    auto v = [&](int column) { return static_cast<int>(s.ColumnInt(column)); };
+    const CropRect rect1{v(4), v(5), v(6), v(7)}, rect2{v(8), v(9), v(10), v(11)};
+    const cv::Mat expected1 = PrepareCrop(image(first), rect1, 0, 256);
+    const cv::Mat expected2 = PrepareCrop(image(second), rect2, v(3), 256);
+    const cv::Mat got1 = cv::imread(s.ColumnText(12)), got2 = cv::imread(s.ColumnText(13));
+    ASSERT_FALSE(got1.empty() || got2.empty());
+    // JPEG noise only: a crop from the wrong image or turned wrongly differs by tens of levels.
+    EXPECT_LT(cv::norm(got1, expected1, cv::NORM_L1) / got1.total() / 3, 3.0);
+    EXPECT_LT(cv::norm(got2, expected2, cv::NORM_L1) / got2.total() / 3, 3.0);
+    ++checked;
+  }
+  EXPECT_EQ(checked, static_cast<int>(CanonicalCrops(doubled).size()));
+}
+
+// Shards extracting into one folder: crop files are named after what the crops are, so nothing
+// collides; listing.txt is the union of the shards' parts and equals a single run's; a shard's
+// prune leaves the other shard's files alone. A crops rerun leaves no stale files behind.
+TEST_F(CropStages, ShardsShareAnExtractFolderAndRerunsLeaveNoStaleFiles) {
+  test::TempDir dir;
+  const std::string single = CopyOfBase(dir);
+  ASSERT_EQ(RunStage("crops", {"--catalogue", single, "--no-progress"}).exit_code, 0);
+  const std::string shard0 = dir.File("shard0.sqlite"), shard1 = dir.File("shard1.sqlite");
+  fs::copy_file(single, shard0);
+  fs::copy_file(single, shard1);
+  const std::string out = dir.File("shared"), out_single = dir.File("single");
+  for (const auto& [catalogue, shard] :
+       std::vector<std::pair<std::string, std::string>>{{shard0, "0/2"}, {shard1, "1/2"}}) {
+    const test::CommandResult r = RunStage(
+        "extract", {"--catalogue", catalogue, "--out", out, "--shard", shard, "--no-progress"});
+    ASSERT_EQ(r.exit_code, 0) << r.output;
+  }
+  test::CommandResult r =
+      RunStage("extract", {"--catalogue", single, "--out", out_single, "--no-progress"});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const std::vector<std::string> listing = ReadLines(out_single + "/listing.txt");
+  ASSERT_GE(listing.size(), 31u);
+  EXPECT_EQ(ReadLines(out + "/listing.txt"), listing);
+  for (size_t k = 1; k < listing.size(); ++k)
+    for (const char* suffix : {"_1.jpg", "_2.jpg"})
+      EXPECT_EQ(ReadFileToString(out + "/" + listing[k] + suffix),
+                ReadFileToString(out_single + "/" + listing[k] + suffix));
+  // Shard 0's check sees shard 1's files as not its own and leaves them.
+  r = RunStage("extract", {"--catalogue", shard0, "--out", out, "--check", "--prune"});
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  for (size_t k = 1; k < listing.size(); ++k)
+    EXPECT_TRUE(fs::exists(out + "/" + listing[k] + "_1.jpg")) << listing[k];
+
+  // Crops redone with other settings: extraction removes the files of the crops that are gone
+  // (recorded as its own) and the check finds nothing orphaned.
+  r = RunStage("crops", {"--catalogue", single, "--no-progress", "--crop-shares", "0.5"});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  r = RunStage("extract", {"--catalogue", single, "--out", out_single, "--no-progress"});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("stale files of earlier runs removed"), std::string::npos) << r.output;
+  r = RunStage("extract", {"--catalogue", single, "--out", out_single, "--check"});
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("0 orphaned"), std::string::npos) << r.output;
+  size_t files = 0;
+  for (const auto& entry : fs::recursive_directory_iterator(out_single))
+    if (entry.path().extension() == ".jpg") ++files;
+  EXPECT_EQ(files, 2 * (ReadLines(out_single + "/listing.txt").size() - 1));
+}
+
+// xvc-merge: a dataset of the same name at another root is refused; a failed copy of a scene
+// does not replace a good one; merging the same input twice changes nothing, crop ids included.
+TEST_F(CropStages, MergeRefusesConflictsKeepsGoodScenesAndIsIdempotent) {
+  test::TempDir dir;
+  const std::string good = CopyOfBase(dir);
+  ASSERT_EQ(RunStage("crops", {"--catalogue", good, "--no-progress"}).exit_code, 0);
+  const std::string merged = dir.File("merged.sqlite");
+  ASSERT_EQ(RunStage("merge", {"--into", merged, good}).exit_code, 0);
+  auto crop_ids = [&](const std::string& path) {
+    Catalogue c(path);
+    Statement s = c.db().Prepare(
+        "SELECT s.name, c.crop_id, c.l1, c.t1 FROM crops c JOIN pairs p USING (pair_id) JOIN "
+        "scenes s ON s.scene_id = p.scene_id ORDER BY c.crop_id");
+    std::vector<std::string> rows;
+    while (s.Step())
+      rows.push_back(s.ColumnText(0) + " " + std::to_string(s.ColumnInt(1)) + " " +
+                     std::to_string(s.ColumnInt(2)) + " " + std::to_string(s.ColumnInt(3)));
+    return rows;
+  };
+  const std::vector<std::string> before = crop_ids(merged);
+  ASSERT_GE(before.size(), 30u);
+  test::CommandResult r = RunStage("merge", {"--into", merged, good});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("3 scenes left as they were"), std::string::npos) << r.output;
+  EXPECT_EQ(crop_ids(merged), before);
+
+  // A shard where one scene failed (its crops rerun failed): the good copy stays.
+  const std::string failed = dir.File("failed.sqlite");
+  fs::copy_file(good, failed);
+  std::string scene;
+  {
+    Catalogue c(failed);
+    scene = c.Scenes()[0].name;
+    c.db()
+        .Prepare(
+            "DELETE FROM crops WHERE pair_id IN (SELECT pair_id FROM pairs p JOIN scenes s "
+            "USING (scene_id) WHERE s.name = ?1)")
+        .Bind(1, scene)
+        .Run();
+    c.db()
+        .Prepare("UPDATE scenes SET status = 'failed', failed_stage = 'crops' WHERE name = ?1")
+        .Bind(1, scene)
+        .Run();
+    c.db()
+        .Prepare(
+            "UPDATE stage_runs SET status = 'failed', run_token = 'x' WHERE stage = 'crops' "
+            "AND unit = 'demo/' || ?1")
+        .Bind(1, scene)
+        .Run();
+  }
+  r = RunStage("merge", {"--into", merged, failed});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("demo/" + scene + ": failed in an input, the target's good copy is kept"),
+            std::string::npos)
+      << r.output;
+  EXPECT_EQ(crop_ids(merged), before);
+
+  // The same dataset name at another root is another dataset, not a shard.
+  const std::string elsewhere = dir.File("elsewhere.sqlite");
+  fs::copy_file(good, elsewhere);
+  {
+    Catalogue c(elsewhere);
+    c.db().Execute("UPDATE datasets SET root = '/somewhere/else'");
+  }
+  r = RunStage("merge", {"--into", merged, elsewhere});
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("dataset 'demo' is arkitscenes at /somewhere/else there but"),
+            std::string::npos)
+      << r.output;
+  EXPECT_EQ(crop_ids(merged), before);
 }
 
 // Bad input inside a batch: the pair is skipped with a counted reason, the rest goes on.

@@ -4,6 +4,7 @@
 // readers and overlap models must agree on, and that a second run skips every unit and leaves the
 // catalogue unchanged.
 #include <gtest/gtest.h>
+#include <unistd.h>
 
 #include <algorithm>
 #include <cstdio>
@@ -11,9 +12,11 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <nlohmann/json.hpp>
 #include <regex>
 #include <set>
 
+#include "geometry/file_util.h"
 #include "geometry/pose.h"
 #include "pairing/overlap.h"
 #include "stages/runtime/catalogue.h"
@@ -164,6 +167,207 @@ TEST(FixtureWorkflows, KaptureLayoutsBerlinAndM1x) {
     EXPECT_FALSE(catalogue.Visibility(scene.scene_id).empty()) << name;
   }
   EXPECT_TRUE(fs::exists(dir.path().string() + "/fixtures-kapture-layouts/report.html"));
+}
+
+// Names and models a user's disk may hold: a scene folder whose name is not UTF-8 (Latin-1 "café")
+// goes through every stage and the report (JSON dumping refused it: type_error.316); a model that
+// names an image outside the dataset root fails that scene, naming the path; xvc-sfm refuses a
+// --scene that leaves the root; a catalogue nobody may write is still reported.
+TEST(FixtureWorkflows, HostileNamesAndPathsAndReadOnlyCatalogue) {
+  test::TempDir dir;
+  const std::string latin1 = "caf\xe9";
+  fs::create_directories(dir.File("raw"));
+  fs::copy(test::FixturesDir() + "/kapture/samples/maupertuis/colmap", dir.File("raw/" + latin1),
+           fs::copy_options::recursive);
+  fs::copy(test::FixturesDir() + "/kapture/samples/maupertuis/colmap", dir.File("raw/escape"),
+           fs::copy_options::recursive);
+  {
+    const std::string images = dir.File("raw/escape/reconstruction/images.txt");
+    std::string text = ReadFileToString(images);
+    text.replace(text.find(" 1 03.jpg"), 9, " 1 ../../outside.jpg");
+    test::WriteText(images, text);
+  }
+  test::WriteText(dir.File("manifest.yaml"),
+                  "name: names\nkind: colmap\nroot: raw\nscene_glob: \"*\"\n");
+  const std::string catalogue = dir.File("db/c.sqlite");
+  test::CommandResult r =
+      test::RunStage("ingest", {"--catalogue", catalogue, "--manifest", dir.File("manifest.yaml")});
+  EXPECT_EQ(r.exit_code, 3) << r.output;  // the escaping scene fails, the other goes on
+  EXPECT_NE(r.output.find("images/../../outside.jpg' of the model leaves the dataset root"),
+            std::string::npos)
+      << r.output;
+  for (const char* stage : {"visibility", "overlap", "select", "crops"}) {
+    r = test::RunStage(stage, {"--catalogue", catalogue, "--no-progress"});
+    EXPECT_EQ(r.exit_code, 0) << stage << ": " << r.output;
+  }
+  {
+    Catalogue c(catalogue);
+    std::set<std::string> ok;
+    for (const SceneRecord& scene : c.Scenes())
+      if (scene.status == "ok") ok.insert(scene.name);
+    EXPECT_EQ(ok, std::set<std::string>{latin1});
+  }
+  // The report, run by an unprivileged user on a catalogue in a folder only root may write.
+  fs::permissions(dir.path(), fs::perms::all & ~fs::perms::group_write & ~fs::perms::others_write);
+  fs::permissions(dir.File("db"), fs::perms::owner_all | fs::perms::group_read |
+                                      fs::perms::group_exec | fs::perms::others_read |
+                                      fs::perms::others_exec);
+  for (const auto& entry : fs::directory_iterator(dir.File("db")))
+    fs::permissions(entry.path(), fs::perms::owner_read | fs::perms::owner_write |
+                                      fs::perms::group_read | fs::perms::others_read);
+  fs::create_directories(dir.File("out"));
+  fs::permissions(dir.File("out"), fs::perms::all);
+  const std::string as_nobody =
+      ::geteuid() == 0 ? "setpriv --reuid=65534 --regid=65534 --clear-groups " : "";
+  r = test::RunCommand(as_nobody + "'" + test::BinDir() + "/xvc-report' --catalogue '" + catalogue +
+                       "' --out '" + dir.File("out/report.html") + "'");
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  const nlohmann::json report =
+      nlohmann::json::parse(ReadFileToString(dir.File("out/report.json")));
+  EXPECT_EQ(report["datasets"].size(), 1u);
+  EXPECT_NE(ReadFileToString(dir.File("out/report.html")).find("caf"), std::string::npos);
+  fs::permissions(dir.File("db"), fs::perms::owner_all);
+
+  // xvc-sfm --scene .. once wrote into the root's parent (and deleted a database.db there).
+  r = test::RunStage("sfm", {"--images", dir.File("raw/escape/images"), "--root", dir.File("raw"),
+                             "--scene", ".."});
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("scene must be one folder name below the root (not '..')"),
+            std::string::npos)
+      << r.output;
+}
+
+// A building captured in several sessions months apart is one scene made of several kapture roots
+// (scene_groups): its images carry their root's sessions, so pairs across roots are scored without
+// the same-session factor (x0.8) that pairs within a root get, as the paper intends; the IoU itself
+// is the same either way. Here the maupertuis photos as two roots ("mapping" and "query").
+TEST(FixtureWorkflows, KaptureRootsGroupedIntoOneSceneArePairedAcrossSessions) {
+  test::TempDir dir;
+  for (const char* name : {"mapping", "query"}) {
+    fs::create_directories(dir.File("raw/bldg"));
+    fs::copy(test::FixturesDir() + "/kapture/samples/maupertuis/kapture",
+             dir.File(std::string("raw/bldg/") + name), fs::copy_options::recursive);
+  }
+  test::WriteText(dir.File("manifest.yaml"),
+                  "name: grouped\nkind: kapture\nroot: raw\nscene_groups:\n  bldg: [bldg/mapping, "
+                  "bldg/query]\n");
+  const std::string catalogue = dir.File("c.sqlite");
+  test::CommandResult r =
+      test::RunStage("ingest", {"--catalogue", catalogue, "--manifest", dir.File("manifest.yaml")});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("8 images from 2 kapture roots"), std::string::npos) << r.output;
+  for (const std::vector<std::string>& step : std::vector<std::vector<std::string>>{
+           {"visibility", "--frustum-far-m", "20"}, {"overlap", "--min-iou", "0.05"}}) {
+    std::vector<std::string> args(step.begin() + 1, step.end());
+    args.insert(args.end(), {"--catalogue", catalogue, "--no-progress"});
+    r = test::RunStage(step[0], args);
+    ASSERT_EQ(r.exit_code, 0) << step[0] << ": " << r.output;
+  }
+  Catalogue c(catalogue);
+  const std::vector<SceneRecord> scenes = c.Scenes("grouped");
+  ASSERT_EQ(scenes.size(), 1u);
+  EXPECT_EQ(scenes[0].geometry_path, "");
+  std::map<int64_t, ImageRecord> images;
+  std::set<std::string> sessions;
+  for (const ImageRecord& image : c.Images(scenes[0].scene_id)) {
+    images[image.image_id] = image;
+    sessions.insert(image.session);
+  }
+  EXPECT_EQ(sessions, (std::set<std::string>{"bldg/mapping#0", "bldg/query#0"}));
+  // Pair (photo a, photo b) within one root and across roots: same IoU, score / 0.8 across.
+  std::map<std::pair<std::string, std::string>, std::vector<PairRecord>> by_photos;
+  for (const PairRecord& pair : c.Pairs(scenes[0].scene_id)) {
+    const std::string a = fs::path(images.at(pair.image1_id).path).filename().string();
+    const std::string b = fs::path(images.at(pair.image2_id).path).filename().string();
+    if (a == b) continue;
+    by_photos[std::minmax(a, b)].push_back(pair);
+  }
+  int compared = 0;
+  for (const auto& [photos, pairs] : by_photos) {
+    std::vector<double> within, across;
+    for (const PairRecord& pair : pairs) {
+      const bool same = images.at(pair.image1_id).session == images.at(pair.image2_id).session;
+      (same ? within : across).push_back(pair.score);
+      for (const PairRecord& other : pairs) EXPECT_NEAR(pair.iou, other.iou, 1e-6);
+    }
+    if (within.empty() || across.empty()) continue;
+    for (double w : within)
+      for (double a : across) EXPECT_NEAR(a * 0.8, w, 1e-6) << photos.first << " " << photos.second;
+    ++compared;
+  }
+  EXPECT_GE(compared, 3);
+  // A group root that is not a kapture root fails that scene, naming it.
+  test::WriteText(dir.File("bad.yaml"),
+                  "name: bad\nkind: kapture\nroot: raw\nscene_groups:\n  bldg: [bldg/mapping, "
+                  "bldg/nosuch]\n");
+  r = test::RunStage("ingest",
+                     {"--catalogue", dir.File("bad.sqlite"), "--manifest", dir.File("bad.yaml")});
+  EXPECT_EQ(r.exit_code, 3) << r.output;
+  EXPECT_NE(r.output.find("bldg/nosuch: not a kapture root"), std::string::npos) << r.output;
+}
+
+// The benchmark leakage guard on real photos: the bundled Sacré-Cœur scene copied to the folder
+// names of MegaDepth-1500's test scenes (0015, 0022) is never mined under kind megadepth, a
+// manifest's exclude_scenes adds its own, exclude_benchmarks: false mines them, and the report's
+// leakage table names each; crops imported from a release file whose scenes are benchmark test
+// scenes (as users found in CroCo v2's released MegaDepth crops) are shown as a leak.
+TEST(FixtureWorkflows, BenchmarkTestScenesAreNeverMined) {
+  test::TempDir dir;
+  fs::create_directories(dir.File("raw"));
+  for (const char* scene : {"0015", "0022", "0100", "0200"})
+    fs::copy(test::FixturesDir() + "/real-photos/megadepth-layout/0001",
+             dir.File(std::string("raw/") + scene), fs::copy_options::recursive);
+  test::WriteText(dir.File("m.yaml"),
+                  "name: md\nkind: megadepth\nroot: raw\nscene_glob: \"*\"\n"
+                  "exclude_scenes: [\"0200\"]\n");
+  const std::string catalogue = dir.File("c.sqlite");
+  test::CommandResult r =
+      test::RunStage("ingest", {"--catalogue", catalogue, "--manifest", dir.File("m.yaml")});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("md/0015: not mined: test scene of MegaDepth-1500"), std::string::npos)
+      << r.output;
+  {
+    Catalogue c(catalogue);
+    std::set<std::string> ingested;
+    for (const SceneRecord& scene : c.Scenes()) ingested.insert(scene.name.substr(0, 4));
+    EXPECT_EQ(ingested, std::set<std::string>{"0100"});
+    const auto excluded = c.ExcludedScenes("md");
+    ASSERT_EQ(excluded.size(), 3u);
+    EXPECT_EQ(excluded.at("0200"), "excluded by the manifest");
+    EXPECT_NE(excluded.at("0022").find("MegaDepth-1500"), std::string::npos);
+  }
+  // Mined anyway (exclude_benchmarks: false), then excluded again: the scene and everything
+  // computed from it leave the catalogue.
+  test::WriteText(dir.File("all.yaml"),
+                  "name: md\nkind: megadepth\nroot: raw\nscene_glob: \"*\"\n"
+                  "exclude_benchmarks: false\n");
+  r = test::RunStage("ingest", {"--catalogue", catalogue, "--manifest", dir.File("all.yaml")});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_EQ(Catalogue(catalogue).Scenes().size(), 4u);
+  r = test::RunStage("ingest", {"--catalogue", catalogue, "--manifest", dir.File("m.yaml")});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("md/0015/0: now excluded"), std::string::npos) << r.output;
+  EXPECT_EQ(Catalogue(catalogue).Scenes().size(), 1u);
+
+  // Imported crops whose scenes are MegaDepth-1500's: the report flags them.
+  test::WriteText(dir.File("release.txt"),
+                  "0015/images/a.jpg, 0015/images/b.jpg, 0\n1, 101, 2, 102, 3, 103, 4, 104\n"
+                  "0100/images/a.jpg, 0100/images/b.jpg, 0\n1, 101, 2, 102, 3, 103, 4, 104\n");
+  r = test::RunStage("import-crops", {"--catalogue", catalogue, "--crops", dir.File("release.txt"),
+                                      "--dataset", "naver-megadepth", "--root", dir.File("raw")});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  r = test::RunStage("report", {"--catalogue", catalogue, "--out", dir.File("report.html")});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const nlohmann::json report = nlohmann::json::parse(ReadFileToString(dir.File("report.json")));
+  std::map<std::string, nlohmann::json> leakage;
+  for (const auto& d : report["datasets"]) leakage[d["name"]] = d["leakage"];
+  EXPECT_EQ(leakage["md"]["excluded"].size(), 3u);
+  EXPECT_EQ(leakage["md"]["present"].size(), 0u);
+  ASSERT_EQ(leakage["naver-megadepth"]["present"].size(), 1u);
+  EXPECT_EQ(leakage["naver-megadepth"]["present"][0]["scene"], "0015");
+  const std::string html = ReadFileToString(dir.File("report.html"));
+  EXPECT_NE(html.find("<h2>Benchmark leakage</h2>"), std::string::npos);
+  EXPECT_NE(html.find("<b>in the catalogue</b>"), std::string::npos);
 }
 
 }  // namespace

@@ -240,5 +240,52 @@ TEST_F(Train, BadInputFailsClearlyOrSkipsTheSample) {
   EXPECT_NE(r.output.find("at step"), std::string::npos) << r.output;
 }
 
+// A run knows the data it was started on: other data (here fewer pairs, as after a select rerun
+// with another min-score) is refused with both fingerprints, or, asked for, starts anew. A damaged
+// newest checkpoint is set aside and the one before it resumes; a temporary left by a kill during a
+// save is removed.
+TEST_F(Train, ResumesOnlyOnItsOwnDataAndFromAnIntactCheckpoint) {
+  test::TempDir dir;
+  const std::string run = dir.File("run");
+  const std::vector<std::string> base = {"--catalogue",        catalogue_, "--run-dir",    run,
+                                         "--preset",           "tiny",     "--batch-size", "2",
+                                         "--checkpoint-every", "2",        "--threads",    "2",
+                                         "--log-level",        "info"};
+  auto train = [&](const std::vector<std::string>& extra) {
+    std::vector<std::string> args = base;
+    args.insert(args.end(), extra.begin(), extra.end());
+    return RunStage("train", args);
+  };
+  test::CommandResult r = train({"--steps", "4", "--max-pairs", "6"});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  ASSERT_TRUE(fs::exists(run + "/data.json"));
+  r = train({"--steps", "6", "--max-pairs", "5"});
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("was started on 6 pairs"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("the data now gives 5 pairs"), std::string::npos) << r.output;
+  EXPECT_TRUE(fs::exists(run + "/checkpoint-00000004.pt"));
+  // The same data resumes; a damaged newest checkpoint falls back to the one before.
+  {
+    const std::string bytes = ReadFileToString(run + "/checkpoint-00000004.pt");
+    test::WriteText(run + "/checkpoint-00000004.pt", bytes.substr(0, bytes.size() / 3));
+  }
+  test::WriteText(run + "/checkpoint-00000006.pt.tmp.999999999", "half a checkpoint");
+  r = train({"--steps", "6", "--max-pairs", "6"});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("resuming from " + run + "/checkpoint-00000002.pt (step 2)"),
+            std::string::npos)
+      << r.output;
+  EXPECT_TRUE(fs::exists(run + "/checkpoint-00000004.pt.damaged"));
+  EXPECT_FALSE(fs::exists(run + "/checkpoint-00000006.pt.tmp.999999999"));
+  EXPECT_TRUE(fs::exists(run + "/checkpoint-00000006.pt"));
+  EXPECT_EQ(Losses(run).size(), 6u);
+  // Asked to, a run on other data starts anew.
+  r = train({"--steps", "2", "--max-pairs", "5", "--on-data-change", "restart"});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("starting anew"), std::string::npos) << r.output;
+  EXPECT_FALSE(fs::exists(run + "/checkpoint-00000006.pt"));
+  EXPECT_EQ(Losses(run).size(), 2u);
+}
+
 }  // namespace
 }  // namespace xvc

@@ -476,5 +476,137 @@ torch.save({"epoch": 5, "note": "no model here"}, sys.argv[3])
   EXPECT_NE(refused.output.find("not-a-checkpoint.pth"), std::string::npos) << refused.output;
 }
 
+// The error LoadStateDict gives for a file, loaded into the tiny preset ("no error" when none).
+std::string TinyLoadError(const std::string& path) {
+  CrocoNet net(CrocoConfig::Preset("tiny"));
+  try {
+    LoadStateDict(net, path);
+  } catch (const std::runtime_error& e) {
+    return e.what();
+  }
+  return "no error";
+}
+
+// What Python saves, read directly: the OrderedDict state_dict() returns (with its _metadata), a
+// {'model': ...} wrapper, naver/croco's full checkpoint (optimiser state, argparse args, epoch,
+// scaler), DistributedDataParallel's 'module.' prefix, float16 and non-contiguous tensors. A file
+// of the pre-1.6 format is refused with the command that re-saves it. (LibTorch's own unpickler
+// failed on all but the plain dict.)
+TEST(StateDict, ReadsWhatPythonSavesAsItIs) {
+  test::TempDir dir;
+  torch::manual_seed(12);
+  CrocoNet net(CrocoConfig::Preset("tiny"));
+  SaveStateDict(net, dir.File("export.pt"));
+  test::WriteText(dir.File("make.py"), R"py(
+import argparse, collections, os, sys, torch
+out = sys.argv[2]
+sd = torch.load(sys.argv[1])
+od = collections.OrderedDict((k, v * 2) for k, v in sd.items())
+od._metadata = collections.OrderedDict([("", {"version": 1}), ("enc_blocks.0", {"version": 1})])
+torch.save(od, os.path.join(out, "ordered.pt"))
+torch.save({"model": od}, os.path.join(out, "wrapped.pt"))
+params = [torch.nn.Parameter(v.clone()) for v in list(sd.values())[:3]]
+opt = torch.optim.AdamW(params, lr=1e-3, betas=(0.9, 0.95))
+sum((p ** 2).sum() for p in params).backward()
+opt.step()
+args = argparse.Namespace(model="CroCoNet(enc_embed_dim=96)", lr=1.5e-4, betas=(0.9, 0.95), amp=True)
+torch.save({"model": od, "optimizer": opt.state_dict(), "args": args, "epoch": 3,
+            "scaler": {"scale": 65536.0, "growth_factor": 2.0}}, os.path.join(out, "full.pth"))
+torch.save({"module." + k: v for k, v in od.items()}, os.path.join(out, "ddp.pt"))
+torch.save({k: v.half() for k, v in od.items()}, os.path.join(out, "half.pt"))
+torch.save({k: (v.t().contiguous().t() if v.dim() == 2 else v) for k, v in od.items()},
+           os.path.join(out, "strided.pt"))
+torch.save(od, os.path.join(out, "legacy.pt"), _use_new_zipfile_serialization=False)
+torch.save({"epoch": 3, "note": "no weights"}, os.path.join(out, "empty.pth"))
+)py");
+  const test::CommandResult made = test::RunCommand(
+      "/usr/bin/python3 " + dir.File("make.py") + " " + dir.File("export.pt") + " " + dir.File(""));
+  ASSERT_EQ(made.exit_code, 0) << made.output;
+  for (const char* name : {"ordered.pt", "wrapped.pt", "full.pth", "ddp.pt", "strided.pt"}) {
+    CrocoNet back(CrocoConfig::Preset("tiny"));
+    ASSERT_NO_THROW(LoadStateDict(back, dir.File(name))) << name;
+    for (const auto& item : net->named_parameters())
+      EXPECT_TRUE(torch::equal(back->named_parameters()[item.key()], item.value() * 2))
+          << name << " " << item.key();
+  }
+  CrocoNet half(CrocoConfig::Preset("tiny"));
+  LoadStateDict(half, dir.File("half.pt"));
+  for (const auto& item : net->named_parameters())
+    EXPECT_TRUE(torch::allclose(half->named_parameters()[item.key()], item.value() * 2, 2e-3, 2e-3))
+        << item.key();
+  auto error_of = [&](const std::string& name) { return TinyLoadError(dir.File(name)); };
+  EXPECT_NE(error_of("legacy.pt").find("legacy torch.save file (PyTorch < 1.6"), std::string::npos)
+      << error_of("legacy.pt");
+  EXPECT_NE(error_of("empty.pth")
+                .find("neither a state dict (name -> tensor) nor a checkpoint with "
+                      "a 'model' state dict; it holds a dict of 2 entries (epoch, "
+                      "note)"),
+            std::string::npos)
+      << error_of("empty.pth");
+}
+
+// Hostile or damaged weights, as users download them: a tensor whose storage offset lies far
+// beyond its storage (10^6, 2^55: xvc-infer and --init segfaulted), a storage cut to 4 bytes (it
+// loaded and read out of bounds), a cut archive, a non-float tensor. Each is an error naming the
+// file; nothing is read outside the file's bytes.
+TEST(StateDict, HostileAndDamagedFilesAreNamedErrors) {
+  test::TempDir dir;
+  test::WriteText(dir.File("make.py"), R"py(
+import collections, io, os, pickle, sys, zipfile, torch
+out = sys.argv[1]
+class Storage:
+    def __init__(self, key, numel, kind=torch.FloatStorage):
+        self.key, self.numel, self.kind = key, numel, kind
+class Fake:
+    def __init__(self, storage, offset, size, stride):
+        self.args = (storage, offset, size, stride, False, collections.OrderedDict())
+    def __reduce__(self):
+        return (torch._utils._rebuild_tensor_v2, self.args)
+def write(name, tensors, storages):
+    buffer = io.BytesIO()
+    pickler = pickle.Pickler(buffer, protocol=2)
+    pickler.persistent_id = lambda o: (("storage", o.kind, o.key, "cpu", o.numel)
+                                       if isinstance(o, Storage) else None)
+    pickler.dump(collections.OrderedDict(tensors))
+    with zipfile.ZipFile(os.path.join(out, name), "w", zipfile.ZIP_STORED) as z:
+        z.writestr("archive/data.pkl", buffer.getvalue())
+        for key, data in storages.items():
+            z.writestr("archive/data/" + key, data)
+        z.writestr("archive/version", "3\n")
+four = bytes(16)
+write("offset-1e6.pt", {"mask_token": Fake(Storage("0", 4), 10 ** 6, (1, 1, 4), (4, 4, 1))}, {"0": four})
+write("offset-2p55.pt", {"mask_token": Fake(Storage("0", 4), 2 ** 55, (1, 1, 4), (4, 4, 1))}, {"0": four})
+write("cut-storage.pt", {"mask_token": Fake(Storage("0", 96), 0, (1, 1, 96), (96, 96, 1))}, {"0": bytes(4)})
+write("negative.pt", {"mask_token": Fake(Storage("0", 4), 0, (1, 1, 4), (4, 4, -1))}, {"0": four})
+write("ints.pt", {"mask_token": Fake(Storage("0", 4, torch.LongStorage), 0, (1, 1, 4), (4, 4, 1))},
+      {"0": bytes(32)})
+write("missing.pt", {"mask_token": Fake(Storage("7", 4), 0, (1, 1, 4), (4, 4, 1))}, {"0": four})
+good = os.path.join(out, "good.pt")
+torch.save({"mask_token": torch.zeros(1, 1, 96)}, good)
+data = open(good, "rb").read()
+open(os.path.join(out, "truncated.pt"), "wb").write(data[: len(data) // 2])
+)py");
+  const test::CommandResult made =
+      test::RunCommand("/usr/bin/python3 " + dir.File("make.py") + " " + dir.File(""));
+  ASSERT_EQ(made.exit_code, 0) << made.output;
+  auto error_of = [&](const std::string& name) { return TinyLoadError(dir.File(name)); };
+  const std::vector<std::pair<std::string, std::string>> expected = {
+      {"offset-1e6.pt",
+       "reaches element 1000003 (storage offset 1000000) of a storage of 4 elements"},
+      {"offset-2p55.pt", "reaches element 36028797018963971 (storage offset 36028797018963968)"},
+      {"cut-storage.pt", "storage 0 declares 96 float32 elements but its zip entry holds 4 bytes"},
+      {"negative.pt", "negative size or stride"},
+      {"ints.pt", "mask_token holds int64 values; the model's weights are floating point"},
+      {"missing.pt", "storage 7 is not in the archive"},
+      {"truncated.pt", "not a torch.save file (no zip end-of-directory record)"},
+      // A well-formed file of the wrong content still gets the key-by-key comparison.
+      {"good.pt", "state dict does not fit the tiny model: missing "}};
+  for (const auto& [name, message] : expected) {
+    const std::string error = error_of(name);
+    EXPECT_EQ(error.rfind(dir.File(name) + ": ", 0), 0u) << name << ": " << error;
+    EXPECT_NE(error.find(message), std::string::npos) << name << ": " << error;
+  }
+}
+
 }  // namespace
 }  // namespace xvc::croco
