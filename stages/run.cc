@@ -3,8 +3,10 @@
 #include <spdlog/spdlog.h>
 #include <unistd.h>
 
+#include <cstdio>
 #include <filesystem>
 
+#include "stages/runtime/json_text.h"
 #include "stages/runtime/stage.h"
 #include "stages/runtime/workflow.h"
 
@@ -24,6 +26,9 @@ int main(int argc, char** argv) {
   app.add_option("--until", options.until, "Stop after this step (with --from: a range)");
   app.add_option("--only", options.only, "Run only this step");
   app.add_flag("--force", force, "Pass --force to every catalogue stage");
+  bool plan_json = false;
+  app.add_flag("--plan-json", plan_json,
+               "Print the validated plan as JSON (what workflows/Snakefile runs) and exit");
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");
   return StageMain(&app, argc, argv, [&] {
     SetUpLogging(log_level);
@@ -31,6 +36,10 @@ int main(int argc, char** argv) {
       throw std::invalid_argument("give --from or --only, not both");
     if (force) options.extra_stage_args.push_back("--force");
     const Workflow workflow = ReadWorkflow(path, options.bin_dir);
+    if (plan_json) {
+      std::printf("%s\n", JsonText(WorkflowPlan(workflow, options.bin_dir), 2).c_str());
+      return kExitOk;
+    }
     SPDLOG_INFO("workflow {}: {} steps, workdir {}, catalogue {}", workflow.name,
                 workflow.steps.size(), workflow.workdir, workflow.catalogue);
     return RunWorkflow(workflow, options);

@@ -17,6 +17,7 @@ xvc_add_test(NAME stages/sfm_test SRCS stages/sfm_test.cc stages/pipeline_util.c
 xvc_add_test(NAME stages/crops_test SRCS stages/crops_test.cc stages/pipeline_util.cc DEPS xvc::runtime TIMEOUT 600)
 xvc_add_test(NAME stages/fixtures_test SRCS stages/fixtures_test.cc stages/pipeline_util.cc DEPS xvc::runtime TIMEOUT 600)
 xvc_add_test(NAME stages/real_photos_test SRCS stages/real_photos_test.cc stages/pipeline_util.cc DEPS xvc::runtime TIMEOUT 900)
+xvc_add_test(NAME stages/scale_test SRCS stages/scale_test.cc stages/pipeline_util.cc DEPS xvc::runtime TIMEOUT 900)
 # The end-to-end tests run the stage binaries: build them first.
 add_dependencies(stages_pipeline_test xvc-ingest xvc-merge xvc-overlap xvc-render xvc-report xvc-run xvc-select xvc-visibility)
 xvc_add_test(NAME training/torch_runtime_test SRCS training/torch_runtime_test.cc DEPS xvc::training)

@@ -134,11 +134,12 @@ Workflow ReadWorkflow(const std::string& path, const std::string& bin_dir) {
   const std::string base = fs::absolute(fs::path(path)).parent_path().string();
   workflow.name = YamlString(path, root, "workflow", true);
   workflow.description = YamlString(path, root, "description", false);
-  workflow.workdir =
-      ResolvePath(path, YamlLine(root), YamlString(path, root, "workdir", true), base);
+  const std::string workdir = YamlString(path, root, "workdir", true);
+  workflow.workdir = ResolvePath(path, YamlLine(root["workdir"]), workdir, base);
+  const std::string catalogue = YamlString(path, root, "catalogue", false, "catalogue.sqlite");
   workflow.catalogue =
-      ResolvePath(path, YamlLine(root),
-                  YamlString(path, root, "catalogue", false, "catalogue.sqlite"), workflow.workdir);
+      ResolvePath(path, root["catalogue"] ? YamlLine(root["catalogue"]) : YamlLine(root), catalogue,
+                  workflow.workdir);
   for (const std::string& m : YamlStringList(path, root, "datasets")) {
     workflow.manifests.push_back(ResolvePath(path, YamlLine(root["datasets"]), m, base));
   }
@@ -213,6 +214,30 @@ Workflow ReadWorkflow(const std::string& path, const std::string& bin_dir) {
                       "key 'datasets': manifest " + m + " does not exist");
   }
   return workflow;
+}
+
+nlohmann::json WorkflowPlan(const Workflow& workflow, const std::string& bin_dir) {
+  nlohmann::json steps = nlohmann::json::array();
+  for (const WorkflowStep& step : workflow.steps) {
+    auto accepts = [&](const char* option) {
+      return std::find(step.option_names.begin(), step.option_names.end(), option) !=
+             step.option_names.end();
+    };
+    steps.push_back({{"name", step.name},
+                     {"stage", step.stage},
+                     {"binary", (fs::path(bin_dir) / ("xvc-" + step.stage)).string()},
+                     {"arguments", step.arguments},
+                     {"uses_catalogue", StageUsesCatalogue(step.stage)},
+                     {"shardable", StageUsesCatalogue(step.stage) && accepts("shard")},
+                     {"accepts_threads", accepts("threads")}});
+  }
+  return {{"workflow", workflow.name},
+          {"path", workflow.path},
+          {"workdir", workflow.workdir},
+          {"catalogue", workflow.catalogue},
+          {"on_unit_failure", workflow.stop_on_unit_failure ? "stop" : "continue"},
+          {"bin_dir", bin_dir},
+          {"steps", steps}};
 }
 
 int RunWorkflow(const Workflow& workflow, const RunWorkflowOptions& options) {

@@ -58,6 +58,11 @@ struct RunWorkflowOptions {
       extra_stage_args;  // appended to every stage that accepts them (e.g. --force)
 };
 
+// The workflow as data, for engines that run it (workflows/Snakefile): name, workdir, catalogue,
+// on_unit_failure, and per step its name, stage, binary, arguments (the catalogue's included),
+// whether it works on the catalogue and whether it takes --shard (work split by scene).
+nlohmann::json WorkflowPlan(const Workflow& workflow, const std::string& bin_dir);
+
 // Runs the steps; returns 0 when every step succeeded, 3 when some units failed but the chain
 // completed, 2 when a step could not run or the workflow stopped.
 int RunWorkflow(const Workflow& workflow, const RunWorkflowOptions& options);
