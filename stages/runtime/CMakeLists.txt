@@ -13,9 +13,12 @@ xvc_add_library(NAME runtime
     sfm_stage.cc
     sqlite.cc
     stage.cc
+    version.cc
     visibility_stage.cc
     workflow.cc
     yaml_util.cc
   DEPS xvc::geometry xvc::pairing xvc::cropping SQLite::SQLite3 spdlog::spdlog yaml-cpp nlohmann_json::nlohmann_json CLI11::CLI11 TBB::tbb)
 target_compile_definitions(xvc_runtime PUBLIC SPDLOG_ACTIVE_LEVEL=SPDLOG_LEVEL_DEBUG)
 target_compile_definitions(xvc_runtime PRIVATE XVC_COLMAP_PROGRAM="${XVC_COLMAP_EXECUTABLE}")
+# Only this file sees the version, so that a version bump rebuilds one file.
+set_source_files_properties(version.cc PROPERTIES COMPILE_DEFINITIONS XVC_VERSION="${PROJECT_VERSION}")

@@ -9,6 +9,7 @@
 
 #include "geometry/error.h"
 #include "stages/runtime/json_text.h"
+#include "stages/runtime/version.h"
 
 namespace xvc {
 namespace {
@@ -283,6 +284,12 @@ void Catalogue::Migrate() {
     db_.Execute("UPDATE meta SET value = '" + std::to_string(version + 1) +
                 "' WHERE key = 'schema_version'");
   }
+  // The version of xvc that last opened the catalogue for writing.
+  db_.Prepare(
+         "INSERT INTO meta(key, value) VALUES ('xvc_version', ?1) ON CONFLICT(key) DO UPDATE "
+         "SET value = excluded.value")
+      .Bind(1, std::string(XvcVersion()))
+      .Run();
   transaction.Commit();
 }
 

@@ -11,6 +11,7 @@
 #include "stages/runtime/benchmark_scenes.h"
 #include "stages/runtime/json_text.h"
 #include "stages/runtime/stage.h"
+#include "stages/runtime/version.h"
 
 namespace xvc {
 namespace {
@@ -341,6 +342,12 @@ nlohmann::json BuildReport(Catalogue* catalogue, const ReportOptions& options) {
   report["catalogue"] = catalogue->path();
   report["generated"] = NowIso8601();
   report["schema_version"] = catalogue->SchemaVersion();
+  report["xvc_version"] = XvcVersion();
+  {
+    Statement written = catalogue->db().Prepare("SELECT value FROM meta WHERE key = 'xvc_version'");
+    report["catalogue_written_by"] =
+        written.Step() ? written.ColumnText(0) : std::string("unknown");
+  }
   nlohmann::json datasets = nlohmann::json::array();
   for (const DatasetRecord& dataset : catalogue->Datasets()) {
     Histogram iou(0, 1, options.bins), angle(0, 180, 36), score(0, 1, options.bins);
@@ -443,8 +450,9 @@ std::string RenderReportHtml(const nlohmann::json& report) {
          ".gallery{display:flex;flex-wrap:wrap;gap:1em}figure{margin:0}figure img{margin-right:2px}"
          "figcaption{font-size:11px;color:#555}</style></head><body>\n";
   html << "<h1>xvc pair-mining report</h1><p>Catalogue <code>" << Escape(report["catalogue"])
-       << "</code>, generated " << Escape(report["generated"]) << ", schema version "
-       << report["schema_version"] << ".</p>\n";
+       << "</code>, generated " << Escape(report["generated"]) << " by xvc "
+       << Escape(report["xvc_version"]) << ", schema version " << report["schema_version"]
+       << ", last written by xvc " << Escape(report["catalogue_written_by"]) << ".</p>\n";
   html << "<h2>Datasets</h2><table><tr><th class='l'>dataset</th><th "
           "class='l'>kind</th><th>scenes</th><th>failed</th>"
           "<th>images</th><th>candidate pairs</th><th>selected pairs</th></tr>\n";

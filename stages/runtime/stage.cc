@@ -14,6 +14,7 @@
 #include "geometry/error.h"
 #include "geometry/file_util.h"
 #include "stages/runtime/json_text.h"
+#include "stages/runtime/version.h"
 
 namespace xvc {
 
@@ -296,9 +297,13 @@ int StageMain(CLI::App* app, int argc, char** argv, const std::function<int()>& 
   bool describe = false;
   app->add_flag("--describe-options", describe,
                 "Print the options as JSON and exit (used by xvc-run)");
+  app->set_version_flag("--version",
+                        std::string("xvc-") + app->get_name() + " (xvc " + XvcVersion() + ")");
   try {
     app->parse(argc, argv);
   } catch (const CLI::CallForHelp& e) {
+    return app->exit(e);
+  } catch (const CLI::CallForVersion& e) {
     return app->exit(e);
   } catch (const CLI::ParseError& e) {
     if (describe) { /* fall through to describe even with missing required options */
@@ -312,7 +317,7 @@ int StageMain(CLI::App* app, int argc, char** argv, const std::function<int()>& 
     for (const CLI::Option* option : app->get_options()) {
       if (option->get_lnames().empty()) continue;
       const std::string name = option->get_lnames().front();
-      if (name == "help" || name == "describe-options") continue;
+      if (name == "help" || name == "describe-options" || name == "version") continue;
       options.push_back(
           {{"name", name},
            {"type", option->get_type_name()},

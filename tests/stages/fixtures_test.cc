@@ -21,6 +21,7 @@
 #include "pairing/overlap.h"
 #include "stages/runtime/catalogue.h"
 #include "stages/runtime/crops_stages.h"
+#include "stages/runtime/version.h"
 #include "tests/stages/pipeline_util.h"
 #include "tests/test_util.h"
 
@@ -365,9 +366,26 @@ TEST(FixtureWorkflows, BenchmarkTestScenesAreNeverMined) {
   EXPECT_EQ(leakage["md"]["present"].size(), 0u);
   ASSERT_EQ(leakage["naver-megadepth"]["present"].size(), 1u);
   EXPECT_EQ(leakage["naver-megadepth"]["present"][0]["scene"], "0015");
+  EXPECT_EQ(report["xvc_version"], XvcVersion());
+  EXPECT_EQ(report["catalogue_written_by"], XvcVersion());
   const std::string html = ReadFileToString(dir.File("report.html"));
   EXPECT_NE(html.find("<h2>Benchmark leakage</h2>"), std::string::npos);
   EXPECT_NE(html.find("<b>in the catalogue</b>"), std::string::npos);
+}
+
+// Every binary answers --version with its name and xvc's version, and exits 0.
+TEST(FixtureWorkflows, EveryBinaryPrintsItsVersion) {
+  int checked = 0;
+  for (const auto& entry : fs::directory_iterator(test::BinDir())) {
+    const std::string name = entry.path().filename().string();
+    if (name.rfind("xvc-", 0) != 0) continue;
+    const test::CommandResult r = test::RunCommand("'" + entry.path().string() + "' --version");
+    EXPECT_EQ(r.exit_code, 0) << name << ": " << r.output;
+    EXPECT_NE(r.output.find(name + " (xvc " + XvcVersion() + ")"), std::string::npos)
+        << name << ": " << r.output;
+    ++checked;
+  }
+  EXPECT_GE(checked, 15);
 }
 
 }  // namespace
