@@ -284,12 +284,19 @@ void Catalogue::Migrate() {
     db_.Execute("UPDATE meta SET value = '" + std::to_string(version + 1) +
                 "' WHERE key = 'schema_version'");
   }
-  // The version of xvc that last opened the catalogue for writing.
-  db_.Prepare(
-         "INSERT INTO meta(key, value) VALUES ('xvc_version', ?1) ON CONFLICT(key) DO UPDATE "
-         "SET value = excluded.value")
-      .Bind(1, std::string(XvcVersion()))
-      .Run();
+  // The version of xvc that last opened the catalogue for writing (written only when it changes).
+  bool current = false;
+  {
+    Statement written = db_.Prepare("SELECT value FROM meta WHERE key = 'xvc_version'");
+    current = written.Step() && written.ColumnText(0) == XvcVersion();
+  }
+  if (!current) {
+    db_.Prepare(
+           "INSERT INTO meta(key, value) VALUES ('xvc_version', ?1) ON CONFLICT(key) DO UPDATE "
+           "SET value = excluded.value")
+        .Bind(1, std::string(XvcVersion()))
+        .Run();
+  }
   transaction.Commit();
 }
 
