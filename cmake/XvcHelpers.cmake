@@ -34,6 +34,10 @@ function(xvc_add_test)
   if(NOT ARG_TIMEOUT)
     set(ARG_TIMEOUT 300)
   endif()
+  if(XVC_ASAN_ENABLED)
+    # Sanitized code runs several times slower (the crop stage test took over 600 s under ASan + UBSan).
+    math(EXPR ARG_TIMEOUT "${ARG_TIMEOUT} * 5")
+  endif()
   set_tests_properties(${ARG_NAME} PROPERTIES TIMEOUT ${ARG_TIMEOUT}
     ENVIRONMENT "XVC_BIN_DIR=${PROJECT_BINARY_DIR}/bin;XVC_SOURCE_DIR=${PROJECT_SOURCE_DIR}")
   if(ARG_LABELS)
