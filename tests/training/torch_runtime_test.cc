@@ -131,6 +131,9 @@ TEST(TorchRuntime, CachingAllocatorReusesLargeBlocks) {
 
 // glibc accepts the loader's malloc thresholds (the effect is measured by bench_train).
 TEST(TorchRuntime, TunesMallocForImageBuffers) {
+#if defined(__SANITIZE_ADDRESS__)
+  GTEST_SKIP() << "AddressSanitizer replaces glibc's malloc: mallopt has no thresholds to set";
+#endif
   EXPECT_TRUE(TuneMallocForImageBuffers());
   EXPECT_TRUE(TuneMallocForImageBuffers());  // once; the second call reports the first
 }
