@@ -53,6 +53,10 @@ find_package(PCL 1.12 QUIET COMPONENTS common kdtree search)
 xvc_require(PCL_FOUND "PCL" libpcl-dev)
 find_package(Torch QUIET)
 xvc_require(Torch_FOUND "LibTorch" libtorch-dev)
+# Data-parallel training includes c10d's ProcessGroupGloo.hpp, which includes Gloo's headers; Debian's
+# libtorch-dev does not depend on libgloo-dev.
+find_path(XVC_GLOO_INCLUDE_DIR gloo/config.h)
+xvc_require(XVC_GLOO_INCLUDE_DIR "Gloo's headers (for c10d's ProcessGroupGloo)" libgloo-dev)
 find_package(GTest QUIET)
 xvc_require(GTest_FOUND "GoogleTest" libgtest-dev)
 find_program(XVC_COLMAP_EXECUTABLE colmap)

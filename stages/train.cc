@@ -59,6 +59,20 @@ int main(int argc, char** argv) {
                  "When --run-dir was started on other data: refuse (an error) or restart (a new "
                  "run, its old checkpoints removed)")
       ->check(CLI::IsMember({"refuse", "restart"}));
+  std::string distributed = "auto";
+  double dist_timeout = 1800, bucket_mb = 25;
+  app.add_option("--distributed", distributed,
+                 "auto: data-parallel when a launcher set RANK/WORLD_SIZE/MASTER_ADDR/MASTER_PORT "
+                 "(torchrun) or runs this under srun (SLURM_PROCID, SLURM_STEP_NUM_TASKS); off: "
+                 "one process whatever the environment says")
+      ->check(CLI::IsMember({"auto", "off"}))
+      ->capture_default_str();
+  app.add_option("--dist-timeout", dist_timeout,
+                 "Seconds a rank waits for the others (rendezvous, each collective) before the "
+                 "run fails")
+      ->capture_default_str();
+  app.add_option("--bucket-mb", bucket_mb, "Gradients are all-reduced in buckets of this size")
+      ->capture_default_str();
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");
   return StageMain(&app, argc, argv, [&] {
     SetUpLogging(log_level);
@@ -68,13 +82,21 @@ int main(int argc, char** argv) {
         throw std::invalid_argument("--weight expects NAME=W, got '" + w + "'");
       options.data.weights[w.substr(0, at)] = std::stod(w.substr(at + 1));
     }
+    if (distributed == "auto") options.distributed = croco::DistributedOptionsFromEnvironment();
+    options.distributed.timeout_seconds = dist_timeout;
+    options.distributed.bucket_bytes = static_cast<int64_t>(bucket_mb * (1 << 20));
     const croco::TrainSummary s = croco::Train(options);
+    if (options.distributed.rank != 0) return kExitOk;  // rank 0 reports
     SPDLOG_INFO(
         "xvc-train: steps {}..{}, loss {:.4f} -> {:.4f}, {:.1f} images/s, data wait {:.1f}%, "
-        "{:.1f} s; "
-        "exported {}",
+        "{}{:.1f} s; exported {}",
         s.first_step, s.last_step, s.first_loss, s.last_loss, s.images_per_second,
-        100 * s.data_wait_share, s.seconds, s.export_path);
+        100 * s.data_wait_share,
+        options.distributed.enabled()
+            ? fmt::format("{} ranks, all-reduce {:.3f} s/step, ", options.distributed.world_size,
+                          s.allreduce_seconds_per_step)
+            : std::string(),
+        s.seconds, s.export_path);
     return kExitOk;
   });
 }

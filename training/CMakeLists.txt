@@ -2,6 +2,7 @@ xvc_add_library(NAME training
   SRCS
     cpu_kernels.cc
     croco_model.cc
+    distributed.cc
     torch_file.cc
     torch_runtime.cc
     trainer.cc

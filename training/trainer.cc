@@ -103,11 +103,15 @@ struct Batch {
 };
 
 // Batches by index (micro-batch m of the run), decoded by worker threads up to `prefetch` ahead.
+// Each holds samples [first_sample, first_sample + local_batch) of the global micro-batch: one
+// rank's slice in a data-parallel run, all of it in a single process.
 class Loader {
  public:
   Loader(const std::vector<PairSample>& pairs, const TrainOptions& options, int64_t first_micro,
-         int64_t mask_count)
+         int64_t mask_count, int first_sample, int local_batch)
       : mask_count_(mask_count),
+        first_sample_(first_sample),
+        local_batch_(local_batch),
         pairs_(pairs),
         options_(options),
         next_job_(first_micro),
@@ -170,10 +174,10 @@ class Loader {
   }
 
   Batch Make(int64_t m) const {
-    const int b = options_.batch_size;
-    std::vector<torch::Tensor> first, second;
+    std::vector<torch::Tensor> first, second, masks;
     Batch batch;
-    for (int k = 0; k < b; ++k) {
+    const int64_t n = (kTrainSize / 16) * (kTrainSize / 16);
+    for (int k = first_sample_; k < first_sample_ + local_batch_; ++k) {
       std::mt19937_64 rng(SeedFor(options_.seed, m, k, 1));
       // A sample whose files cannot be read is replaced by another draw, and counted.
       for (int attempt = 0;; ++attempt) {
@@ -196,18 +200,19 @@ class Loader {
                                      std::string(error.what()));
         }
       }
+      // The sample's mask: its own draw, so that it does not depend on which rank holds it.
+      auto generator = at::detail::createCPUGenerator(SeedFor(options_.seed, m, k, 2));
+      const torch::Tensor noise = torch::rand({n}, generator);
+      masks.push_back(torch::argsort(torch::argsort(noise)) < mask_count_);
     }
     batch.img1 = torch::stack(first);
     batch.img2 = torch::stack(second);
-    auto generator = at::detail::createCPUGenerator(SeedFor(options_.seed, m, 0, 2));
-    const int64_t n = (kTrainSize / 16) * (kTrainSize / 16);
-    const torch::Tensor noise = torch::rand({b, n}, generator);
-    const torch::Tensor rank = torch::argsort(torch::argsort(noise, int64_t{1}), int64_t{1});
-    batch.mask = rank < mask_count_;
+    batch.mask = torch::stack(masks);
     return batch;
   }
 
   const int64_t mask_count_;
+  const int first_sample_, local_batch_;
   const std::vector<PairSample>& pairs_;
   const TrainOptions& options_;
   std::vector<double> cumulative_;
@@ -424,6 +429,10 @@ std::string TrainOptions::Check() const {
   if (run_dir.empty()) problem << "run_dir is required; ";
   if (steps < 1) problem << "steps must be >= 1; ";
   if (batch_size < 1 || accumulation < 1) problem << "batch_size and accumulation must be >= 1; ";
+  if (const std::string d = distributed.Check(); !d.empty()) problem << d << "; ";
+  if (distributed.world_size > 1 && batch_size % distributed.world_size != 0)
+    problem << "the batch size (" << batch_size << " pairs per forward over all ranks) must be a "
+            << "multiple of the world size (" << distributed.world_size << "); ";
   if (!(base_lr > 0) || min_lr < 0 || min_lr > base_lr)
     problem << "need base_lr > 0 and 0 <= min_lr <= base_lr; ";
   if (warmup_steps < 0 || warmup_steps >= steps) problem << "warmup_steps must be in [0, steps); ";
@@ -549,7 +558,7 @@ double MeasureLoaderImagesPerSecond(const std::vector<PairSample>& pairs, const 
   options.data = data;
   options.batch_size = batch_size;
   options.workers = workers;
-  Loader loader(pairs, options, 0, 176);
+  Loader loader(pairs, options, 0, 176, 0, batch_size);
   loader.Get();  // warm-up: threads started, first batch
   const auto start = std::chrono::steady_clock::now();
   for (int k = 0; k < batches; ++k) loader.Get();
@@ -567,40 +576,14 @@ double LearningRate(const TrainOptions& options, int64_t step) {
   return options.min_lr + (max_lr - options.min_lr) * 0.5 * (1 + std::cos(M_PI * progress));
 }
 
-TrainSummary Train(const TrainOptions& options) {
-  if (const std::string problem = options.Check(); !problem.empty())
-    throw std::invalid_argument(problem);
-  TorchThreadOptions threads;
-  threads.intra_op_threads = options.threads;
-  ConfigureTorchThreads(threads);
-  UseCachingCpuAllocator(options.caching_allocator);
-  UseFusedCpuKernels(options.fused_cpu_kernels);
-  const fs::path run_dir = fs::absolute(options.run_dir);
-  fs::create_directories(run_dir);
-  const std::vector<PairSample> pairs = CollectPairs(options.data);
-  torch::manual_seed(options.seed);  // initial weights
-  CrocoNet net(CrocoConfig::Preset(options.preset));
-  net->train();
+namespace {
 
-  // AdamW; no weight decay on biases and one-dimensional parameters (norms); the mask token decays.
-  std::vector<torch::Tensor> decay, no_decay;
-  for (const auto& item : net->named_parameters()) {
-    const bool is_bias =
-        item.key().size() >= 5 && item.key().substr(item.key().size() - 5) == ".bias";
-    (item.value().dim() <= 1 || is_bias ? no_decay : decay).push_back(item.value());
-  }
-  std::vector<torch::optim::OptimizerParamGroup> groups;
-  groups.emplace_back(
-      decay, std::make_unique<torch::optim::AdamWOptions>(torch::optim::AdamWOptions(0)
-                                                              .betas({options.beta1, options.beta2})
-                                                              .weight_decay(options.weight_decay)));
-  groups.emplace_back(
-      no_decay,
-      std::make_unique<torch::optim::AdamWOptions>(
-          torch::optim::AdamWOptions(0).betas({options.beta1, options.beta2}).weight_decay(0)));
-  torch::optim::AdamW optimizer(
-      std::move(groups), torch::optim::AdamWOptions(0).betas({options.beta1, options.beta2}));
-
+// Rank 0's part of starting a run: stale temporaries removed, data.json checked against the
+// checkpoints' data and rewritten, the newest intact checkpoint (or the initial weights) loaded.
+// Returns the steps already done.
+int64_t PrepareRunDirectory(const fs::path& run_dir, const std::vector<PairSample>& pairs,
+                            const TrainOptions& options, CrocoNet& net,
+                            torch::optim::AdamW& optimizer) {
   RemoveStaleCheckpointTemporaries(run_dir);
   // The data this run trains on; a run started on other data is not resumed.
   const nlohmann::json data_record = DataRecord(pairs, options.data);
@@ -667,11 +650,136 @@ TrainSummary Train(const TrainOptions& options) {
     LoadStateDict(net, options.init_weights);
     SPDLOG_INFO("initial weights from {}", options.init_weights);
   }
+  return done_steps;
+}
+
+uint64_t Fnv1a(const std::string& text) {
+  uint64_t h = 0xcbf29ce484222325ull;
+  for (unsigned char c : text) h = (h ^ c) * 0x100000001b3ull;
+  return h;
+}
+
+// The cores a rank's LibTorch threads may use: this machine's, shared among the ranks on it.
+int ThreadsPerRank(int requested, int ranks_here) {
+  if (requested > 0) return requested;
+  const int cores = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+  return std::max(1, cores / std::max(1, ranks_here));
+}
+
+}  // namespace
+
+TrainSummary Train(const TrainOptions& options) {
+  if (const std::string problem = options.Check(); !problem.empty())
+    throw std::invalid_argument(problem);
+  // Data-parallel: the process group first (it tells how many ranks share this machine).
+  std::unique_ptr<ProcessGroup> group;
+  int ranks_here = 1;
+  if (options.distributed.enabled()) {
+    group = std::make_unique<ProcessGroup>(options.distributed);
+    ranks_here = group->RanksOnThisHost();
+    spdlog::set_pattern("%Y-%m-%d %H:%M:%S.%e [rank " + std::to_string(group->rank()) +
+                        "] %^%l%$ %v");
+  }
+  const int rank = group ? group->rank() : 0, world = group ? group->size() : 1;
+  const bool lead = rank == 0;
+  TorchThreadOptions threads;
+  threads.intra_op_threads = group ? ThreadsPerRank(options.threads, ranks_here) : options.threads;
+  if (group && options.threads == 0) threads.blas_threads = threads.intra_op_threads;
+  ConfigureTorchThreads(threads);
+  UseCachingCpuAllocator(options.caching_allocator);
+  UseFusedCpuKernels(options.fused_cpu_kernels);
+  const fs::path run_dir = fs::absolute(options.run_dir);
+  if (lead) fs::create_directories(run_dir);
+
+  // Every rank reads the pairs; they must agree on them.
+  std::vector<PairSample> pairs;
+  std::exception_ptr data_error;
+  try {
+    pairs = CollectPairs(options.data);
+  } catch (...) {
+    if (!group) throw;
+    data_error = std::current_exception();
+  }
+  if (group) {
+    const uint64_t fingerprint = data_error ? 0 : Fnv1a(DataRecord(pairs, options.data).dump()) | 1;
+    const bool same = group->AllEqual(fingerprint);
+    if (data_error) std::rethrow_exception(data_error);
+    if (!same)
+      throw std::runtime_error(
+          "rank " + std::to_string(rank) + " has " + std::to_string(pairs.size()) +
+          " pairs, but the ranks do not all read the same pairs (another catalogue or filter, a "
+          "catalogue changing under the run, or a rank that could not read it); every rank must "
+          "see the same data");
+  }
+
+  torch::manual_seed(options.seed);  // initial weights
+  CrocoNet net(CrocoConfig::Preset(options.preset));
+  net->train();
+
+  // AdamW; no weight decay on biases and one-dimensional parameters (norms); the mask token decays.
+  std::vector<torch::Tensor> decay, no_decay;
+  for (const auto& item : net->named_parameters()) {
+    const bool is_bias =
+        item.key().size() >= 5 && item.key().substr(item.key().size() - 5) == ".bias";
+    (item.value().dim() <= 1 || is_bias ? no_decay : decay).push_back(item.value());
+  }
+  std::vector<torch::optim::OptimizerParamGroup> groups;
+  groups.emplace_back(
+      decay, std::make_unique<torch::optim::AdamWOptions>(torch::optim::AdamWOptions(0)
+                                                              .betas({options.beta1, options.beta2})
+                                                              .weight_decay(options.weight_decay)));
+  groups.emplace_back(
+      no_decay,
+      std::make_unique<torch::optim::AdamWOptions>(
+          torch::optim::AdamWOptions(0).betas({options.beta1, options.beta2}).weight_decay(0)));
+  torch::optim::AdamW optimizer(
+      std::move(groups), torch::optim::AdamWOptions(0).betas({options.beta1, options.beta2}));
+
+  // Rank 0 prepares the run directory and picks the checkpoint; the other ranks then load the
+  // same one (the run directory is on a filesystem all ranks see).
+  int64_t done_steps = 0;
+  std::exception_ptr setup_error;
+  if (lead) {
+    try {
+      done_steps = PrepareRunDirectory(run_dir, pairs, options, net, optimizer);
+    } catch (...) {
+      if (!group) throw;
+      setup_error = std::current_exception();
+      done_steps = -1;
+    }
+  }
+  const std::vector<torch::Tensor> parameters = net->parameters();
+  if (group) {
+    std::vector<torch::Tensor> step{torch::tensor({done_steps}, torch::kInt64)};
+    group->Broadcast(&step);
+    done_steps = step[0][0].item<int64_t>();
+    if (setup_error) std::rethrow_exception(setup_error);
+    if (done_steps < 0)
+      throw std::runtime_error("rank " + std::to_string(rank) +
+                               ": rank 0 could not set up the run (its log says why)");
+    if (done_steps == 0) {
+      // A fresh start: rank 0's initial weights everywhere (the same seed gives the same ones,
+      // this makes sure).
+      std::vector<torch::Tensor> values;
+      for (const torch::Tensor& p : parameters) values.push_back(p.detach());
+      group->Broadcast(&values);
+    } else if (!lead) {
+      {
+        const fs::path checkpoint = run_dir / CheckpointName(done_steps);
+        if (LoadCheckpoint(checkpoint, net, optimizer) != done_steps)
+          throw std::runtime_error(checkpoint.string() + ": holds another step than its name");
+      }
+    }
+    group->CheckReplicasIdentical(parameters, "at the start");
+  }
+
   // The loss CSV keeps the rows of the steps the checkpoint covers.
   const std::string csv_path = (run_dir / "losses.csv").string();
   std::vector<std::pair<int64_t, double>> curve;
-  {
-    std::string kept = "step,loss,lr,grad_norm,images_per_second,data_wait_share\n";
+  std::ofstream csv;
+  if (lead) {
+    std::string kept =
+        "step,loss,lr,grad_norm,images_per_second,data_wait_share,allreduce_seconds\n";
     if (fs::exists(csv_path)) {
       const auto lines = ReadLines(csv_path);
       for (size_t k = 1; k < lines.size(); ++k) {
@@ -679,38 +787,44 @@ TrainSummary Train(const TrainOptions& options) {
         if (comma == std::string::npos) continue;
         const int64_t step = std::stoll(lines[k].substr(0, comma));
         if (step > done_steps) continue;
-        kept += lines[k] + "\n";
+        // Rows of runs before the all-reduce column get an empty one.
+        kept += lines[k] + (std::count(lines[k].begin(), lines[k].end(), ',') == 5 ? ",\n" : "\n");
         curve.emplace_back(step, std::stod(lines[k].substr(comma + 1)));
       }
     }
     WriteFileAtomically(csv_path, kept);
+    csv.open(csv_path, std::ios::app);
   }
-  std::ofstream csv(csv_path, std::ios::app);
 
   TrainSummary summary;
   summary.first_step = done_steps + 1;
   if (done_steps >= options.steps) {
-    SPDLOG_INFO("run already complete at step {}", done_steps);
+    if (lead) SPDLOG_INFO("run already complete at step {}", done_steps);
     summary.first_step = summary.last_step = done_steps;
     if (!curve.empty()) summary.first_loss = curve.front().second;
     if (!curve.empty()) summary.last_loss = curve.back().second;
   }
   const int64_t per_step = options.accumulation;
-  Loader loader(pairs, options, done_steps * per_step, net->config.NumMasked());
-  SPDLOG_INFO(
-      "training {} on {} pairs: {} steps x {} x {} images, lr {:.3g}, run {}", options.preset,
-      pairs.size(), options.steps, options.batch_size, options.accumulation,
-      LearningRate(options, std::min(options.steps, std::max<int64_t>(1, options.warmup_steps))),
-      run_dir.string());
+  const int local_batch = options.batch_size / world;
+  Loader loader(pairs, options, done_steps * per_step, net->config.NumMasked(), rank * local_batch,
+                local_batch);
+  if (lead)
+    SPDLOG_INFO(
+        "training {} on {} pairs: {} steps x {} x {} images{}, lr {:.3g}, {} LibTorch threads, "
+        "run {}",
+        options.preset, pairs.size(), options.steps, options.batch_size, options.accumulation,
+        world > 1 ? " over " + std::to_string(world) + " ranks" : std::string(),
+        LearningRate(options, std::min(options.steps, std::max<int64_t>(1, options.warmup_steps))),
+        threads.intra_op_threads, run_dir.string());
   const auto start = std::chrono::steady_clock::now();
-  double wait_seconds = 0, window_wait = 0;
+  double wait_seconds = 0, window_wait = 0, allreduce_seconds = 0;
   auto window_start = start;
   int64_t window_images = 0;
   Batch last_batch;
   for (int64_t step = done_steps + 1; step <= options.steps; ++step) {
     const double lr = LearningRate(options, step);
-    for (auto& group : optimizer.param_groups())
-      static_cast<torch::optim::AdamWOptions&>(group.options()).lr(lr);
+    for (auto& group_options : optimizer.param_groups())
+      static_cast<torch::optim::AdamWOptions&>(group_options.options()).lr(lr);
     double loss_value = 0;
     for (int a = 0; a < options.accumulation; ++a) {
       const auto wait_start = std::chrono::steady_clock::now();
@@ -728,6 +842,15 @@ TrainSummary Train(const TrainOptions& options) {
       window_images += 2 * options.batch_size;
       last_batch = std::move(batch);
     }
+    // Every sample masks the same number of tokens, so the mean of the ranks' losses (and of
+    // their gradients) is the loss (and the gradient) of the whole global batch.
+    double step_allreduce = 0;
+    if (group) {
+      torch::Tensor extra = torch::tensor({loss_value}, torch::kFloat64);
+      step_allreduce = group->AverageGradients(parameters, &extra);
+      loss_value = extra[0].item<double>() / world;
+      allreduce_seconds += step_allreduce;
+    }
     if (!std::isfinite(loss_value)) {
       const auto saved = Checkpoints(run_dir);
       throw std::runtime_error(
@@ -737,7 +860,7 @@ TrainSummary Train(const TrainOptions& options) {
           "; lower --base-lr or add warm-up");
     }
     const double grad_norm = torch::nn::utils::clip_grad_norm_(
-        net->parameters(), options.clip_grad_norm > 0 ? options.clip_grad_norm : 1e30, 2.0);
+        parameters, options.clip_grad_norm > 0 ? options.clip_grad_norm : 1e30, 2.0);
     optimizer.step();
     optimizer.zero_grad();
     if (step == summary.first_step) summary.first_loss = loss_value;
@@ -747,27 +870,40 @@ TrainSummary Train(const TrainOptions& options) {
     const auto now = std::chrono::steady_clock::now();
     const double window = std::chrono::duration<double>(now - window_start).count();
     const double rate = window > 0 ? window_images / window : 0;
-    char row[256];
-    std::snprintf(row, sizeof(row), "%lld,%.9g,%.6g,%.6g,%.4g,%.4g\n", static_cast<long long>(step),
-                  loss_value, lr, grad_norm, rate, window > 0 ? window_wait / window : 0);
-    csv << row;
-    csv.flush();
-    if (step % options.log_every == 0 || step == options.steps) {
+    if (lead) {
+      char row[320];
+      std::snprintf(row, sizeof(row), "%lld,%.9g,%.6g,%.6g,%.4g,%.4g,%s\n",
+                    static_cast<long long>(step), loss_value, lr, grad_norm, rate,
+                    window > 0 ? window_wait / window : 0,
+                    group ? std::to_string(step_allreduce).c_str() : "");
+      csv << row;
+      csv.flush();
+    }
+    if (lead && (step % options.log_every == 0 || step == options.steps)) {
       const double elapsed = std::chrono::duration<double>(now - start).count();
       const double eta = elapsed / (step - done_steps) * (options.steps - step);
       SPDLOG_INFO(
           "step {}/{}: loss {:.4f}, lr {:.3g}, grad norm {:.3g}, {:.1f} images/s, data wait "
-          "{:.0f}%, ETA {:.0f} s",
+          "{:.0f}%{}, ETA {:.0f} s",
           step, options.steps, loss_value, lr, grad_norm, rate,
-          100 * window_wait / std::max(window, 1e-9), eta);
+          100 * window_wait / std::max(window, 1e-9),
+          group ? ", all-reduce " + std::to_string(static_cast<int>(1000 * step_allreduce)) + " ms"
+                : std::string(),
+          eta);
+    }
+    if (step % options.log_every == 0 || step == options.steps) {
       window_start = now;
       window_images = 0;
       window_wait = 0;
     }
-    if (step % options.checkpoint_every == 0 || step == options.steps)
-      SaveCheckpoint(run_dir, step, step * per_step * options.batch_size, net, optimizer,
-                     options.keep_checkpoints);
-    if ((options.figure_every > 0 && step % options.figure_every == 0) || step == options.steps) {
+    if (step % options.checkpoint_every == 0 || step == options.steps) {
+      if (group) group->CheckReplicasIdentical(parameters, "after step " + std::to_string(step));
+      if (lead)
+        SaveCheckpoint(run_dir, step, step * per_step * options.batch_size, net, optimizer,
+                       options.keep_checkpoints);
+    }
+    if (lead &&
+        ((options.figure_every > 0 && step % options.figure_every == 0) || step == options.steps)) {
       WriteCompletionFigure(net, last_batch, options.normalize_targets,
                             (run_dir / "completion.png").string());
       WriteLossCurve(curve, (run_dir / "loss.png").string());
@@ -778,8 +914,11 @@ TrainSummary Train(const TrainOptions& options) {
   summary.images_per_second =
       summary.seconds > 0 ? run_steps * per_step * options.batch_size * 2 / summary.seconds : 0;
   summary.data_wait_share = summary.seconds > 0 ? wait_seconds / summary.seconds : 0;
+  summary.allreduce_seconds_per_step = run_steps > 0 ? allreduce_seconds / run_steps : 0;
   summary.export_path = (run_dir / ("croco-" + options.preset + "-state_dict.pt")).string();
-  SaveStateDict(net, summary.export_path);
+  if (lead) SaveStateDict(net, summary.export_path);
+  // The others wait for rank 0's export, so that a launcher seeing all ranks end finds it.
+  if (group) group->Barrier();
   return summary;
 }
 

@@ -3,16 +3,18 @@
 // folders): data on worker threads, AdamW with CroCo's schedule, atomic checkpoints and exact
 // resume, loss CSV, completion figures and a state-dict export Python reads.
 //
-// Determinism: every random draw of step s (which pairs, crop positions, colour jitter, masks) is a
-// function of (seed, s) alone, so a run resumed from the checkpoint of step s repeats exactly what
-// the uninterrupted run did after s; the checkpoint still records the data position (samples
-// consumed) and the step.
+// Determinism: every random draw of sample k of micro-batch m (which pair, crop positions, colour
+// jitter, mask) is a function of (seed, m, k) alone, so a run resumed from the checkpoint of step s
+// repeats exactly what the uninterrupted run did after s, and N data-parallel ranks, each drawing
+// its own slice of k, train on exactly the samples one process would; the checkpoint still records
+// the data position (samples consumed) and the step.
 
 #include <map>
 #include <string>
 #include <vector>
 
 #include "training/croco_model.h"
+#include "training/distributed.h"
 
 namespace xvc::croco {
 
@@ -40,8 +42,10 @@ std::vector<PairSample> CollectPairs(const DataOptions& options);
 struct TrainOptions {
   std::string preset = "tiny";
   std::string run_dir;
-  int64_t steps = 1000;     // optimizer steps
-  int batch_size = 8;       // per forward
+  int64_t steps = 1000;  // optimizer steps
+  // Pairs per forward, over all ranks: with N ranks each draws its own batch_size / N of them
+  // (the same pairs and augmentations a single process would draw for that step).
+  int batch_size = 8;
   int accumulation = 1;     // forwards per optimizer step
   double base_lr = 1.5e-4;  // lr = base_lr * batch_size * accumulation / 256
   double min_lr = 0.0;
@@ -71,6 +75,8 @@ struct TrainOptions {
   // pairs differs): "refuse" (an error naming both) or "restart" (checkpoints removed, a new run).
   std::string on_data_change = "refuse";
   DataOptions data;
+  // Data-parallel training (training/distributed.h); one process when world_size is 1.
+  DistributedOptions distributed;
   std::string Check() const;
 };
 
@@ -78,6 +84,7 @@ struct TrainSummary {
   int64_t first_step = 0, last_step = 0;  // steps run by this invocation (1-based, inclusive)
   double first_loss = 0, last_loss = 0;
   double seconds = 0, images_per_second = 0, data_wait_share = 0;
+  double allreduce_seconds_per_step = 0;  // data-parallel runs: the gradient all-reduce
   std::string export_path;
 };
 

@@ -1,13 +1,19 @@
 // xvc-train end to end on real crop pairs of a rendered room: the tiny preset overfits a handful of
 // pairs, a kill -9 then rerun repeats the uninterrupted run's losses exactly, bad input fails
-// clearly.
+// clearly; data-parallel ranks over Gloo train the model one process would, resume exactly after a
+// rank is killed, and run under srun.
+#include <arpa/inet.h>
 #include <gtest/gtest.h>
+#include <netinet/in.h>
 #include <signal.h>
+#include <sys/socket.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
 #include <chrono>
+#include <cmath>
 #include <filesystem>
+#include <fstream>
 #include <thread>
 
 #include "geometry/file_util.h"
@@ -285,6 +291,267 @@ TEST_F(Train, ResumesOnlyOnItsOwnDataAndFromAnIntactCheckpoint) {
   EXPECT_NE(r.output.find("starting anew"), std::string::npos) << r.output;
   EXPECT_FALSE(fs::exists(run + "/checkpoint-00000006.pt"));
   EXPECT_EQ(Losses(run).size(), 2u);
+}
+
+// ---- Data-parallel training ----
+
+// A TCP port nobody listens on now.
+int FreePort() {
+  const int fd = socket(AF_INET, SOCK_STREAM, 0);
+  sockaddr_in address{};
+  address.sin_family = AF_INET;
+  address.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  address.sin_port = 0;
+  bind(fd, reinterpret_cast<sockaddr*>(&address), sizeof(address));
+  socklen_t length = sizeof(address);
+  getsockname(fd, reinterpret_cast<sockaddr*>(&address), &length);
+  close(fd);
+  return ntohs(address.sin_port);
+}
+
+// Starts xvc-train as rank `rank` of `world` (torchrun's variables), output to `log`.
+pid_t SpawnRank(const std::vector<std::string>& args, int rank, int world, int port,
+                const std::string& log) {
+  std::fflush(stdout);  // or the child's freopen writes the parent's buffered output again
+  std::fflush(stderr);
+  const pid_t pid = fork();
+  if (pid != 0) return pid;
+  setenv("RANK", std::to_string(rank).c_str(), 1);
+  setenv("WORLD_SIZE", std::to_string(world).c_str(), 1);
+  setenv("MASTER_ADDR", "127.0.0.1", 1);
+  setenv("MASTER_PORT", std::to_string(port).c_str(), 1);
+  if (!freopen(log.c_str(), "w", stdout) || dup2(fileno(stdout), 2) < 0) _exit(126);
+  std::vector<std::string> child = {test::BinDir() + "/xvc-train"};
+  child.insert(child.end(), args.begin(), args.end());
+  std::vector<char*> argv;
+  for (auto& a : child) argv.push_back(a.data());
+  argv.push_back(nullptr);
+  execv(argv[0], argv.data());
+  _exit(127);
+}
+
+// Runs `world` ranks to the end; their exit codes, and their logs appended to *output.
+std::vector<int> RunRanks(const std::vector<std::string>& args, int world, const std::string& dir,
+                          std::string* output) {
+  const int port = FreePort();
+  std::vector<pid_t> pids;
+  for (int rank = 0; rank < world; ++rank)
+    pids.push_back(
+        SpawnRank(args, rank, world, port, dir + "/rank" + std::to_string(rank) + ".log"));
+  std::vector<int> codes;
+  for (int rank = 0; rank < world; ++rank) {
+    int status = 0;
+    waitpid(pids[rank], &status, 0);
+    codes.push_back(WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status));
+    *output += "--- rank " + std::to_string(rank) + " ---\n" +
+               ReadFileToString(dir + "/rank" + std::to_string(rank) + ".log");
+  }
+  return codes;
+}
+
+// The largest absolute difference between two exported state dicts' tensors (Python's torch).
+double MaxParameterDifference(const std::string& a, const std::string& b, const std::string& dir) {
+  test::WriteText(dir + "/diff.py", R"py(
+import sys, torch
+a, b = torch.load(sys.argv[1]), torch.load(sys.argv[2])
+assert a.keys() == b.keys(), (set(a) ^ set(b))
+print(max(float((a[k].double() - b[k].double()).abs().max()) for k in a))
+)py");
+  const test::CommandResult r =
+      test::RunCommand("/usr/bin/python3 " + dir + "/diff.py " + a + " " + b + " 2>&1");
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  return r.exit_code == 0 ? std::stod(r.output) : 1e30;
+}
+
+std::map<int, double> LossColumn(const std::string& run_dir) {
+  std::map<int, double> losses;
+  const auto lines = ReadLines(run_dir + "/losses.csv");
+  for (size_t k = 1; k < lines.size(); ++k) {
+    const auto fields = SplitTokens(lines[k], ",");
+    if (fields.size() >= 2) losses[std::stoi(fields[0])] = std::stod(fields[1]);
+  }
+  return losses;
+}
+
+std::vector<std::string> DataParallelArgs(const std::string& catalogue, const std::string& run,
+                                          const std::string& steps, const std::string& threads) {
+  return {"--catalogue",    catalogue, "--run-dir",    run,     "--preset",           "tiny",
+          "--steps",        steps,     "--batch-size", "4",     "--accumulation",     "2",
+          "--warmup-steps", "2",       "--base-lr",    "0.002", "--checkpoint-every", "4",
+          "--threads",      threads,   "--seed",       "5",     "--dist-timeout",     "60",
+          "--log-every",    "1"};
+}
+
+// Two ranks on 127.0.0.1, each drawing 2 of the 4 pairs of every forward, train the model one
+// process trains on the same global batches: the same losses at every step and the same weights
+// after 8 steps, up to float summation order. A rank reading a wrong slice (the same pairs as the
+// other rank, say) gives another loss from step 1 on.
+TEST_F(Train, TwoRanksTrainTheModelOneProcessTrains) {
+  test::TempDir dir;
+  test::CommandResult r =
+      RunStage("train", DataParallelArgs(catalogue_, dir.File("one"), "8", "2"));
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  std::string output;
+  const std::vector<int> codes = RunRanks(DataParallelArgs(catalogue_, dir.File("two"), "8", "1"),
+                                          2, dir.path().string(), &output);
+  ASSERT_EQ(codes, (std::vector<int>{0, 0})) << output;
+  EXPECT_NE(output.find("rank 1 of 2 joined (RANK/WORLD_SIZE"), std::string::npos) << output;
+  EXPECT_NE(output.find("over 2 ranks"), std::string::npos) << output;
+  EXPECT_NE(output.find("all-reduce"), std::string::npos) << output;
+
+  const auto one = LossColumn(dir.File("one")), two = LossColumn(dir.File("two"));
+  ASSERT_EQ(one.size(), 8u);
+  ASSERT_EQ(two.size(), 8u);
+  double worst = 0;
+  for (const auto& [step, loss] : one)
+    worst = std::max(worst, std::abs(two.at(step) - loss) / loss);
+  EXPECT_LT(worst, 1e-4) << "largest relative loss difference over 8 steps";
+  const std::string export_name = "/croco-tiny-state_dict.pt";
+  const double difference = MaxParameterDifference(
+      dir.File("one") + export_name, dir.File("two") + export_name, dir.path().string());
+  // The learning rate peaks at 0.002 * 8 / 256 = 6.25e-5; Adam moves a weight by about that much a
+  // step, so after 8 steps a wrong gradient shows as differences of 1e-4 and more.
+  EXPECT_LT(difference, 2e-6);
+  std::printf(
+      "1 rank x 2 threads vs 2 ranks x 1 thread, 8 steps: loss rel. diff <= %.2g, weights "
+      "max |diff| %.2g\n",
+      worst, difference);
+  // Rank 0 alone writes: one CSV with the all-reduce column filled, no files of rank 1.
+  const auto rows = ReadLines(dir.File("two") + "/losses.csv");
+  ASSERT_EQ(rows.size(), 9u);
+  EXPECT_EQ(rows[0], "step,loss,lr,grad_norm,images_per_second,data_wait_share,allreduce_seconds");
+  EXPECT_NE(rows[1].back(), ',') << rows[1];
+  // A slice check that can fail: one rank alone with half the batch is another model.
+  r = RunStage("train", {"--catalogue",    catalogue_, "--run-dir",      dir.File("half"),
+                         "--preset",       "tiny",     "--steps",        "8",
+                         "--batch-size",   "2",        "--accumulation", "2",
+                         "--warmup-steps", "2",        "--base-lr",      "0.004",
+                         "--seed",         "5",        "--threads",      "2",
+                         "--log-level",    "warn"});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const double half = MaxParameterDifference(dir.File("one") + export_name,
+                                             dir.File("half") + export_name, dir.path().string());
+  EXPECT_GT(half, 100 * difference + 1e-5);
+  std::printf("1 process on half of each batch: weights max |diff| %.2g\n", half);
+}
+
+// kill -9 of rank 1 after the checkpoint of step 4: rank 0 stops with an error naming the lost
+// peer instead of hanging, and a restart of both ranks resumes from step 4 and ends exactly as
+// the uninterrupted 2-rank run.
+TEST_F(Train, KillNineOfARankThenRestartResumesExactly) {
+  test::TempDir dir;
+  std::string output;
+  ASSERT_EQ(RunRanks(DataParallelArgs(catalogue_, dir.File("reference"), "12", "1"), 2,
+                     dir.path().string(), &output),
+            (std::vector<int>{0, 0}))
+      << output;
+  const std::string run = dir.File("killed");
+  const std::vector<std::string> args = DataParallelArgs(catalogue_, run, "12", "1");
+  const int port = FreePort();
+  const pid_t rank0 = SpawnRank(args, 0, 2, port, dir.File("k0.log"));
+  const pid_t rank1 = SpawnRank(args, 1, 2, port, dir.File("k1.log"));
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(120);
+  while (!fs::exists(run + "/checkpoint-00000004.pt") &&
+         std::chrono::steady_clock::now() < deadline)
+    std::this_thread::sleep_for(std::chrono::milliseconds(2));
+  kill(rank1, SIGKILL);
+  int status1 = 0, status0 = 0;
+  waitpid(rank1, &status1, 0);
+  const auto killed_at = std::chrono::steady_clock::now();
+  waitpid(rank0, &status0, 0);
+  const double seconds =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - killed_at).count();
+  ASSERT_TRUE(WIFSIGNALED(status1)) << "rank 1 should be killed while training";
+  ASSERT_TRUE(WIFEXITED(status0));
+  const std::string log0 = ReadFileToString(dir.File("k0.log"));
+  EXPECT_NE(WEXITSTATUS(status0), 0) << log0;
+  EXPECT_NE(log0.find("rank 0 of 2: "), std::string::npos) << log0;
+  EXPECT_NE(log0.find("failed (another rank stopped"), std::string::npos) << log0;
+  std::printf("rank 1 killed: rank 0 stopped %.1f s later: %s\n", seconds,
+              log0.substr(log0.find("rank 0 of 2: "), 160).c_str());
+  EXPECT_LT(seconds, 50) << "rank 0 should notice the lost rank before the 60 s timeout";
+  EXPECT_FALSE(fs::exists(run + "/checkpoint-00000012.pt"));
+
+  output.clear();
+  ASSERT_EQ(RunRanks(args, 2, dir.path().string(), &output), (std::vector<int>{0, 0})) << output;
+  EXPECT_NE(output.find("resuming from " + run + "/checkpoint-0000000"), std::string::npos)
+      << output;
+  EXPECT_EQ(Losses(run), Losses(dir.File("reference")));
+  EXPECT_EQ(MaxParameterDifference(run + "/croco-tiny-state_dict.pt",
+                                   dir.File("reference") + "/croco-tiny-state_dict.pt",
+                                   dir.path().string()),
+            0.0);
+}
+
+// Launch mistakes fail at once and say what is wrong.
+TEST_F(Train, DataParallelLaunchMistakesFailClearly) {
+  test::TempDir dir;
+  const std::string bin = test::BinDir() + "/xvc-train --catalogue " + catalogue_ + " --run-dir " +
+                          dir.File("run") + " --steps 2 --batch-size 3";
+  test::CommandResult r = test::RunCommand(
+      "RANK=0 WORLD_SIZE=2 MASTER_ADDR=127.0.0.1 "
+      "MASTER_PORT=1 " +
+      bin + " 2>&1");
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("must be a multiple of the world size (2)"), std::string::npos)
+      << r.output;
+  r = test::RunCommand("RANK=2 WORLD_SIZE=2 " + bin + " 2>&1");
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("RANK='2' is not an integer in [0, 1]"), std::string::npos) << r.output;
+  r = test::RunCommand("RANK=0 WORLD_SIZE=2 " + bin + " 2>&1");
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("needs MASTER_ADDR and MASTER_PORT"), std::string::npos) << r.output;
+  r = test::RunCommand("WORLD_SIZE=2 " + bin + " 2>&1");
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("WORLD_SIZE is set but RANK is not"), std::string::npos) << r.output;
+  // A rank whose partner never comes gives up after the timeout, naming the rendezvous.
+  const int port = FreePort();
+  r = test::RunCommand(
+      "RANK=1 WORLD_SIZE=2 MASTER_ADDR=127.0.0.1 MASTER_PORT=" + std::to_string(port) + " " +
+      test::BinDir() + "/xvc-train --catalogue " + catalogue_ + " --run-dir " + dir.File("run") +
+      " --steps 2 --batch-size 2 --dist-timeout 3 2>&1");
+  EXPECT_NE(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("no rendezvous at 127.0.0.1:" + std::to_string(port)), std::string::npos)
+      << r.output;
+  // --distributed off trains alone whatever the environment says.
+  r = test::RunCommand("RANK=1 WORLD_SIZE=2 " + bin.substr(0, bin.size() - 1) +
+                       "2 --distributed off --log-level warn 2>&1");
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+}
+
+// The same 2-rank run launched by srun -n2 on a throw-away single-node Slurm (ranks from
+// SLURM_PROCID/SLURM_STEP_NUM_TASKS, the rendezvous from the node list) gives the same run.
+TEST_F(Train, TwoRanksUnderSrunGiveTheSameRun) {
+  test::TempDir slurm;
+  const std::string slurm_dir = slurm.path().string() + "/slurm";
+  test::CommandResult r =
+      test::RunCommand(test::SourceDir() + "/scripts/slurm-single-node start '" + slurm_dir + "'");
+  if (r.exit_code == 3) GTEST_SKIP() << "no single-node Slurm here: " << r.output;
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  struct Stop {
+    std::string dir;
+    ~Stop() {
+      test::RunCommand(test::SourceDir() + "/scripts/slurm-single-node stop '" + dir + "'");
+    }
+  } stop{slurm_dir};
+  test::TempDir dir;
+  std::string output;
+  ASSERT_EQ(RunRanks(DataParallelArgs(catalogue_, dir.File("direct"), "6", "1"), 2,
+                     dir.path().string(), &output),
+            (std::vector<int>{0, 0}))
+      << output;
+  std::string command = "export SLURM_CONF='" + slurm_dir +
+                        "/slurm.conf'; env -u RANK -u "
+                        "WORLD_SIZE -u MASTER_ADDR -u MASTER_PORT srun -n2 --cpus-per-task=1 "
+                        "--mem=1000 --kill-on-bad-exit=1 --time=10 " +
+                        test::BinDir() + "/xvc-train";
+  for (const std::string& a : DataParallelArgs(catalogue_, dir.File("srun"), "6", "1"))
+    command += " '" + a + "'";
+  r = test::RunCommand(command + " 2>&1");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("Slurm (SLURM_PROCID/SLURM_STEP_NUM_TASKS)"), std::string::npos)
+      << r.output;
+  EXPECT_EQ(Losses(dir.File("srun")), Losses(dir.File("direct")));
 }
 
 }  // namespace

@@ -13,6 +13,8 @@
 #include <string>
 #include <tuple>
 
+#include "training/distributed.h"
+
 namespace xvc {
 namespace {
 
@@ -136,6 +138,65 @@ TEST(TorchRuntime, TunesMallocForImageBuffers) {
 #endif
   EXPECT_TRUE(TuneMallocForImageBuffers());
   EXPECT_TRUE(TuneMallocForImageBuffers());  // once; the second call reports the first
+}
+
+// Slurm's hostlist syntax: the first host of a node list.
+TEST(Distributed, FirstHostOfSlurmNodeLists) {
+  using croco::FirstHostOfNodeList;
+  EXPECT_EQ(FirstHostOfNodeList("gpu-1"), "gpu-1");
+  EXPECT_EQ(FirstHostOfNodeList("a,b"), "a");
+  EXPECT_EQ(FirstHostOfNodeList("node[03-05,9],login1"), "node03");
+  EXPECT_EQ(FirstHostOfNodeList("node[7,9-10]"), "node7");
+  EXPECT_EQ(FirstHostOfNodeList("rack[1-2]-n[4-5]"), "rack1-n[4-5]");  // only the first range
+  EXPECT_THROW(FirstHostOfNodeList("node[1-3"), std::invalid_argument);
+}
+
+// The launchers' variables: torchrun's first, then an srun step's; a batch script's shell
+// (SLURM_NTASKS without step variables) stays one process.
+TEST(Distributed, RanksFromTheLaunchersVariables) {
+  const char* names[] = {
+      "RANK",         "WORLD_SIZE",           "MASTER_ADDR",         "MASTER_PORT",
+      "SLURM_PROCID", "SLURM_STEP_NUM_TASKS", "SLURM_STEP_NODELIST", "SLURM_JOB_NODELIST",
+      "SLURM_JOB_ID", "SLURM_STEP_ID",        "SLURM_NTASKS",        "GLOO_SOCKET_IFNAME"};
+  auto clear = [&] {
+    for (const char* n : names) unsetenv(n);
+  };
+  clear();
+  croco::DistributedOptions o = croco::DistributedOptionsFromEnvironment();
+  EXPECT_FALSE(o.enabled());
+  setenv("SLURM_NTASKS", "4", 1);
+  setenv("SLURM_PROCID", "0", 1);
+  EXPECT_FALSE(croco::DistributedOptionsFromEnvironment().enabled()) << "a batch script's shell";
+  setenv("SLURM_STEP_NUM_TASKS", "4", 1);
+  setenv("SLURM_PROCID", "3", 1);
+  setenv("SLURM_STEP_NODELIST", "cn[12-13]", 1);
+  setenv("SLURM_JOB_ID", "1234", 1);
+  setenv("SLURM_STEP_ID", "2", 1);
+  setenv("GLOO_SOCKET_IFNAME", "ib0", 1);
+  o = croco::DistributedOptionsFromEnvironment();
+  EXPECT_EQ(o.rank, 3);
+  EXPECT_EQ(o.world_size, 4);
+  EXPECT_EQ(o.master_addr, "cn12");
+  EXPECT_EQ(o.master_port, 20000 + (1234 * 37 + 2) % 30000);
+  EXPECT_EQ(o.interface, "ib0");
+  EXPECT_EQ(o.Check(), "");
+  setenv("MASTER_PORT", "29999", 1);
+  EXPECT_EQ(croco::DistributedOptionsFromEnvironment().master_port, 29999);
+  // torchrun's variables win over Slurm's.
+  setenv("RANK", "1", 1);
+  setenv("WORLD_SIZE", "2", 1);
+  setenv("MASTER_ADDR", "10.0.0.5", 1);
+  o = croco::DistributedOptionsFromEnvironment();
+  EXPECT_EQ(o.rank, 1);
+  EXPECT_EQ(o.world_size, 2);
+  EXPECT_EQ(o.master_addr, "10.0.0.5");
+  EXPECT_EQ(o.source, "RANK/WORLD_SIZE");
+  setenv("RANK", "one", 1);
+  EXPECT_THROW(croco::DistributedOptionsFromEnvironment(), std::invalid_argument);
+  setenv("RANK", "1", 1);
+  setenv("MASTER_PORT", "70000", 1);
+  EXPECT_THROW(croco::DistributedOptionsFromEnvironment(), std::invalid_argument);
+  clear();
 }
 
 }  // namespace
