@@ -222,13 +222,6 @@ void ProcessGroup::Broadcast(std::vector<torch::Tensor>* tensors, int root) {
   }
 }
 
-void ProcessGroup::AllReduceSum(std::vector<torch::Tensor>* tensors) {
-  for (torch::Tensor& t : *tensors) {
-    std::vector<at::Tensor> one{t};
-    Wait(impl_->group->allreduce(one), options_, "an all-reduce");
-  }
-}
-
 void ProcessGroup::AllReduceMax(std::vector<torch::Tensor>* tensors) {
   c10d::AllreduceOptions opts;
   opts.reduceOp = c10d::ReduceOp::MAX;

@@ -52,7 +52,6 @@ class ProcessGroup {
 
   // In place, blocking.
   void Broadcast(std::vector<torch::Tensor>* tensors, int root = 0);
-  void AllReduceSum(std::vector<torch::Tensor>* tensors);
   void AllReduceMax(std::vector<torch::Tensor>* tensors);
   void Barrier();
 
