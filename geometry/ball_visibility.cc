@@ -111,7 +111,12 @@ std::vector<std::vector<uint32_t>> VisiblePointsPerView(const BallScene& balls,
             uint32_t lane_point[16];
             int lanes = 0;
             auto flush = [&] {
-              for (int k = lanes; k < 16; ++k) valid[k] = 0;
+              // Unused lanes get a well-formed ray too: Debian's Embree checks every lane of a
+              // packet (its AVX2 kernels assert ray.valid()), whatever the valid mask says.
+              for (int k = lanes; k < 16; ++k) {
+                valid[k] = 0;
+                SetRayLane(&packet, k, center, Eigen::Vector3f::UnitZ(), 0.0f);
+              }
               RTCIntersectContext context;
               rtcInitIntersectContext(&context);
               rtcOccluded16(valid, balls.handle(), &context, &packet);

@@ -106,7 +106,12 @@ std::vector<uint32_t> VisibleVertices(const EmbreeScene& scene, const VertexChun
   uint64_t rays = 0;
 
   auto flush = [&]() {
-    for (int k = lanes; k < 16; ++k) valid[k] = 0;
+    // Unused lanes get a well-formed ray too: Debian's Embree checks every lane of a packet
+    // (its AVX2 kernels assert ray.valid()), whatever the valid mask says.
+    for (int k = lanes; k < 16; ++k) {
+      valid[k] = 0;
+      SetRayLane(&packet, k, center, Eigen::Vector3f::UnitZ(), 0.0f);
+    }
     scene.Occluded16(valid, &packet);
     for (int k = 0; k < lanes; ++k) {
       if (packet.tfar[k] >= 0) mark(lane_vertex[k]);
