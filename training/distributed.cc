@@ -322,13 +322,13 @@ double ProcessGroup::AverageGradients(const std::vector<torch::Tensor>& paramete
 
 void ProcessGroup::CheckReplicasIdentical(const std::vector<torch::Tensor>& parameters,
                                           const std::string& when) {
-  // The int32 bit patterns of every float, summed with a weight per parameter: any changed bit
-  // of any element changes it.
+  // The int32 bit patterns of every float, summed in int64 (no widened copy) and mixed per
+  // parameter: any changed bit of any element changes it.
   torch::NoGradGuard no_grad;
   uint64_t checksum = 0;
   for (size_t k = 0; k < parameters.size(); ++k) {
     const torch::Tensor bits = parameters[k].detach().contiguous().view(torch::kInt32);
-    const uint64_t sum = static_cast<uint64_t>(bits.to(torch::kInt64).sum().item<int64_t>());
+    const uint64_t sum = static_cast<uint64_t>(bits.sum(torch::kInt64).item<int64_t>());
     checksum = checksum * 0x100000001B3ull ^ (sum + k);
   }
   if (!AllEqual(checksum))

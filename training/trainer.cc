@@ -582,11 +582,10 @@ namespace {
 // checkpoints' data and rewritten, the newest intact checkpoint (or the initial weights) loaded.
 // Returns the steps already done.
 int64_t PrepareRunDirectory(const fs::path& run_dir, const std::vector<PairSample>& pairs,
-                            const TrainOptions& options, CrocoNet& net,
-                            torch::optim::AdamW& optimizer) {
+                            const nlohmann::json& data_record, const TrainOptions& options,
+                            CrocoNet& net, torch::optim::AdamW& optimizer) {
   RemoveStaleCheckpointTemporaries(run_dir);
-  // The data this run trains on; a run started on other data is not resumed.
-  const nlohmann::json data_record = DataRecord(pairs, options.data);
+  // The data this run trains on (data_record); a run started on other data is not resumed.
   const fs::path data_path = run_dir / "data.json";
   if (!Checkpoints(run_dir).empty()) {
     std::string started_on;
@@ -653,12 +652,6 @@ int64_t PrepareRunDirectory(const fs::path& run_dir, const std::vector<PairSampl
   return done_steps;
 }
 
-uint64_t Fnv1a(const std::string& text) {
-  uint64_t h = 0xcbf29ce484222325ull;
-  for (unsigned char c : text) h = (h ^ c) * 0x100000001b3ull;
-  return h;
-}
-
 // The cores a rank's LibTorch threads may use: this machine's, shared among the ranks on it.
 int ThreadsPerRank(int requested, int ranks_here) {
   if (requested > 0) return requested;
@@ -700,8 +693,11 @@ TrainSummary Train(const TrainOptions& options) {
     if (!group) throw;
     data_error = std::current_exception();
   }
+  const nlohmann::json data_record =
+      data_error ? nlohmann::json::object() : DataRecord(pairs, options.data);
   if (group) {
-    const uint64_t fingerprint = data_error ? 0 : Fnv1a(DataRecord(pairs, options.data).dump()) | 1;
+    const uint64_t fingerprint =
+        data_error ? 0 : Fnv1a64(data_record["fingerprint"].get<std::string>()) | 1;
     const bool same = group->AllEqual(fingerprint);
     if (data_error) std::rethrow_exception(data_error);
     if (!same)
@@ -741,7 +737,7 @@ TrainSummary Train(const TrainOptions& options) {
   std::exception_ptr setup_error;
   if (lead) {
     try {
-      done_steps = PrepareRunDirectory(run_dir, pairs, options, net, optimizer);
+      done_steps = PrepareRunDirectory(run_dir, pairs, data_record, options, net, optimizer);
     } catch (...) {
       if (!group) throw;
       setup_error = std::current_exception();
