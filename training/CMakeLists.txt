@@ -9,3 +9,6 @@ xvc_add_library(NAME training
   DEPS xvc::runtime ${TORCH_LIBRARIES} opencv_imgcodecs opencv_imgproc)
 # The kernels rely on loop vectorisation, which -O2 (RelWithDebInfo) leaves out.
 set_source_files_properties(cpu_kernels.cc PROPERTIES COMPILE_OPTIONS "-O3;-fopenmp-simd")
+# Debian's pthread OpenBLAS, which xvc's LibTorch programs load for themselves (torch_runtime.h).
+set_source_files_properties(torch_runtime.cc PROPERTIES COMPILE_DEFINITIONS
+  XVC_OPENBLAS_DIR="/usr/lib/${CMAKE_LIBRARY_ARCHITECTURE}/openblas-pthread")

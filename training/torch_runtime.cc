@@ -47,12 +47,36 @@ void ConfigureTorchThreads(const TorchThreadOptions& options) {
     set(options.blas_threads > 0 ? options.blas_threads : cores);
 }
 
+std::string OpenBlasLibraryDirectory() {
+#ifdef XVC_OPENBLAS_DIR
+  const char* dir = XVC_OPENBLAS_DIR;
+#else
+  const char* dir = "";
+#endif
+  std::error_code error;
+  if (*dir == '\0' || !std::filesystem::exists(std::filesystem::path(dir) / "libblas.so.3", error))
+    return "";
+  return dir;
+}
+
 void EnsureThreadWaitEnvironment(char** argv) {
   if (std::getenv("XVC_THREAD_ENVIRONMENT") != nullptr) return;
   bool changed = false;
   for (const auto& [name, value] : kThreadWaitSettings) {
     if (std::getenv(name) == nullptr) {
       setenv(name, value, /*overwrite=*/0);
+      changed = true;
+    }
+  }
+  // OpenBLAS for this process only: its folder first on the loader's path, so that LibTorch's
+  // libblas.so.3 resolves there whatever the system-wide alternative points at.
+  const char* blas = std::getenv("XVC_BLAS");
+  const std::string openblas = OpenBlasLibraryDirectory();
+  if ((blas == nullptr || std::string(blas) != "system") && !openblas.empty()) {
+    const char* current = std::getenv("LD_LIBRARY_PATH");
+    const std::string path = current ? current : "";
+    if (path != openblas && path.rfind(openblas + ":", 0) != 0) {
+      setenv("LD_LIBRARY_PATH", (path.empty() ? openblas : openblas + ":" + path).c_str(), 1);
       changed = true;
     }
   }

@@ -38,7 +38,15 @@ void ConfigureTorchThreads(const TorchThreadOptions& options);
 // re-executes the program (same pid, same arguments). Call it first thing in main. A set
 // XVC_THREAD_ENVIRONMENT (the re-executed process has it) turns it off. Returns when nothing
 // needed changing or exec failed (the program then runs with the defaults: slower, not wrong).
+//
+// The same re-execution points this process (not the system) at Debian's pthread OpenBLAS: its
+// folder goes first on LD_LIBRARY_PATH, so LibTorch's libblas.so.3 resolves there whatever the
+// system-wide libblas.so.3 alternative selects (ATLAS ran a training step 2.4x slower,
+// docs/benchmarks.md). XVC_BLAS=system keeps the system's choice.
 void EnsureThreadWaitEnvironment(char** argv);
+
+// The folder of Debian's pthread OpenBLAS (libblas.so.3, liblapack.so.3), "" when not installed.
+std::string OpenBlasLibraryDirectory();
 
 // A caching allocator for LibTorch's CPU tensors. Large blocks (>= min_cached_bytes) come from
 // 2 MiB-aligned anonymous mappings with transparent huge pages requested, and go back to a free

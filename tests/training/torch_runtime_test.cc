@@ -28,18 +28,16 @@ TEST(TorchRuntime, ConfiguresThreads) {
   EXPECT_NE(bad.Check(), "");
 }
 
-// ./scripts/setup points Debian's libblas.so.3 alternative at OpenBLAS (5x ATLAS's matrix-product
-// rate here): the BLAS LibTorch really loads must be OpenBLAS, and a product must be correct with
-// it.
-TEST(TorchRuntime, LoadsOpenBlas) {
+// A matrix product is right with the BLAS this process loaded (the test binary does not re-execute
+// itself, so this is the system's libblas.so.3 alternative), and the rate is measured.
+TEST(TorchRuntime, MatrixProductIsRightWithTheLoadedBlas) {
   const torch::Tensor a = torch::rand({64, 32});
   const torch::Tensor b = torch::rand({32, 16});
   const torch::Tensor c = torch::mm(a, b);
   const torch::Tensor reference = (a.unsqueeze(2) * b.unsqueeze(0)).sum(1);
   EXPECT_TRUE(torch::allclose(c, reference, 1e-4, 1e-5));
-  EXPECT_EQ(BlasKind(), "openblas")
-      << "loaded BLAS: " << LoadedBlasLibrary() << " (run ./scripts/setup, which selects OpenBLAS)";
-  EXPECT_GT(MeasureMatmulGflops(256, 3), 1.0);
+  EXPECT_FALSE(LoadedBlasLibrary().empty());
+  EXPECT_GT(MeasureMatmulGflops(256, 3), 1.0) << "loaded BLAS: " << LoadedBlasLibrary();
 }
 
 // Helper for the next test: in the re-executed process, writes the thread-wait variables it sees.
@@ -51,7 +49,7 @@ TEST(TorchRuntime, WritesThreadEnvironmentForTheReexecTest) {
     return std::string(v ? v : "unset");
   };
   std::ofstream(out) << value("OPENBLAS_THREAD_TIMEOUT") << " " << value("GOMP_SPINCOUNT") << " "
-                     << value("XVC_THREAD_ENVIRONMENT");
+                     << value("XVC_THREAD_ENVIRONMENT") << " " << BlasKind();
 }
 
 // Helper for the next test: the program whose main calls EnsureThreadWaitEnvironment, re-executed
@@ -81,9 +79,23 @@ TEST(TorchRuntime, ThreadWaitEnvironmentReexecutes) {
     std::ifstream in(out);
     return std::string((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
   };
-  EXPECT_EQ(run_child(""), "1 10000 1");
-  EXPECT_EQ(run_child("OPENBLAS_THREAD_TIMEOUT=7"), "7 10000 1") << "the user's value wins";
+  ASSERT_FALSE(OpenBlasLibraryDirectory().empty())
+      << "Debian's libopenblas0-pthread is not installed (./scripts/setup installs it)";
+  // Whatever the system-wide libblas.so.3 alternative selects, the re-executed process loads
+  // OpenBLAS; XVC_BLAS=system keeps the system's choice (the same BLAS this process loaded).
+  EXPECT_EQ(run_child(""), "1 10000 1 openblas");
+  EXPECT_EQ(run_child("OPENBLAS_THREAD_TIMEOUT=7"), "7 10000 1 openblas")
+      << "the user's value wins";
+  EXPECT_EQ(run_child("XVC_BLAS=system"), "1 10000 1 " + BlasKind());
   EXPECT_EQ(run_child("XVC_THREAD_ENVIRONMENT=1"), "not re-executed");
+  // A user (or the alternative) pointing at ATLAS: xvc's processes still take OpenBLAS, unless
+  // told.
+  const std::string atlas =
+      std::filesystem::path(OpenBlasLibraryDirectory()).parent_path().string() + "/atlas";
+  if (std::filesystem::exists(atlas + "/libblas.so.3")) {
+    EXPECT_EQ(run_child("LD_LIBRARY_PATH=" + atlas), "1 10000 1 openblas");
+    EXPECT_EQ(run_child("XVC_BLAS=system LD_LIBRARY_PATH=" + atlas), "1 10000 1 atlas");
+  }
 }
 
 // The caching allocator hands a freed large block to the next request of its size class (no
