@@ -48,6 +48,8 @@ find_package(nlohmann_json 3 QUIET)
 xvc_require(nlohmann_json_FOUND "nlohmann-json" nlohmann-json3-dev)
 find_package(CLI11 QUIET)
 xvc_require(CLI11_FOUND "CLI11" libcli11-dev)
+find_package(ZLIB QUIET)
+xvc_require(ZLIB_FOUND "zlib (CRC-32 of the .npz exports)" zlib1g-dev)
 # PCL's common/kdtree/search components need neither VTK nor MPI.
 find_package(PCL 1.12 QUIET COMPONENTS common kdtree search)
 xvc_require(PCL_FOUND "PCL" libpcl-dev)

@@ -3,4 +3,5 @@ xvc_add_library(NAME pairing
     overlap.cc
     select.cc
     stats.cc
+    view_tuples.cc
   DEPS xvc::geometry TBB::tbb)

@@ -7,6 +7,7 @@ xvc_add_test(NAME geometry/mesh_test SRCS geometry/mesh_test.cc DEPS xvc::geomet
 xvc_add_test(NAME geometry/visibility_test SRCS geometry/visibility_test.cc DEPS xvc::geometry xvc::pairing)
 xvc_add_test(NAME pairing/overlap_test SRCS pairing/overlap_test.cc DEPS xvc::pairing)
 xvc_add_test(NAME pairing/select_test SRCS pairing/select_test.cc DEPS xvc::pairing)
+xvc_add_test(NAME pairing/view_tuples_test SRCS pairing/view_tuples_test.cc DEPS xvc::pairing)
 xvc_add_test(NAME runtime/catalogue_test SRCS runtime/catalogue_test.cc DEPS xvc::runtime)
 xvc_add_test(NAME runtime/stage_test SRCS runtime/stage_test.cc DEPS xvc::runtime)
 xvc_add_test(NAME runtime/manifest_test SRCS runtime/manifest_test.cc DEPS xvc::runtime)
@@ -17,6 +18,7 @@ xvc_add_test(NAME stages/sfm_test SRCS stages/sfm_test.cc stages/pipeline_util.c
 xvc_add_test(NAME stages/crops_test SRCS stages/crops_test.cc stages/pipeline_util.cc DEPS xvc::runtime TIMEOUT 600)
 xvc_add_test(NAME stages/fixtures_test SRCS stages/fixtures_test.cc stages/pipeline_util.cc DEPS xvc::runtime TIMEOUT 600)
 xvc_add_test(NAME stages/real_photos_test SRCS stages/real_photos_test.cc stages/pipeline_util.cc DEPS xvc::runtime TIMEOUT 900)
+xvc_add_test(NAME stages/exports_test SRCS stages/exports_test.cc stages/pipeline_util.cc DEPS xvc::runtime TIMEOUT 600)
 xvc_add_test(NAME stages/scale_test SRCS stages/scale_test.cc stages/pipeline_util.cc DEPS xvc::runtime TIMEOUT 900)
 # The end-to-end tests run the stage binaries: build them first.
 add_dependencies(stages_pipeline_test xvc-ingest xvc-merge xvc-overlap xvc-render xvc-report xvc-run xvc-select xvc-visibility)

@@ -453,7 +453,8 @@ std::vector<PairSample> CollectPairs(const DataOptions& options) {
       throw std::runtime_error(options.catalogue + ": catalogue does not exist");
     Catalogue catalogue(options.catalogue);
     Statement s = catalogue.db().Prepare(
-        "SELECT c.path1, c.path2, d.name FROM crops c JOIN pairs p USING (pair_id) JOIN scenes sc "
+        "SELECT xvc_resolve(c.path1), xvc_resolve(c.path2), d.name FROM crops c JOIN pairs p USING "
+        "(pair_id) JOIN scenes sc "
         "ON "
         "sc.scene_id = p.scene_id JOIN datasets d ON d.dataset_id = sc.dataset_id WHERE c.path1 IS "
         "NOT "

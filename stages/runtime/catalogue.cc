@@ -1,5 +1,6 @@
 #include "stages/runtime/catalogue.h"
 
+#include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <ctime>
@@ -12,6 +13,7 @@
 #include "stages/runtime/version.h"
 
 namespace xvc {
+namespace fs = std::filesystem;
 namespace {
 
 // Version 1: the foundation schema. Later versions append migrations; never edit a released one.
@@ -138,6 +140,14 @@ CREATE TABLE excluded_scenes (
 );
 )sql";
 
+// v5: paths of the files xvc wrote (crops.path1/path2, written_files.path) are relative to the
+// catalogue's folder, so that a catalogue moved together with its crops still finds them. No table
+// changes; the existing absolute paths are rewritten (xvc_store is this catalogue's SQL function).
+const char* kMigrationV5 = R"sql(
+UPDATE crops SET path1 = xvc_store(path1), path2 = xvc_store(path2) WHERE path1 IS NOT NULL;
+UPDATE written_files SET path = xvc_store(path);
+)sql";
+
 // The path itself, after checking that a catalogue that must exist does (or creating the folder
 // of one that is created).
 const std::string& CheckedCataloguePath(const std::string& path, bool must_exist) {
@@ -222,7 +232,9 @@ VisibleSet DecodeSortedIds(const std::vector<uint8_t>& blob) {
 
 Catalogue::Catalogue(const std::string& path, OpenMode mode)
     : db_(CheckedCataloguePath(path, mode != OpenMode::kCreate),
-          /*create=*/mode == OpenMode::kCreate, /*read_only=*/mode == OpenMode::kReadOnly) {
+          /*create=*/mode == OpenMode::kCreate, /*read_only=*/mode == OpenMode::kReadOnly),
+      folder_(fs::absolute(path).lexically_normal().parent_path().string()) {
+  RegisterPathFunctions();
   if (mode == OpenMode::kReadOnly) {
     Statement has_meta =
         db_.Prepare("SELECT COUNT(*) FROM sqlite_master WHERE type = 'table' AND name = 'meta'");
@@ -242,6 +254,60 @@ Catalogue::Catalogue(const std::string& path, OpenMode mode)
   db_.Execute("PRAGMA journal_mode = WAL");
   db_.Execute("PRAGMA synchronous = NORMAL");
   Migrate();
+}
+
+std::string Catalogue::StoredPath(const std::string& path) const {
+  if (path.empty()) return path;
+  const fs::path absolute = fs::absolute(path).lexically_normal();
+  const fs::path relative = absolute.lexically_relative(folder_);
+  return relative.empty() ? absolute.string() : relative.string();
+}
+
+std::string Catalogue::ResolvedPath(const std::string& stored) const {
+  if (stored.empty() || fs::path(stored).is_absolute()) return stored;
+  return (fs::path(folder_) / stored).lexically_normal().string();
+}
+
+namespace {
+// SQL functions over the paths of written files; NULL stays NULL.
+//   xvc_store(path): as this catalogue stores it (relative to its folder);
+//   xvc_resolve(stored): absolute;
+//   xvc_rebase(stored, folder): a path another catalogue in `folder` stored, as this one stores it.
+template <int kind>
+void PathFunction(sqlite3_context* context, int argc, sqlite3_value** argv) {
+  const auto* catalogue = static_cast<const Catalogue*>(sqlite3_user_data(context));
+  if (sqlite3_value_type(argv[0]) == SQLITE_NULL) {
+    sqlite3_result_null(context);
+    return;
+  }
+  const std::string value = reinterpret_cast<const char*>(sqlite3_value_text(argv[0]));
+  std::string result;
+  if (kind == 0) {
+    result = catalogue->StoredPath(value);
+  } else if (kind == 1) {
+    result = catalogue->ResolvedPath(value);
+  } else {
+    const unsigned char* from = argc == 2 ? sqlite3_value_text(argv[1]) : nullptr;
+    const fs::path path(value);
+    result = catalogue->StoredPath(
+        path.is_absolute() || from == nullptr
+            ? value
+            : (fs::path(reinterpret_cast<const char*>(from)) / path).string());
+  }
+  sqlite3_result_text(context, result.c_str(), static_cast<int>(result.size()), SQLITE_TRANSIENT);
+}
+}  // namespace
+
+void Catalogue::RegisterPathFunctions() {
+  const int flags = SQLITE_UTF8 | SQLITE_DETERMINISTIC;
+  void* self = this;
+  if (sqlite3_create_function(db_.handle(), "xvc_store", 1, flags, self, &PathFunction<0>, nullptr,
+                              nullptr) != SQLITE_OK ||
+      sqlite3_create_function(db_.handle(), "xvc_resolve", 1, flags, self, &PathFunction<1>,
+                              nullptr, nullptr) != SQLITE_OK ||
+      sqlite3_create_function(db_.handle(), "xvc_rebase", 2, flags, self, &PathFunction<2>, nullptr,
+                              nullptr) != SQLITE_OK)
+    db_.Fail("registering the path functions");
 }
 
 int Catalogue::SchemaVersion() {
@@ -278,7 +344,7 @@ void Catalogue::Migrate() {
     throw std::runtime_error(path() + ": catalogue schema version " + std::to_string(version) +
                              " is newer than this build's " + std::to_string(kSchemaVersion));
   }
-  const char* migrations[] = {kMigrationV1, kMigrationV2, kMigrationV3, kMigrationV4};
+  const char* migrations[] = {kMigrationV1, kMigrationV2, kMigrationV3, kMigrationV4, kMigrationV5};
   for (; version < kSchemaVersion; ++version) {
     db_.Execute(migrations[version]);
     db_.Execute("UPDATE meta SET value = '" + std::to_string(version + 1) +
@@ -614,8 +680,8 @@ void Catalogue::ReplaceCrops(int64_t scene_id, const std::vector<CropPairRecord>
     } else {
       insert.BindNull(13);
     }
-    insert.Bind(14, c.path1.empty() ? std::optional<std::string>() : c.path1)
-        .Bind(15, c.path2.empty() ? std::optional<std::string>() : c.path2);
+    insert.Bind(14, c.path1.empty() ? std::optional<std::string>() : StoredPath(c.path1))
+        .Bind(15, c.path2.empty() ? std::optional<std::string>() : StoredPath(c.path2));
     auto bind_optional = [&](int index, const std::optional<double>& value) {
       if (value) {
         insert.Bind(index, *value);
@@ -650,8 +716,8 @@ std::vector<CropRecord> Catalogue::Crops(int64_t scene_id) {
     c.quality = s.ColumnDouble(11);
     c.support = static_cast<int>(s.ColumnInt(12));
     if (!s.ColumnIsNull(13)) c.true_share = s.ColumnDouble(13);
-    c.path1 = s.ColumnText(14);
-    c.path2 = s.ColumnText(15);
+    c.path1 = ResolvedPath(s.ColumnText(14));
+    c.path2 = ResolvedPath(s.ColumnText(15));
     if (!s.ColumnIsNull(16)) c.track_precision = s.ColumnDouble(16);
     if (!s.ColumnIsNull(17)) c.track_covisible = s.ColumnDouble(17);
     c.track_count = static_cast<int>(s.ColumnInt(18));
@@ -681,8 +747,8 @@ void Catalogue::SetCropPaths(const std::vector<CropRecord>& crops) {
   Statement update = db_.Prepare("UPDATE crops SET path1 = ?2, path2 = ?3 WHERE crop_id = ?1");
   for (const CropRecord& c : crops) {
     update.Bind(1, c.crop_id)
-        .Bind(2, c.path1.empty() ? std::optional<std::string>() : c.path1)
-        .Bind(3, c.path2.empty() ? std::optional<std::string>() : c.path2)
+        .Bind(2, c.path1.empty() ? std::optional<std::string>() : StoredPath(c.path1))
+        .Bind(3, c.path2.empty() ? std::optional<std::string>() : StoredPath(c.path2))
         .Run();
   }
 }
@@ -694,30 +760,35 @@ void Catalogue::RecordWrittenFiles(const std::string& dataset, const std::string
       "CONFLICT(path) DO UPDATE SET dataset = excluded.dataset, scene = excluded.scene");
   const std::string now = NowIso8601();
   for (const std::string& path : paths)
-    insert.Bind(1, path).Bind(2, dataset).Bind(3, scene).Bind(4, now).Run();
+    insert.Bind(1, StoredPath(path)).Bind(2, dataset).Bind(3, scene).Bind(4, now).Run();
 }
 
 std::vector<std::string> Catalogue::WrittenFiles(const std::string& prefix,
                                                  const std::string& dataset,
                                                  const std::string& scene) {
+  // Compared as absolute paths: a stored path relative to this folder may start with "../".
   Statement s = db_.Prepare(
-      "SELECT path FROM written_files WHERE substr(path, 1, length(?1)) = ?1 AND (?2 = '' OR "
-      "(dataset = ?2 AND scene = ?3)) ORDER BY path");
-  s.Bind(1, prefix).Bind(2, dataset).Bind(3, scene);
+      "SELECT path FROM written_files WHERE (?2 = '' OR (dataset = ?2 AND scene = ?3)) ORDER BY "
+      "path");
+  s.Bind(2, dataset).Bind(3, scene);
   std::vector<std::string> paths;
-  while (s.Step()) paths.push_back(s.ColumnText(0));
+  while (s.Step()) {
+    std::string path = ResolvedPath(s.ColumnText(0));
+    if (path.compare(0, prefix.size(), prefix) == 0) paths.push_back(std::move(path));
+  }
+  std::sort(paths.begin(), paths.end());
   return paths;
 }
 
 bool Catalogue::IsWrittenFile(const std::string& path) {
   Statement s = db_.Prepare("SELECT 1 FROM written_files WHERE path = ?1");
-  s.Bind(1, path);
+  s.Bind(1, StoredPath(path));
   return s.Step();
 }
 
 void Catalogue::ForgetWrittenFiles(const std::vector<std::string>& paths) {
   Statement remove = db_.Prepare("DELETE FROM written_files WHERE path = ?1");
-  for (const std::string& path : paths) remove.Bind(1, path).Run();
+  for (const std::string& path : paths) remove.Bind(1, StoredPath(path)).Run();
 }
 
 void Catalogue::SetExcludedScenes(const std::string& dataset,

@@ -115,7 +115,7 @@ struct StageRunRecord {
 
 class Catalogue {
  public:
-  static constexpr int kSchemaVersion = 4;
+  static constexpr int kSchemaVersion = 5;
 
   // kCreate: ingest and import start catalogues; kExisting: every later stage, so that a mistyped
   // --catalogue is an error naming the path instead of an empty new file and "0 units".
@@ -130,6 +130,13 @@ class Catalogue {
 
   Database& db() { return db_; }
   const std::string& path() const { return db_.path(); }
+  // The paths of files xvc wrote (extracted crops, written_files) are stored relative to the
+  // catalogue's folder, so that a catalogue moved together with its crops still finds them. The
+  // API takes and returns absolute paths; these convert (SQL: xvc_store, xvc_resolve, and
+  // xvc_rebase(stored, other_folder) for paths another catalogue stored).
+  std::string StoredPath(const std::string& path) const;
+  std::string ResolvedPath(const std::string& stored) const;
+  const std::string& folder() const { return folder_; }
   int SchemaVersion();
 
   int64_t UpsertDataset(const std::string& name, const std::string& kind, const std::string& root);
@@ -170,8 +177,8 @@ class Catalogue {
   // Sets path1 and path2 of these crops.
   void SetCropPaths(const std::vector<CropRecord>& crops);
 
-  // Files xvc wrote (absolute paths), recorded before they are written, so that cleaning up may
-  // remove what xvc wrote and nothing else. `dataset`/`scene` name the unit that wrote them.
+  // Files xvc wrote (absolute paths in and out), recorded before they are written, so that cleaning
+  // up may remove what xvc wrote and nothing else. `dataset`/`scene` name the unit that wrote them.
   void RecordWrittenFiles(const std::string& dataset, const std::string& scene,
                           const std::vector<std::string>& paths);
   // The recorded files whose path starts with `prefix`, of one unit (both names non-empty) or of
@@ -191,7 +198,9 @@ class Catalogue {
 
  private:
   void Migrate();
+  void RegisterPathFunctions();
   Database db_;
+  std::string folder_;  // absolute, the catalogue file's folder
 };
 
 // Delta + LEB128 varint coding of a sorted id list (the visibility blobs).

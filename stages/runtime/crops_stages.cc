@@ -25,6 +25,7 @@
 #include "geometry/image_check.h"
 #include "geometry/mesh.h"
 #include "stages/runtime/json_text.h"
+#include "stages/runtime/pair_exports.h"
 #include "stages/runtime/scene_tracks.h"
 
 namespace xvc {
@@ -528,7 +529,8 @@ std::vector<ExtractedCrop> ExtractedUnder(Catalogue* catalogue, const std::strin
                                           const std::string& dataset) {
   const std::string prefix = (fs::path(out) / "").string();
   Statement s = catalogue->db().Prepare(
-      "SELECT c.path1, c.path2 FROM crops c JOIN pairs p USING (pair_id) JOIN scenes s ON "
+      "SELECT xvc_resolve(c.path1), xvc_resolve(c.path2) FROM crops c JOIN pairs p USING "
+      "(pair_id) JOIN scenes s ON "
       "s.scene_id = p.scene_id JOIN datasets d ON d.dataset_id = s.dataset_id WHERE c.path1 IS "
       "NOT NULL AND c.path2 IS NOT NULL AND (?1 = '' OR d.name = ?1)");
   s.Bind(1, dataset);
@@ -801,18 +803,7 @@ ExtractionCheck CheckExtraction(Catalogue* catalogue, const std::string& out_arg
 // xvc-export, xvc-import-crops
 
 int ExportCropsRelease(Catalogue* catalogue, const std::string& dataset, const std::string& path) {
-  std::string name = dataset;
-  if (name.empty()) {
-    const std::vector<DatasetRecord> all = catalogue->Datasets();
-    if (all.size() != 1) {
-      throw std::invalid_argument(
-          "the catalogue has " + std::to_string(all.size()) +
-          " datasets; name one with --dataset (crops_release.txt paths are relative to one root)");
-    }
-    name = all[0].name;
-  }
-  if (!catalogue->FindDataset(name))
-    throw std::invalid_argument("no dataset '" + name + "' in " + catalogue->path());
+  const std::string name = ExportedDataset(catalogue, dataset).name;
   Statement s = catalogue->db().Prepare(
       "SELECT c.pair_id, i1.path, i2.path, COALESCE(cp.reversed, 0), c.rotation, l1, r1, t1, "
       "b1, l2, r2, t2, b2 FROM crops c JOIN pairs p USING (pair_id) "

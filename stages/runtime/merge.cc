@@ -140,16 +140,21 @@ MergeSummary MergeCatalogues(const std::string& target, const std::vector<std::s
           "c.num_correspondences, c.reversed, c.num_verified, c.shared_tracks FROM "
           "src.crop_pairs c JOIN "
           "pair_map pm ON pm.src_id = c.pair_id ORDER BY c.pair_id");
-      // Crop ids of the scenes taken are new; the extracted files keep their paths (they stay
-      // where the shard wrote them, and are named after what the crops are).
-      db.Execute(
-          "INSERT INTO main.crops(pair_id, l1, t1, r1, b1, l2, t2, r2, b2, rotation, quality, "
-          "support, true_share, path1, path2, track_precision, track_covisible, track_count, "
-          "angle) "
-          "SELECT pm.dst_id, l1, t1, r1, b1, l2, t2, r2, b2, rotation, quality, support, "
-          "true_share, path1, path2, track_precision, track_covisible, track_count, angle FROM "
-          "src.crops c JOIN pair_map pm "
-          "ON pm.src_id = c.pair_id ORDER BY c.crop_id");
+      // Crop ids of the scenes taken are new; the extracted files stay where the shard wrote
+      // them (they are named after what the crops are), their stored paths rebased from the
+      // input's folder to the target's.
+      const std::string input_folder =
+          std::filesystem::absolute(input).lexically_normal().parent_path().string();
+      db.Prepare(
+            "INSERT INTO main.crops(pair_id, l1, t1, r1, b1, l2, t2, r2, b2, rotation, quality, "
+            "support, true_share, path1, path2, track_precision, track_covisible, track_count, "
+            "angle) "
+            "SELECT pm.dst_id, l1, t1, r1, b1, l2, t2, r2, b2, rotation, quality, support, "
+            "true_share, xvc_rebase(path1, ?1), xvc_rebase(path2, ?1), track_precision, "
+            "track_covisible, track_count, angle FROM src.crops c JOIN pair_map pm "
+            "ON pm.src_id = c.pair_id ORDER BY c.crop_id")
+          .Bind(1, input_folder)
+          .Run();
       summary.crops += db.Changes();
       // Stage runs of the scenes taken, and of units that are no scene of the input (kept when
       // the target has them already).
@@ -162,11 +167,13 @@ MergeSummary MergeCatalogues(const std::string& target, const std::vector<std::s
           "(dataset_id)) ORDER BY run_id ON CONFLICT(stage, unit) DO NOTHING");
       summary.stage_runs += db.Changes();
       // The files the taken scenes' extraction wrote.
-      db.Execute(
-          "INSERT INTO main.written_files(path, dataset, scene, recorded) SELECT path, dataset, "
-          "scene, recorded FROM src.written_files WHERE dataset || '/' || scene IN (SELECT unit "
-          "FROM temp.take) ON CONFLICT(path) DO UPDATE SET dataset = excluded.dataset, scene = "
-          "excluded.scene");
+      db.Prepare(
+            "INSERT INTO main.written_files(path, dataset, scene, recorded) SELECT "
+            "xvc_rebase(path, ?1), dataset, scene, recorded FROM src.written_files WHERE dataset "
+            "|| '/' || scene IN (SELECT unit FROM temp.take) ON CONFLICT(path) DO "
+            "UPDATE SET dataset = excluded.dataset, scene = excluded.scene")
+          .Bind(1, input_folder)
+          .Run();
       db.Execute("DROP TABLE temp.take");
       db.Execute(
           "INSERT INTO main.excluded_scenes(dataset, scene, reason) SELECT dataset, scene, reason "

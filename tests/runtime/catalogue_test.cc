@@ -2,6 +2,9 @@
 
 #include <gtest/gtest.h>
 
+#include <filesystem>
+
+#include "stages/runtime/merge.h"
 #include "stages/runtime/report.h"
 #include "tests/test_util.h"
 
@@ -98,6 +101,96 @@ TEST(Catalogue, ImagesRoundTripAndCascade) {
   // EnsureScene leaves an existing scene alone.
   catalogue.EnsureScene(dataset, "s1", "other");
   EXPECT_EQ(catalogue.Scenes()[0].geometry_path, "s1/mesh.ply");
+}
+
+// A scene with one selected pair and one extracted crop pair at `crops`/x_{1,2}.jpg.
+void AddSceneWithExtractedCrop(Catalogue* catalogue, const std::string& crops) {
+  const int64_t dataset = catalogue->UpsertDataset("d", "arkitscenes", "/data");
+  const int64_t scene = catalogue->UpsertScene(dataset, "s1", "s1", "s1/mesh.ply");
+  const std::vector<int64_t> ids =
+      catalogue->ReplaceImages(scene, {Image("a.png"), Image("b.png")});
+  PairRecord pair;
+  pair.image1_id = ids[0];
+  pair.image2_id = ids[1];
+  pair.iou = 0.5;
+  pair.selected = true;
+  catalogue->ReplacePairs(scene, {pair});
+  CropPairRecord crop_pair;
+  crop_pair.pair_id = catalogue->Pairs(scene)[0].pair_id;
+  crop_pair.status = "ok";
+  crop_pair.source = "geometry";
+  CropRecord crop;
+  crop.pair_id = crop_pair.pair_id;
+  crop.rect1 = crop.rect2 = {0, 0, 64, 64};
+  crop.quality = 1;
+  crop.path1 = crops + "/x_1.jpg";
+  crop.path2 = crops + "/x_2.jpg";
+  catalogue->ReplaceCrops(scene, {crop_pair}, {crop});
+  catalogue->RecordWrittenFiles("d", "s1", {crop.path1, crop.path2});
+}
+
+std::string StoredColumn(Catalogue* catalogue, const std::string& sql) {
+  Statement s = catalogue->db().Prepare(sql);
+  return s.Step() ? s.ColumnText(0) : "";
+}
+
+// Paths of extracted crops and written files are stored relative to the catalogue's folder: a
+// catalogue moved with its crops finds them; a merge rebases a shard's paths; a catalogue of
+// schema 4 (absolute paths) is migrated to relative ones.
+TEST(Catalogue, CropPathsAreRelativeSoTheCatalogueCanMove) {
+  test::TempDir dir;
+  namespace fs = std::filesystem;
+  fs::create_directories(dir.path() / "a");
+  {
+    Catalogue catalogue(dir.File("a/c.sqlite"));
+    AddSceneWithExtractedCrop(&catalogue, dir.File("a/crops"));
+    EXPECT_EQ(StoredColumn(&catalogue, "SELECT path1 FROM crops"), "crops/x_1.jpg");
+    EXPECT_EQ(StoredColumn(&catalogue, "SELECT path FROM written_files ORDER BY path"),
+              "crops/x_1.jpg");
+  }
+  fs::rename(dir.path() / "a", dir.path() / "moved");
+  {
+    Catalogue moved(dir.File("moved/c.sqlite"));
+    const std::vector<CropRecord> crops = moved.Crops(moved.Scenes()[0].scene_id);
+    ASSERT_EQ(crops.size(), 1u);
+    EXPECT_EQ(crops[0].path1, dir.File("moved/crops/x_1.jpg"));
+    EXPECT_EQ(moved.WrittenFiles(dir.File("moved/crops/")),
+              (std::vector<std::string>{dir.File("moved/crops/x_1.jpg"),
+                                        dir.File("moved/crops/x_2.jpg")}));
+    EXPECT_TRUE(moved.IsWrittenFile(dir.File("moved/crops/x_2.jpg")));
+    EXPECT_TRUE(moved.WrittenFiles(dir.File("a/crops/")).empty());
+  }
+  // A shard in its own folder, its crops in a shared one beside it: merged into a third folder,
+  // the stored paths are rebased and still name the same files.
+  fs::create_directories(dir.path() / "shard");
+  {
+    Catalogue shard(dir.File("shard/c.sqlite"));
+    AddSceneWithExtractedCrop(&shard, dir.File("shared/crops"));
+    EXPECT_EQ(StoredColumn(&shard, "SELECT path1 FROM crops"), "../shared/crops/x_1.jpg");
+  }
+  fs::create_directories(dir.path() / "all" / "deep");
+  MergeCatalogues(dir.File("all/deep/m.sqlite"), {dir.File("shard/c.sqlite")});
+  {
+    Catalogue merged(dir.File("all/deep/m.sqlite"));
+    EXPECT_EQ(StoredColumn(&merged, "SELECT path1 FROM crops"), "../../shared/crops/x_1.jpg");
+    EXPECT_EQ(merged.Crops(merged.Scenes()[0].scene_id)[0].path2, dir.File("shared/crops/x_2.jpg"));
+    EXPECT_TRUE(merged.IsWrittenFile(dir.File("shared/crops/x_1.jpg")));
+  }
+  // Schema 4 stored absolute paths: opening migrates them.
+  {
+    Catalogue old(dir.File("old.sqlite"));
+    AddSceneWithExtractedCrop(&old, dir.File("crops"));
+    old.db().Execute(
+        "UPDATE crops SET path1 = xvc_resolve(path1), path2 = xvc_resolve(path2); UPDATE "
+        "written_files SET path = xvc_resolve(path); UPDATE meta SET value = '4' WHERE key = "
+        "'schema_version'");
+    EXPECT_EQ(StoredColumn(&old, "SELECT path1 FROM crops"), dir.File("crops/x_1.jpg"));
+  }
+  Catalogue migrated(dir.File("old.sqlite"));
+  EXPECT_EQ(migrated.SchemaVersion(), 5);
+  EXPECT_EQ(StoredColumn(&migrated, "SELECT path2 FROM crops"), "crops/x_2.jpg");
+  EXPECT_EQ(StoredColumn(&migrated, "SELECT path FROM written_files ORDER BY path"),
+            "crops/x_1.jpg");
 }
 
 // An image that sees nothing (a frame facing no mesh, a camera inside a ball) is stored as an empty

@@ -342,7 +342,8 @@ TEST_F(CropStages, ImportKeepsEachHeadersOrientationAndRotation) {
   Catalogue c(imported);
   Statement s = c.db().Prepare(
       "SELECT i1.path, i2.path, cp.reversed, c.rotation, l1, t1, r1, b1, l2, t2, r2, b2, "
-      "c.path1, c.path2 FROM crops c JOIN pairs p USING (pair_id) JOIN crop_pairs cp USING "
+      "xvc_resolve(c.path1), xvc_resolve(c.path2) FROM crops c JOIN pairs p USING (pair_id) "
+      "JOIN crop_pairs cp USING "
       "(pair_id) JOIN images i1 ON i1.image_id = p.image1_id JOIN images i2 ON i2.image_id = "
       "p.image2_id");
   int checked = 0;

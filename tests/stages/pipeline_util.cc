@@ -1,5 +1,6 @@
 #include "tests/stages/pipeline_util.h"
 
+#include <gtest/gtest.h>
 #include <sys/wait.h>
 
 #include <cstdio>
@@ -99,6 +100,16 @@ void RenderSmallScenes(const std::string& root, const std::vector<std::string>& 
   args.insert(args.end(), ids.begin(), ids.end());
   const CommandResult r = RunStage("render", args);
   if (r.exit_code != 0) throw std::runtime_error("xvc-render failed: " + r.output);
+}
+
+void RunStagesOn(const std::string& catalogue,
+                 const std::vector<std::pair<std::string, std::vector<std::string>>>& stages) {
+  for (const auto& [stage, args] : stages) {
+    std::vector<std::string> full = {"--catalogue", catalogue};
+    full.insert(full.end(), args.begin(), args.end());
+    const CommandResult r = RunStage(stage, full);
+    ASSERT_EQ(r.exit_code, 0) << stage << ": " << r.output;
+  }
 }
 
 }  // namespace xvc::test

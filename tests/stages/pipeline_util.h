@@ -2,6 +2,7 @@
 // Helpers for the end-to-end tests that run the stage binaries as a user would.
 
 #include <string>
+#include <utility>
 #include <vector>
 
 namespace xvc::test {
@@ -16,6 +17,11 @@ CommandResult RunCommand(const std::string& command);
 
 // `<bin>/xvc-<stage> args...` (arguments are shell-quoted).
 CommandResult RunStage(const std::string& stage, const std::vector<std::string>& args);
+
+// Runs catalogue stages in order on `catalogue` (each gets --catalogue first, then its arguments);
+// a stage that does not exit 0 is a fatal test failure naming it and its output.
+void RunStagesOn(const std::string& catalogue,
+                 const std::vector<std::pair<std::string, std::vector<std::string>>>& stages);
 
 // A canonical text dump of a catalogue by natural keys (dataset, scene and image names), leaving
 // out row ids and timestamps: two catalogues with the same content dump the same, whatever order
