@@ -25,6 +25,9 @@ int main(int argc, char** argv) {
   app.add_option("--min-model-size", options.min_model_size,
                  "Keep COLMAP sub-models with at least this many images");
   app.add_option("--threads", options.threads, "Threads (0 = all cores)");
+  app.add_option("--colmap-option", options.colmap_options,
+                 "A COLMAP option for one step, STEP:--Name=value (STEP: feature_extractor, "
+                 "matcher, mapper), e.g. mapper:--Mapper.init_min_tri_angle=4; repeatable");
   app.add_option("--colmap", options.colmap,
                  "The colmap program (default: the one found at build time)");
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");

@@ -41,7 +41,8 @@ int main(int argc, char** argv) {
   app.add_flag("--normalize-targets,!--no-normalize-targets", options.normalize_targets,
                "Targets normalised per patch (mean, unbiased variance)");
   app.add_option("--seed", options.seed, "Seed of the weights, sampling, augmentation and masks");
-  app.add_option("--workers", options.workers, "Data threads");
+  app.add_option("--data-threads,--workers", options.workers,
+                 "Threads decoding and augmenting the crops (--workers: the old name)");
   app.add_option("--prefetch", options.prefetch, "Batches prepared ahead");
   app.add_option("--checkpoint-every", options.checkpoint_every, "Steps between checkpoints");
   app.add_option("--keep-checkpoints", options.keep_checkpoints, "Checkpoints kept");

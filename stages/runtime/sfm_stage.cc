@@ -72,6 +72,22 @@ bool IsPhoto(const fs::path& path) {
   return ext == ".jpg" || ext == ".jpeg" || ext == ".png";
 }
 
+// What to try when COLMAP's mapper found no pair to start from, or "" when that is not the cause.
+std::string MapperHint(const std::string& log) {
+  const std::string text = fs::exists(log) ? ReadFileToString(log) : "";
+  if (text.find("No good initial image pair") == std::string::npos) return "";
+  return "\nCOLMAP found no pair of photos to start the model from. Try, in this order:\n"
+         "  - photos taken walking forward, or from nearby places: --colmap-option "
+         "mapper:--Mapper.init_max_forward_motion=1 --colmap-option "
+         "mapper:--Mapper.init_min_tri_angle=2 --colmap-option "
+         "mapper:--Mapper.init_min_num_inliers=30 (COLMAP's defaults: 0.95, 16 degrees, 100), "
+         "with --min-model-size 2 to keep models of two photos;\n"
+         "  - photos without EXIF focal length: give the camera, e.g. --camera-model "
+         "SIMPLE_PINHOLE --single-camera --colmap-option "
+         "feature_extractor:--ImageReader.camera_params=F,CX,CY (pixels);\n"
+         "  - few features: --max-image-size 3200; or add photos that overlap more.";
+}
+
 }  // namespace
 
 std::string SfmStageOptions::Check() const {
@@ -87,6 +103,16 @@ std::string SfmStageOptions::Check() const {
   if (max_image_size < 100) problem << "max_image_size must be >= 100; ";
   if (min_model_size < 2) problem << "min_model_size must be >= 2; ";
   if (threads < 0) problem << "threads must be >= 0; ";
+  for (const std::string& option : colmap_options) {
+    const size_t colon = option.find(':');
+    const std::string step = option.substr(0, colon);
+    if (colon == std::string::npos ||
+        (step != "feature_extractor" && step != "matcher" && step != "mapper") ||
+        option.compare(colon + 1, 2, "--") != 0 || option.find('=', colon) == std::string::npos)
+      problem << "--colmap-option '" << option
+              << "' is not STEP:--Name=value with STEP feature_extractor, matcher or mapper "
+                 "(e.g. mapper:--Mapper.init_min_tri_angle=8); ";
+  }
   std::string text = problem.str();
   if (!text.empty()) text.resize(text.size() - 2);
   return text;
@@ -161,7 +187,16 @@ SfmStageSummary RunSfm(const SfmStageOptions& options) {
        {models}}};
   std::string chain = HashHex(listing);
   for (size_t k = 0; k < steps.size(); ++k) {
-    const Step& step = steps[k];
+    Step step = steps[k];
+    // The user's COLMAP options for this step, after xvc's (COLMAP takes the last value given).
+    for (const std::string& option : options.colmap_options) {
+      const size_t colon = option.find(':'), equals = option.find('=', colon);
+      const std::string target = option.substr(0, colon);
+      if (target == step.name || (target == "matcher" && k == 1)) {
+        step.arguments.push_back(option.substr(colon + 1, equals - colon - 1));
+        step.arguments.push_back(option.substr(equals + 1));
+      }
+    }
     std::string configuration = chain;
     for (const std::string& a : step.arguments) configuration += " " + a;
     chain = HashHex(configuration);
@@ -183,7 +218,8 @@ SfmStageSummary RunSfm(const SfmStageOptions& options) {
         std::chrono::duration<double>(std::chrono::steady_clock::now() - step_start).count();
     if (code != 0) {
       throw std::runtime_error("colmap " + step.name + " failed (exit " + std::to_string(code) +
-                               ") for " + scene.string() + "; log " + log + ":" + LogTail(log, 8));
+                               ") for " + scene.string() + "; log " + log + ":" + LogTail(log, 8) +
+                               MapperHint(log));
     }
     SPDLOG_INFO("colmap {} done in {:.1f} s", step.name, seconds);
     WriteFileAtomically(marker.string(), chain);
@@ -205,7 +241,7 @@ SfmStageSummary RunSfm(const SfmStageOptions& options) {
     fs::remove(work / "mapper.done");
     throw std::runtime_error("colmap mapper registered no images for " + scene.string() +
                              " (too little overlap or texture?); log " + log + ":" +
-                             LogTail(log, 6));
+                             LogTail(log, 6) + MapperHint(log));
   }
   summary.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return summary;

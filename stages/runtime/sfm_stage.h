@@ -24,6 +24,9 @@ struct SfmStageOptions {
                            // default, 10, drops every model of a small collection)
   int threads = 0;         // 0 = all cores
   std::string colmap;      // the program; empty = the one found at configure time
+  // COLMAP options passed through, "STEP:--Name=value" with STEP feature_extractor, matcher or
+  // mapper (e.g. "mapper:--Mapper.init_min_tri_angle=4"); given after xvc's own, so they win.
+  std::vector<std::string> colmap_options;
   std::string Check() const;
 };
 

@@ -9,7 +9,9 @@
 #include <cstdio>
 #include <filesystem>
 #include <iostream>
+#include <numeric>
 #include <random>
+#include <regex>
 
 #include "geometry/error.h"
 #include "geometry/file_util.h"
@@ -69,6 +71,8 @@ void AddCommonOptions(CLI::App* app, CommonStageOptions* options, bool catalogue
   app->add_option("--threads", options->threads, "Worker threads (0 = all cores)");
   app->add_option("--log-level", options->log_level, "trace, debug, info, warn, error or off");
   app->add_flag("!--no-progress", options->progress, "No progress display");
+  app->add_flag("--pending", options->pending,
+                "List the units not done with this configuration and exit without computing");
 }
 
 std::string StageSummary::OneLine(const std::string& stage) const {
@@ -188,6 +192,21 @@ StageSummary RunUnits(const StageContext& context, Catalogue* catalogue,
   }
   const auto start = std::chrono::steady_clock::now();
   const std::string config_text = JsonText(context.config);
+  if (context.common.pending) {
+    // Nothing is computed or written after this: the process ends here.
+    int pending = 0;
+    for (const WorkUnit& unit : units) {
+      const auto previous = catalogue->FindStageRun(context.stage, unit.name);
+      if (context.common.force || !previous || previous->status != "done" ||
+          previous->config_hash != UnitConfigHash(context, catalogue, unit)) {
+        std::printf("pending %s %s\n", context.stage.c_str(), unit.name.c_str());
+        ++pending;
+      }
+    }
+    std::printf("xvc-%s: %d of %zu units pending\n", context.stage.c_str(), pending, units.size());
+    std::fflush(stdout);
+    std::_Exit(kExitOk);
+  }
   for (size_t k = 0; k < units.size(); ++k) {
     const WorkUnit& unit = units[k];
     const std::string hash = UnitConfigHash(context, catalogue, unit);
@@ -293,22 +312,106 @@ void SetUpLogging(const std::string& level) {
   spdlog::set_level(parsed);
 }
 
+namespace {
+
+// CLI11's help, except that a flag prints as a flag: no "{false}" after a negatable name.
+class StageHelpFormatter : public CLI::Formatter {
+ public:
+  std::string make_option_name(const CLI::Option* option, bool positional) const override {
+    static const std::regex braces(R"(\{[^}]*\})");
+    return std::regex_replace(CLI::Formatter::make_option_name(option, positional), braces, "");
+  }
+};
+
+size_t EditDistance(const std::string& a, const std::string& b) {
+  std::vector<size_t> row(b.size() + 1);
+  std::iota(row.begin(), row.end(), size_t{0});
+  for (size_t i = 1; i <= a.size(); ++i) {
+    size_t diagonal = row[0];
+    row[0] = i;
+    for (size_t j = 1; j <= b.size(); ++j) {
+      const size_t above = row[j];
+      row[j] = std::min({row[j] + 1, row[j - 1] + 1, diagonal + (a[i - 1] == b[j - 1] ? 0 : 1)});
+      diagonal = above;
+    }
+  }
+  return row[b.size()];
+}
+
+}  // namespace
+
+std::string ClosestOption(const CLI::App& app, const std::string& typed) {
+  std::string name = typed.substr(0, typed.find('='));
+  while (!name.empty() && name[0] == '-') name.erase(0, 1);
+  if (name.empty()) return "";
+  std::string best;
+  size_t best_distance = std::max<size_t>(2, name.size() / 3) + 1;
+  for (const CLI::Option* option : app.get_options()) {
+    for (const std::string& candidate : option->get_lnames()) {
+      const size_t distance = EditDistance(name, candidate);
+      const bool prefix = candidate.rfind(name, 0) == 0 && name.size() >= 3;
+      if (prefix || distance < best_distance) {
+        best_distance = prefix ? 0 : distance;
+        best = "--" + candidate;
+      }
+    }
+  }
+  return best;
+}
+
+std::string InUsersWords(const CLI::App& app, std::string message) {
+  // Options structs name their fields (min_score); the user typed --min-score.
+  for (const CLI::Option* option : app.get_options()) {
+    for (const std::string& name : option->get_lnames()) {
+      std::string field = name;
+      std::replace(field.begin(), field.end(), '-', '_');
+      const std::regex word("(^|; |: )" + field + "( must| is required| \\(| needs)");
+      message = std::regex_replace(message, word, "$1--" + name + "$2");
+    }
+  }
+  return message;
+}
+
 int StageMain(CLI::App* app, int argc, char** argv, const std::function<int()>& run) {
   bool describe = false;
   app->add_flag("--describe-options", describe,
                 "Print the options as JSON and exit (used by xvc-run)");
   app->set_version_flag("--version",
                         std::string("xvc-") + app->get_name() + " (xvc " + XvcVersion() + ")");
+  // Every option shows its default (the bound variable's value now, before parsing).
+  for (CLI::Option* option : app->get_options()) {
+    if (option->get_expected_min() > 0 && !option->get_required()) option->capture_default_str();
+  }
+  app->formatter(std::make_shared<StageHelpFormatter>());
+  app->footer(
+      "Exit codes: 0 done (or nothing left to do); 2 could not run (a bad option, or an input "
+      "missing or malformed: the message names it); 3 ran, but some units failed (each recorded "
+      "in the catalogue with its reason; the others are done).");
   try {
     app->parse(argc, argv);
   } catch (const CLI::CallForHelp& e) {
     return app->exit(e);
   } catch (const CLI::CallForVersion& e) {
     return app->exit(e);
+  } catch (const CLI::ExtrasError& e) {
+    if (!describe) {
+      std::string message = e.what();
+      for (const std::string& extra : app->remaining()) {
+        if (extra.rfind("-", 0) != 0) continue;
+        const std::string closest = ClosestOption(*app, extra);
+        message =
+            "unknown option " + extra + (closest.empty() ? "" : "; did you mean " + closest + "?");
+        break;
+      }
+      std::fprintf(stderr, "xvc-%s: error: %s\nRun with --help for the options.\n",
+                   app->get_name().c_str(), message.c_str());
+      return kExitCouldNotRun;
+    }
   } catch (const CLI::ParseError& e) {
     if (describe) { /* fall through to describe even with missing required options */
     } else {
-      app->exit(e);
+      std::fprintf(stderr, "xvc-%s: error: %s\nRun with --help for the options.\n",
+                   app->get_name().c_str(), e.what());
       return kExitCouldNotRun;
     }
   }
@@ -330,9 +433,9 @@ int StageMain(CLI::App* app, int argc, char** argv, const std::function<int()>& 
   try {
     return run();
   } catch (const std::exception& error) {
-    if (spdlog::default_logger())
-      SPDLOG_CRITICAL("xvc-{}: cannot run: {}", app->get_name(), error.what());
-    std::fprintf(stderr, "xvc-%s: error: %s\n", app->get_name().c_str(), error.what());
+    std::fflush(stdout);
+    std::fprintf(stderr, "xvc-%s: error: %s\n", app->get_name().c_str(),
+                 InUsersWords(*app, error.what()).c_str());
     return kExitCouldNotRun;
   }
 }

@@ -51,12 +51,16 @@ struct CommonStageOptions {
   int threads = 0;                 // worker threads, 0 = all cores
   std::string log_level = "info";
   bool progress = true;  // progress display on stderr
+  // List the units that are not done with this configuration ("pending <stage> <unit>" lines on
+  // stdout) and exit 0 without computing them (xvc-run --dry-run asks every step).
+  bool pending = false;
 
   std::string Check() const;
   nlohmann::json ToJson() const;  // the options that change results are not here: only selection
 };
 
-// Adds --catalogue, --force, --shard, --units, --dataset, --threads, --log-level, --no-progress.
+// Adds --catalogue, --force, --shard, --units, --dataset, --threads, --log-level, --no-progress,
+// --pending.
 void AddCommonOptions(CLI::App* app, CommonStageOptions* options, bool catalogue_required = true);
 
 struct WorkUnit {
@@ -145,5 +149,13 @@ void SetUpLogging(const std::string& level);
 // JSON list of the options, used by xvc-run to validate workflow files), sets up logging, calls
 // `run`, and maps exceptions to kExitCouldNotRun with a clear message.
 int StageMain(CLI::App* app, int argc, char** argv, const std::function<int()>& run);
+
+// The long option of `app` closest to what the user typed ("--min-scor" -> "--min-score"): a name
+// it begins (3 characters at least) or within a third of its length in edit distance; "" if none.
+std::string ClosestOption(const CLI::App& app, const std::string& typed);
+
+// An error message with the options structs' field names (min_score) written as the options the
+// user typed (--min-score), where a field is the subject ("min_score must be ...").
+std::string InUsersWords(const CLI::App& app, std::string message);
 
 }  // namespace xvc

@@ -5,6 +5,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <cctype>
 #include <chrono>
 #include <cstring>
 #include <filesystem>
@@ -48,7 +49,7 @@ void AppendArgument(const std::string& path, const std::string& key, const YAML:
     if (!v.IsScalar())
       throw DataError(path, LineLocation(YamlLine(v)),
                       "key '" + key + "': expected a single value");
-    const std::string text = v.as<std::string>();
+    const std::string text = ExpandEnvironment(path, YamlLine(v), v.as<std::string>());
     double number = 0;
     if (type == "INT" || type == "UINT") {
       char* end = nullptr;
@@ -86,6 +87,16 @@ void AppendArgument(const std::string& path, const std::string& key, const YAML:
 
 bool StageUsesCatalogue(const std::string& stage) { return stage != "render" && stage != "sfm"; }
 
+std::string ShellQuoted(const std::string& word) {
+  const bool plain = !word.empty() && std::all_of(word.begin(), word.end(), [](char c) {
+    return std::isalnum(static_cast<unsigned char>(c)) || std::strchr("_./=:@%+,-", c) != nullptr;
+  });
+  if (plain) return word;
+  std::string quoted = "'";
+  for (const char c : word) quoted += c == '\'' ? std::string("'\\''") : std::string(1, c);
+  return quoted + "'";
+}
+
 int RunProcess(const std::string& program, const std::vector<std::string>& arguments,
                const std::string& cwd) {
   const pid_t pid = fork();
@@ -101,12 +112,13 @@ int RunProcess(const std::string& program, const std::vector<std::string>& argum
 }
 
 int RunProcessCapture(const std::string& program, const std::vector<std::string>& arguments,
-                      std::string* output) {
+                      std::string* output, const std::string& cwd) {
   int fds[2];
   if (pipe(fds) != 0) throw std::runtime_error("pipe failed");
   const pid_t pid = fork();
   if (pid < 0) throw std::runtime_error(std::string("fork failed: ") + std::strerror(errno));
   if (pid == 0) {
+    if (!cwd.empty() && chdir(cwd.c_str()) != 0) _exit(126);
     dup2(fds[1], STDOUT_FILENO);
     close(fds[0]);
     close(fds[1]);
@@ -257,21 +269,68 @@ int RunWorkflow(const Workflow& workflow, const RunWorkflowOptions& options) {
   }
   if (!options.dry_run) fs::create_directories(workflow.workdir);
   int result = kExitOk;
+  std::string out_of_date_since;  // dry run: the first step found out of date
+  int listed = 0;
+  std::vector<std::string> untracked;  // dry run: steps without per-unit records, nothing before
   for (size_t k = first; k < last; ++k) {
     const WorkflowStep& step = workflow.steps[k];
     std::vector<std::string> arguments = step.arguments;
-    for (const std::string& extra : options.extra_stage_args) {
-      const std::string name = extra.substr(extra.find_first_not_of('-'));
-      if (std::find(step.option_names.begin(), step.option_names.end(), name) !=
-          step.option_names.end())
-        arguments.push_back(extra);
+    auto accepts = [&](const std::string& option) {
+      const std::string name = option.substr(option.find_first_not_of('-'));
+      return std::find(step.option_names.begin(), step.option_names.end(), name) !=
+             step.option_names.end();
+    };
+    for (const std::vector<std::string>& option : options.stage_options) {
+      if (option.empty() || !accepts(option[0])) continue;
+      // The command line's value replaces the step's own.
+      for (auto it = arguments.begin(); it != arguments.end();) {
+        if (*it != option[0]) {
+          ++it;
+          continue;
+        }
+        it = arguments.erase(it);
+        while (it != arguments.end() && it->rfind("--", 0) != 0) it = arguments.erase(it);
+      }
+      arguments.insert(arguments.end(), option.begin(), option.end());
     }
     const std::string binary = (fs::path(options.bin_dir) / ("xvc-" + step.stage)).string();
-    std::string command = binary;
-    for (const auto& a : arguments) command += " " + a;
+    std::string command = ShellQuoted(binary);
+    for (const auto& a : arguments) command += " " + ShellQuoted(a);
     if (options.dry_run) {
-      std::printf("step %zu/%zu %s: (cd %s && %s)\n", k + 1, workflow.steps.size(),
-                  step.name.c_str(), workflow.workdir.c_str(), command.c_str());
+      std::string why;
+      if (!out_of_date_since.empty()) {
+        why = "after " + out_of_date_since;
+      } else if (!accepts("--pending")) {
+        why = "not tracked per unit: runs every time";
+      } else if (!fs::exists(workflow.catalogue)) {
+        why = "no catalogue yet";
+      } else {
+        std::vector<std::string> ask = arguments;
+        ask.push_back("--pending");
+        ask.insert(ask.end(), {"--log-level", "error"});
+        std::string output;
+        const int code = RunProcessCapture(binary, ask, &output, workflow.workdir);
+        int pending = 0;
+        for (size_t at = output.find("pending "); at != std::string::npos;
+             at = output.find("\npending ", at + 1))
+          ++pending;
+        if (code != kExitOk) {
+          why =
+              "cannot tell (xvc-" + step.stage + " --pending exited " + std::to_string(code) + ")";
+        } else if (pending > 0) {
+          why = std::to_string(pending) + (pending == 1 ? " unit" : " units") + " pending";
+        }
+      }
+      if (why == "not tracked per unit: runs every time" && out_of_date_since.empty()) {
+        untracked.push_back(step.name);
+        continue;
+      }
+      if (why.empty()) continue;  // up to date
+      if (out_of_date_since.empty()) out_of_date_since = step.name;
+      std::printf("step %zu/%zu %s (%s):\n  cd %s && %s\n", k + 1, workflow.steps.size(),
+                  step.name.c_str(), why.c_str(), ShellQuoted(workflow.workdir).c_str(),
+                  command.c_str());
+      ++listed;
       continue;
     }
     SPDLOG_INFO("step {}/{} {}: {}", k + 1, workflow.steps.size(), step.name, command);
@@ -290,6 +349,13 @@ int RunWorkflow(const Workflow& workflow, const RunWorkflowOptions& options) {
                    step.name, code, seconds);
       return kExitCouldNotRun;
     }
+  }
+  if (options.dry_run) {
+    std::string names;
+    for (const std::string& name : untracked) names += (names.empty() ? "" : ", ") + name;
+    if (listed == 0) std::printf("every step tracked per unit is up to date\n");
+    if (!names.empty())
+      std::printf("not tracked per unit, so run on every xvc-run: %s\n", names.c_str());
   }
   return result;
 }

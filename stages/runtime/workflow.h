@@ -54,8 +54,9 @@ struct RunWorkflowOptions {
   std::string from;   // start at this step
   std::string only;   // run only this step
   std::string until;  // stop after this step
-  std::vector<std::string>
-      extra_stage_args;  // appended to every stage that accepts them (e.g. --force)
+  // Options appended to every step whose stage accepts them, each with its values:
+  // {"--force"}, {"--shard", "0/4"}, {"--units", "a/1", "a/2"}, {"--threads", "4"}.
+  std::vector<std::vector<std::string>> stage_options;
 };
 
 // The workflow as data, for engines that run it (workflows/Snakefile): name, workdir, catalogue,
@@ -64,15 +65,20 @@ struct RunWorkflowOptions {
 nlohmann::json WorkflowPlan(const Workflow& workflow, const std::string& bin_dir);
 
 // Runs the steps; returns 0 when every step succeeded, 3 when some units failed but the chain
-// completed, 2 when a step could not run or the workflow stopped.
+// completed, 2 when a step could not run or the workflow stopped. With dry_run, prints only the
+// steps that are out of date, as shell-quoted commands: a unit-based stage is asked which units are
+// pending (--pending); once a step is out of date every later step is too (its inputs change);
+// steps that are not tracked per unit (report, export, ...) rerun whenever the workflow runs.
 int RunWorkflow(const Workflow& workflow, const RunWorkflowOptions& options);
 
 // Runs a program with arguments (no shell) in `cwd`; returns its exit code, or 128 + signal when
 // killed.
 int RunProcess(const std::string& program, const std::vector<std::string>& arguments,
                const std::string& cwd);
-// The same, capturing standard output.
+// The same, capturing standard output (in `cwd` when not empty).
 int RunProcessCapture(const std::string& program, const std::vector<std::string>& arguments,
-                      std::string* output);
+                      std::string* output, const std::string& cwd = "");
+// A word as a POSIX shell reads it back: as is when plain, else in single quotes.
+std::string ShellQuoted(const std::string& word);
 
 }  // namespace xvc

@@ -62,8 +62,7 @@ std::vector<std::string> YamlStringList(const std::string& path, const YAML::Nod
   return values;
 }
 
-std::string ResolvePath(const std::string& path, int line, const std::string& value,
-                        const std::string& base_dir) {
+std::string ExpandEnvironment(const std::string& path, int line, const std::string& value) {
   std::string expanded;
   for (size_t i = 0; i < value.size(); ++i) {
     if (value[i] == '$' && i + 1 < value.size() && value[i + 1] == '{') {
@@ -81,7 +80,12 @@ std::string ResolvePath(const std::string& path, int line, const std::string& va
       expanded += value[i];
     }
   }
-  std::filesystem::path p(expanded);
+  return expanded;
+}
+
+std::string ResolvePath(const std::string& path, int line, const std::string& value,
+                        const std::string& base_dir) {
+  std::filesystem::path p(ExpandEnvironment(path, line, value));
   if (p.is_relative()) p = std::filesystem::path(base_dir) / p;
   return p.lexically_normal().string();
 }

@@ -30,6 +30,10 @@ std::string YamlString(const std::string& path, const YAML::Node& map, const std
 std::vector<std::string> YamlStringList(const std::string& path, const YAML::Node& map,
                                         const std::string& key);
 
+// Expands ${NAME} from the environment in `value`; an unset variable is a DataError naming the file
+// (`path`) and line.
+std::string ExpandEnvironment(const std::string& path, int line, const std::string& value);
+
 // Expands ${NAME} from the environment (an unset variable is a DataError) and resolves a relative
 // path against `base_dir`.
 std::string ResolvePath(const std::string& path, int line, const std::string& value,

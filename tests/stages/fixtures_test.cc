@@ -390,3 +390,56 @@ TEST(FixtureWorkflows, EveryBinaryPrintsItsVersion) {
 
 }  // namespace
 }  // namespace xvc
+
+namespace xvc {
+namespace {
+
+// Command-line conventions on every binary: --help shows each option's default and the exit codes,
+// flags print as flags; a mistyped option gets the closest one suggested; an error is printed once,
+// naming the option as the user typed it.
+TEST(CommandLine, HelpDefaultsExitCodesSuggestionsAndErrorsInTheUsersWords) {
+  int checked = 0;
+  for (const auto& entry : fs::directory_iterator(test::BinDir())) {
+    const std::string name = entry.path().filename().string();
+    if (name.rfind("xvc-", 0) != 0) continue;
+    const test::CommandResult r = test::RunCommand("'" + entry.path().string() + "' --help");
+    EXPECT_EQ(r.exit_code, 0) << name << ": " << r.output;
+    EXPECT_NE(r.output.find("Exit codes: 0 done"), std::string::npos) << name;
+    EXPECT_EQ(r.output.find("{false}"), std::string::npos) << name << ": " << r.output;
+    EXPECT_EQ(r.output.find("{true}"), std::string::npos) << name << ": " << r.output;
+    ++checked;
+  }
+  EXPECT_GE(checked, 15);
+  const test::CommandResult help = test::RunStage("select", {"--help"});
+  for (const char* shown : {"--min-score FLOAT=0.1", "--threads INT=0", "--log-level TEXT=info"})
+    EXPECT_NE(help.output.find(shown), std::string::npos) << shown << "\n" << help.output;
+
+  test::TempDir dir;
+  test::CommandResult r =
+      test::RunStage("select", {"--catalogue", dir.File("c.sqlite"), "--min-scor", "0.2"});
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("unknown option --min-scor; did you mean --min-score?"),
+            std::string::npos)
+      << r.output;
+  r = test::RunStage("crops", {"--catalogue", dir.File("c.sqlite"), "--densfy"});
+  EXPECT_NE(r.output.find("did you mean --densify?"), std::string::npos) << r.output;
+
+  // A value an options struct refuses: named as the option, printed once.
+  const std::string catalogue = dir.File("m.sqlite");
+  r = test::RunStage("ingest",
+                     {"--catalogue", catalogue, "--manifest",
+                      test::SourceDir() + "/data-manifests/fixture-maupertuis-colmap.yaml"});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  r = test::RunStage("select", {"--catalogue", catalogue, "--suppress-iou", "1.5"});
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("--suppress-iou must be in [0, 1]"), std::string::npos) << r.output;
+  EXPECT_EQ(r.output.find("suppress_iou"), std::string::npos) << r.output;
+  size_t errors = 0;
+  for (size_t at = r.output.find("error"); at != std::string::npos;
+       at = r.output.find("error", at + 1))
+    ++errors;
+  EXPECT_EQ(errors, 1u) << r.output;
+}
+
+}  // namespace
+}  // namespace xvc

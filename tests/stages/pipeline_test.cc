@@ -17,6 +17,7 @@
 #include "geometry/file_util.h"
 #include "pairing/overlap.h"
 #include "stages/runtime/catalogue.h"
+#include "stages/runtime/workflow.h"
 #include "tests/stages/pipeline_util.h"
 #include "tests/test_util.h"
 
@@ -295,12 +296,16 @@ TEST(Pipeline, ShardsMergeIntoTheSingleRunCatalogue) {
 TEST(Workflow, ShippedWorkflowsValidate) {
   test::TempDir dir;
   setenv("XVC_WORK", dir.path().c_str(), 1);
+  setenv("PHOTOS", dir.path().c_str(), 1);
   int checked = 0;
   for (const auto& entry : fs::directory_iterator(fs::path(test::SourceDir()) / "workflows")) {
     if (entry.path().extension() != ".yaml") continue;
     const test::CommandResult r = RunStage("run", {entry.path().string(), "--dry-run"});
     EXPECT_EQ(r.exit_code, 0) << entry.path() << ": " << r.output;
-    EXPECT_NE(r.output.find("step 1/"), std::string::npos) << r.output;
+    // Out of date from ingest on in a fresh XVC_WORK; the demo's own folder may be done already.
+    EXPECT_TRUE(r.output.find(" ingest (no catalogue yet):") != std::string::npos ||
+                r.output.find("every step tracked per unit is up to date") != std::string::npos)
+        << r.output;
     ++checked;
   }
   EXPECT_GE(checked, 4);
@@ -354,6 +359,36 @@ TEST(Workflow, ValidatesAndPlans) {
   r = RunStage("run", {wf});
   EXPECT_EQ(r.exit_code, 0) << r.output;
   EXPECT_TRUE(fs::exists(dir.File("work/r.html")));
+  // Done: the dry run lists no step tracked per unit, and names the others.
+  r = RunStage("run", {wf, "--dry-run"});
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("every step tracked per unit is up to date"), std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("not tracked per unit, so run on every xvc-run: render, report"),
+            std::string::npos)
+      << r.output;
+  EXPECT_EQ(r.output.find("/8 "), std::string::npos) << r.output;
+  // One unit of overlap to redo: overlap and every step after it are out of date, not before.
+  {
+    Catalogue c(dir.File("work/c.sqlite"));
+    c.db().Execute("DELETE FROM stage_runs WHERE stage = 'overlap'");
+  }
+  r = RunStage("run", {wf, "--dry-run", "--units", "synth/4001", "--threads", "1"});
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_EQ(r.output.find("step 3/8 visibility"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("step 4/8 overlap (1 unit pending)"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("step 5/8 select (after overlap)"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("step 8/8 report (after overlap)"), std::string::npos) << r.output;
+  // Passed through to the steps that take them, replacing a step's own value.
+  EXPECT_NE(r.output.find("--min-iou 0.05 --units synth/4001 --threads 1"), std::string::npos)
+      << r.output;
+  EXPECT_EQ(ShellQuoted("a b'c"), "'a b'\\''c'");
+  EXPECT_EQ(ShellQuoted("--min-iou"), "--min-iou");
+  r = RunStage("run", {wf, "--units", "synth/4001", "--threads", "1"});
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  r = RunStage("run", {wf, "--dry-run"});
+  EXPECT_NE(r.output.find("every step tracked per unit is up to date"), std::string::npos)
+      << r.output;
   // A failing step stops the chain with exit 2.
   wf = WriteWorkflow(dir, {"4001"}, "  - stage: report\n    args: {out: r.html, bins: 1}\n");
   r = RunStage("run", {wf});

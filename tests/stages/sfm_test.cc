@@ -101,5 +101,82 @@ TEST(Sfm, FolderWithoutPhotosFailsClearly) {
       << r.output;
 }
 
+// The four maupertuis photos (walked forward through a room): COLMAP's mapper finds no initial pair
+// with its defaults. The error says what to try; the options it names, passed through, give models
+// (only the mapper reruns) that the MegaDepth path ingests.
+TEST(Sfm, MapperFailureSaysWhatToTryAndThePassedOptionsWork) {
+  test::TempDir dir;
+  const std::string photos =
+      test::FixturesDir() + "/kapture/samples/maupertuis/kapture/sensors/records_data";
+  const std::vector<std::string> base = {"--images",       photos,    "--root",
+                                         dir.File("root"), "--scene", "0001"};
+  test::CommandResult r = RunStage("sfm", base);
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("No good initial image pair"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("--colmap-option mapper:--Mapper.init_max_forward_motion=1"),
+            std::string::npos)
+      << r.output;
+  std::vector<std::string> args = base;
+  args.insert(args.end(), {"--colmap-option", "mapper:Mapper.init_min_tri_angle"});
+  r = RunStage("sfm", args);
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("is not STEP:--Name=value"), std::string::npos) << r.output;
+  args = base;
+  args.insert(args.end(), {"--min-model-size", "2", "--colmap-option",
+                           "mapper:--Mapper.init_max_forward_motion=1", "--colmap-option",
+                           "mapper:--Mapper.init_min_tri_angle=2", "--colmap-option",
+                           "mapper:--Mapper.init_min_num_inliers=30"});
+  r = RunStage("sfm", args);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("1 steps run, 2 skipped"), std::string::npos) << r.output;
+  test::WriteText(dir.File("m.yaml"),
+                  "name: walk\nkind: megadepth\nroot: root\nscenes: [\"0001\"]\n");
+  r = RunStage("ingest", {"--catalogue", dir.File("c.sqlite"), "--manifest", dir.File("m.yaml")});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  Catalogue c(dir.File("c.sqlite"));
+  int images = 0;
+  for (const SceneRecord& scene : c.Scenes())
+    images += static_cast<int>(c.Images(scene.scene_id).size());
+  std::printf(
+      "[figures] maupertuis through xvc-sfm with the hinted options: %zu sub-models, %d "
+      "images registered of 4\n",
+      c.Scenes().size(), images);
+  EXPECT_GE(c.Scenes().size(), 1u);
+  EXPECT_GE(images, 2);
+}
+
+// One command from a folder of real photos (the ten Sacre-Coeur photos, without their model) to
+// crops, a report and a short training: workflows/photos.yaml, as its header tells a user to run
+// it.
+TEST(Sfm, OneCommandFromRealPhotosToCropsReportAndTraining) {
+  test::TempDir dir;
+  const std::string photos = test::FixturesDir() + "/real-photos/megadepth-layout/0001/images";
+  const test::CommandResult r = test::RunCommand(
+      "PHOTOS='" + photos + "' XVC_WORK='" + dir.path().string() + "' '" + test::BinDir() +
+      "/xvc-run' '" + test::SourceDir() + "/workflows/photos.yaml' 2>&1");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const std::string work = dir.File("photos");
+  Catalogue c(work + "/catalogue.sqlite");
+  int images = 0, selected = 0, crops = 0;
+  for (const SceneRecord& scene : c.Scenes()) {
+    images += static_cast<int>(c.Images(scene.scene_id).size());
+    for (const PairRecord& p : c.Pairs(scene.scene_id)) selected += p.selected;
+    crops += static_cast<int>(c.Crops(scene.scene_id).size());
+  }
+  std::printf(
+      "[figures] photos workflow on the 10 Sacre-Coeur photos: %zu sub-models, %d images "
+      "registered, %d selected pairs, %d crop pairs\n",
+      c.Scenes().size(), images, selected, crops);
+  // COLMAP's result on these wide-baseline web photos varies from run to run (its RANSAC and
+  // threads): 10 and 3 of the 10 photos registered in two runs here. The chain must still go
+  // through to crops and a trained model.
+  EXPECT_GE(images, 3);
+  EXPECT_GE(selected, 1);
+  EXPECT_GE(crops, 1);
+  EXPECT_TRUE(fs::exists(work + "/report.html"));
+  EXPECT_TRUE(fs::exists(work + "/crops/listing.txt"));
+  EXPECT_TRUE(fs::exists(work + "/train/losses.csv"));
+}
+
 }  // namespace
 }  // namespace xvc
