@@ -19,6 +19,7 @@ xvc_add_test(NAME stages/crops_test SRCS stages/crops_test.cc stages/pipeline_ut
 xvc_add_test(NAME stages/fixtures_test SRCS stages/fixtures_test.cc stages/pipeline_util.cc DEPS xvc::runtime TIMEOUT 600)
 xvc_add_test(NAME stages/real_photos_test SRCS stages/real_photos_test.cc stages/pipeline_util.cc DEPS xvc::runtime TIMEOUT 900)
 xvc_add_test(NAME stages/exports_test SRCS stages/exports_test.cc stages/pipeline_util.cc DEPS xvc::runtime TIMEOUT 600)
+xvc_add_test(NAME stages/report_test SRCS stages/report_test.cc stages/pipeline_util.cc DEPS xvc::runtime TIMEOUT 600)
 xvc_add_test(NAME stages/scale_test SRCS stages/scale_test.cc stages/pipeline_util.cc DEPS xvc::runtime TIMEOUT 900)
 # The end-to-end tests run the stage binaries: build them first.
 add_dependencies(stages_pipeline_test xvc-ingest xvc-merge xvc-overlap xvc-render xvc-report xvc-run xvc-select xvc-visibility)

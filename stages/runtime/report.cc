@@ -1,11 +1,15 @@
 #include "stages/runtime/report.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <cstdio>
+#include <ctime>
 #include <filesystem>
 #include <map>
+#include <optional>
 #include <sstream>
+#include <thread>
 
 #include "geometry/file_util.h"
 #include "stages/runtime/benchmark_scenes.h"
@@ -59,100 +63,151 @@ std::string Escape(const std::string& text) {
   return out;
 }
 
-// A bar chart of candidates (grey) with selected pairs (blue) in front, normalised separately so
-// both shapes show; axis labels at both ends and the middle.
-std::string HistogramSvg(const nlohmann::json& h, const std::string& title) {
-  const std::vector<int64_t> candidates = h["candidates"].get<std::vector<int64_t>>();
-  const std::vector<int64_t> selected = h["selected"].get<std::vector<int64_t>>();
-  const double lo = h["lo"], hi = h["hi"];
-  const int width = 420, height = 180, left = 46, bottom = 30, top = 30;
-  const int plot_w = width - left - 10, plot_h = height - bottom - top;
-  int64_t max_c = 1, max_s = 1, total_c = 0, total_s = 0;
-  for (auto v : candidates) {
-    max_c = std::max(max_c, v);
-    total_c += v;
-  }
-  for (auto v : selected) {
-    max_s = std::max(max_s, v);
-    total_s += v;
+// Seconds since the epoch of an ISO 8601 UTC time as xvc writes it (2026-12-17T10:08:18.314Z); 0
+// when it does not parse.
+double IsoSeconds(const std::string& text) {
+  std::tm utc{};
+  int millis = 0;
+  if (std::sscanf(text.c_str(), "%d-%d-%dT%d:%d:%d.%dZ", &utc.tm_year, &utc.tm_mon, &utc.tm_mday,
+                  &utc.tm_hour, &utc.tm_min, &utc.tm_sec, &millis) < 6)
+    return 0;
+  utc.tm_year -= 1900;
+  utc.tm_mon -= 1;
+  return static_cast<double>(timegm(&utc)) + millis / 1000.0;
+}
+
+std::string Number(double value) {
+  char text[32];
+  std::snprintf(text, sizeof(text), "%g", value);
+  return text;
+}
+
+// A bar chart with axes, as responsive inline SVG (it scales down with its container): one or two
+// series of counts per bin over [lo, hi] on one shared y scale (so 14 looks smaller than 119),
+// x ticks at five bin edges, y ticks at 0, half and the maximum with grid lines, both axes titled,
+// and optionally a threshold drawn as a dashed vertical line with its label.
+struct Series {
+  std::string name, colour;
+  std::vector<int64_t> counts;
+};
+std::string BarChartSvg(const std::string& title, const std::string& x_title, double lo, double hi,
+                        const std::vector<Series>& series, std::optional<double> threshold = {},
+                        const std::string& threshold_label = "",
+                        const std::string& y_title = "pairs") {
+  const int width = 460, height = 230, left = 52, right = 12, top = 34, bottom = 44;
+  const double plot_w = width - left - right, plot_h = height - top - bottom;
+  int64_t max_count = 0;
+  size_t bins = 0;
+  for (const Series& s : series) {
+    bins = std::max(bins, s.counts.size());
+    for (const int64_t c : s.counts) max_count = std::max(max_count, c);
   }
   std::ostringstream svg;
-  svg << "<svg xmlns='http://www.w3.org/2000/svg' width='" << width << "' height='" << height
-      << "' role='img' aria-label='" << Escape(title) << "'>";
-  svg << "<text x='4' y='14' font-size='12' font-family='sans-serif'>" << Escape(title)
-      << " (candidates " << total_c << ", selected " << total_s << ")</text>";
-  const double bar = static_cast<double>(plot_w) / candidates.size();
-  for (size_t b = 0; b < candidates.size(); ++b) {
-    const double hc = plot_h * static_cast<double>(candidates[b]) / max_c;
-    const double hs = plot_h * static_cast<double>(selected[b]) / max_s;
-    char rect[256];
-    std::snprintf(
-        rect, sizeof(rect),
-        "<rect x='%.1f' y='%.1f' width='%.1f' height='%.1f' fill='#bbb'><title>%lld</title></rect>",
-        left + b * bar, top + plot_h - hc, bar * 0.95, hc, static_cast<long long>(candidates[b]));
-    svg << rect;
-    std::snprintf(rect, sizeof(rect),
-                  "<rect x='%.1f' y='%.1f' width='%.1f' height='%.1f' fill='#2a6fdb' "
-                  "opacity='0.8'><title>%lld selected</title></rect>",
-                  left + b * bar + bar * 0.25, top + plot_h - hs, bar * 0.45, hs,
-                  static_cast<long long>(selected[b]));
-    svg << rect;
+  svg << "<svg class='plot' viewBox='0 0 " << width << " " << height
+      << "' xmlns='http://www.w3.org/2000/svg' role='img' aria-label='" << Escape(title)
+      << "'><text x='4' y='15' font-size='13' font-weight='bold'>" << Escape(title) << "</text>";
+  // Legend with totals.
+  double legend_x = left;
+  for (const Series& s : series) {
+    int64_t total = 0;
+    for (const int64_t c : s.counts) total += c;
+    svg << "<rect x='" << legend_x << "' y='21' width='10' height='8' fill='" << s.colour
+        << "'/><text x='" << legend_x + 13 << "' y='29' font-size='11'>" << Escape(s.name) << " ("
+        << total << ")</text>";
+    legend_x += 150;
   }
-  svg << "<text x='" << left - 4 << "' y='" << top + 9
-      << "' font-size='10' text-anchor='end' fill='#777' "
-         "font-family='sans-serif'>"
-      << max_c << "</text><text x='" << left - 4 << "' y='" << top + 21
-      << "' font-size='10' text-anchor='end' fill='#2a6fdb' font-family='sans-serif'>" << max_s
-      << "</text>";
-  svg << "<line x1='" << left << "' y1='" << top + plot_h << "' x2='" << left + plot_w << "' y2='"
-      << top + plot_h << "' stroke='black'/>";
-  for (int k = 0; k <= 2; ++k) {
-    char label[64];
-    std::snprintf(label, sizeof(label), "%g", lo + (hi - lo) * k / 2.0);
-    svg << "<text x='" << left + plot_w * k / 2 << "' y='" << height - 10
-        << "' font-size='11' text-anchor='middle' font-family='sans-serif'>" << label << "</text>";
+  const double y_max = std::max<int64_t>(1, max_count);
+  auto y_of = [&](double count) { return top + plot_h - plot_h * count / y_max; };
+  // Axes, ticks, grid.
+  svg << "<g class='axis y' font-size='10' text-anchor='end'>";
+  for (const double tick : {0.0, std::round(y_max / 2), y_max}) {
+    svg << "<line x1='" << left << "' x2='" << left + plot_w << "' y1='" << y_of(tick) << "' y2='"
+        << y_of(tick) << "' stroke='#e4e4e4'/><text x='" << left - 4 << "' y='" << y_of(tick) + 3
+        << "'>" << Number(tick) << "</text>";
+  }
+  svg << "<text transform='translate(12," << top + plot_h / 2
+      << ") rotate(-90)' text-anchor='middle' font-size='11'>" << Escape(y_title) << "</text></g>";
+  const double bar = plot_w / std::max<size_t>(1, bins);
+  for (size_t k = 0; k < series.size(); ++k) {
+    const Series& s = series[k];
+    const double inset = k == 0 ? 0.04 : 0.28;  // later series drawn narrower, in front
+    for (size_t b = 0; b < s.counts.size(); ++b) {
+      if (s.counts[b] == 0) continue;
+      char rect[320];
+      std::snprintf(rect, sizeof(rect),
+                    "<rect x='%.1f' y='%.1f' width='%.1f' height='%.1f' fill='%s'><title>%s "
+                    "[%s, %s): %lld</title></rect>",
+                    left + (b + inset) * bar, y_of(static_cast<double>(s.counts[b])),
+                    bar * (1 - 2 * inset), plot_h * s.counts[b] / y_max, s.colour.c_str(),
+                    Escape(s.name).c_str(), Number(lo + (hi - lo) * b / bins).c_str(),
+                    Number(lo + (hi - lo) * (b + 1) / bins).c_str(),
+                    static_cast<long long>(s.counts[b]));
+      svg << rect;
+    }
+  }
+  svg << "<g class='axis x' font-size='10' text-anchor='middle'><line x1='" << left << "' x2='"
+      << left + plot_w << "' y1='" << top + plot_h << "' y2='" << top + plot_h
+      << "' stroke='#333'/><line x1='" << left << "' x2='" << left << "' y1='" << top << "' y2='"
+      << top + plot_h << "' stroke='#333'/>";
+  for (int k = 0; k <= 4; ++k) {
+    const double x = left + plot_w * k / 4;
+    svg << "<line x1='" << x << "' x2='" << x << "' y1='" << top + plot_h << "' y2='"
+        << top + plot_h + 4 << "' stroke='#333'/><text x='" << x << "' y='" << top + plot_h + 15
+        << "'>" << Number(lo + (hi - lo) * k / 4) << "</text>";
+  }
+  svg << "<text x='" << left + plot_w / 2 << "' y='" << height - 6 << "' font-size='11'>"
+      << Escape(x_title) << "</text></g>";
+  if (threshold && *threshold >= lo && *threshold <= hi) {
+    const double x = left + plot_w * (*threshold - lo) / (hi - lo);
+    svg << "<g class='threshold'><line x1='" << x << "' x2='" << x << "' y1='" << top << "' y2='"
+        << top + plot_h << "' stroke='#c0392b' stroke-dasharray='4 3'/><text x='" << x + 3
+        << "' y='" << top + 10 << "' font-size='10' fill='#c0392b'>" << Escape(threshold_label)
+        << "</text></g>";
   }
   svg << "</svg>";
   return svg.str();
 }
 
-// One distribution (counts per bin over [lo, hi]) as an SVG bar chart.
-std::string CountsSvg(const std::vector<int64_t>& counts, double lo, double hi,
-                      const std::string& title) {
-  const int width = 420, height = 180, left = 46, bottom = 30, top = 30;
-  const int plot_w = width - left - 10, plot_h = height - bottom - top;
-  int64_t max_c = 1, total = 0;
-  for (auto v : counts) {
-    max_c = std::max(max_c, v);
-    total += v;
-  }
+// IoU against viewpoint angle: every candidate (grey) and the selected pairs (blue) over them.
+std::string ScatterSvg(const nlohmann::json& points) {
+  const int width = 460, height = 260, left = 52, right = 12, top = 24, bottom = 44;
+  const double plot_w = width - left - right, plot_h = height - top - bottom;
   std::ostringstream svg;
-  svg << "<svg xmlns='http://www.w3.org/2000/svg' width='" << width << "' height='" << height
-      << "' role='img' aria-label='" << Escape(title) << "'>";
-  svg << "<text x='4' y='14' font-size='12' font-family='sans-serif'>" << Escape(title) << " ("
-      << total << ")</text>";
-  const double bar = static_cast<double>(plot_w) / std::max<size_t>(1, counts.size());
-  for (size_t b = 0; b < counts.size(); ++b) {
-    const double h = plot_h * static_cast<double>(counts[b]) / max_c;
-    char rect[256];
-    std::snprintf(rect, sizeof(rect),
-                  "<rect x='%.1f' y='%.1f' width='%.1f' height='%.1f' "
-                  "fill='#2a6fdb'><title>%lld</title></rect>",
-                  left + b * bar, top + plot_h - h, bar * 0.9, h,
-                  static_cast<long long>(counts[b]));
-    svg << rect;
+  svg << "<svg class='plot' viewBox='0 0 " << width << " " << height
+      << "' xmlns='http://www.w3.org/2000/svg' role='img' aria-label='IoU against angle'>"
+      << "<text x='4' y='15' font-size='13' font-weight='bold'>IoU against viewpoint angle "
+         "(grey: candidates, blue: selected)</text>";
+  double max_angle = 10;
+  for (const auto& p : points) max_angle = std::max(max_angle, p[1].get<double>());
+  max_angle = std::ceil(max_angle / 10) * 10;
+  auto x_of = [&](double angle) { return left + plot_w * angle / max_angle; };
+  auto y_of = [&](double iou) { return top + plot_h - plot_h * iou; };
+  svg << "<g class='axis y' font-size='10' text-anchor='end'>";
+  for (const double tick : {0.0, 0.5, 1.0})
+    svg << "<line x1='" << left << "' x2='" << left + plot_w << "' y1='" << y_of(tick) << "' y2='"
+        << y_of(tick) << "' stroke='#e4e4e4'/><text x='" << left - 4 << "' y='" << y_of(tick) + 3
+        << "'>" << Number(tick) << "</text>";
+  svg << "<text transform='translate(12," << top + plot_h / 2
+      << ") rotate(-90)' text-anchor='middle' font-size='11'>IoU</text></g>";
+  for (const bool selected : {false, true}) {
+    for (const auto& p : points) {
+      if (p[2].get<bool>() != selected) continue;
+      char dot[160];
+      std::snprintf(dot, sizeof(dot), "<circle cx='%.1f' cy='%.1f' r='%s' fill='%s'/>",
+                    x_of(p[1].get<double>()), y_of(p[0].get<double>()), selected ? "2.6" : "1.6",
+                    selected ? "#2a6fdb" : "#bbb");
+      svg << dot;
+    }
   }
-  svg << "<text x='" << left - 4 << "' y='" << top + 9
-      << "' font-size='10' text-anchor='end' font-family='sans-serif'>" << max_c << "</text>";
-  svg << "<line x1='" << left << "' y1='" << top + plot_h << "' x2='" << left + plot_w << "' y2='"
-      << top + plot_h << "' stroke='black'/>";
-  for (int k = 0; k <= 2; ++k) {
-    char label[64];
-    std::snprintf(label, sizeof(label), "%g", lo + (hi - lo) * k / 2.0);
-    svg << "<text x='" << left + plot_w * k / 2 << "' y='" << height - 10
-        << "' font-size='11' text-anchor='middle' font-family='sans-serif'>" << label << "</text>";
-  }
-  svg << "</svg>";
+  svg << "<g class='axis x' font-size='10' text-anchor='middle'><line x1='" << left << "' x2='"
+      << left + plot_w << "' y1='" << top + plot_h << "' y2='" << top + plot_h
+      << "' stroke='#333'/><line x1='" << left << "' x2='" << left << "' y1='" << top << "' y2='"
+      << top + plot_h << "' stroke='#333'/>";
+  for (int k = 0; k <= 4; ++k)
+    svg << "<text x='" << x_of(max_angle * k / 4) << "' y='" << top + plot_h + 15 << "'>"
+        << Number(max_angle * k / 4) << "</text>";
+  svg << "<text x='" << left + plot_w / 2 << "' y='" << height - 6
+      << "' font-size='11'>viewpoint angle (degrees)</text></g></svg>";
   return svg.str();
 }
 
@@ -205,13 +260,15 @@ nlohmann::json CropStatistics(Catalogue* catalogue, const DatasetRecord& dataset
     std::string scene, path1, path2;
     double quality, true_share;
     int rotation;
+    double iou, angle_deg, score;
   };
   std::vector<Sample> samples;
+  std::map<int64_t, int64_t> crops_of_pair;
   Statement rows = catalogue->db().Prepare(
-      "SELECT s.name, c.quality, c.true_share, c.rotation, c.r1 - c.l1, c.path1, c.path2, "
-      "c.track_precision, c.track_covisible FROM crops c JOIN pairs p USING (pair_id) JOIN scenes "
-      "s "
-      "ON s.scene_id = p.scene_id WHERE s.dataset_id = ?1 ORDER BY c.crop_id");
+      "SELECT s.name, c.quality, c.true_share, c.rotation, c.r1 - c.l1, xvc_resolve(c.path1), "
+      "xvc_resolve(c.path2), c.track_precision, c.track_covisible, p.iou, p.angle_deg, p.score, "
+      "c.pair_id FROM crops c JOIN pairs p USING (pair_id) JOIN scenes s ON s.scene_id = "
+      "p.scene_id WHERE s.dataset_id = ?1 ORDER BY c.crop_id");
   rows.Bind(1, dataset.dataset_id);
   while (rows.Step()) {
     quality.push_back(rows.ColumnDouble(1));
@@ -219,12 +276,14 @@ nlohmann::json CropStatistics(Catalogue* catalogue, const DatasetRecord& dataset
     if (!rows.ColumnIsNull(7)) precision.push_back(rows.ColumnDouble(7));
     if (!rows.ColumnIsNull(8)) covisible.push_back(rows.ColumnDouble(8));
     ++rotations[static_cast<int>(rows.ColumnInt(3))];
+    ++crops_of_pair[rows.ColumnInt(12)];
     side1.push_back(static_cast<double>(rows.ColumnInt(4)));
     if (!rows.ColumnIsNull(5) && !rows.ColumnIsNull(6)) {
       ++extracted;
       samples.push_back({rows.ColumnText(0), rows.ColumnText(5), rows.ColumnText(6),
                          rows.ColumnDouble(1), rows.ColumnIsNull(2) ? -1.0 : rows.ColumnDouble(2),
-                         static_cast<int>(rows.ColumnInt(3))});
+                         static_cast<int>(rows.ColumnInt(3)), rows.ColumnDouble(9),
+                         rows.ColumnDouble(10), rows.ColumnDouble(11)});
     }
   }
   if (quality.empty() && skipped.empty()) return nullptr;
@@ -284,16 +343,36 @@ nlohmann::json CropStatistics(Catalogue* catalogue, const DatasetRecord& dataset
       crops["iou_30_tracks_or_more"] = quantiles(iou_strong);
     }
   }
+  // Crops per pair that went through the crop stage (0 for the skipped ones).
+  {
+    int64_t most = 0;
+    for (const auto& [pair, n] : crops_of_pair) most = std::max(most, n);
+    std::vector<int64_t> per_pair(static_cast<size_t>(most) + 1, 0);
+    for (const auto& [pair, n] : crops_of_pair) ++per_pair[static_cast<size_t>(n)];
+    int64_t skipped_pairs = 0;
+    for (const auto& [reason, n] : skipped.items()) skipped_pairs += n.get<int64_t>();
+    per_pair[0] += skipped_pairs;
+    crops["crops_per_pair_histogram"] = per_pair;
+  }
+  // The gallery by score: the extracted crops sorted by their pair's score, one taken from each
+  // equal share of that order (deciles when 10 are shown), best first.
+  std::stable_sort(samples.begin(), samples.end(),
+                   [](const Sample& a, const Sample& b) { return a.score > b.score; });
   nlohmann::json shown = nlohmann::json::array();
   const size_t count = std::min<size_t>(samples.size(), static_cast<size_t>(gallery));
   for (size_t k = 0; k < count; ++k) {
-    const Sample& sample = samples[k * samples.size() / count];
+    const size_t rank = (2 * k + 1) * samples.size() / (2 * count);
+    const Sample& sample = samples[rank];
     shown.push_back({{"scene", sample.scene},
                      {"path1", sample.path1},
                      {"path2", sample.path2},
                      {"quality", sample.quality},
                      {"true_share", sample.true_share},
-                     {"rotation", sample.rotation}});
+                     {"rotation", sample.rotation},
+                     {"iou", sample.iou},
+                     {"angle_deg", sample.angle_deg},
+                     {"score", sample.score},
+                     {"score_rank", static_cast<double>(rank) / samples.size()}});
   }
   crops["gallery"] = shown;
   return crops;
@@ -315,9 +394,13 @@ std::string GalleryHtml(const nlohmann::json& gallery) {
       html << "<img width='160' height='160' alt='" << Escape(g[key])
            << "' src='data:image/jpeg;base64," << Base64(bytes) << "'>";
     }
-    char caption[160];
+    char caption[320];
     std::snprintf(
-        caption, sizeof(caption), "quality %.2f%s, rotation %d", g["quality"].get<double>(),
+        caption, sizeof(caption),
+        "score %.3f (top %.0f %%): IoU %.2f, angle %.1f&deg;; crop fit %.2f%s, "
+        "rotation %d&deg;",
+        g["score"].get<double>(), 100 * g["score_rank"].get<double>() + 0.5, g["iou"].get<double>(),
+        g["angle_deg"].get<double>(), g["quality"].get<double>(),
         g["true_share"].get<double>() >= 0
             ? (", true share " + std::to_string(g["true_share"].get<double>()).substr(0, 4)).c_str()
             : "",
@@ -350,9 +433,46 @@ nlohmann::json BuildReport(Catalogue* catalogue, const ReportOptions& options) {
   }
   nlohmann::json datasets = nlohmann::json::array();
   for (const DatasetRecord& dataset : catalogue->Datasets()) {
-    Histogram iou(0, 1, options.bins), angle(0, 180, 36), score(0, 1, options.bins);
+    // The effective configuration of each stage over this dataset's units (usually one each).
+    nlohmann::json configuration = nlohmann::json::object();
+    {
+      Statement configs = catalogue->db().Prepare(
+          "SELECT stage, config, COUNT(*) FROM stage_runs WHERE status = 'done' AND substr(unit, "
+          "1, length(?1) + 1) = ?1 || '/' GROUP BY stage, config ORDER BY MIN(run_id)");
+      configs.Bind(1, dataset.name);
+      while (configs.Step()) {
+        nlohmann::json config = nlohmann::json::parse(configs.ColumnText(1), nullptr, false);
+        configuration[configs.ColumnText(0)].push_back(
+            {{"units", configs.ColumnInt(2)},
+             {"config", config.is_discarded() ? nlohmann::json(configs.ColumnText(1)) : config}});
+      }
+    }
+    auto setting = [&](const char* stage, const char* key) -> std::optional<double> {
+      if (!configuration.contains(stage)) return std::nullopt;
+      const nlohmann::json& config = configuration[stage][0]["config"];
+      if (!config.is_object() || !config.contains(key) || !config[key].is_number())
+        return std::nullopt;
+      return config[key].get<double>();
+    };
+    const std::optional<double> min_score = setting("select", "min_score");
+    double max_angle = 10;
+    {
+      Statement most = catalogue->db().Prepare(
+          "SELECT MAX(angle_deg) FROM pairs p JOIN scenes s USING (scene_id) WHERE s.dataset_id = "
+          "?1");
+      most.Bind(1, dataset.dataset_id);
+      if (most.Step() && !most.ColumnIsNull(0)) max_angle = std::max(10.0, most.ColumnDouble(0));
+    }
+    max_angle = std::ceil(max_angle / 10) * 10;
+    Histogram iou(0, 1, options.bins), angle(0, max_angle, static_cast<int>(max_angle / 5)),
+        score(0, 1, options.bins);
+    std::vector<std::array<double, 3>> points;  // iou, angle, selected
+    int64_t above_threshold = 0;
     nlohmann::json scenes = nlohmann::json::array();
     int64_t images_total = 0, candidates_total = 0, selected_total = 0, failed = 0;
+    std::map<std::string, int64_t> frames_dropped;
+    int64_t frames_listed = 0;
+    std::map<std::string, int64_t> failed_at;
     for (const SceneRecord& scene : catalogue->Scenes(dataset.name)) {
       Statement count_images =
           catalogue->db().Prepare("SELECT COUNT(*) FROM images WHERE scene_id = ?1");
@@ -368,10 +488,21 @@ nlohmann::json BuildReport(Catalogue* catalogue, const ReportOptions& options) {
         iou.Add(pairs.ColumnDouble(0), selected);
         angle.Add(pairs.ColumnDouble(1), selected);
         score.Add(pairs.ColumnDouble(2), selected);
+        points.push_back({pairs.ColumnDouble(0), pairs.ColumnDouble(1), selected ? 1.0 : 0.0});
+        if (!min_score || pairs.ColumnDouble(2) > *min_score) ++above_threshold;
         ++num_candidates;
         num_selected += selected;
       }
       nlohmann::json info = nlohmann::json::parse(scene.info, nullptr, false);
+      if (!info.is_discarded() && info.contains("frames_listed")) {
+        frames_listed += info.value("frames_listed", 0);
+        for (const char* key :
+             {"frames_without_pose", "frames_without_intrinsics", "frames_subsampled_away"})
+          frames_dropped[key] += info.value(key, 0);
+      } else {
+        frames_listed += num_images;
+      }
+      if (scene.status != "ok") ++failed_at[scene.failed_stage];
       scenes.push_back({{"name", scene.name},
                         {"status", scene.status},
                         {"failed_stage", scene.failed_stage},
@@ -405,9 +536,75 @@ nlohmann::json BuildReport(Catalogue* catalogue, const ReportOptions& options) {
                                       {"source", known->source},
                                       {"selected_pairs", s["selected_pairs"]}});
     }
+    // At most 3000 points in the scatter: every selected pair, candidates evenly thinned.
+    nlohmann::json scatter = nlohmann::json::array();
+    {
+      const size_t stride = std::max<size_t>(1, points.size() / 3000 + 1);
+      for (size_t k = 0; k < points.size(); ++k)
+        if (points[k][2] > 0 || k % stride == 0)
+          scatter.push_back({points[k][0], points[k][1], points[k][2] > 0});
+    }
+    // Visible points per image.
+    std::vector<double> visible;
+    {
+      Statement v = catalogue->db().Prepare(
+          "SELECT v.num_visible FROM visibility v JOIN images i USING (image_id) JOIN scenes s ON "
+          "s.scene_id = i.scene_id WHERE s.dataset_id = ?1");
+      v.Bind(1, dataset.dataset_id);
+      while (v.Step()) visible.push_back(static_cast<double>(v.ColumnInt(0)));
+    }
+    double max_visible = 1;
+    for (const double n : visible) max_visible = std::max(max_visible, n);
+    const nlohmann::json crop_stats =
+        CropStatistics(catalogue, dataset, options.bins, options.gallery);
+    // The funnel: how many make it through each step, and why the others did not.
+    nlohmann::json funnel = nlohmann::json::array();
+    auto step = [&](const std::string& name, int64_t count, nlohmann::json dropped) {
+      funnel.push_back({{"step", name}, {"count", count}, {"dropped", std::move(dropped)}});
+    };
+    nlohmann::json frame_drops = nlohmann::json::object();
+    const std::map<std::string, std::string> frame_words = {
+        {"frames_without_pose", "frames without a pose"},
+        {"frames_without_intrinsics", "frames without intrinsics"},
+        {"frames_subsampled_away", "frames subsampled away (--stride or --subsampling)"}};
+    for (const auto& [why, n] : frames_dropped)
+      if (n > 0) frame_drops[frame_words.count(why) ? frame_words.at(why) : why] = n;
+    for (const auto& [stage, n] : failed_at)
+      frame_drops["scenes failed at " + (stage.empty() ? std::string("?") : stage)] = n;
+    step("images listed", frames_listed, nlohmann::json::object());
+    step("images posed and kept", images_total, frame_drops);
+    step("candidate pairs", candidates_total,
+         {{"IoU below the overlap stage's --min-iou, not stored", nullptr}});
+    if (min_score)
+      step("above the score threshold (" + Number(*min_score) + ")", above_threshold,
+           nlohmann::json::object());
+    step("selected", selected_total,
+         {{"not chosen by the diverse selection (an image already used, or IoU above "
+           "--suppress-iou to one)",
+           (min_score ? above_threshold : candidates_total) - selected_total}});
+    if (!crop_stats.is_null()) {
+      step("selected pairs with crops", crop_stats["pairs_with_crops"].get<int64_t>(),
+           crop_stats["pairs_skipped"]);
+      step("crop pairs", crop_stats["crops"].get<int64_t>(), nlohmann::json::object());
+      step("extracted", crop_stats["extracted"].get<int64_t>(),
+           crop_stats["crops"].get<int64_t>() > crop_stats["extracted"].get<int64_t>()
+               ? nlohmann::json{{"not extracted yet", crop_stats["crops"].get<int64_t>() -
+                                                          crop_stats["extracted"].get<int64_t>()}}
+               : nlohmann::json::object());
+    }
     datasets.push_back(
         {{"name", dataset.name},
          {"kind", dataset.kind},
+         {"funnel", funnel},
+         {"configuration", configuration},
+         {"thresholds",
+          {{"min_iou", setting("overlap", "min_iou")
+                           ? nlohmann::json(*setting("overlap", "min_iou"))
+                           : nlohmann::json()},
+           {"min_score", min_score ? nlohmann::json(*min_score) : nlohmann::json()}}},
+         {"scatter", scatter},
+         {"visible_points",
+          {{"lo", 0}, {"hi", max_visible}, {"counts", Bin(visible, 0, max_visible, options.bins)}}},
          {"leakage", leakage},
          {"root", dataset.root},
          {"scenes", scenes},
@@ -418,42 +615,57 @@ nlohmann::json BuildReport(Catalogue* catalogue, const ReportOptions& options) {
          {"selected_pairs", selected_total},
          {"histograms",
           {{"iou", iou.ToJson()}, {"angle_deg", angle.ToJson()}, {"score", score.ToJson()}}},
-         {"crops", CropStatistics(catalogue, dataset, options.bins, options.gallery)}});
+         {"crops", crop_stats}});
   }
   report["datasets"] = datasets;
+  // Stage runs: every (stage, unit) row is its latest run; the time is the sum of the units' own
+  // times (started to finished), so reruns of other units do not stretch it.
   nlohmann::json stages = nlohmann::json::array();
   Statement runs = catalogue->db().Prepare(
-      "SELECT stage, status, COUNT(*), MIN(started), MAX(finished) FROM stage_runs GROUP BY stage, "
-      "status ORDER BY stage, status");
+      "SELECT stage, status, COUNT(*), MIN(started), MAX(finished), group_concat(started || ' ' "
+      "|| finished, ';') FROM stage_runs GROUP BY stage, status ORDER BY MIN(run_id), status");
   while (runs.Step()) {
+    double unit_seconds = 0;
+    std::istringstream spans(runs.ColumnText(5));
+    for (std::string span; std::getline(spans, span, ';');) {
+      const size_t space = span.find(' ');
+      if (space == std::string::npos) continue;
+      const double a = IsoSeconds(span.substr(0, space)), b = IsoSeconds(span.substr(space + 1));
+      if (a > 0 && b >= a) unit_seconds += b - a;
+    }
     stages.push_back({{"stage", runs.ColumnText(0)},
                       {"status", runs.ColumnText(1)},
                       {"units", runs.ColumnInt(2)},
+                      {"unit_seconds", unit_seconds},
                       {"first_started", runs.ColumnText(3)},
                       {"last_finished", runs.ColumnText(4)}});
   }
   report["stage_runs"] = stages;
+  report["hardware_threads"] = std::max(1u, std::thread::hardware_concurrency());
   return report;
 }
 
 std::string RenderReportHtml(const nlohmann::json& report) {
   std::ostringstream html;
-  html
-      << "<!DOCTYPE html>\n<html lang='en'><head><meta charset='utf-8'><title>xvc "
-         "report</title><style>"
-         "body{font-family:sans-serif;margin:2em;max-width:1200px}table{border-collapse:collapse;"
-         "margin:1em 0}"
-         "td,th{border:1px solid #ccc;padding:3px "
-         "8px;text-align:right}th{background:#eee}td.l,th.l{text-align:left}"
-         "tr.failed "
-         "td{background:#fde}.plots{display:flex;flex-wrap:wrap;gap:1em}"
-         ".gallery{display:flex;flex-wrap:wrap;gap:1em}figure{margin:0}figure img{margin-right:2px}"
-         "figcaption{font-size:11px;color:#555}</style></head><body>\n";
+  html << "<!DOCTYPE html>\n<html lang='en'><head><meta charset='utf-8'><meta name='viewport' "
+          "content='width=device-width, initial-scale=1'><title>xvc report</title><style>"
+          "body{font-family:sans-serif;margin:1em auto;padding:0 1em;max-width:1200px;"
+          "line-height:1.4}h2{border-bottom:1px solid #ccc;margin-top:1.6em}"
+          "table{border-collapse:collapse;margin:.6em 0}.scroll{overflow-x:auto;max-width:100%}"
+          "td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}th{background:#eee}"
+          "td.l,th.l{text-align:left}tr.failed td{background:#fde}"
+          ".plots{display:flex;flex-wrap:wrap;gap:1em}.plot{width:460px;max-width:100%;"
+          "height:auto;font-family:sans-serif}"
+          ".gallery{display:flex;flex-wrap:wrap;gap:1em}figure{margin:0;max-width:100%}"
+          "figure img{margin-right:2px;max-width:48%;height:auto}"
+          "figcaption{font-size:11px;color:#555;max-width:330px}code,pre{white-space:pre-wrap;"
+          "word-break:break-all}p.empty{color:#777;font-style:italic}"
+          "details pre{font-size:11px;background:#f6f6f6;padding:.5em}</style></head><body>\n";
   html << "<h1>xvc pair-mining report</h1><p>Catalogue <code>" << Escape(report["catalogue"])
        << "</code>, generated " << Escape(report["generated"]) << " by xvc "
        << Escape(report["xvc_version"]) << ", schema version " << report["schema_version"]
        << ", last written by xvc " << Escape(report["catalogue_written_by"]) << ".</p>\n";
-  html << "<h2>Datasets</h2><table><tr><th class='l'>dataset</th><th "
+  html << "<h2>Datasets</h2><div class='scroll'><table><tr><th class='l'>dataset</th><th "
           "class='l'>kind</th><th>scenes</th><th>failed</th>"
           "<th>images</th><th>candidate pairs</th><th>selected pairs</th></tr>\n";
   for (const auto& d : report["datasets"]) {
@@ -462,7 +674,7 @@ std::string RenderReportHtml(const nlohmann::json& report) {
          << d["images"] << "</td><td>" << d["candidate_pairs"] << "</td><td>" << d["selected_pairs"]
          << "</td></tr>\n";
   }
-  html << "</table>\n";
+  html << "</table></div>\n";
   // Benchmark leakage: known test scenes, excluded or (a leak) in the catalogue.
   html << "<h2>Benchmark leakage</h2>";
   bool any_leak_row = false;
@@ -490,10 +702,52 @@ std::string RenderReportHtml(const nlohmann::json& report) {
     html << "<p>No scene of these datasets is a known benchmark test scene.</p>\n";
   }
   for (const auto& d : report["datasets"]) {
-    html << "<h2>" << Escape(d["name"]) << "</h2><div class='plots'>"
-         << HistogramSvg(d["histograms"]["iou"], "IoU")
-         << HistogramSvg(d["histograms"]["angle_deg"], "viewpoint angle (deg)")
-         << HistogramSvg(d["histograms"]["score"], "score") << "</div>\n";
+    html << "<h2>" << Escape(d["name"])
+         << "</h2>\n<h3>Funnel</h3><div class='scroll'><table "
+            "class='funnel'><tr><th class='l'>step</th><th>count</th><th class='l'>left out, "
+            "and why</th></tr>\n";
+    for (const auto& f : d["funnel"]) {
+      std::string why;
+      for (const auto& [reason, n] : f["dropped"].items())
+        why += (why.empty() ? "" : "; ") + Escape(reason) +
+               (n.is_null() ? std::string() : " &times;" + std::to_string(n.get<int64_t>()));
+      html << "<tr><td class='l'>" << Escape(f["step"]) << "</td><td>" << f["count"]
+           << "</td><td class='l'>" << why << "</td></tr>\n";
+    }
+    html << "</table></div>\n";
+    auto histogram = [&](const char* key) {
+      const auto& h = d["histograms"][key];
+      return std::vector<Series>{
+          {"candidates", "#bbb", h["candidates"].get<std::vector<int64_t>>()},
+          {"selected", "#2a6fdb", h["selected"].get<std::vector<int64_t>>()}};
+    };
+    auto threshold = [&](const char* key) -> std::optional<double> {
+      const auto& t = d["thresholds"][key];
+      return t.is_null() ? std::nullopt : std::optional<double>(t.get<double>());
+    };
+    if (d["candidate_pairs"].get<int64_t>() == 0) {
+      html << "<p class='empty'>No candidate pairs in this dataset (yet): the overlap stage has "
+              "not run, or no two images overlap above its --min-iou.</p>\n";
+    } else {
+      html << "<h3>Pairs</h3><div class='plots'>"
+           << BarChartSvg("IoU of the visible sets", "IoU", 0, 1, histogram("iou"),
+                          threshold("min_iou"), "--min-iou")
+           << BarChartSvg("Viewpoint angle", "angle between the optical axes (degrees)", 0,
+                          d["histograms"]["angle_deg"]["hi"].get<double>(), histogram("angle_deg"))
+           << BarChartSvg("Score IoU·4cos(α)(1−cos(α))", "score", 0, 1, histogram("score"),
+                          threshold("min_score"), "--min-score")
+           << ScatterSvg(d["scatter"]) << "</div>\n";
+    }
+    if (d["visible_points"]["hi"].get<double>() > 1)
+      html << "<div class='plots'>"
+           << BarChartSvg("Visible points per image",
+                          "visible points (mesh vertices, SfM points "
+                          "or samples)",
+                          0, d["visible_points"]["hi"].get<double>(),
+                          {{"images", "#6a994e",
+                            d["visible_points"]["counts"].get<std::vector<int64_t>>()}},
+                          std::nullopt, "", "images")
+           << "</div>\n";
     if (!d["crops"].is_null()) {
       const auto& c = d["crops"];
       if (c["crops"].get<int64_t>() == 0)
@@ -505,10 +759,14 @@ std::string RenderReportHtml(const nlohmann::json& report) {
                     c["crops_per_pair"].get<double>());
       html << "<h3>Crops</h3><p>" << c["crops"] << " crop pairs from " << c["pairs_with_crops"]
            << " of " << c["pairs_cut"] << " pairs" << yield << ", " << c["extracted"]
-           << " extracted. Rotations:";
-      for (const auto& [rotation, count] : c["rotations"].items())
-        html << " " << Escape(rotation) << "&deg; &times;" << count;
-      html << ".";
+           << " extracted.";
+      if (!c["rotations"].empty()) {
+        std::string rotations;
+        for (const auto& [rotation, count] : c["rotations"].items())
+          rotations += (rotations.empty() ? "" : ", ") + Escape(rotation) + "&deg; &times;" +
+                       std::to_string(count.get<int64_t>());
+        html << " Quarter turns of crop 2: " << rotations << ".";
+      }
       if (!c["pairs_skipped"].empty()) {
         html << " Pairs skipped:";
         for (const auto& [reason, count] : c["pairs_skipped"].items())
@@ -555,21 +813,37 @@ std::string RenderReportHtml(const nlohmann::json& report) {
             median("iou_under_30_tracks"), median("iou_30_tracks_or_more"));
         html << line;
       }
-      html << "<div class='plots'>"
-           << CountsSvg(c["quality_histogram"].get<std::vector<int64_t>>(), 0, 1,
-                        "crop fit inlier share")
-           << (c["true_share"].is_null()
-                   ? std::string()
-                   : CountsSvg(c["true_share_histogram"].get<std::vector<int64_t>>(), 0, 1,
-                               "true share (ground truth)"))
-           << (c["track_precision"].is_null()
-                   ? std::string()
-                   : CountsSvg(c["track_precision_histogram"].get<std::vector<int64_t>>(), 0, 1,
-                               "precision on held-out SfM tracks"))
-           << "</div>\n";
-      if (!c["gallery"].empty()) html << GalleryHtml(c["gallery"]);
+      auto one = [](const char* name, const nlohmann::json& counts) {
+        return std::vector<Series>{{name, "#2a6fdb", counts.get<std::vector<int64_t>>()}};
+      };
+      const auto& per_pair = c["crops_per_pair_histogram"];
+      if (c["crops"].get<int64_t>() > 0) {
+        html << "<div class='plots'>"
+             << BarChartSvg("Crop pairs per pair cut", "crop pairs of the pair", 0,
+                            static_cast<double>(per_pair.size()), one("pairs", per_pair))
+             << BarChartSvg("Crop fit inlier share", "share of the pair's correspondences", 0, 1,
+                            one("crop pairs", c["quality_histogram"]), std::nullopt, "",
+                            "crop pairs")
+             << (c["true_share"].is_null()
+                     ? std::string()
+                     : BarChartSvg("True share (ground truth)", "share of crop 1 seen in crop 2", 0,
+                                   1, one("crop pairs", c["true_share_histogram"]), std::nullopt,
+                                   "", "crop pairs"))
+             << (c["track_precision"].is_null()
+                     ? std::string()
+                     : BarChartSvg("Precision on held-out SfM tracks", "precision", 0, 1,
+                                   one("crop pairs", c["track_precision_histogram"]), std::nullopt,
+                                   "", "crop pairs"))
+             << "</div>\n";
+      }
+      if (!c["gallery"].empty()) {
+        html
+            << "<h3>Gallery by score</h3><p>Extracted crop pairs, one from each equal share of the "
+               "pairs ordered by score (best first).</p>"
+            << GalleryHtml(c["gallery"]);
+      }
     }
-    html << "<table><tr><th class='l'>scene</th><th "
+    html << "<h3>Scenes</h3><div class='scroll'><table><tr><th class='l'>scene</th><th "
             "class='l'>status</th><th>images</th><th>candidates</th>"
             "<th>selected</th><th>frames listed</th><th>without pose</th><th "
             "class='l'>failure</th></tr>\n";
@@ -585,21 +859,35 @@ std::string RenderReportHtml(const nlohmann::json& report) {
                       : "")
            << "</td></tr>\n";
     }
-    html << "</table>\n";
+    html << "</table></div>\n";
   }
-  html << "<h2>Stage runs</h2><table><tr><th class='l'>stage</th><th "
-          "class='l'>status</th><th>units</th>"
+  html << "<h2>Stage runs</h2><p>The latest run of every unit; time is the sum of the units' own "
+          "times (the machine has "
+       << report["hardware_threads"]
+       << " hardware threads).</p><div class='scroll'><table><tr><th class='l'>stage</th><th "
+          "class='l'>status</th><th>units</th><th>unit time (s)</th><th>units/s</th>"
           "<th class='l'>first started</th><th class='l'>last finished</th></tr>\n";
   for (const auto& r : report["stage_runs"]) {
+    const double seconds = r["unit_seconds"].get<double>();
+    char timing[96];
+    std::snprintf(timing, sizeof(timing), "%.1f</td><td>%s", seconds,
+                  seconds > 0 ? Number(r["units"].get<double>() / seconds).c_str() : "");
     html << "<tr><td class='l'>" << Escape(r["stage"]) << "</td><td class='l'>"
-         << Escape(r["status"]) << "</td><td>" << r["units"] << "</td><td class='l'>"
-         << Escape(r["first_started"]) << "</td><td class='l'>" << Escape(r["last_finished"])
-         << "</td></tr>\n";
+         << Escape(r["status"]) << "</td><td>" << r["units"] << "</td><td>" << timing
+         << "</td><td class='l'>" << Escape(r["first_started"]) << "</td><td class='l'>"
+         << Escape(r["last_finished"]) << "</td></tr>\n";
   }
-  html << "</table>\n<p>Figures as JSON beside this page. Grey: candidate pairs; blue: selected "
-          "pairs (each "
-          "normalised to its own maximum, written at the left of each plot's "
-          "top).</p></body></html>\n";
+  html << "</table></div>\n<h2>Provenance</h2><p>Report by xvc " << Escape(report["xvc_version"])
+       << "; the effective configuration of each stage, as recorded with its runs:</p>\n";
+  for (const auto& d : report["datasets"]) {
+    for (const auto& [stage, configs] : d["configuration"].items()) {
+      for (const auto& c : configs)
+        html << "<details><summary>" << Escape(d["name"]) << ": " << Escape(stage) << " ("
+             << c["units"] << " units)</summary><pre>" << Escape(c["config"].dump(1))
+             << "</pre></details>\n";
+    }
+  }
+  html << "<p>Figures as JSON beside this page.</p></body></html>\n";
   return html.str();
 }
 
