@@ -17,6 +17,8 @@ int main(int argc, char** argv) {
   app.add_option("--out", options.html_path, "The HTML page to write (the JSON goes beside it)");
   app.add_option("--bins", options.bins, "Histogram bins for IoU and score");
   app.add_option("--gallery", options.gallery, "Extracted crop pairs shown per dataset");
+  app.add_option("--train-run", options.train_runs,
+                 "xvc-train run folders to show (loss curve, completion figure); repeatable");
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");
   return StageMain(&app, argc, argv, [&] {
     SetUpLogging(log_level);

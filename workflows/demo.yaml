@@ -1,7 +1,7 @@
 # The main job on the bundled sample: ./scripts/demo runs this with xvc-run.
 # Renders three ARKitScenes-format rooms, then mines pairs and crops: ingest -> visibility -> overlap -> select
-# -> crops -> extract (naver/croco layout in crops/) -> export (crops_release.txt) -> report
-# -> train (a short CroCo v2 pre-training of the tiny preset on those crops).
+# -> crops -> extract (naver/croco layout in crops/) -> export (crops_release.txt) -> train (a short CroCo v2
+# pre-training of the tiny preset on those crops) -> report (with the training's loss curve and completion figure).
 workflow: demo
 description: Procedural rooms in the ARKitScenes raw layout, mined end to end.
 workdir: ../demo-output
@@ -34,9 +34,6 @@ steps:
   - stage: export
     args:
       out: crops_release.txt
-  - stage: report
-    args:
-      out: report.html
   - stage: train
     args:
       run-dir: train
@@ -47,3 +44,7 @@ steps:
       warmup-steps: 5
       checkpoint-every: 20
       log-every: 10
+  - stage: report
+    args:
+      out: report.html
+      train-run: [train]

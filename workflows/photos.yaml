@@ -22,8 +22,8 @@ steps:
   - stage: crops
   - stage: extract
     args: {out: crops}
-  - stage: report
-    args: {out: report.html}
   - stage: train
     args: {run-dir: train, preset: tiny, steps: 20, batch-size: 4, base-lr: 0.064, warmup-steps: 5,
            checkpoint-every: 10, log-every: 5}
+  - stage: report
+    args: {out: report.html, train-run: [train]}

@@ -7,10 +7,13 @@
 #include <ctime>
 #include <filesystem>
 #include <map>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
 #include <optional>
 #include <sstream>
 #include <thread>
 
+#include "geometry/error.h"
 #include "geometry/file_util.h"
 #include "stages/runtime/benchmark_scenes.h"
 #include "stages/runtime/json_text.h"
@@ -211,6 +214,41 @@ std::string ScatterSvg(const nlohmann::json& points) {
   return svg.str();
 }
 
+// The training loss against the step, with axes.
+std::string LossChartSvg(const std::vector<double>& steps, const std::vector<double>& losses) {
+  const int width = 460, height = 230, left = 52, right = 12, top = 24, bottom = 44;
+  const double plot_w = width - left - right, plot_h = height - top - bottom;
+  double max_step = 1, max_loss = 1e-9;
+  for (const double s : steps) max_step = std::max(max_step, s);
+  for (const double l : losses) max_loss = std::max(max_loss, l);
+  auto x_of = [&](double step) { return left + plot_w * step / max_step; };
+  auto y_of = [&](double loss) { return top + plot_h - plot_h * loss / max_loss; };
+  std::ostringstream svg;
+  svg << "<svg class='plot' viewBox='0 0 " << width << " " << height
+      << "' xmlns='http://www.w3.org/2000/svg' role='img' aria-label='training loss'>"
+      << "<text x='4' y='15' font-size='13' font-weight='bold'>Training loss (masked patches, "
+         "normalised targets)</text><g class='axis y' font-size='10' text-anchor='end'>";
+  for (const double tick : {0.0, max_loss / 2, max_loss})
+    svg << "<line x1='" << left << "' x2='" << left + plot_w << "' y1='" << y_of(tick) << "' y2='"
+        << y_of(tick) << "' stroke='#e4e4e4'/><text x='" << left - 4 << "' y='" << y_of(tick) + 3
+        << "'>" << Number(std::round(tick * 1000) / 1000) << "</text>";
+  svg << "<text transform='translate(12," << top + plot_h / 2
+      << ") rotate(-90)' text-anchor='middle' font-size='11'>loss</text></g><polyline fill='none' "
+         "stroke='#2a6fdb' stroke-width='1.5' points='";
+  for (size_t k = 0; k < steps.size() && k < losses.size(); ++k)
+    svg << x_of(steps[k]) << "," << y_of(losses[k]) << " ";
+  svg << "'/><g class='axis x' font-size='10' text-anchor='middle'><line x1='" << left << "' x2='"
+      << left + plot_w << "' y1='" << top + plot_h << "' y2='" << top + plot_h
+      << "' stroke='#333'/><line x1='" << left << "' x2='" << left << "' y1='" << top << "' y2='"
+      << top + plot_h << "' stroke='#333'/>";
+  for (int k = 0; k <= 4; ++k)
+    svg << "<text x='" << x_of(max_step * k / 4) << "' y='" << top + plot_h + 15 << "'>"
+        << Number(std::round(max_step * k / 4)) << "</text>";
+  svg << "<text x='" << left + plot_w / 2 << "' y='" << height - 6
+      << "' font-size='11'>step</text></g></svg>";
+  return svg.str();
+}
+
 std::vector<int64_t> Bin(const std::vector<double>& values, double lo, double hi, int bins) {
   std::vector<int64_t> counts(bins, 0);
   for (double v : values)
@@ -261,14 +299,19 @@ nlohmann::json CropStatistics(Catalogue* catalogue, const DatasetRecord& dataset
     double quality, true_share;
     int rotation;
     double iou, angle_deg, score;
+    std::string frame1, frame2;     // the pair's images in crop order (absolute)
+    std::array<int, 4> box1, box2;  // l, t, r, b in each frame
   };
   std::vector<Sample> samples;
   std::map<int64_t, int64_t> crops_of_pair;
   Statement rows = catalogue->db().Prepare(
       "SELECT s.name, c.quality, c.true_share, c.rotation, c.r1 - c.l1, xvc_resolve(c.path1), "
       "xvc_resolve(c.path2), c.track_precision, c.track_covisible, p.iou, p.angle_deg, p.score, "
-      "c.pair_id FROM crops c JOIN pairs p USING (pair_id) JOIN scenes s ON s.scene_id = "
-      "p.scene_id WHERE s.dataset_id = ?1 ORDER BY c.crop_id");
+      "c.pair_id, i1.path, i2.path, COALESCE(cp.reversed, 0), c.l1, c.t1, c.r1, c.b1, c.l2, c.t2, "
+      "c.r2, c.b2 FROM crops c JOIN pairs p USING (pair_id) JOIN scenes s ON s.scene_id = "
+      "p.scene_id JOIN images i1 ON i1.image_id = p.image1_id JOIN images i2 ON i2.image_id = "
+      "p.image2_id LEFT JOIN crop_pairs cp ON cp.pair_id = c.pair_id WHERE s.dataset_id = ?1 "
+      "ORDER BY c.crop_id");
   rows.Bind(1, dataset.dataset_id);
   while (rows.Step()) {
     quality.push_back(rows.ColumnDouble(1));
@@ -280,10 +323,22 @@ nlohmann::json CropStatistics(Catalogue* catalogue, const DatasetRecord& dataset
     side1.push_back(static_cast<double>(rows.ColumnInt(4)));
     if (!rows.ColumnIsNull(5) && !rows.ColumnIsNull(6)) {
       ++extracted;
-      samples.push_back({rows.ColumnText(0), rows.ColumnText(5), rows.ColumnText(6),
-                         rows.ColumnDouble(1), rows.ColumnIsNull(2) ? -1.0 : rows.ColumnDouble(2),
-                         static_cast<int>(rows.ColumnInt(3)), rows.ColumnDouble(9),
-                         rows.ColumnDouble(10), rows.ColumnDouble(11)});
+      const bool reversed = rows.ColumnInt(15) != 0;
+      const std::string root = dataset.root + "/";
+      auto v = [&](int column) { return static_cast<int>(rows.ColumnInt(column)); };
+      samples.push_back({rows.ColumnText(0),
+                         rows.ColumnText(5),
+                         rows.ColumnText(6),
+                         rows.ColumnDouble(1),
+                         rows.ColumnIsNull(2) ? -1.0 : rows.ColumnDouble(2),
+                         static_cast<int>(rows.ColumnInt(3)),
+                         rows.ColumnDouble(9),
+                         rows.ColumnDouble(10),
+                         rows.ColumnDouble(11),
+                         root + rows.ColumnText(reversed ? 14 : 13),
+                         root + rows.ColumnText(reversed ? 13 : 14),
+                         {v(16), v(17), v(18), v(19)},
+                         {v(20), v(21), v(22), v(23)}});
     }
   }
   if (quality.empty() && skipped.empty()) return nullptr;
@@ -372,17 +427,43 @@ nlohmann::json CropStatistics(Catalogue* catalogue, const DatasetRecord& dataset
                      {"iou", sample.iou},
                      {"angle_deg", sample.angle_deg},
                      {"score", sample.score},
-                     {"score_rank", static_cast<double>(rank) / samples.size()}});
+                     {"score_rank", static_cast<double>(rank) / samples.size()},
+                     {"frame1", sample.frame1},
+                     {"frame2", sample.frame2},
+                     {"box1", sample.box1},
+                     {"box2", sample.box2}});
   }
   crops["gallery"] = shown;
   return crops;
+}
+
+// A frame downscaled to `width` pixels with a crop's box drawn, as an embedded JPEG, or a note
+// when the frame cannot be read.
+std::string FrameWithBox(const std::string& path, const std::array<int, 4>& box, int width) {
+  const cv::Mat frame = cv::imread(path, cv::IMREAD_COLOR | cv::IMREAD_IGNORE_ORIENTATION);
+  if (frame.empty()) return "<span class='missing'>unreadable: " + Escape(path) + "</span>";
+  const double scale = static_cast<double>(width) / frame.cols;
+  cv::Mat small;
+  cv::resize(frame, small, cv::Size(width, std::max(1, static_cast<int>(frame.rows * scale))), 0, 0,
+             cv::INTER_AREA);
+  cv::rectangle(
+      small, cv::Point(static_cast<int>(box[0] * scale), static_cast<int>(box[1] * scale)),
+      cv::Point(static_cast<int>(box[2] * scale) - 1, static_cast<int>(box[3] * scale) - 1),
+      cv::Scalar(0, 200, 255), 2);
+  std::vector<uchar> bytes;
+  cv::imencode(".jpg", small, bytes, {cv::IMWRITE_JPEG_QUALITY, 80});
+  return "<img width='" + std::to_string(small.cols) + "' height='" + std::to_string(small.rows) +
+         "' alt='" + Escape(path) + "' src='data:image/jpeg;base64," +
+         Base64(std::string(bytes.begin(), bytes.end())) + "'>";
 }
 
 std::string GalleryHtml(const nlohmann::json& gallery) {
   std::ostringstream html;
   html << "<div class='gallery'>";
   for (const auto& g : gallery) {
-    html << "<figure>";
+    html << "<figure><div class='frames'>"
+         << FrameWithBox(g["frame1"], g["box1"].get<std::array<int, 4>>(), 200)
+         << FrameWithBox(g["frame2"], g["box2"].get<std::array<int, 4>>(), 200) << "</div>";
     for (const char* key : {"path1", "path2"}) {
       std::string bytes;
       try {
@@ -618,6 +699,36 @@ nlohmann::json BuildReport(Catalogue* catalogue, const ReportOptions& options) {
          {"crops", crop_stats}});
   }
   report["datasets"] = datasets;
+  nlohmann::json training = nlohmann::json::array();
+  for (const std::string& run : options.train_runs) {
+    const std::string csv = (std::filesystem::path(run) / "losses.csv").string();
+    if (!std::filesystem::is_regular_file(csv))
+      throw DataError(csv, "", "no losses.csv: not an xvc-train run folder (--train-run)");
+    std::istringstream lines(ReadFileToString(csv));
+    std::string header;
+    std::getline(lines, header);
+    if (header.rfind("step,loss", 0) != 0)
+      throw DataError(csv, "line 1", "expected the header step,loss,...; got '" + header + "'");
+    std::vector<double> steps, losses;
+    int line_number = 1;
+    for (std::string line; std::getline(lines, line);) {
+      ++line_number;
+      if (line.empty()) continue;
+      double step = 0, loss = 0;
+      if (std::sscanf(line.c_str(), "%lf,%lf", &step, &loss) != 2 || !std::isfinite(loss))
+        throw DataError(csv, "line " + std::to_string(line_number), "not step,loss numbers");
+      steps.push_back(step);
+      losses.push_back(loss);
+    }
+    const std::string figure = (std::filesystem::path(run) / "completion.png").string();
+    training.push_back(
+        {{"run", run},
+         {"steps", steps},
+         {"losses", losses},
+         {"completion",
+          std::filesystem::is_regular_file(figure) ? nlohmann::json(figure) : nlohmann::json()}});
+  }
+  report["training"] = training;
   // Stage runs: every (stage, unit) row is its latest run; the time is the sum of the units' own
   // times (started to finished), so reruns of other units do not stretch it.
   nlohmann::json stages = nlohmann::json::array();
@@ -657,7 +768,7 @@ std::string RenderReportHtml(const nlohmann::json& report) {
           ".plots{display:flex;flex-wrap:wrap;gap:1em}.plot{width:460px;max-width:100%;"
           "height:auto;font-family:sans-serif}"
           ".gallery{display:flex;flex-wrap:wrap;gap:1em}figure{margin:0;max-width:100%}"
-          "figure img{margin-right:2px;max-width:48%;height:auto}"
+          "figure img{margin-right:2px;max-width:48%;height:auto}.frames img{max-width:49%}"
           "figcaption{font-size:11px;color:#555;max-width:330px}code,pre{white-space:pre-wrap;"
           "word-break:break-all}p.empty{color:#777;font-style:italic}"
           "details pre{font-size:11px;background:#f6f6f6;padding:.5em}</style></head><body>\n";
@@ -839,7 +950,8 @@ std::string RenderReportHtml(const nlohmann::json& report) {
       if (!c["gallery"].empty()) {
         html
             << "<h3>Gallery by score</h3><p>Extracted crop pairs, one from each equal share of the "
-               "pairs ordered by score (best first).</p>"
+               "pairs ordered by score (best first): the pair's two frames with the crop's box "
+               "drawn, then the two extracted crops.</p>"
             << GalleryHtml(c["gallery"]);
       }
     }
@@ -860,6 +972,37 @@ std::string RenderReportHtml(const nlohmann::json& report) {
            << "</td></tr>\n";
     }
     html << "</table></div>\n";
+  }
+  if (!report["training"].empty()) {
+    html << "<h2>Training</h2>\n";
+    for (const auto& t : report["training"]) {
+      const std::vector<double> losses = t["losses"];
+      html << "<h3>" << Escape(t["run"]) << "</h3>";
+      if (losses.empty()) {
+        html << "<p class='empty'>No step logged yet.</p>";
+        continue;
+      }
+      char summary[160];
+      std::snprintf(summary, sizeof(summary),
+                    "<p>%zu logged steps; loss %.4f at the first, %.4f "
+                    "at the last.</p>",
+                    losses.size(), losses.front(), losses.back());
+      html << summary << "<div class='plots'>" << LossChartSvg(t["steps"], losses) << "</div>";
+      if (!t["completion"].is_null()) {
+        std::string bytes;
+        try {
+          bytes = ReadFileToString(t["completion"].get<std::string>());
+        } catch (const std::exception&) {
+        }
+        html << "<figure class='completion'><div class='scroll'><table><tr><th>image 2 "
+                "(reference)</th><th>image 1, 90 % masked</th><th>completion</th><th>image 1"
+                "</th></tr></table></div><img style='width:100%;max-width:896px' alt='completion' "
+                "src='data:image/png;base64,"
+             << Base64(bytes)
+             << "'><figcaption>Two samples of the last batch, one per row, in the columns "
+                "named above.</figcaption></figure>\n";
+      }
+    }
   }
   html << "<h2>Stage runs</h2><p>The latest run of every unit; time is the sum of the units' own "
           "times (the machine has "

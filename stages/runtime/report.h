@@ -9,6 +9,7 @@
 
 #include <nlohmann/json.hpp>
 #include <string>
+#include <vector>
 
 #include "stages/runtime/catalogue.h"
 
@@ -18,6 +19,8 @@ struct ReportOptions {
   std::string html_path;  // the page; the JSON goes beside it with the extension .json
   int bins = 20;          // histogram bins for IoU and score; the angle uses 5-degree bins to 180
   int gallery = 12;       // extracted crop pairs shown per dataset (embedded in the page)
+  // xvc-train run folders to show (loss curve from losses.csv, completion.png when present).
+  std::vector<std::string> train_runs;
 
   std::string Check() const;
 };

@@ -101,9 +101,26 @@ TEST(ReportInABrowser, EverySectionAxesOnEveryPlotAndNoOverflowAt1400And420Pixel
                                 {"overlap", {}},
                                 {"select", {}},
                                 {"crops", {}},
-                                {"extract", {"--out", dir.File("crops"), "--no-progress"}},
-                                {"report", {"--out", dir.File("report.html")}}});
+                                {"extract", {"--out", dir.File("crops"), "--no-progress"}}});
   if (HasFatalFailure()) return;
+  test::CommandResult r =
+      test::RunStage("train", {"--catalogue", catalogue, "--run-dir", dir.File("train"), "--preset",
+                               "tiny", "--steps", "6", "--batch-size", "4", "--log-every", "1",
+                               "--checkpoint-every", "6"});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  r = test::RunStage("report", {"--catalogue", catalogue, "--out", dir.File("report.html"),
+                                "--train-run", dir.File("train")});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const std::string html = ReadFileToString(dir.File("report.html"));
+  EXPECT_NE(html.find("Training loss"), std::string::npos);
+  EXPECT_NE(html.find("data:image/png;base64,iVBOR"), std::string::npos) << "completion figure";
+  EXPECT_NE(html.find("class='frames'><img"), std::string::npos) << "frames with crop boxes";
+  // A folder that is no training run is named as such.
+  r = test::RunStage("report", {"--catalogue", catalogue, "--out", dir.File("x.html"),
+                                "--train-run", dir.File("crops")});
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find(dir.File("crops/losses.csv") + ": no losses.csv"), std::string::npos)
+      << r.output;
   const fs::path artifacts = fs::path(test::BinDir()).parent_path() / "test-artifacts";
   fs::create_directories(artifacts);
   for (const int width : {1400, 420}) {
@@ -116,12 +133,12 @@ TEST(ReportInABrowser, EverySectionAxesOnEveryPlotAndNoOverflowAt1400And420Pixel
     EXPECT_LE(seen["scrollWidth"].get<int>(), width)
         << "content wider than the viewport: " << seen["tooWide"].dump();
     EXPECT_TRUE(seen["errors"].empty()) << seen["errors"].dump();
-    EXPECT_GE(seen["plots"].get<int>(), 6);
+    EXPECT_GE(seen["plots"].get<int>(), 7);
     EXPECT_EQ(seen["plotsWithoutAxes"], 0);
     const std::vector<std::string> sections = seen["sections"];
     for (const char* wanted :
          {"Datasets", "Benchmark leakage", "rooms <&> \"quoted\"", "Funnel", "Pairs", "Crops",
-          "Gallery by score", "Scenes", "Stage runs", "Provenance"})
+          "Gallery by score", "Scenes", "Training", "Stage runs", "Provenance"})
       EXPECT_NE(std::find(sections.begin(), sections.end(), wanted), sections.end())
           << "missing section " << wanted << " in " << seen["sections"].dump();
     EXPECT_TRUE(fs::exists(shot)) << shot;
