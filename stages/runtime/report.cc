@@ -85,6 +85,16 @@ std::string Number(double value) {
   return text;
 }
 
+// An axis tick: whole numbers on axes spanning 100 or more, else three significant digits.
+std::string Tick(double value, double span) {
+  char text[32];
+  if (span >= 100)
+    std::snprintf(text, sizeof(text), "%.0f", value);
+  else
+    std::snprintf(text, sizeof(text), "%.3g", value);
+  return text;
+}
+
 // A bar chart with axes, as responsive inline SVG (it scales down with its container): one or two
 // series of counts per bin over [lo, hi] on one shared y scale (so 14 looks smaller than 119),
 // x ticks at five bin edges, y ticks at 0, half and the maximum with grid lines, both axes titled,
@@ -156,7 +166,7 @@ std::string BarChartSvg(const std::string& title, const std::string& x_title, do
     const double x = left + plot_w * k / 4;
     svg << "<line x1='" << x << "' x2='" << x << "' y1='" << top + plot_h << "' y2='"
         << top + plot_h + 4 << "' stroke='#333'/><text x='" << x << "' y='" << top + plot_h + 15
-        << "'>" << Number(lo + (hi - lo) * k / 4) << "</text>";
+        << "'>" << Tick(lo + (hi - lo) * k / 4, hi - lo) << "</text>";
   }
   svg << "<text x='" << left + plot_w / 2 << "' y='" << height - 6 << "' font-size='11'>"
       << Escape(x_title) << "</text></g>";
@@ -744,10 +754,27 @@ nlohmann::json BuildReport(Catalogue* catalogue, const ReportOptions& options) {
       const double a = IsoSeconds(span.substr(0, space)), b = IsoSeconds(span.substr(space + 1));
       if (a > 0 && b >= a) unit_seconds += b - a;
     }
+    // What each stage produces, for its throughput.
+    static const std::map<std::string, std::pair<std::string, std::string>> kItems = {
+        {"ingest", {"images", "SELECT COUNT(*) FROM images"}},
+        {"visibility", {"visible sets", "SELECT COUNT(*) FROM visibility"}},
+        {"overlap", {"candidate pairs", "SELECT COUNT(*) FROM pairs"}},
+        {"select", {"selected pairs", "SELECT COUNT(*) FROM pairs WHERE selected = 1"}},
+        {"crops", {"crop pairs", "SELECT COUNT(*) FROM crops"}},
+        {"extract",
+         {"extracted crop pairs", "SELECT COUNT(*) FROM crops WHERE path1 IS NOT NULL"}}};
+    nlohmann::json items = nullptr;
+    if (const auto it = kItems.find(runs.ColumnText(0));
+        it != kItems.end() && runs.ColumnText(1) == "done") {
+      Statement count = catalogue->db().Prepare(it->second.second);
+      count.Step();
+      items = {{"what", it->second.first}, {"count", count.ColumnInt(0)}};
+    }
     stages.push_back({{"stage", runs.ColumnText(0)},
                       {"status", runs.ColumnText(1)},
                       {"units", runs.ColumnInt(2)},
                       {"unit_seconds", unit_seconds},
+                      {"items", items},
                       {"first_started", runs.ColumnText(3)},
                       {"last_finished", runs.ColumnText(4)}});
   }
@@ -1008,17 +1035,27 @@ std::string RenderReportHtml(const nlohmann::json& report) {
           "times (the machine has "
        << report["hardware_threads"]
        << " hardware threads).</p><div class='scroll'><table><tr><th class='l'>stage</th><th "
-          "class='l'>status</th><th>units</th><th>unit time (s)</th><th>units/s</th>"
-          "<th class='l'>first started</th><th class='l'>last finished</th></tr>\n";
+          "class='l'>status</th><th>units</th><th>unit time (s)</th><th>units/s</th><th "
+          "class='l'>throughput (per second, and per hardware thread)</th><th class='l'>first "
+          "started</th><th class='l'>last finished</th></tr>\n";
   for (const auto& r : report["stage_runs"]) {
     const double seconds = r["unit_seconds"].get<double>();
     char timing[96];
     std::snprintf(timing, sizeof(timing), "%.1f</td><td>%s", seconds,
                   seconds > 0 ? Number(r["units"].get<double>() / seconds).c_str() : "");
+    std::string throughput;
+    if (!r["items"].is_null() && seconds > 0) {
+      const double rate = r["items"]["count"].get<double>() / seconds;
+      const double per_thread = rate / report["hardware_threads"].get<double>();
+      throughput = std::to_string(r["items"]["count"].get<int64_t>()) + " " +
+                   r["items"]["what"].get<std::string>() + ": " + Tick(rate, rate) + "/s, " +
+                   Tick(per_thread, per_thread) + "/s per thread";
+    }
     html << "<tr><td class='l'>" << Escape(r["stage"]) << "</td><td class='l'>"
          << Escape(r["status"]) << "</td><td>" << r["units"] << "</td><td>" << timing
-         << "</td><td class='l'>" << Escape(r["first_started"]) << "</td><td class='l'>"
-         << Escape(r["last_finished"]) << "</td></tr>\n";
+         << "</td><td class='l'>" << Escape(throughput) << "</td><td class='l'>"
+         << Escape(r["first_started"]) << "</td><td class='l'>" << Escape(r["last_finished"])
+         << "</td></tr>\n";
   }
   html << "</table></div>\n<h2>Provenance</h2><p>Report by xvc " << Escape(report["xvc_version"])
        << "; the effective configuration of each stage, as recorded with its runs:</p>\n";

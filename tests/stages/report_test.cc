@@ -115,6 +115,8 @@ TEST(ReportInABrowser, EverySectionAxesOnEveryPlotAndNoOverflowAt1400And420Pixel
   EXPECT_NE(html.find("Training loss"), std::string::npos);
   EXPECT_NE(html.find("data:image/png;base64,iVBOR"), std::string::npos) << "completion figure";
   EXPECT_NE(html.find("class='frames'><img"), std::string::npos) << "frames with crop boxes";
+  EXPECT_NE(html.find(" crop pairs: "), std::string::npos) << "the crop stage's throughput";
+  EXPECT_NE(html.find("/s per thread"), std::string::npos);
   // A folder that is no training run is named as such.
   r = test::RunStage("report", {"--catalogue", catalogue, "--out", dir.File("x.html"),
                                 "--train-run", dir.File("crops")});
