@@ -95,6 +95,51 @@ std::string Tick(double value, double span) {
   return text;
 }
 
+// The plotting area of a chart (SVG user units) and its two axes, shared by every chart.
+struct PlotFrame {
+  int width, height;
+  double left, top, plot_w, plot_h;
+  PlotFrame(int width_in, int height_in, int top_in)
+      : width(width_in),
+        height(height_in),
+        left(52),
+        top(top_in),
+        plot_w(width_in - 52 - 12),
+        plot_h(height_in - top_in - 44) {}
+};
+using AxisTicks = std::vector<std::pair<double, std::string>>;  // pixel position, label
+
+// The y axis: a grid line and label at each tick (pixel rows), and the title turned upright.
+std::string YAxisSvg(const PlotFrame& f, const AxisTicks& ticks, const std::string& title) {
+  std::ostringstream svg;
+  svg << "<g class='axis y' font-size='10' text-anchor='end'>";
+  for (const auto& [y, label] : ticks)
+    svg << "<line x1='" << f.left << "' x2='" << f.left + f.plot_w << "' y1='" << y << "' y2='" << y
+        << "' stroke='#e4e4e4'/><text x='" << f.left - 4 << "' y='" << y + 3 << "'>" << label
+        << "</text>";
+  svg << "<text transform='translate(12," << f.top + f.plot_h / 2
+      << ") rotate(-90)' text-anchor='middle' font-size='11'>" << Escape(title) << "</text></g>";
+  return svg.str();
+}
+
+// The x axis with both axis lines, a tick mark and label at each tick (pixel columns), and the
+// title.
+std::string XAxisSvg(const PlotFrame& f, const AxisTicks& ticks, const std::string& title) {
+  const double bottom = f.top + f.plot_h;
+  std::ostringstream svg;
+  svg << "<g class='axis x' font-size='10' text-anchor='middle'><line x1='" << f.left << "' x2='"
+      << f.left + f.plot_w << "' y1='" << bottom << "' y2='" << bottom
+      << "' stroke='#333'/><line x1='" << f.left << "' x2='" << f.left << "' y1='" << f.top
+      << "' y2='" << bottom << "' stroke='#333'/>";
+  for (const auto& [x, label] : ticks)
+    svg << "<line x1='" << x << "' x2='" << x << "' y1='" << bottom << "' y2='" << bottom + 4
+        << "' stroke='#333'/><text x='" << x << "' y='" << bottom + 15 << "'>" << label
+        << "</text>";
+  svg << "<text x='" << f.left + f.plot_w / 2 << "' y='" << f.height - 6 << "' font-size='11'>"
+      << Escape(title) << "</text></g>";
+  return svg.str();
+}
+
 // A bar chart with axes, as responsive inline SVG (it scales down with its container): one or two
 // series of counts per bin over [lo, hi] on one shared y scale (so 14 looks smaller than 119),
 // x ticks at five bin edges, y ticks at 0, half and the maximum with grid lines, both axes titled,
@@ -107,8 +152,8 @@ std::string BarChartSvg(const std::string& title, const std::string& x_title, do
                         const std::vector<Series>& series, std::optional<double> threshold = {},
                         const std::string& threshold_label = "",
                         const std::string& y_title = "pairs") {
-  const int width = 460, height = 230, left = 52, right = 12, top = 34, bottom = 44;
-  const double plot_w = width - left - right, plot_h = height - top - bottom;
+  const PlotFrame f(460, 230, 34);
+  const double left = f.left, top = f.top, plot_w = f.plot_w, plot_h = f.plot_h;
   int64_t max_count = 0;
   size_t bins = 0;
   for (const Series& s : series) {
@@ -116,7 +161,7 @@ std::string BarChartSvg(const std::string& title, const std::string& x_title, do
     for (const int64_t c : s.counts) max_count = std::max(max_count, c);
   }
   std::ostringstream svg;
-  svg << "<svg class='plot' viewBox='0 0 " << width << " " << height
+  svg << "<svg class='plot' viewBox='0 0 " << f.width << " " << f.height
       << "' xmlns='http://www.w3.org/2000/svg' role='img' aria-label='" << Escape(title)
       << "'><text x='4' y='15' font-size='13' font-weight='bold'>" << Escape(title) << "</text>";
   // Legend with totals.
@@ -131,15 +176,10 @@ std::string BarChartSvg(const std::string& title, const std::string& x_title, do
   }
   const double y_max = std::max<int64_t>(1, max_count);
   auto y_of = [&](double count) { return top + plot_h - plot_h * count / y_max; };
-  // Axes, ticks, grid.
-  svg << "<g class='axis y' font-size='10' text-anchor='end'>";
-  for (const double tick : {0.0, std::round(y_max / 2), y_max}) {
-    svg << "<line x1='" << left << "' x2='" << left + plot_w << "' y1='" << y_of(tick) << "' y2='"
-        << y_of(tick) << "' stroke='#e4e4e4'/><text x='" << left - 4 << "' y='" << y_of(tick) + 3
-        << "'>" << Number(tick) << "</text>";
-  }
-  svg << "<text transform='translate(12," << top + plot_h / 2
-      << ") rotate(-90)' text-anchor='middle' font-size='11'>" << Escape(y_title) << "</text></g>";
+  AxisTicks y_ticks;
+  for (const double tick : {0.0, std::round(y_max / 2), y_max})
+    y_ticks.emplace_back(y_of(tick), Number(tick));
+  svg << YAxisSvg(f, y_ticks, y_title);
   const double bar = plot_w / std::max<size_t>(1, bins);
   for (size_t k = 0; k < series.size(); ++k) {
     const Series& s = series[k];
@@ -158,18 +198,10 @@ std::string BarChartSvg(const std::string& title, const std::string& x_title, do
       svg << rect;
     }
   }
-  svg << "<g class='axis x' font-size='10' text-anchor='middle'><line x1='" << left << "' x2='"
-      << left + plot_w << "' y1='" << top + plot_h << "' y2='" << top + plot_h
-      << "' stroke='#333'/><line x1='" << left << "' x2='" << left << "' y1='" << top << "' y2='"
-      << top + plot_h << "' stroke='#333'/>";
-  for (int k = 0; k <= 4; ++k) {
-    const double x = left + plot_w * k / 4;
-    svg << "<line x1='" << x << "' x2='" << x << "' y1='" << top + plot_h << "' y2='"
-        << top + plot_h + 4 << "' stroke='#333'/><text x='" << x << "' y='" << top + plot_h + 15
-        << "'>" << Tick(lo + (hi - lo) * k / 4, hi - lo) << "</text>";
-  }
-  svg << "<text x='" << left + plot_w / 2 << "' y='" << height - 6 << "' font-size='11'>"
-      << Escape(x_title) << "</text></g>";
+  AxisTicks x_ticks;
+  for (int k = 0; k <= 4; ++k)
+    x_ticks.emplace_back(left + plot_w * k / 4, Tick(lo + (hi - lo) * k / 4, hi - lo));
+  svg << XAxisSvg(f, x_ticks, x_title);
   if (threshold && *threshold >= lo && *threshold <= hi) {
     const double x = left + plot_w * (*threshold - lo) / (hi - lo);
     svg << "<g class='threshold'><line x1='" << x << "' x2='" << x << "' y1='" << top << "' y2='"
@@ -183,25 +215,20 @@ std::string BarChartSvg(const std::string& title, const std::string& x_title, do
 
 // IoU against viewpoint angle: every candidate (grey) and the selected pairs (blue) over them.
 std::string ScatterSvg(const nlohmann::json& points) {
-  const int width = 460, height = 260, left = 52, right = 12, top = 24, bottom = 44;
-  const double plot_w = width - left - right, plot_h = height - top - bottom;
+  const PlotFrame f(460, 260, 24);
   std::ostringstream svg;
-  svg << "<svg class='plot' viewBox='0 0 " << width << " " << height
+  svg << "<svg class='plot' viewBox='0 0 " << f.width << " " << f.height
       << "' xmlns='http://www.w3.org/2000/svg' role='img' aria-label='IoU against angle'>"
       << "<text x='4' y='15' font-size='13' font-weight='bold'>IoU against viewpoint angle "
          "(grey: candidates, blue: selected)</text>";
   double max_angle = 10;
   for (const auto& p : points) max_angle = std::max(max_angle, p[1].get<double>());
   max_angle = std::ceil(max_angle / 10) * 10;
-  auto x_of = [&](double angle) { return left + plot_w * angle / max_angle; };
-  auto y_of = [&](double iou) { return top + plot_h - plot_h * iou; };
-  svg << "<g class='axis y' font-size='10' text-anchor='end'>";
-  for (const double tick : {0.0, 0.5, 1.0})
-    svg << "<line x1='" << left << "' x2='" << left + plot_w << "' y1='" << y_of(tick) << "' y2='"
-        << y_of(tick) << "' stroke='#e4e4e4'/><text x='" << left - 4 << "' y='" << y_of(tick) + 3
-        << "'>" << Number(tick) << "</text>";
-  svg << "<text transform='translate(12," << top + plot_h / 2
-      << ") rotate(-90)' text-anchor='middle' font-size='11'>IoU</text></g>";
+  auto x_of = [&](double angle) { return f.left + f.plot_w * angle / max_angle; };
+  auto y_of = [&](double iou) { return f.top + f.plot_h - f.plot_h * iou; };
+  AxisTicks y_ticks, x_ticks;
+  for (const double tick : {0.0, 0.5, 1.0}) y_ticks.emplace_back(y_of(tick), Number(tick));
+  svg << YAxisSvg(f, y_ticks, "IoU");
   for (const bool selected : {false, true}) {
     for (const auto& p : points) {
       if (p[2].get<bool>() != selected) continue;
@@ -212,50 +239,35 @@ std::string ScatterSvg(const nlohmann::json& points) {
       svg << dot;
     }
   }
-  svg << "<g class='axis x' font-size='10' text-anchor='middle'><line x1='" << left << "' x2='"
-      << left + plot_w << "' y1='" << top + plot_h << "' y2='" << top + plot_h
-      << "' stroke='#333'/><line x1='" << left << "' x2='" << left << "' y1='" << top << "' y2='"
-      << top + plot_h << "' stroke='#333'/>";
   for (int k = 0; k <= 4; ++k)
-    svg << "<text x='" << x_of(max_angle * k / 4) << "' y='" << top + plot_h + 15 << "'>"
-        << Number(max_angle * k / 4) << "</text>";
-  svg << "<text x='" << left + plot_w / 2 << "' y='" << height - 6
-      << "' font-size='11'>viewpoint angle (degrees)</text></g></svg>";
+    x_ticks.emplace_back(x_of(max_angle * k / 4), Number(max_angle * k / 4));
+  svg << XAxisSvg(f, x_ticks, "viewpoint angle (degrees)") << "</svg>";
   return svg.str();
 }
 
 // The training loss against the step, with axes.
 std::string LossChartSvg(const std::vector<double>& steps, const std::vector<double>& losses) {
-  const int width = 460, height = 230, left = 52, right = 12, top = 24, bottom = 44;
-  const double plot_w = width - left - right, plot_h = height - top - bottom;
+  const PlotFrame f(460, 230, 24);
   double max_step = 1, max_loss = 1e-9;
   for (const double s : steps) max_step = std::max(max_step, s);
   for (const double l : losses) max_loss = std::max(max_loss, l);
-  auto x_of = [&](double step) { return left + plot_w * step / max_step; };
-  auto y_of = [&](double loss) { return top + plot_h - plot_h * loss / max_loss; };
+  auto x_of = [&](double step) { return f.left + f.plot_w * step / max_step; };
+  auto y_of = [&](double loss) { return f.top + f.plot_h - f.plot_h * loss / max_loss; };
+  AxisTicks y_ticks, x_ticks;
+  for (const double tick : {0.0, max_loss / 2, max_loss})
+    y_ticks.emplace_back(y_of(tick), Number(std::round(tick * 1000) / 1000));
+  for (int k = 0; k <= 4; ++k)
+    x_ticks.emplace_back(x_of(max_step * k / 4), Number(std::round(max_step * k / 4)));
   std::ostringstream svg;
-  svg << "<svg class='plot' viewBox='0 0 " << width << " " << height
+  svg << "<svg class='plot' viewBox='0 0 " << f.width << " " << f.height
       << "' xmlns='http://www.w3.org/2000/svg' role='img' aria-label='training loss'>"
       << "<text x='4' y='15' font-size='13' font-weight='bold'>Training loss (masked patches, "
-         "normalised targets)</text><g class='axis y' font-size='10' text-anchor='end'>";
-  for (const double tick : {0.0, max_loss / 2, max_loss})
-    svg << "<line x1='" << left << "' x2='" << left + plot_w << "' y1='" << y_of(tick) << "' y2='"
-        << y_of(tick) << "' stroke='#e4e4e4'/><text x='" << left - 4 << "' y='" << y_of(tick) + 3
-        << "'>" << Number(std::round(tick * 1000) / 1000) << "</text>";
-  svg << "<text transform='translate(12," << top + plot_h / 2
-      << ") rotate(-90)' text-anchor='middle' font-size='11'>loss</text></g><polyline fill='none' "
-         "stroke='#2a6fdb' stroke-width='1.5' points='";
+         "normalised targets)</text>"
+      << YAxisSvg(f, y_ticks, "loss") << "<polyline fill='none' stroke='#2a6fdb' "
+      << "stroke-width='1.5' points='";
   for (size_t k = 0; k < steps.size() && k < losses.size(); ++k)
     svg << x_of(steps[k]) << "," << y_of(losses[k]) << " ";
-  svg << "'/><g class='axis x' font-size='10' text-anchor='middle'><line x1='" << left << "' x2='"
-      << left + plot_w << "' y1='" << top + plot_h << "' y2='" << top + plot_h
-      << "' stroke='#333'/><line x1='" << left << "' x2='" << left << "' y1='" << top << "' y2='"
-      << top + plot_h << "' stroke='#333'/>";
-  for (int k = 0; k <= 4; ++k)
-    svg << "<text x='" << x_of(max_step * k / 4) << "' y='" << top + plot_h + 15 << "'>"
-        << Number(std::round(max_step * k / 4)) << "</text>";
-  svg << "<text x='" << left + plot_w / 2 << "' y='" << height - 6
-      << "' font-size='11'>step</text></g></svg>";
+  svg << "'/>" << XAxisSvg(f, x_ticks, "step") << "</svg>";
   return svg.str();
 }
 

@@ -301,7 +301,8 @@ int RunWorkflow(const Workflow& workflow, const RunWorkflowOptions& options) {
       if (!out_of_date_since.empty()) {
         why = "after " + out_of_date_since;
       } else if (!accepts("--pending")) {
-        why = "not tracked per unit: runs every time";
+        untracked.push_back(step.name);  // nothing before it changes: named at the end
+        continue;
       } else if (!fs::exists(workflow.catalogue)) {
         why = "no catalogue yet";
       } else {
@@ -320,10 +321,6 @@ int RunWorkflow(const Workflow& workflow, const RunWorkflowOptions& options) {
         } else if (pending > 0) {
           why = std::to_string(pending) + (pending == 1 ? " unit" : " units") + " pending";
         }
-      }
-      if (why == "not tracked per unit: runs every time" && out_of_date_since.empty()) {
-        untracked.push_back(step.name);
-        continue;
       }
       if (why.empty()) continue;  // up to date
       if (out_of_date_since.empty()) out_of_date_since = step.name;
