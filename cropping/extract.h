@@ -2,9 +2,10 @@
 // Crop extraction and naver/croco's crop metadata format.
 //
 // Extraction follows naver/croco's datasets/crops/extract_crops_from_images.py (read for the facts,
-// reimplemented): cut the rectangle, resize to out_size x out_size (Lanczos when the area shrinks
-// by more than 4x, else bicubic), then turn crop 2 counter-clockwise by its rotation (a multiple of
-// 90). Files are `<out>/<pair path>_1.jpg` and `_2.jpg`, listed one pair path per line in
+// reimplemented): cut the rectangle, resize to out_size x out_size with PIL's filters (Lanczos when
+// the area shrinks by more than 4x, else bicubic), then turn crop 2 counter-clockwise by its
+// rotation (a multiple of 90). Files are `<out>/<pair path>_1.jpg` and `_2.jpg`, listed one pair
+// path per line in
 // `<out>/listing.txt` under a "# pair_path" header, which is what CroCo's PairsDataset reads
 // (naver/croco numbers its pair paths; xvc names them, see CropFileStem).
 
@@ -25,11 +26,40 @@ std::string CropFileStem(const std::string& dataset, const std::string& scene,
                          const std::string& image1, const std::string& image2,
                          const CropRect& rect1, const CropRect& rect2, int rotation_deg);
 
-// Cuts `rect` (which must lie inside the image), resizes it to out_size x out_size and turns it
-// counter-clockwise by rotation_deg (snapped to a multiple of 90). When the area shrinks by more
-// than 4x the image is first reduced with pixel-area averaging to twice the output size, so that
-// the Lanczos step does not alias (PIL's Lanczos is antialiased, OpenCV's is not).
+// Cuts `rect` (which must lie inside the image), resizes it to out_size x out_size as PIL does
+// (ResampleLikePil: Lanczos when the area shrinks by more than 4x, else bicubic, antialiased) and
+// turns it counter-clockwise by rotation_deg (snapped to a multiple of 90).
 cv::Mat PrepareCrop(const cv::Mat& image, const CropRect& rect, int rotation_deg, int out_size);
+
+// ---- Decoding each source image once, at reduced size where the crops allow ----
+// The factor (1, 2, 4 or 8) by which an image may be decoded smaller for these crops: the largest
+// power of two s with every rectangle's shorter side >= s * out_size, so that every crop still
+// shrinks (or keeps its size) from the reduced image. 1 when `rects` is empty.
+int ReducedDecodeScale(const std::vector<CropRect>& rects, int out_size);
+
+// A source image decoded for cropping. `scale` is what was applied: pixel (x, y) of `pixels`
+// covers [s x, s x + s) x [s y, s y + s) of the full-resolution image.
+struct DecodedSource {
+  cv::Mat pixels;      // BGR; empty when the file cannot be decoded
+  cv::Mat transposed;  // TransposePixels(pixels), read by every crop's horizontal pass
+  int scale = 1;
+  int full_width = 0, full_height = 0;  // of the file, from its header
+};
+// Decodes `path` (EXIF orientation ignored, as the catalogue's pixel coordinates are the file's)
+// at 1/scale through libjpeg's scaled inverse DCT when the file is a JPEG and scale > 1, else at
+// full size. Reads the file once. Throws DataError when it is not a regular file.
+DecodedSource DecodeForCrops(const std::string& path, int scale);
+
+// PrepareCrop for a rectangle in full-resolution pixels on a DecodedSource: with scale 1 exactly
+// PrepareCrop; otherwise the rectangle maps to rect / scale (fractional) on the reduced pixels and
+// is resampled by an affine warp with the same interpolation rule (area averaging, then Lanczos,
+// when shrinking the area by more than 4x; else bicubic).
+cv::Mat PrepareCrop(const DecodedSource& source, const CropRect& rect, int rotation_deg,
+                    int out_size);
+
+// Baseline JPEG of an 8-bit BGR image (libjpeg-turbo, 4:2:0 chroma, its default tables scaled to
+// `quality`). Throws std::runtime_error with libjpeg's message on failure.
+std::string EncodeJpeg(const cv::Mat& image, int quality);
 
 // Encodes as JPEG and writes through a temporary file and a rename. Throws DataError on failure.
 void WriteJpegAtomically(const std::string& path, const cv::Mat& image, int quality);

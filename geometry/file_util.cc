@@ -1,5 +1,6 @@
 #include "geometry/file_util.h"
 
+#include <fcntl.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -30,26 +31,65 @@ void RequireRegularFile(const std::string& path) {
 
 std::string ReadFileToString(const std::string& path) {
   RequireRegularFile(path);
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw DataError(path, "", std::string("cannot open file: ") + std::strerror(errno));
-  std::ostringstream buffer;
-  buffer << in.rdbuf();
-  return buffer.str();
+  const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+  if (fd < 0) throw DataError(path, "", std::string("cannot open file: ") + std::strerror(errno));
+  std::string data;
+  struct stat info {};
+  if (::fstat(fd, &info) == 0 && info.st_size > 0) data.reserve(static_cast<size_t>(info.st_size));
+  char buffer[1 << 16];
+  while (true) {
+    const ssize_t n = ::read(fd, buffer, sizeof buffer);
+    if (n == 0) break;
+    if (n < 0) {
+      if (errno == EINTR) continue;
+      const int error = errno;
+      ::close(fd);
+      throw DataError(path, "", std::string("read failed: ") + std::strerror(error));
+    }
+    data.append(buffer, static_cast<size_t>(n));
+  }
+  ::close(fd);
+  return data;
 }
 
 void WriteFileAtomically(const std::string& path, const std::string& contents) {
   const std::filesystem::path target(path);
-  if (target.has_parent_path()) std::filesystem::create_directories(target.parent_path());
   const std::string temporary = path + ".tmp." + std::to_string(::getpid());
-  {
-    std::ofstream out(temporary, std::ios::binary | std::ios::trunc);
-    if (!out)
-      throw DataError(temporary, "", std::string("cannot create file: ") + std::strerror(errno));
-    out.write(contents.data(), static_cast<std::streamsize>(contents.size()));
-    out.flush();
-    if (!out) throw DataError(temporary, "", "write failed (disk full?)");
+  // The folder is created only when it is missing (the common case, writing many files into a
+  // few folders, costs one open).
+  int fd = ::open(temporary.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+  if (fd < 0 && errno == ENOENT && target.has_parent_path()) {
+    std::filesystem::create_directories(target.parent_path());
+    fd = ::open(temporary.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
   }
-  std::filesystem::rename(temporary, target);
+  if (fd < 0)
+    throw DataError(temporary, "", std::string("cannot create file: ") + std::strerror(errno));
+  const char* data = contents.data();
+  size_t left = contents.size();
+  while (left > 0) {
+    const ssize_t n = ::write(fd, data, left);
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) {
+      const int error = n < 0 ? errno : ENOSPC;
+      ::close(fd);
+      ::unlink(temporary.c_str());
+      throw DataError(temporary, "", std::string("write failed: ") + std::strerror(error));
+    }
+    data += n;
+    left -= static_cast<size_t>(n);
+  }
+  if (::close(fd) != 0) {
+    const int error = errno;
+    ::unlink(temporary.c_str());
+    throw DataError(temporary, "", std::string("write failed: ") + std::strerror(error));
+  }
+  if (::rename(temporary.c_str(), path.c_str()) != 0) {
+    const int error = errno;
+    ::unlink(temporary.c_str());
+    throw DataError(
+        path, "",
+        std::string("cannot rename the written file into place: ") + std::strerror(error));
+  }
 }
 
 std::vector<std::string> ReadLines(const std::string& path) {

@@ -8,9 +8,9 @@
 int main(int argc, char** argv) {
   using namespace xvc;
   CLI::App app(
-      "Crop extraction: cut, resize (Lanczos when shrinking the area > 4x, else bicubic), turn "
-      "crop 2 "
-      "by its rotation, write <out>/<pair path>_1.jpg, _2.jpg and listing.txt.",
+      "Crop extraction: cut, resize as PIL does (Lanczos when shrinking the area > 4x, else "
+      "bicubic), turn crop 2 by its rotation, write <out>/<pair path>_1.jpg, _2.jpg and "
+      "listing.txt. Each source image is decoded once for all its crops.",
       "extract");
   CommonStageOptions common;
   ExtractOptions options;
@@ -20,6 +20,10 @@ int main(int argc, char** argv) {
       ->required();
   app.add_option("--size", options.size, "Output side in pixels");
   app.add_option("--jpeg-quality", options.jpeg_quality, "JPEG quality (1-100)");
+  bool full_decode = false;
+  app.add_flag("--full-decode", full_decode,
+               "Decode every image at full size (by default a JPEG whose crops all shrink by 2x or "
+               "more is decoded at 1/2, 1/4 or 1/8 size: faster, within JPEG noise of full size)");
   app.add_flag("--check", check,
                "Only compare the catalogue with the files: missing, orphaned, listing; exit 3 on "
                "any problem");
@@ -30,6 +34,7 @@ int main(int argc, char** argv) {
     for (const std::string& problem : {common.Check(), options.Check()})
       if (!problem.empty()) throw std::invalid_argument(problem);
     if (prune && !check) throw std::invalid_argument("--prune goes with --check");
+    options.reduced_decode = !full_decode;
     if (check) {
       Catalogue catalogue(common.catalogue, Catalogue::OpenMode::kExisting);
       const ExtractionCheck result = CheckExtraction(&catalogue, options.out, prune);

@@ -4,9 +4,11 @@
 #include <signal.h>
 #include <spdlog/spdlog.h>
 #include <sys/file.h>
+#include <tbb/blocked_range.h>
 #include <tbb/parallel_for.h>
 #include <unistd.h>
 
+#include <array>
 #include <atomic>
 #include <cerrno>
 #include <chrono>
@@ -478,7 +480,8 @@ std::string ExtractOptions::Check() const {
 nlohmann::json ExtractOptions::ToJson() const {
   return {{"out", fs::absolute(out).lexically_normal().string()},
           {"size", size},
-          {"jpeg_quality", jpeg_quality}};
+          {"jpeg_quality", jpeg_quality},
+          {"reduced_decode", reduced_decode}};
 }
 
 namespace {
@@ -604,79 +607,114 @@ StageSummary RunExtract(const ExtractOptions& options, const CommonStageOptions&
                                 &images.at(swap ? pair.image1_id : pair.image2_id));
         };
 
-        // Crops grouped by pair: each pair's two images are decoded once. Every file this unit
-        // may write is recorded before it is written.
-        std::vector<std::vector<size_t>> groups;
+        // Crops by source image: each image of the scene is decoded once for every crop half cut
+        // from it (at reduced size when all of them shrink by 2x or more), whichever pairs they
+        // belong to. Every file this unit may write is recorded before it is written.
+        struct Half {
+          size_t crop;  // index into crops
+          int side;     // 0: crop 1 (image 1), 1: crop 2 (image 2, turned)
+        };
+        std::unordered_map<int64_t, std::vector<Half>> halves_of;
+        std::vector<int64_t> order;  // images in first-use order
         std::vector<std::string> stems(crops.size()), planned;
-        {
-          std::map<int64_t, std::vector<size_t>> by_pair;
-          for (size_t k = 0; k < crops.size(); ++k) {
-            crops[k].path1.clear();
-            crops[k].path2.clear();
-            const auto pair = pair_of.find(crops[k].pair_id);
-            if (pair == pair_of.end() || !pair->second.selected) continue;
-            by_pair[crops[k].pair_id].push_back(k);
-            const auto [image1, image2] = images_of(pair->second);
-            stems[k] = CropFileStem(unit.dataset, unit.scene, image1->path, image2->path,
-                                    crops[k].rect1, crops[k].rect2, crops[k].rotation_deg);
-            planned.push_back((out / stems[k]).string() + "_1.jpg");
-            planned.push_back((out / stems[k]).string() + "_2.jpg");
+        for (size_t k = 0; k < crops.size(); ++k) {
+          crops[k].path1.clear();
+          crops[k].path2.clear();
+          const auto pair = pair_of.find(crops[k].pair_id);
+          if (pair == pair_of.end() || !pair->second.selected) continue;
+          const auto [image1, image2] = images_of(pair->second);
+          stems[k] = CropFileStem(unit.dataset, unit.scene, image1->path, image2->path,
+                                  crops[k].rect1, crops[k].rect2, crops[k].rotation_deg);
+          planned.push_back((out / stems[k]).string() + "_1.jpg");
+          planned.push_back((out / stems[k]).string() + "_2.jpg");
+          for (const auto& [side, image] : {std::pair{0, image1}, std::pair{1, image2}}) {
+            auto [it, added] = halves_of.try_emplace(image->image_id);
+            if (added) order.push_back(image->image_id);
+            it->second.push_back({k, side});
           }
-          for (auto& [pair_id, members] : by_pair) groups.push_back(std::move(members));
+        }
+        {
           Transaction transaction(&catalogue.db());
           catalogue.RecordWrittenFiles(unit.dataset, unit.scene, planned);
           transaction.Commit();
         }
-        std::atomic<int> written{0};
-        Progress progress("extract " + unit.name + " pairs", static_cast<int64_t>(groups.size()),
+        // Per crop and side: 1 once its file is written, 2 when it cannot be (each slot is set by
+        // the one task of its image).
+        std::vector<std::array<uint8_t, 2>> state(crops.size(), {0, 0});
+        std::vector<uint8_t> outside(crops.size(), 0);
+        Progress progress("extract " + unit.name + " images", static_cast<int64_t>(order.size()),
                           common.progress);
-        tbb::parallel_for(size_t{0}, groups.size(), [&](size_t g) {
-          progress.Tick();
-          const auto [image1, image2] = images_of(pair_of.at(crops[groups[g][0]].pair_id));
-          cv::Mat pixels[2];
-          int k = 0;
-          for (const ImageRecord* image : {image1, image2}) {
-            const std::string path = (fs::path(dataset.root) / image->path).string();
-            if (!fs::is_regular_file(path)) {
-              skips.Add(unit.name, {"unreadable image", path + ": missing or not a regular file"});
-              return;
-            }
-            pixels[k] = cv::imread(path, cv::IMREAD_COLOR | cv::IMREAD_IGNORE_ORIENTATION);
-            if (pixels[k].empty()) {
-              skips.Add(unit.name, {"unreadable image", path + ": cannot decode the image"});
-              return;
-            }
-            if (image->width > 0 &&
-                (pixels[k].cols != image->width || pixels[k].rows != image->height)) {
-              skips.Add(unit.name,
-                        {"image size disagrees with the catalogue",
-                         path + " is " + std::to_string(pixels[k].cols) + "x" +
-                             std::to_string(pixels[k].rows) + ", the catalogue says " +
-                             std::to_string(image->width) + "x" + std::to_string(image->height)});
-              return;
-            }
-            ++k;
-          }
-          for (size_t index : groups[g]) {
-            CropRecord& crop = crops[index];
-            if (!crop.rect1.InsideImage(pixels[0].cols, pixels[0].rows) ||
-                !crop.rect2.InsideImage(pixels[1].cols, pixels[1].rows)) {
-              skips.Add(unit.name,
-                        {"crop outside the image", "crop " + std::to_string(crop.crop_id)});
-              continue;
-            }
-            const std::string stem = (out / stems[index]).string();
-            const std::string path1 = stem + "_1.jpg", path2 = stem + "_2.jpg";
-            WriteJpegAtomically(path1, PrepareCrop(pixels[0], crop.rect1, 0, options.size),
-                                options.jpeg_quality);
-            WriteJpegAtomically(path2,
-                                PrepareCrop(pixels[1], crop.rect2, crop.rotation_deg, options.size),
-                                options.jpeg_quality);
-            crop.path1 = path1;
-            crop.path2 = path2;
+        tbb::parallel_for(
+            tbb::blocked_range<size_t>(0, order.size(), 1),
+            [&](const tbb::blocked_range<size_t>& r) {
+              for (size_t g = r.begin(); g != r.end(); ++g) {
+                progress.Tick();
+                const ImageRecord& image = images.at(order[g]);
+                const std::vector<Half>& halves = halves_of.at(order[g]);
+                auto fail_all = [&](const std::string& reason, const std::string& detail) {
+                  skips.Add(unit.name, {reason, detail});
+                  for (const Half& h : halves) state[h.crop][h.side] = 2;
+                };
+                const std::string path = (fs::path(dataset.root) / image.path).string();
+                std::vector<CropRect> rects;
+                for (const Half& h : halves)
+                  rects.push_back(h.side == 0 ? crops[h.crop].rect1 : crops[h.crop].rect2);
+                DecodedSource source;
+                try {
+                  source = DecodeForCrops(
+                      path, options.reduced_decode ? ReducedDecodeScale(rects, options.size) : 1);
+                } catch (const DataError& e) {
+                  fail_all("unreadable image", e.what());
+                  continue;
+                }
+                if (source.pixels.empty()) {
+                  fail_all("unreadable image", path + ": cannot decode the image");
+                  continue;
+                }
+                if (image.width > 0 &&
+                    (source.full_width != image.width || source.full_height != image.height)) {
+                  fail_all("image size disagrees with the catalogue",
+                           path + " is " + std::to_string(source.full_width) + "x" +
+                               std::to_string(source.full_height) + ", the catalogue says " +
+                               std::to_string(image.width) + "x" + std::to_string(image.height));
+                  continue;
+                }
+                for (size_t i = 0; i < halves.size(); ++i) {
+                  const Half& h = halves[i];
+                  const CropRecord& crop = crops[h.crop];
+                  if (!rects[i].InsideImage(source.full_width, source.full_height)) {
+                    outside[h.crop] = 1;
+                    state[h.crop][h.side] = 2;
+                    continue;
+                  }
+                  const std::string file =
+                      (out / stems[h.crop]).string() + (h.side == 0 ? "_1.jpg" : "_2.jpg");
+                  WriteJpegAtomically(
+                      file,
+                      PrepareCrop(source, rects[i], h.side == 0 ? 0 : crop.rotation_deg,
+                                  options.size),
+                      options.jpeg_quality);
+                  state[h.crop][h.side] = 1;
+                }
+              }
+            });
+        // A crop is extracted when both its files are; a lone half (the other image failed) goes.
+        int written = 0;
+        for (size_t k = 0; k < crops.size(); ++k) {
+          if (stems[k].empty()) continue;
+          const std::string stem = (out / stems[k]).string();
+          if (state[k][0] == 1 && state[k][1] == 1) {
+            crops[k].path1 = stem + "_1.jpg";
+            crops[k].path2 = stem + "_2.jpg";
             ++written;
+            continue;
           }
-        });
+          if (outside[k])
+            skips.Add(unit.name,
+                      {"crop outside the image", "crop " + std::to_string(crops[k].crop_id)});
+          for (int side : {0, 1})
+            if (state[k][side] == 1) fs::remove(stem + (side == 0 ? "_1.jpg" : "_2.jpg"));
+        }
         progress.Finish();
         // Files this unit wrote earlier under `out` that no crop of it names any more (the crops
         // were redone, a pair was deselected, an image became unreadable).
@@ -689,7 +727,7 @@ StageSummary RunExtract(const ExtractOptions& options, const CommonStageOptions&
         for (const std::string& path :
              catalogue.WrittenFiles((out / "").string(), unit.dataset, unit.scene))
           if (!current.count(path)) stale.push_back(path);
-        const std::string text = std::to_string(written.load()) + " crop pairs written of " +
+        const std::string text = std::to_string(written) + " crop pairs written of " +
                                  std::to_string(crops.size()) + " crops" +
                                  (stale.empty() ? std::string()
                                                 : ", " + std::to_string(stale.size()) +

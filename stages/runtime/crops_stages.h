@@ -91,6 +91,9 @@ struct ExtractOptions {
   std::string out;        // the output folder (CroCo's <Name>_crops); listing.txt goes here
   int size = 256;         // output side in pixels
   int jpeg_quality = 95;  // libjpeg quality
+  // Decode a JPEG at 1/2, 1/4 or 1/8 size (libjpeg's scaled inverse DCT) when every crop cut from
+  // it still shrinks from there (ReducedDecodeScale); false: always at full size.
+  bool reduced_decode = true;
   std::string Check() const;
   nlohmann::json ToJson() const;
 };

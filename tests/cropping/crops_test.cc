@@ -5,12 +5,14 @@
 
 #include <Eigen/Geometry>
 #include <cmath>
+#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <random>
 #include <set>
 
 #include "cropping/correspondence.h"
 #include "cropping/extract.h"
+#include "cropping/resample.h"
 #include "cropping/tracks.h"
 #include "geometry/error.h"
 #include "geometry/file_util.h"
@@ -314,6 +316,110 @@ TEST(PrepareCrop, SizeInterpolationAndCounterClockwiseTurn) {
   EXPECT_GT(PrepareCrop(image, rect, 180, 64).at<cv::Vec3b>(60, 60)[0], 200);
   EXPECT_GT(PrepareCrop(image, rect, -90, 64).at<cv::Vec3b>(3, 60)[0], 200);
   EXPECT_THROW(PrepareCrop(image, CropRect{500, 0, 700, 200}, 0, 64), std::logic_error);
+}
+
+TEST(TransposePixels, EqualsOpenCvsTransposeForEveryChannelCountAndBlockEdge) {
+  for (int channels = 1; channels <= 4; ++channels)
+    for (const cv::Size size :
+         {cv::Size(1, 1), cv::Size(17, 5), cv::Size(33, 64), cv::Size(50, 31)}) {
+      cv::Mat image(size, CV_8UC(channels));
+      cv::randu(image, 0, 256);
+      cv::Mat expected;
+      cv::transpose(image, expected);
+      const cv::Mat ours = TransposePixels(image);
+      ASSERT_EQ(ours.size(), expected.size());
+      EXPECT_EQ(cv::norm(ours, expected, cv::NORM_INF), 0) << channels << " " << size;
+      // A region of a larger image (rows with padding between them).
+      cv::Mat big(size.height + 3, size.width + 5, CV_8UC(channels));
+      cv::randu(big, 0, 256);
+      const cv::Mat region = big(cv::Rect(2, 1, size.width, size.height));
+      cv::transpose(region, expected);
+      EXPECT_EQ(cv::norm(TransposePixels(region), expected, cv::NORM_INF), 0);
+    }
+}
+
+TEST(ResampleLikePil, IdentityConstantsAndAntialiasing) {
+  cv::Mat image(40, 60, CV_8UC3);
+  cv::randu(image, 0, 256);
+  // Same size, whole box: the kernels sit on the pixel centres.
+  EXPECT_EQ(cv::norm(ResampleLikePil(image, cv::Rect2d(0, 0, 60, 40), cv::Size(60, 40),
+                                     ResampleFilter::kBicubic),
+                     image, cv::NORM_INF),
+            0);
+  // A constant stays constant under both filters, shrinking or enlarging (weights sum to 1).
+  const cv::Mat grey(50, 70, CV_8UC3, cv::Scalar(90, 140, 200));
+  for (const ResampleFilter filter : {ResampleFilter::kBicubic, ResampleFilter::kLanczos})
+    for (const cv::Size size : {cv::Size(16, 16), cv::Size(200, 90)})
+      EXPECT_EQ(cv::norm(ResampleLikePil(grey, cv::Rect2d(3.5, 2.25, 40, 30), size, filter),
+                         cv::Mat(size, CV_8UC3, cv::Scalar(90, 140, 200)), cv::NORM_INF),
+                0);
+  // Shrinking a one-pixel checkerboard by 4x averages it (the kernel widens with the factor)
+  // instead of picking samples as a fixed-width kernel would.
+  cv::Mat checker(64, 64, CV_8UC1);
+  for (int y = 0; y < 64; ++y)
+    for (int x = 0; x < 64; ++x) checker.at<uint8_t>(y, x) = ((x + y) % 2) ? 255 : 0;
+  const cv::Mat small = ResampleLikePil(checker, cv::Rect2d(0, 0, 64, 64), cv::Size(16, 16),
+                                        ResampleFilter::kLanczos);
+  double lo, hi;
+  cv::minMaxLoc(small(cv::Rect(2, 2, 12, 12)), &lo, &hi);
+  EXPECT_GE(lo, 120);
+  EXPECT_LE(hi, 135);
+  EXPECT_THROW(
+      ResampleLikePil(image, cv::Rect2d(50, 0, 20, 10), cv::Size(8, 8), ResampleFilter::kBicubic),
+      std::logic_error);
+}
+
+TEST(ReducedDecode, ScaleKeepsEveryCropShrinkingAndFallsBackOffJpeg) {
+  EXPECT_EQ(ReducedDecodeScale({}, 256), 1);
+  EXPECT_EQ(ReducedDecodeScale({CropRect{0, 0, 511, 600}}, 256), 1);
+  EXPECT_EQ(ReducedDecodeScale({CropRect{0, 0, 512, 600}}, 256), 2);
+  EXPECT_EQ(ReducedDecodeScale({CropRect{0, 0, 1100, 1100}, CropRect{0, 0, 600, 2000}}, 256), 2);
+  EXPECT_EQ(ReducedDecodeScale({CropRect{0, 0, 1024, 1024}}, 256), 4);
+  EXPECT_EQ(ReducedDecodeScale({CropRect{0, 0, 9000, 9000}}, 256), 8);
+
+  test::TempDir dir;
+  cv::Mat image(301, 403, CV_8UC3);
+  cv::randu(image, 0, 256);
+  cv::GaussianBlur(image, image, cv::Size(0, 0), 3);
+  const std::string jpeg = dir.File("a.jpg"), png = dir.File("a.png");
+  WriteJpegAtomically(jpeg, image, 95);
+  ASSERT_TRUE(cv::imwrite(png, image));
+  // libjpeg's scaled output is ceil(size / scale); the full size comes from the header.
+  const DecodedSource half = DecodeForCrops(jpeg, 2);
+  EXPECT_EQ(half.scale, 2);
+  EXPECT_EQ(half.pixels.size(), cv::Size(202, 151));
+  EXPECT_EQ(half.full_width, 403);
+  EXPECT_EQ(half.full_height, 301);
+  EXPECT_EQ(half.transposed.size(), cv::Size(151, 202));
+  // A crop from the half-size decode is close to the same crop from full size.
+  const DecodedSource full = DecodeForCrops(jpeg, 1);
+  const CropRect rect{7, 3, 7 + 290, 3 + 290};
+  cv::Mat difference;
+  cv::absdiff(PrepareCrop(half, rect, 90, 128), PrepareCrop(full, rect, 90, 128), difference);
+  EXPECT_LT(cv::mean(difference)[0], 1.5);
+  // Other formats decode at full size whatever the request.
+  const DecodedSource from_png = DecodeForCrops(png, 4);
+  EXPECT_EQ(from_png.scale, 1);
+  EXPECT_EQ(from_png.pixels.size(), image.size());
+  EXPECT_THROW(DecodeForCrops(dir.File("missing.jpg"), 1), DataError);
+  WriteFileAtomically(dir.File("garbage.jpg"), "\xFF\xD8\xFF not a JPEG");
+  EXPECT_TRUE(DecodeForCrops(dir.File("garbage.jpg"), 2).pixels.empty());
+}
+
+TEST(EncodeJpeg, RoundTripsWithinQualityNoiseAndRejectsBadInput) {
+  // Left half blue, right half red (BGR): the channel order survives the round trip.
+  cv::Mat image(64, 48, CV_8UC3, cv::Scalar(200, 30, 20));
+  image(cv::Rect(24, 0, 24, 64)).setTo(cv::Scalar(20, 30, 200));
+  const std::string bytes = EncodeJpeg(image, 95);
+  const cv::Mat decoded = cv::imdecode(
+      cv::Mat(1, static_cast<int>(bytes.size()), CV_8U, const_cast<char*>(bytes.data())),
+      cv::IMREAD_COLOR);
+  ASSERT_EQ(decoded.size(), image.size());
+  for (const cv::Point at : {cv::Point(8, 32), cv::Point(40, 32)})
+    for (int c = 0; c < 3; ++c)
+      EXPECT_NEAR(decoded.at<cv::Vec3b>(at)[c], image.at<cv::Vec3b>(at)[c], 4) << at << c;
+  EXPECT_THROW(EncodeJpeg(image, 0), std::logic_error);
+  EXPECT_THROW(EncodeJpeg(cv::Mat(8, 8, CV_8UC1), 90), std::logic_error);
 }
 
 TEST(CropFileStem, NamedByWhatTheCropIsNotByIds) {

@@ -302,9 +302,12 @@ TEST(Workflow, ShippedWorkflowsValidate) {
     if (entry.path().extension() != ".yaml") continue;
     const test::CommandResult r = RunStage("run", {entry.path().string(), "--dry-run"});
     EXPECT_EQ(r.exit_code, 0) << entry.path() << ": " << r.output;
-    // Out of date from ingest on in a fresh XVC_WORK; the demo's own folder may be done already.
-    EXPECT_TRUE(r.output.find(" ingest (no catalogue yet):") != std::string::npos ||
-                r.output.find("every step tracked per unit is up to date") != std::string::npos)
+    // Out of date from ingest on in a fresh XVC_WORK; the demo's own folder may be done already,
+    // or partly (a stage whose configuration changed since the demo ran).
+    EXPECT_TRUE(
+        r.output.find(" ingest (no catalogue yet):") != std::string::npos ||
+        r.output.find("every step tracked per unit is up to date") != std::string::npos ||
+        (entry.path().stem() == "demo" && r.output.find(" units pending):") != std::string::npos))
         << r.output;
     ++checked;
   }

@@ -15,6 +15,7 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include "cropping/correspondence.h"
+#include "cropping/extract.h"
 #include "cropping/tracks.h"
 #include "stages/runtime/catalogue.h"
 #include "stages/runtime/crops_stages.h"
@@ -254,6 +255,85 @@ TEST(RealPhotos, ExifOrientationIsIgnoredLikeColmap) {
     EXPECT_NE(cp.reason, "image size disagrees with the catalogue");
   }
   EXPECT_GE(tagged_pairs, 1) << "the tagged photo is in no selected pair";
+}
+
+// naver/croco's extractor decodes with PIL and resizes with PIL's filters. On the real photos,
+// xvc's crops cut from full-size pixels equal PIL's crop + resize of the same file to within one
+// grey level (written losslessly here; in practice bit for bit), those cut from a half-size decode
+// (libjpeg's scaled DCT) stay within about a grey level on average, and the JPEGs xvc-extract
+// writes stay within JPEG noise.
+const char* kPilComparison = R"py(
+import sys, numpy as np
+from PIL import Image
+from bench_extract_peer import reference_crop
+exact, reduced = [], []
+for line in open(sys.argv[1]).read().splitlines():
+    png, photo, l, t, r, b, rot, scale = line.split('|')
+    ref = np.asarray(reference_crop(Image.open(photo).convert('RGB'), tuple(map(int, (l, t, r, b))), int(rot)), np.int16)
+    ours = np.asarray(Image.open(png).convert('RGB'), np.int16)
+    (exact if scale == '1' else reduced).append(np.abs(ours - ref))
+d = np.stack(exact)
+print('full-size decode: %d crops, max |diff| %d, equal %.4f, mean %.4f' % (len(exact), d.max(), (d == 0).mean(), d.mean()))
+print('half-size decode: %d crops, mean |diff| %.3f, worst crop mean %.3f' % (len(reduced), np.mean([x.mean() for x in reduced]), max(x.mean() for x in reduced)))
+assert d.max() <= 1 and (d == 0).mean() >= 0.99, 'full-size crops differ from PIL'
+# libjpeg's scaled DCT is a different low-pass from PIL's Lanczos on the full pixels: about one
+# grey level on native-resolution photos (see docs/benchmarks.md; --full-decode avoids it).
+assert np.mean([x.mean() for x in reduced]) <= 1.5 and max(x.mean() for x in reduced) <= 2.5, 'half-size decode drifts from PIL'
+)py";
+
+TEST(RealPhotos, CropsEqualNaverCrocosPilResizeAndExtractionStaysWithinJpegNoise) {
+  test::TempDir dir;
+  const std::string root =
+      test::SourceDir() + "/tests/fixtures/real-photos/megadepth-layout/0001/images";
+  std::string listing;
+  int k = 0;
+  for (const auto& entry : fs::directory_iterator(root)) {
+    const std::string photo = entry.path().string();
+    for (int scale : {1, 2}) {
+      const DecodedSource source = DecodeForCrops(photo, scale);
+      ASSERT_EQ(source.scale, scale) << photo;
+      const int side_short = std::min(source.full_width, source.full_height);
+      // Small (bicubic), large (Lanczos) and rotated crops; the half-size ones at least 512 px.
+      for (const auto& [share, rotation] :
+           std::vector<std::pair<double, int>>{{0.3, 0}, {0.6, 0}, {0.75, 90}, {0.9, 180}}) {
+        const int side = static_cast<int>(share * side_short);
+        if (scale == 2 && side < 512) continue;
+        const CropRect rect{k % 37, k % 23, k % 37 + side, k % 23 + side};
+        const std::string png = dir.File("crop" + std::to_string(k++) + ".png");
+        ASSERT_TRUE(cv::imwrite(png, PrepareCrop(source, rect, rotation, 256)));
+        listing += png + "|" + photo + "|" + std::to_string(rect.left) + "|" +
+                   std::to_string(rect.top) + "|" + std::to_string(rect.right) + "|" +
+                   std::to_string(rect.bottom) + "|" + std::to_string(rotation) + "|" +
+                   std::to_string(scale) + "\n";
+      }
+    }
+  }
+  test::WriteText(dir.File("crops.txt"), listing);
+  test::WriteText(dir.File("compare.py"), kPilComparison);
+  const std::string python = "PYTHONPATH='" + test::SourceDir() + "/bench' /usr/bin/python3 ";
+  test::CommandResult r = test::RunCommand(python + "'" + dir.File("compare.py") + "' '" +
+                                           dir.File("crops.txt") + "' 2>&1");
+  std::printf("[figures] against PIL on the real photos: %s", r.output.c_str());
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+
+  // The stage: every pair of the ten photos, 8 crops each, half the photos with crops large
+  // enough to decode at half size; JPEG quality 95 against PIL's unencoded crops.
+  const std::string crops_file = dir.File("crops_release.txt");
+  const std::string script = test::SourceDir() + "/bench/bench_extract_peer.py";
+  r = test::RunCommand("/usr/bin/python3 '" + script + "' make-crops --root '" + root +
+                       "' --out '" + crops_file + "' --large-share 0.5 2>&1");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const std::string catalogue = dir.File("catalogue.sqlite");
+  r = test::RunStage("import-crops", {"--catalogue", catalogue, "--crops", crops_file, "--dataset",
+                                      "photos", "--root", root});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  r = test::RunStage("extract", {"--catalogue", catalogue, "--out", dir.File("crops")});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("360 crop pairs written of 360 crops"), std::string::npos) << r.output;
+  r = test::RunCommand("/usr/bin/python3 '" + script + "' compare --catalogue '" + catalogue +
+                       "' --root '" + root + "' --max-mean 1.5 2>&1");
+  std::printf("[figures] xvc-extract JPEGs against PIL's crops: %s", r.output.c_str());
+  EXPECT_EQ(r.exit_code, 0) << r.output;
 }
 
 }  // namespace
