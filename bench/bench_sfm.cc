@@ -1,14 +1,19 @@
 // Scale figures for the SfM path: the COLMAP reader (binary and text) on a model with 1M points,
 // and ball-occlusion visibility of 1M points in 1,000 images; wall time and peak memory of each.
 //
-//   build/bench/bench_sfm [--points 1000000] [--images 1000] [--skip-text]
+//   build/bench/bench_sfm [--points 1000000] [--images 1000] [--skip-text] [--peer]
+//   [--no-visibility]
+// --peer: in the same run, COLMAP's own programs on the same binary model, each a fresh process
+// timed from outside like xvc's reader: `colmap model_analyzer` (reads the model, prints its
+// statistics) against xvc's read, and `colmap model_converter --output_type BIN` (reads and writes
+// it) against xvc's read + WriteColmapBinary.
 // Points lie on the surfaces of a synthetic room (so that occlusion is real); cameras follow the
 // room's camera loop; each point is observed by 3 images in the model (tracks), as an SfM model
 // would.
 #include <CLI/CLI.hpp>
 #include <cstdio>
-#include <filesystem>
 #include <cstdlib>
+#include <filesystem>
 #include <random>
 
 #include "bench/bench_util.h"
@@ -29,16 +34,31 @@ int main(int argc, char** argv) {
   app.add_option("--images", num_images);
   app.add_option("--dir", dir, "Scratch folder for the model files");
   app.add_flag("--skip-text", skip_text, "Only the binary model");
-  std::string read_only;
-  app.add_option("--read", read_only, "Internal: read this model folder in a fresh process and report");
+  bool peer = false, no_visibility = false;
+  app.add_flag("--peer", peer,
+               "Also time COLMAP's model_analyzer and model_converter on the model");
+  app.add_flag("--no-visibility", no_visibility, "Skip the ball-visibility part");
+  std::string read_only, convert_to;
+  app.add_option("--read", read_only,
+                 "Internal: read this model folder in a fresh process and report");
+  app.add_option("--convert-to", convert_to,
+                 "Internal: with --read, also write the model as binary here");
   CLI11_PARSE(app, argc, argv);
   if (!read_only.empty()) {
     ColmapModel model;
     const bool binary = fs::exists(read_only + "/points3D.bin");
     const double seconds = bench::Seconds([&] { model = ReadColmapModel(read_only); });
-    std::printf("%s: %.2f s (%.2f M points/s), %zu points, %zu images, peak RSS of the reading process %.0f MiB\n",
-                binary ? "ReadColmapBinary" : "ReadColmapText", seconds, model.points.size() / seconds / 1e6,
-                model.points.size(), model.images.size(), bench::PeakRssMiB());
+    std::printf(
+        "%s: %.2f s (%.2f M points/s), %zu points, %zu images, peak RSS of the reading process "
+        "%.0f MiB\n",
+        binary ? "ReadColmapBinary" : "ReadColmapText", seconds,
+        model.points.size() / seconds / 1e6, model.points.size(), model.images.size(),
+        bench::PeakRssMiB());
+    if (!convert_to.empty()) {
+      fs::create_directories(convert_to);
+      std::printf("WriteColmapBinary: %.2f s\n",
+                  bench::Seconds([&] { WriteColmapBinary(convert_to, model); }));
+    }
     return 0;
   }
 
@@ -111,7 +131,42 @@ int main(int argc, char** argv) {
   // Each reader in a fresh process, so that its peak memory is its own.
   const std::string self = fs::read_symlink("/proc/self/exe").string();
   std::fflush(stdout);
-  if (std::system((self + " --read " + dir + "/bin").c_str()) != 0) return 1;
+  auto run = [](const std::string& command) {
+    std::fflush(stdout);
+    const double seconds = bench::Seconds([&] {
+      if (std::system(command.c_str()) != 0) {
+        std::fprintf(stderr, "failed: %s\n", command.c_str());
+        std::exit(1);
+      }
+    });
+    return seconds;
+  };
+  const double xvc_read = run(self + " --read " + dir + "/bin");
+  std::printf("  xvc read, whole process: %.2f s\n", xvc_read);
+  if (peer) {
+    const std::string colmap = "colmap";
+    const double analyzer = run(colmap + " model_analyzer --path " + dir + "/bin > /dev/null 2>&1");
+    std::printf("  colmap model_analyzer, whole process: %.2f s -> xvc read is %.2fx as fast\n",
+                analyzer, analyzer / xvc_read);
+    const double xvc_convert =
+        run(self + " --read " + dir + "/bin --convert-to " + dir + "/xvc-out");
+    fs::create_directories(dir + "/colmap-out");
+    const double converter =
+        run(colmap + " model_converter --input_path " + dir + "/bin --output_path " + dir +
+            "/colmap-out --output_type BIN > /dev/null 2>&1");
+    std::printf(
+        "  read + write binary, whole process: xvc %.2f s, colmap model_converter %.2f s -> "
+        "%.2fx\n",
+        xvc_convert, converter, converter / xvc_convert);
+    const ColmapModel ours = ReadColmapBinary(dir + "/xvc-out"),
+                      theirs = ReadColmapBinary(dir + "/colmap-out");
+    std::printf(
+        "  converted models agree: %s (%zu and %zu points)\n",
+        ours.points.size() == theirs.points.size() && ours.images.size() == theirs.images.size()
+            ? "same counts"
+            : "COUNTS DIFFER",
+        ours.points.size(), theirs.points.size());
+  }
   ColmapModel read;
   if (!skip_text) {
     read = ReadColmapBinary(dir + "/bin");
@@ -121,6 +176,7 @@ int main(int argc, char** argv) {
   }
   read = ColmapModel();
   fs::remove_all(dir);
+  if (no_visibility) return 0;
 
   BallVisibilityOptions options;
   double radius = 0;

@@ -1,10 +1,13 @@
 #include "geometry/colmap.h"
 
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <filesystem>
 #include <iomanip>
 #include <sstream>
+#include <utility>
+#include <vector>
 
 #include "geometry/error.h"
 #include "geometry/file_util.h"
@@ -79,6 +82,15 @@ int64_t ToInt(const std::string& token, const std::string& path, int line, const
 }
 
 // ---- binary ----
+
+// Inserts `value` under `id`, hinting the end (COLMAP's files are usually in id order, which makes
+// this constant time); false when the id is already there.
+template <typename Map, typename Value>
+bool InsertById(Map* map, typename Map::key_type id, Value&& value) {
+  const size_t before = map->size();
+  map->emplace_hint(map->end(), id, std::forward<Value>(value));
+  return map->size() != before;
+}
 
 class BinaryReader {
  public:
@@ -161,7 +173,7 @@ ColmapModel ReadColmapText(const std::string& dir) {
       camera.intrinsics = MakeIntrinsics(tokens[1], ToInt(tokens[2], t.path, number, "width"),
                                          ToInt(tokens[3], t.path, number, "height"), params, t.path,
                                          LineLocation(number));
-      if (!model.cameras.emplace(camera.camera_id, camera).second)
+      if (!InsertById(&model.cameras, camera.camera_id, std::move(camera)))
         throw DataError(t.path, LineLocation(number), "camera id " + tokens[0] + " appears twice");
     }
   }
@@ -198,7 +210,7 @@ ColmapModel ReadColmapText(const std::string& dir) {
                                     ParseNumber(values[k + 1], t.path, points_line, "y"));
         image.point3d_ids.push_back(ToInt(values[k + 2], t.path, points_line, "point3D id"));
       }
-      if (!model.images.emplace(image.image_id, image).second)
+      if (!InsertById(&model.images, image.image_id, std::move(image)))
         throw DataError(t.path, LineLocation(number), "image id " + tokens[0] + " appears twice");
     }
   }
@@ -226,7 +238,7 @@ ColmapModel ReadColmapText(const std::string& dir) {
             static_cast<uint32_t>(ToInt(tokens[k], path, number, "image id")),
             static_cast<uint32_t>(ToInt(tokens[k + 1], path, number, "point2D index")));
       }
-      if (!model.points.emplace(point.point3d_id, point).second)
+      if (!InsertById(&model.points, point.point3d_id, std::move(point)))
         throw DataError(path, LineLocation(number), "point3D id " + tokens[0] + " appears twice");
     }
   }
@@ -255,7 +267,7 @@ ColmapModel ReadColmapBinary(const std::string& dir) {
       camera.intrinsics =
           MakeIntrinsics(info->name, static_cast<int64_t>(width), static_cast<int64_t>(height),
                          params, in.path(), ByteLocation(at));
-      if (!model.cameras.emplace(camera.camera_id, camera).second)
+      if (!InsertById(&model.cameras, camera.camera_id, std::move(camera)))
         throw DataError(in.path(), ByteLocation(at),
                         "camera id " + std::to_string(camera.camera_id) + " appears twice");
     }
@@ -285,7 +297,7 @@ ColmapModel ReadColmapBinary(const std::string& dir) {
         const uint64_t id = in.Read<uint64_t>("a point3D id");
         image.point3d_ids.push_back(id == UINT64_MAX ? -1 : static_cast<int64_t>(id));
       }
-      if (!model.images.emplace(image.image_id, image).second)
+      if (!InsertById(&model.images, image.image_id, std::move(image)))
         throw DataError(in.path(), ByteLocation(at),
                         "image id " + std::to_string(image.image_id) + " appears twice");
     }
@@ -306,11 +318,12 @@ ColmapModel ReadColmapBinary(const std::string& dir) {
       point.error = in.Read<double>("an error");
       const uint64_t length = in.Read<uint64_t>("a track length");
       in.CheckCount(length, 8, "track elements");
+      point.track.reserve(length);
       for (uint64_t k = 0; k < length; ++k) {
         const uint32_t image_id = in.Read<uint32_t>("a track image id");
         point.track.emplace_back(image_id, in.Read<uint32_t>("a track point2D index"));
       }
-      if (!model.points.emplace(point.point3d_id, point).second)
+      if (!InsertById(&model.points, point.point3d_id, std::move(point)))
         throw DataError(in.path(), ByteLocation(at),
                         "point3D id " + std::to_string(point.point3d_id) + " appears twice");
     }
@@ -328,28 +341,48 @@ ColmapModel ReadColmapModel(const std::string& dir) {
 }
 
 void ValidateColmapModel(const ColmapModel& model, const std::string& dir) {
-  auto check_magnitude = [&](const Eigen::Vector3d& v, const std::string& what) {
+  // The message is built only for an offending value (a string per point is a large model's cost).
+  auto check_magnitude = [&](const Eigen::Vector3d& v, const auto& what) {
     for (int k = 0; k < 3; ++k) {
       if (!(std::abs(v[k]) <= kMaxSceneCoordinate)) {
         std::ostringstream text;
-        text << what << ": coordinate " << v[k] << " is beyond +-" << kMaxSceneCoordinate
+        text << what() << ": coordinate " << v[k] << " is beyond +-" << kMaxSceneCoordinate
              << " (a corrupt value? scene coordinates of that size break the spatial indexes)";
         throw DataError(dir, "", text.str());
       }
     }
   };
-  for (const auto& [id, point] : model.points)
-    check_magnitude(point.xyz, "point3D " + std::to_string(id));
-  for (const auto& [id, image] : model.images)
-    check_magnitude(image.cam_from_world.translation,
-                    "image " + std::to_string(id) + " (" + image.name + ") translation");
+  for (const auto& entry : model.points)
+    check_magnitude(entry.second.xyz, [&] { return "point3D " + std::to_string(entry.first); });
+  for (const auto& entry : model.images)
+    check_magnitude(entry.second.cam_from_world.translation, [&] {
+      return "image " + std::to_string(entry.first) + " (" + entry.second.name + ") translation";
+    });
+  // Every observed point must exist: one map lookup per observation is most of a large model's
+  // read time, so the ids go into a bitmap (ids up to 64x the count, the usual case) or a sorted
+  // vector.
+  uint64_t max_id = 0;
+  for (const auto& entry : model.points) max_id = std::max(max_id, entry.first);
+  const bool use_bitmap = max_id / 64 <= model.points.size() + 1024;
+  std::vector<uint64_t> bitmap(use_bitmap ? max_id / 64 + 1 : 0, 0), sorted_ids;
+  if (use_bitmap) {
+    for (const auto& entry : model.points)
+      bitmap[entry.first >> 6] |= uint64_t{1} << (entry.first & 63);
+  } else {
+    sorted_ids.reserve(model.points.size());
+    for (const auto& entry : model.points) sorted_ids.push_back(entry.first);  // map order: sorted
+  }
+  auto has_point = [&](uint64_t id) {
+    if (use_bitmap) return id <= max_id && ((bitmap[id >> 6] >> (id & 63)) & 1) != 0;
+    return std::binary_search(sorted_ids.begin(), sorted_ids.end(), id);
+  };
   for (const auto& [id, image] : model.images) {
     if (!model.cameras.count(image.camera_id))
       throw DataError(dir, "",
                       "image " + std::to_string(id) + " (" + image.name + ") uses camera " +
                           std::to_string(image.camera_id) + ", which the model does not have");
     for (int64_t point : image.point3d_ids) {
-      if (point >= 0 && !model.points.count(static_cast<uint64_t>(point)))
+      if (point >= 0 && !has_point(static_cast<uint64_t>(point)))
         throw DataError(dir, "",
                         "image " + std::to_string(id) + " (" + image.name + ") observes point3D " +
                             std::to_string(point) + ", which the model does not have");
@@ -410,6 +443,13 @@ void WriteColmapBinary(const std::string& dir, const ColmapModel& model) {
     Append<uint64_t>(&cameras, camera.intrinsics.height);
     for (double p : camera.intrinsics.params) Append<double>(&cameras, p);
   }
+  // Sized up front: a large model's strings would otherwise be copied as they grow.
+  size_t images_bytes = 8, points_bytes = 8;
+  for (const auto& [id, image] : model.images)
+    images_bytes += 4 + 56 + 4 + image.name.size() + 1 + 8 + 24 * image.points2d.size();
+  for (const auto& [id, point] : model.points) points_bytes += 43 + 8 + 8 * point.track.size();
+  images.reserve(images_bytes);
+  points.reserve(points_bytes);
   Append<uint64_t>(&images, model.images.size());
   for (const auto& [id, image] : model.images) {
     Append<uint32_t>(&images, id);
