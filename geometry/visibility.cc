@@ -62,6 +62,14 @@ VertexChunks::VertexChunks(const std::vector<Eigen::Vector3f>& vertices_in_world
     order[i] = coded[i].second;
     points[i] = vertices_in_world[coded[i].second];
   }
+  x.resize(points.size());
+  y.resize(points.size());
+  z.resize(points.size());
+  for (size_t i = 0; i < points.size(); ++i) {
+    x[i] = points[i].x();
+    y[i] = points[i].y();
+    z[i] = points[i].z();
+  }
   for (size_t begin = 0; begin < order.size(); begin += kChunkSize) {
     Eigen::AlignedBox3f box;
     for (size_t i = begin; i < std::min(order.size(), begin + kChunkSize); ++i)
@@ -140,29 +148,70 @@ std::vector<uint32_t> VisibleVertices(const EmbreeScene& scene, const VertexChun
     return false;
   };
 
+  // Per chunk: projection, frustum and depth tests, ray direction and end for every slot at once
+  // (plain loops over the coordinate arrays, which the compiler vectorises), then the survivors
+  // go into packets.
+  constexpr size_t kChunk = VertexChunks::kChunkSize;
+  alignas(64) float dir_x[kChunk], dir_y[kChunk], dir_z[kChunk], t_end[kChunk];
+  alignas(64) int32_t kind[kChunk];  // 0 outside, 1 cast a ray, 2 visible without one
+  const float r00 = rotation(0, 0), r01 = rotation(0, 1), r02 = rotation(0, 2);
+  const float r10 = rotation(1, 0), r11 = rotation(1, 1), r12 = rotation(1, 2);
+  const float r20 = rotation(2, 0), r21 = rotation(2, 1), r22 = rotation(2, 2);
+  const float t0 = translation.x(), t1 = translation.y(), t2 = translation.z();
+  const float c0 = center.x(), c1 = center.y(), c2 = center.z();
   for (size_t chunk = 0; chunk < chunks.boxes.size(); ++chunk) {
     if (outside(chunks.boxes[chunk])) continue;
-    const size_t end = std::min(chunks.points.size(), (chunk + 1) * VertexChunks::kChunkSize);
-    for (size_t slot = chunk * VertexChunks::kChunkSize; slot < end; ++slot) {
-      const Eigen::Vector3f& p_world = chunks.points[slot];
-      const Eigen::Vector3f p_cam = rotation * p_world + translation;
-      if (!(p_cam.z() > min_depth) || p_cam.z() > max_depth) continue;
-      const float inv_z = 1.0f / p_cam.z();
-      const float u = fx * p_cam.x() * inv_z + cx;
-      const float v = fy * p_cam.y() * inv_z + cy;
-      if (!(u >= u_min && u < u_max && v >= v_min && v < v_max)) continue;
-      const Eigen::Vector3f direction = p_world - center;
-      const float distance = direction.norm();
+    const size_t begin = chunk * kChunk;
+    const size_t n = std::min(chunks.points.size(), begin + kChunk) - begin;
+    const float* __restrict xs = chunks.x.data() + begin;
+    const float* __restrict ys = chunks.y.data() + begin;
+    const float* __restrict zs = chunks.z.data() + begin;
+    for (size_t i = 0; i < n; ++i) {
+      const float px = xs[i], py = ys[i], pz = zs[i];
+      const float cam_x = r00 * px + r01 * py + r02 * pz + t0;
+      const float cam_y = r10 * px + r11 * py + r12 * pz + t1;
+      const float cam_z = r20 * px + r21 * py + r22 * pz + t2;
+      const float inv_z = 1.0f / cam_z;
+      const float u = fx * cam_x * inv_z + cx;
+      const float v = fy * cam_y * inv_z + cy;
+      // Bitwise, not short-circuit, so that the loop has no branches to keep it scalar.
+      const int32_t inside = static_cast<int32_t>(cam_z > min_depth) & (cam_z <= max_depth) &
+                             (u >= u_min) & (u < u_max) & (v >= v_min) & (v < v_max);
+      const float dx = px - c0, dy = py - c1, dz = pz - c2;
+      const float distance = std::sqrt(dx * dx + dy * dy + dz * dz);
       const float tolerance = std::max(tol_abs, tol_rel * distance);
-      const uint32_t index = chunks.order[slot];
-      if (distance <= tolerance) {  // nothing can lie between the camera and the vertex
-        mark(index);
-        continue;
-      }
-      SetRayLane(&packet, lanes, center, direction,
-                 1.0f - tolerance / distance);  // direction is unnormalised: t = 1 at the vertex
+      dir_x[i] = dx;
+      dir_y[i] = dy;
+      dir_z[i] = dz;
+      // The direction is unnormalised: t = 1 at the vertex; the ray stops short by the tolerance.
+      t_end[i] = 1.0f - tolerance / distance;
+      // Nothing can lie between the camera and a vertex within the tolerance of it.
+      kind[i] = inside * (1 + static_cast<int32_t>(distance <= tolerance));
+    }
+    // Survivors listed without branches, then copied into packet lanes.
+    alignas(64) uint32_t cast[kChunk];
+    size_t num_cast = 0;
+    for (size_t i = 0; i < n; ++i) {
+      cast[num_cast] = static_cast<uint32_t>(i);
+      num_cast += kind[i] == 1;
+      if (kind[i] == 2) mark(chunks.order[begin + i]);
+    }
+    for (size_t j = 0; j < num_cast; ++j) {
+      const uint32_t i = cast[j];
+      packet.org_x[lanes] = c0;
+      packet.org_y[lanes] = c1;
+      packet.org_z[lanes] = c2;
+      packet.dir_x[lanes] = dir_x[i];
+      packet.dir_y[lanes] = dir_y[i];
+      packet.dir_z[lanes] = dir_z[i];
+      packet.tnear[lanes] = 0.0f;
+      packet.tfar[lanes] = t_end[i];
+      packet.time[lanes] = 0.0f;
+      packet.mask[lanes] = 0xFFFFFFFFu;
+      packet.id[lanes] = static_cast<unsigned>(lanes);
+      packet.flags[lanes] = 0;
       valid[lanes] = -1;
-      lane_vertex[lanes] = index;
+      lane_vertex[lanes] = chunks.order[begin + i];
       if (++lanes == 16) flush();
     }
   }

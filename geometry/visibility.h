@@ -48,6 +48,7 @@ struct VertexChunks {
   explicit VertexChunks(const std::vector<Eigen::Vector3f>& vertices_in_world);
   std::vector<uint32_t> order;             // original vertex index of each slot
   std::vector<Eigen::Vector3f> points;     // vertices in slot order
+  std::vector<float> x, y, z;              // the same, by coordinate (the projection vectorises)
   std::vector<Eigen::AlignedBox3f> boxes;  // one per chunk
 };
 
