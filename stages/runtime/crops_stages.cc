@@ -8,6 +8,7 @@
 #include <tbb/parallel_for.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <array>
 #include <atomic>
 #include <cerrno>
@@ -49,9 +50,17 @@ struct PairSkip {
 class SkipCounter {
  public:
   void Add(const std::string& unit, const PairSkip& skip) {
-    SPDLOG_WARN("{}: pair skipped: {} ({})", unit, skip.reason, skip.detail);
+    Log(unit, skip, "pair");
+    Count(skip.reason);
+  }
+  // The two halves of Add, for skips logged per one thing (an image) and counted per another (the
+  // crops it takes with it).
+  static void Log(const std::string& unit, const PairSkip& skip, const char* item) {
+    SPDLOG_WARN("{}: {} skipped: {} ({})", unit, item, skip.reason, skip.detail);
+  }
+  void Count(const std::string& reason, int n = 1) {
     std::lock_guard<std::mutex> lock(mutex_);
-    ++counts_[skip.reason];
+    counts_[reason] += n;
   }
   std::map<std::string, int> counts() const { return counts_; }
 
@@ -642,6 +651,8 @@ StageSummary RunExtract(const ExtractOptions& options, const CommonStageOptions&
         // the one task of its image).
         std::vector<std::array<uint8_t, 2>> state(crops.size(), {0, 0});
         std::vector<uint8_t> outside(crops.size(), 0);
+        std::vector<std::string> failure(crops.size());  // why an image of the crop failed
+        std::mutex failure_mutex;
         Progress progress("extract " + unit.name + " images", static_cast<int64_t>(order.size()),
                           common.progress);
         tbb::parallel_for(
@@ -652,8 +663,12 @@ StageSummary RunExtract(const ExtractOptions& options, const CommonStageOptions&
                 const ImageRecord& image = images.at(order[g]);
                 const std::vector<Half>& halves = halves_of.at(order[g]);
                 auto fail_all = [&](const std::string& reason, const std::string& detail) {
-                  skips.Add(unit.name, {reason, detail});
-                  for (const Half& h : halves) state[h.crop][h.side] = 2;
+                  SkipCounter::Log(unit.name, {reason, detail}, "image");
+                  for (const Half& h : halves) {
+                    state[h.crop][h.side] = 2;
+                    std::lock_guard<std::mutex> lock(failure_mutex);
+                    failure[h.crop] = reason;  // counted per crop below
+                  }
                 };
                 const std::string path = (fs::path(dataset.root) / image.path).string();
                 std::vector<CropRect> rects;
@@ -709,7 +724,9 @@ StageSummary RunExtract(const ExtractOptions& options, const CommonStageOptions&
             ++written;
             continue;
           }
-          if (outside[k])
+          if (!failure[k].empty())
+            skips.Count(failure[k]);
+          else if (outside[k])
             skips.Add(unit.name,
                       {"crop outside the image", "crop " + std::to_string(crops[k].crop_id)});
           for (int side : {0, 1})
@@ -727,11 +744,15 @@ StageSummary RunExtract(const ExtractOptions& options, const CommonStageOptions&
         for (const std::string& path :
              catalogue.WrittenFiles((out / "").string(), unit.dataset, unit.scene))
           if (!current.count(path)) stale.push_back(path);
+        // Recorded files that are not there (planned for crops that could not be cut) are only
+        // forgotten; the message counts what is removed.
+        const auto on_disk = std::count_if(
+            stale.begin(), stale.end(), [](const std::string& path) { return fs::exists(path); });
         const std::string text = std::to_string(written) + " crop pairs written of " +
                                  std::to_string(crops.size()) + " crops" +
-                                 (stale.empty() ? std::string()
-                                                : ", " + std::to_string(stale.size()) +
-                                                      " stale files of earlier runs removed");
+                                 (on_disk == 0 ? std::string()
+                                               : ", " + std::to_string(on_disk) +
+                                                     " stale files of earlier runs removed");
         return [crops = std::move(crops), stale = std::move(stale), text](Catalogue& c) {
           c.SetCropPaths(crops);
           for (const std::string& path : stale) fs::remove(path);
