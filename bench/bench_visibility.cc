@@ -83,7 +83,7 @@ int main(int argc, char** argv) {
     int lanes = 16;
     // Same packets as the stage forms: vertices in the chunks' (Morton) order.
     for (uint32_t slot = 0; slot < room.mesh.NumVertices(); ++slot) {
-      const Eigen::Vector3f& p = chunks->points[slot];
+      const Eigen::Vector3f p = chunks->Point(slot);
       const Eigen::Vector3f pc = rotation * p + translation;
       if (!(pc.z() > options.min_depth_m)) continue;
       const float u = camera.fx * pc.x() / pc.z() + camera.cx,

@@ -6,7 +6,6 @@
 #include <csetjmp>
 #include <cstdio>
 #include <cstdlib>
-#include <filesystem>
 #include <limits>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
@@ -153,9 +152,7 @@ namespace {
 DecodedSource Decode(const std::string& path, int scale) {
   XVC_CHECK(scale == 1 || scale == 2 || scale == 4 || scale == 8,
             "decode scale must be 1, 2, 4 or 8");
-  if (!std::filesystem::is_regular_file(path))
-    throw DataError(path, "", "missing or not a regular file");
-  const std::string data = ReadFileToString(path);
+  const std::string data = ReadFileToString(path);  // names a missing or irregular file
   const cv::Mat bytes(1, static_cast<int>(data.size()), CV_8U, const_cast<char*>(data.data()));
   DecodedSource source;
   // libjpeg scales only JPEGs; other formats keep full size (OpenCV would resize them instead).
@@ -195,8 +192,7 @@ DecodedSource Decode(const std::string& path, int scale) {
 
 DecodedSource DecodeForCrops(const std::string& path, int scale) {
   DecodedSource source = Decode(path, scale);
-  if (!source.pixels.empty() && source.pixels.depth() == CV_8U)
-    source.transposed = TransposePixels(source.pixels);
+  if (!source.pixels.empty()) source.transposed = TransposePixels(source.pixels);
   return source;
 }
 

@@ -5,9 +5,8 @@
 // reimplemented): cut the rectangle, resize to out_size x out_size with PIL's filters (Lanczos when
 // the area shrinks by more than 4x, else bicubic), then turn crop 2 counter-clockwise by its
 // rotation (a multiple of 90). Files are `<out>/<pair path>_1.jpg` and `_2.jpg`, listed one pair
-// path per line in
-// `<out>/listing.txt` under a "# pair_path" header, which is what CroCo's PairsDataset reads
-// (naver/croco numbers its pair paths; xvc names them, see CropFileStem).
+// path per line in `<out>/listing.txt` under a "# pair_path" header, which is what CroCo's
+// PairsDataset reads (naver/croco numbers its pair paths; xvc names them, see CropFileStem).
 
 #include <opencv2/core.hpp>
 #include <string>
@@ -51,9 +50,8 @@ struct DecodedSource {
 DecodedSource DecodeForCrops(const std::string& path, int scale);
 
 // PrepareCrop for a rectangle in full-resolution pixels on a DecodedSource: with scale 1 exactly
-// PrepareCrop; otherwise the rectangle maps to rect / scale (fractional) on the reduced pixels and
-// is resampled by an affine warp with the same interpolation rule (area averaging, then Lanczos,
-// when shrinking the area by more than 4x; else bicubic).
+// PrepareCrop (reading the source's transpose); otherwise the rectangle maps to rect / scale
+// (a fractional box) on the reduced pixels, resampled with the filter the full-size crop would get.
 cv::Mat PrepareCrop(const DecodedSource& source, const CropRect& rect, int rotation_deg,
                     int out_size);
 

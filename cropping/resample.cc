@@ -80,6 +80,16 @@ inline uint8_t Clip8(int32_t value) {
 
 constexpr int kChunk = 64;  // bytes of a row per multiply-add sweep
 
+// dst[0, n) = Clip8(rounding + sum over taps of weights[t] * sources[t][offset + i]), n <= kChunk.
+inline void MultiplyAddScalar(const uint8_t* const* sources, const int32_t* weights, int taps,
+                              int offset, int n, uint8_t* dst) {
+  int32_t acc[kChunk];
+  for (int i = 0; i < n; ++i) acc[i] = 1 << (kPrecisionBits - 1);
+  for (int t = 0; t < taps; ++t)
+    for (int i = 0; i < n; ++i) acc[i] += static_cast<int32_t>(sources[t][offset + i]) * weights[t];
+  for (int i = 0; i < n; ++i) dst[i] = Clip8(acc[i]);
+}
+
 // dst[0, 64) = Clip8(rounding + sum over taps of weights[t] * sources[t][offset + i]).
 #if defined(__AVX2__)
 // Eight 8-lane accumulators stay in registers across the taps (GCC does not keep a plain
@@ -108,18 +118,13 @@ inline void MultiplyAddChunk(const uint8_t* const* sources, const int32_t* weigh
 #else
 inline void MultiplyAddChunk(const uint8_t* const* sources, const int32_t* weights, int taps,
                              int offset, uint8_t* dst) {
-  int32_t acc[kChunk];
-  for (int i = 0; i < kChunk; ++i) acc[i] = 1 << (kPrecisionBits - 1);
-  for (int t = 0; t < taps; ++t)
-    for (int i = 0; i < kChunk; ++i)
-      acc[i] += static_cast<int32_t>(sources[t][offset + i]) * weights[t];
-  for (int i = 0; i < kChunk; ++i) dst[i] = Clip8(acc[i]);
+  MultiplyAddScalar(sources, weights, taps, offset, kChunk, dst);
 }
 #endif
 
 // out row r = sum over taps of kernel weights x rows of `in`: the vertical pass. Each output row
-// is one multiply-add sweep over contiguous input rows, which the compiler vectorises; the
-// horizontal pass runs it on the transposed image.
+// is a multiply-add sweep over contiguous input rows in 64-byte chunks; the horizontal pass runs
+// it on the transposed image.
 void VerticalPass(const cv::Mat& in, int row_offset, const Kernel& kernel, cv::Mat* out) {
   const int width = in.cols * in.channels();
   const int rows = static_cast<int>(kernel.first.size());
@@ -131,11 +136,7 @@ void VerticalPass(const cv::Mat& in, int row_offset, const Kernel& kernel, cv::M
     for (int t = 0; t < taps; ++t) sources[t] = in.ptr<uint8_t>(kernel.first[r] + t - row_offset);
     uint8_t* __restrict dst = out->ptr<uint8_t>(r);
     if (width < kChunk) {
-      int32_t acc[kChunk];
-      for (int i = 0; i < width; ++i) acc[i] = 1 << (kPrecisionBits - 1);
-      for (int t = 0; t < taps; ++t)
-        for (int i = 0; i < width; ++i) acc[i] += static_cast<int32_t>(sources[t][i]) * weights[t];
-      for (int i = 0; i < width; ++i) dst[i] = Clip8(acc[i]);
+      MultiplyAddScalar(sources.data(), weights, taps, 0, width, dst);
       continue;
     }
     // Whole chunks; the last one ends at the row's end and overlaps the one before (the same

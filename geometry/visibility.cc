@@ -57,23 +57,20 @@ VertexChunks::VertexChunks(const std::vector<Eigen::Vector3f>& vertices_in_world
   }
   tbb::parallel_sort(coded.begin(), coded.end());
   order.resize(coded.size());
-  points.resize(coded.size());
+  x.resize(coded.size());
+  y.resize(coded.size());
+  z.resize(coded.size());
   for (size_t i = 0; i < coded.size(); ++i) {
     order[i] = coded[i].second;
-    points[i] = vertices_in_world[coded[i].second];
-  }
-  x.resize(points.size());
-  y.resize(points.size());
-  z.resize(points.size());
-  for (size_t i = 0; i < points.size(); ++i) {
-    x[i] = points[i].x();
-    y[i] = points[i].y();
-    z[i] = points[i].z();
+    const Eigen::Vector3f& p = vertices_in_world[coded[i].second];
+    x[i] = p.x();
+    y[i] = p.y();
+    z[i] = p.z();
   }
   for (size_t begin = 0; begin < order.size(); begin += kChunkSize) {
     Eigen::AlignedBox3f box;
     for (size_t i = begin; i < std::min(order.size(), begin + kChunkSize); ++i)
-      box.extend(points[i]);
+      box.extend(Point(i));
     boxes.push_back(box);
   }
 }
@@ -96,8 +93,7 @@ std::vector<uint32_t> VisibleVertices(const EmbreeScene& scene, const VertexChun
   // order, which costs far less than sorting the Morton-ordered hits (measured: the sort was a
   // third of the stage's time).
   thread_local std::vector<uint64_t> bits;
-  if (bits.size() != (chunks.points.size() + 63) / 64)
-    bits.assign((chunks.points.size() + 63) / 64, 0);
+  if (bits.size() != (chunks.size() + 63) / 64) bits.assign((chunks.size() + 63) / 64, 0);
   size_t first_word = bits.size(), last_word = 0;
   size_t num_visible = 0;
   auto mark = [&](uint32_t index) {
@@ -162,7 +158,7 @@ std::vector<uint32_t> VisibleVertices(const EmbreeScene& scene, const VertexChun
   for (size_t chunk = 0; chunk < chunks.boxes.size(); ++chunk) {
     if (outside(chunks.boxes[chunk])) continue;
     const size_t begin = chunk * kChunk;
-    const size_t n = std::min(chunks.points.size(), begin + kChunk) - begin;
+    const size_t n = std::min(chunks.size(), begin + kChunk) - begin;
     const float* __restrict xs = chunks.x.data() + begin;
     const float* __restrict ys = chunks.y.data() + begin;
     const float* __restrict zs = chunks.z.data() + begin;
@@ -198,18 +194,7 @@ std::vector<uint32_t> VisibleVertices(const EmbreeScene& scene, const VertexChun
     }
     for (size_t j = 0; j < num_cast; ++j) {
       const uint32_t i = cast[j];
-      packet.org_x[lanes] = c0;
-      packet.org_y[lanes] = c1;
-      packet.org_z[lanes] = c2;
-      packet.dir_x[lanes] = dir_x[i];
-      packet.dir_y[lanes] = dir_y[i];
-      packet.dir_z[lanes] = dir_z[i];
-      packet.tnear[lanes] = 0.0f;
-      packet.tfar[lanes] = t_end[i];
-      packet.time[lanes] = 0.0f;
-      packet.mask[lanes] = 0xFFFFFFFFu;
-      packet.id[lanes] = static_cast<unsigned>(lanes);
-      packet.flags[lanes] = 0;
+      SetRayLane(&packet, lanes, center, Eigen::Vector3f(dir_x[i], dir_y[i], dir_z[i]), t_end[i]);
       valid[lanes] = -1;
       lane_vertex[lanes] = chunks.order[begin + i];
       if (++lanes == 16) flush();

@@ -46,9 +46,10 @@ struct FrameView {
 struct VertexChunks {
   static constexpr size_t kChunkSize = 256;
   explicit VertexChunks(const std::vector<Eigen::Vector3f>& vertices_in_world);
-  std::vector<uint32_t> order;             // original vertex index of each slot
-  std::vector<Eigen::Vector3f> points;     // vertices in slot order
-  std::vector<float> x, y, z;              // the same, by coordinate (the projection vectorises)
+  std::vector<uint32_t> order;  // original vertex index of each slot
+  std::vector<float> x, y, z;   // vertices in slot order, by coordinate (vectorises)
+  size_t size() const { return order.size(); }
+  Eigen::Vector3f Point(size_t slot) const { return {x[slot], y[slot], z[slot]}; }
   std::vector<Eigen::AlignedBox3f> boxes;  // one per chunk
 };
 

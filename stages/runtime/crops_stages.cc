@@ -624,7 +624,9 @@ StageSummary RunExtract(const ExtractOptions& options, const CommonStageOptions&
           int side;     // 0: crop 1 (image 1), 1: crop 2 (image 2, turned)
         };
         std::unordered_map<int64_t, std::vector<Half>> halves_of;
-        std::vector<int64_t> order;  // images in first-use order
+        std::vector<int64_t> order;                                   // images in first-use order
+        std::unordered_map<int64_t, size_t> slot_of_image;            // index into order
+        std::vector<std::array<size_t, 2>> image_slot(crops.size());  // per crop and side
         std::vector<std::string> stems(crops.size()), planned;
         for (size_t k = 0; k < crops.size(); ++k) {
           crops[k].path1.clear();
@@ -637,9 +639,10 @@ StageSummary RunExtract(const ExtractOptions& options, const CommonStageOptions&
           planned.push_back((out / stems[k]).string() + "_1.jpg");
           planned.push_back((out / stems[k]).string() + "_2.jpg");
           for (const auto& [side, image] : {std::pair{0, image1}, std::pair{1, image2}}) {
-            auto [it, added] = halves_of.try_emplace(image->image_id);
+            auto [it, added] = slot_of_image.try_emplace(image->image_id, order.size());
             if (added) order.push_back(image->image_id);
-            it->second.push_back({k, side});
+            halves_of[image->image_id].push_back({k, side});
+            image_slot[k][side] = it->second;
           }
         }
         {
@@ -647,12 +650,11 @@ StageSummary RunExtract(const ExtractOptions& options, const CommonStageOptions&
           catalogue.RecordWrittenFiles(unit.dataset, unit.scene, planned);
           transaction.Commit();
         }
-        // Per crop and side: 1 once its file is written, 2 when it cannot be (each slot is set by
-        // the one task of its image).
-        std::vector<std::array<uint8_t, 2>> state(crops.size(), {0, 0});
-        std::vector<uint8_t> outside(crops.size(), 0);
-        std::vector<std::string> failure(crops.size());  // why an image of the crop failed
-        std::mutex failure_mutex;
+        // Per crop and side: kWritten once its file is, kImageFailed or kOutside when it cannot be.
+        // Each slot, like each image's failure, is set only by the one task of its image.
+        enum : uint8_t { kPending, kWritten, kImageFailed, kOutside };
+        std::vector<std::array<uint8_t, 2>> state(crops.size(), {kPending, kPending});
+        std::vector<std::string> image_failure(order.size());  // the reason, counted per crop
         Progress progress("extract " + unit.name + " images", static_cast<int64_t>(order.size()),
                           common.progress);
         tbb::parallel_for(
@@ -664,11 +666,8 @@ StageSummary RunExtract(const ExtractOptions& options, const CommonStageOptions&
                 const std::vector<Half>& halves = halves_of.at(order[g]);
                 auto fail_all = [&](const std::string& reason, const std::string& detail) {
                   SkipCounter::Log(unit.name, {reason, detail}, "image");
-                  for (const Half& h : halves) {
-                    state[h.crop][h.side] = 2;
-                    std::lock_guard<std::mutex> lock(failure_mutex);
-                    failure[h.crop] = reason;  // counted per crop below
-                  }
+                  image_failure[g] = reason;
+                  for (const Half& h : halves) state[h.crop][h.side] = kImageFailed;
                 };
                 const std::string path = (fs::path(dataset.root) / image.path).string();
                 std::vector<CropRect> rects;
@@ -698,8 +697,7 @@ StageSummary RunExtract(const ExtractOptions& options, const CommonStageOptions&
                   const Half& h = halves[i];
                   const CropRecord& crop = crops[h.crop];
                   if (!rects[i].InsideImage(source.full_width, source.full_height)) {
-                    outside[h.crop] = 1;
-                    state[h.crop][h.side] = 2;
+                    state[h.crop][h.side] = kOutside;
                     continue;
                   }
                   const std::string file =
@@ -709,7 +707,7 @@ StageSummary RunExtract(const ExtractOptions& options, const CommonStageOptions&
                       PrepareCrop(source, rects[i], h.side == 0 ? 0 : crop.rotation_deg,
                                   options.size),
                       options.jpeg_quality);
-                  state[h.crop][h.side] = 1;
+                  state[h.crop][h.side] = kWritten;
                 }
               }
             });
@@ -718,19 +716,22 @@ StageSummary RunExtract(const ExtractOptions& options, const CommonStageOptions&
         for (size_t k = 0; k < crops.size(); ++k) {
           if (stems[k].empty()) continue;
           const std::string stem = (out / stems[k]).string();
-          if (state[k][0] == 1 && state[k][1] == 1) {
+          if (state[k][0] == kWritten && state[k][1] == kWritten) {
             crops[k].path1 = stem + "_1.jpg";
             crops[k].path2 = stem + "_2.jpg";
             ++written;
             continue;
           }
-          if (!failure[k].empty())
-            skips.Count(failure[k]);
-          else if (outside[k])
+          const int failed_side = state[k][0] == kImageFailed   ? 0
+                                  : state[k][1] == kImageFailed ? 1
+                                                                : -1;
+          if (failed_side >= 0)
+            skips.Count(image_failure[image_slot[k][failed_side]]);
+          else
             skips.Add(unit.name,
                       {"crop outside the image", "crop " + std::to_string(crops[k].crop_id)});
           for (int side : {0, 1})
-            if (state[k][side] == 1) fs::remove(stem + (side == 0 ? "_1.jpg" : "_2.jpg"));
+            if (state[k][side] == kWritten) fs::remove(stem + (side == 0 ? "_1.jpg" : "_2.jpg"));
         }
         progress.Finish();
         // Files this unit wrote earlier under `out` that no crop of it names any more (the crops
