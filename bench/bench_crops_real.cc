@@ -12,7 +12,7 @@
 #include <cstdio>
 
 #include "stages/runtime/catalogue.h"
-#include "stages/runtime/crops_stages.h"
+#include "stages/runtime/crops_stage.h"
 
 using namespace xvc;
 

@@ -1,7 +1,7 @@
 // xvc-crops: crop pairs for every selected pair (CroCo v2 Sec. 3.1, "Crop generation per pair").
 #include <spdlog/spdlog.h>
 
-#include "stages/runtime/crops_stages.h"
+#include "stages/runtime/crops_stage.h"
 #include "stages/runtime/json_text.h"
 
 int main(int argc, char** argv) {

@@ -2,8 +2,9 @@
 // family's precomputed-pair files, or the covisibility graph with N-view tuples (.npz).
 #include <spdlog/spdlog.h>
 
-#include "stages/runtime/crops_stages.h"
+#include "stages/runtime/crops_release_stage.h"
 #include "stages/runtime/pair_exports.h"
+#include "stages/runtime/stage.h"
 
 int main(int argc, char** argv) {
   using namespace xvc;

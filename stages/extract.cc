@@ -2,7 +2,7 @@
 // compares the files with the catalogue.
 #include <spdlog/spdlog.h>
 
-#include "stages/runtime/crops_stages.h"
+#include "stages/runtime/extract_stage.h"
 #include "stages/runtime/json_text.h"
 
 int main(int argc, char** argv) {

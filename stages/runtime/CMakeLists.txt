@@ -1,7 +1,9 @@
 xvc_add_library(NAME runtime
   SRCS
     catalogue.cc
-    crops_stages.cc
+    crops_release_stage.cc
+    crops_stage.cc
+    extract_stage.cc
     ingest_stage.cc
     manifest.cc
     merge.cc

@@ -20,7 +20,7 @@
 #include "geometry/pose.h"
 #include "pairing/overlap.h"
 #include "stages/runtime/catalogue.h"
-#include "stages/runtime/crops_stages.h"
+#include "stages/runtime/crops_stage.h"
 #include "stages/runtime/version.h"
 #include "tests/stages/pipeline_util.h"
 #include "tests/test_util.h"

@@ -18,7 +18,7 @@
 #include "cropping/extract.h"
 #include "cropping/tracks.h"
 #include "stages/runtime/catalogue.h"
-#include "stages/runtime/crops_stages.h"
+#include "stages/runtime/crops_stage.h"
 #include "stages/runtime/scene_tracks.h"
 #include "tests/stages/pipeline_util.h"
 #include "tests/test_util.h"

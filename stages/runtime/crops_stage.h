@@ -1,7 +1,6 @@
 #pragma once
-// The crop stages: xvc-crops (crop generation per selected pair), xvc-extract (256x256 JPEGs in
-// naver/croco's layout, plus a consistency check), xvc-export and xvc-import-crops (naver/croco's
-// crops_release.txt).
+// xvc-crops: crop generation per selected pair (grid of crops in image 1, the matching crop in
+// image 2 from mesh depth, SfM tracks or verified matches), and its evaluation on candidate pairs.
 
 #include <map>
 #include <nlohmann/json.hpp>
@@ -85,59 +84,5 @@ struct SceneCropEvaluation {
 // Pairs run in parallel on TBB's threads (limit them with tbb::global_control).
 SceneCropEvaluation EvaluateSceneCrops(Catalogue* catalogue, const SceneRecord& scene,
                                        const CropsStageOptions& options, double min_score);
-
-// ---- xvc-extract ----
-struct ExtractOptions {
-  std::string out;        // the output folder (CroCo's <Name>_crops); listing.txt goes here
-  int size = 256;         // output side in pixels
-  int jpeg_quality = 95;  // libjpeg quality
-  // Decode a JPEG at 1/2, 1/4 or 1/8 size (libjpeg's scaled inverse DCT) when every crop cut from
-  // it still shrinks from there (ReducedDecodeScale); false: always at full size.
-  bool reduced_decode = true;
-  std::string Check() const;
-  nlohmann::json ToJson() const;
-};
-StageSummary RunExtract(const ExtractOptions& options, const CommonStageOptions& common);
-
-// Writes this catalogue's part of <out>/listing.txt (its extracted crops under `out`, sorted by
-// pair path) to <out>/.xvc-listings/, then listing.txt as the sorted union of every catalogue's
-// part whose two files exist, under a file lock: shards and separate catalogues extracting into
-// one folder each add their crops. Returns the number of lines of listing.txt.
-int WriteListing(Catalogue* catalogue, const std::string& out, const std::string& dataset);
-
-struct ExtractionCheck {
-  int crops_extracted = 0;           // crops whose files the catalogue records under `out`
-  std::vector<std::string> missing;  // recorded in the catalogue, absent on disk
-  // Written by xvc for this catalogue (recorded in written_files) and named by no crop any more.
-  std::vector<std::string> orphaned;
-  // Neither named by a crop nor recorded as written: never removed, only reported.
-  std::vector<std::string> foreign;
-  std::vector<std::string> listing_problems;  // listing.txt lines that disagree with the files
-  bool ok() const { return missing.empty() && orphaned.empty() && listing_problems.empty(); }
-};
-// Compares the catalogue with the files under `out`; with `prune`, removes the orphans (and
-// nothing else: xvc removes only the files it recorded as written).
-ExtractionCheck CheckExtraction(Catalogue* catalogue, const std::string& out, bool prune);
-
-// ---- xvc-export / xvc-import-crops ----
-// Writes the crops of the selected pairs of `dataset` (all datasets when there is only one) as
-// naver/croco's crops_release.txt. Returns the number of crop lines.
-int ExportCropsRelease(Catalogue* catalogue, const std::string& dataset, const std::string& path);
-
-struct ImportCropsOptions {
-  std::string crops;    // the crops_release.txt
-  std::string dataset;  // the dataset name to create (kind crops-release)
-  std::string root;     // the dataset root the image paths are relative to
-  // A pair belongs to the scene named by the first `scene_depth` folders of its first image's
-  // path ("0000/images/x.jpg" -> "0000" at depth 1); 0 puts every pair in one scene "all".
-  int scene_depth = 1;
-  std::string Check() const;
-};
-struct ImportSummary {
-  int scenes = 0, pairs = 0, crops = 0, images = 0, images_missing = 0;
-  int headers_flipped = 0;  // headers naming a pair in the other order than its first header
-};
-// One transaction per scene; rerunning replaces the scenes it names.
-ImportSummary ImportCropsRelease(Catalogue* catalogue, const ImportCropsOptions& options);
 
 }  // namespace xvc
