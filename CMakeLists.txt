@@ -50,9 +50,12 @@ find_package(CLI11 QUIET)
 xvc_require(CLI11_FOUND "CLI11" libcli11-dev)
 find_package(ZLIB QUIET)
 xvc_require(ZLIB_FOUND "zlib (CRC-32 of the .npz exports)" zlib1g-dev)
-# libjpeg-turbo's own API for the crops' JPEGs (BGR rows in, no conversion copy).
+# libjpeg-turbo and libpng directly for xvc-extract's decoding and encoding (OpenCV's imgcodecs
+# loads GDAL and ~140 shared libraries at start-up), BGR rows without conversion copies.
 find_package(JPEG QUIET)
 xvc_require(JPEG_FOUND "libjpeg-turbo" libjpeg62-turbo-dev)
+find_package(PNG QUIET)
+xvc_require(PNG_FOUND "libpng" libpng-dev)
 # PCL's common/kdtree/search components need neither VTK nor MPI.
 find_package(PCL 1.12 QUIET COMPONENTS common kdtree search)
 xvc_require(PCL_FOUND "PCL" libpcl-dev)

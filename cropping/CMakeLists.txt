@@ -3,6 +3,8 @@ xvc_add_library(NAME cropping
     correspondence.cc
     crops.cc
     extract.cc
+    image_codec.cc
+    quarter_turns.cc
     resample.cc
     tracks.cc
-  DEPS xvc::geometry JPEG::JPEG Ceres::ceres opencv_core opencv_imgproc opencv_imgcodecs opencv_features2d opencv_calib3d)
+  DEPS xvc::geometry JPEG::JPEG PNG::PNG Ceres::ceres opencv_core opencv_imgproc opencv_imgcodecs opencv_features2d opencv_calib3d)

@@ -75,15 +75,6 @@ std::string CropOptions::Check() const {
   return text;
 }
 
-int SnapRotationDeg(double angle_deg) {
-  if (!std::isfinite(angle_deg)) return 0;
-  if (angle_deg >= -60 && angle_deg <= 60) return 0;
-  const long quarter = std::lround(angle_deg / 90.0);
-  return static_cast<int>(((quarter % 4) + 4) % 4) * 90;
-}
-
-int InverseQuarterTurn(int rotation_deg) { return (360 - SnapRotationDeg(rotation_deg)) % 360; }
-
 double EstimateInPlaneRotationDeg(const std::vector<Correspondence>& correspondences) {
   if (correspondences.size() < 3) return 0;
   std::vector<cv::Point2f> from, to;

@@ -3,17 +3,13 @@
 #include <algorithm>
 #include <charconv>
 #include <cmath>
-#include <csetjmp>
 #include <cstdio>
 #include <cstdlib>
 #include <limits>
-#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <sstream>
 
-// jpeglib.h needs <cstdio> before it.
-#include <jpeglib.h>
-
+#include "cropping/image_codec.h"
 #include "cropping/resample.h"
 #include "geometry/error.h"
 #include "geometry/file_util.h"
@@ -78,38 +74,6 @@ cv::Mat TurnCounterClockwise(cv::Mat image, int rotation_deg) {
   return image;
 }
 
-// The frame size from a JPEG's start-of-frame segment; false when there is none.
-bool JpegDimensions(const std::string& data, int* width, int* height) {
-  size_t at = 2;
-  while (at + 4 <= data.size()) {
-    if (static_cast<unsigned char>(data[at]) != 0xFF) return false;
-    const unsigned char marker = static_cast<unsigned char>(data[at + 1]);
-    if (marker == 0xFF) {  // fill byte
-      ++at;
-      continue;
-    }
-    if (marker == 0xD8 || (marker >= 0xD0 && marker <= 0xD7) || marker == 0x01) {
-      at += 2;
-      continue;
-    }
-    const size_t length =
-        (static_cast<unsigned char>(data[at + 2]) << 8) | static_cast<unsigned char>(data[at + 3]);
-    const bool frame =
-        marker >= 0xC0 && marker <= 0xCF && marker != 0xC4 && marker != 0xC8 && marker != 0xCC;
-    if (frame) {
-      if (at + 9 > data.size()) return false;
-      *height = (static_cast<unsigned char>(data[at + 5]) << 8) |
-                static_cast<unsigned char>(data[at + 6]);
-      *width = (static_cast<unsigned char>(data[at + 7]) << 8) |
-               static_cast<unsigned char>(data[at + 8]);
-      return *width > 0 && *height > 0;
-    }
-    if (marker == 0xD9 || marker == 0xDA || length < 2) return false;
-    at += 2 + length;
-  }
-  return false;
-}
-
 ResampleFilter CropFilter(const CropRect& rect, int out_size) {
   // naver/croco: Lanczos when the crop's area is more than 4x the output's, else bicubic.
   const double area_ratio = static_cast<double>(rect.width()) * rect.height() /
@@ -150,41 +114,15 @@ int ReducedDecodeScale(const std::vector<CropRect>& rects, int out_size) {
 namespace {
 
 DecodedSource Decode(const std::string& path, int scale) {
-  XVC_CHECK(scale == 1 || scale == 2 || scale == 4 || scale == 8,
-            "decode scale must be 1, 2, 4 or 8");
-  const std::string data = ReadFileToString(path);  // names a missing or irregular file
-  const cv::Mat bytes(1, static_cast<int>(data.size()), CV_8U, const_cast<char*>(data.data()));
+  // ReadFileToString names a missing or irregular file; libjpeg scales only JPEGs.
+  DecodedImage image = DecodeImageBgr(ReadFileToString(path), scale);
   DecodedSource source;
-  // libjpeg scales only JPEGs; other formats keep full size (OpenCV would resize them instead).
-  const bool jpeg = data.size() > 3 && static_cast<unsigned char>(data[0]) == 0xFF &&
-                    static_cast<unsigned char>(data[1]) == 0xD8 &&
-                    static_cast<unsigned char>(data[2]) == 0xFF;
-  source.scale = jpeg ? scale : 1;
-  int flags = cv::IMREAD_COLOR | cv::IMREAD_IGNORE_ORIENTATION;
-  if (source.scale == 2) flags = cv::IMREAD_REDUCED_COLOR_2 | cv::IMREAD_IGNORE_ORIENTATION;
-  if (source.scale == 4) flags = cv::IMREAD_REDUCED_COLOR_4 | cv::IMREAD_IGNORE_ORIENTATION;
-  if (source.scale == 8) flags = cv::IMREAD_REDUCED_COLOR_8 | cv::IMREAD_IGNORE_ORIENTATION;
-  source.pixels = cv::imdecode(bytes, flags);
-  if (source.pixels.empty()) return source;
-  if (source.scale == 1) {
-    source.full_width = source.pixels.cols;
-    source.full_height = source.pixels.rows;
-  } else {
-    // libjpeg's scaled output is ceil(full / scale); the header gives the full size exactly.
-    int width = 0, height = 0;
-    if (!JpegDimensions(data, &width, &height) ||
-        (width + source.scale - 1) / source.scale != source.pixels.cols ||
-        (height + source.scale - 1) / source.scale != source.pixels.rows) {
-      // Not the libjpeg scaling this assumes: decode at full size instead.
-      source.scale = 1;
-      source.pixels = cv::imdecode(bytes, cv::IMREAD_COLOR | cv::IMREAD_IGNORE_ORIENTATION);
-      source.full_width = source.pixels.cols;
-      source.full_height = source.pixels.rows;
-      return source;
-    }
-    source.full_width = width;
-    source.full_height = height;
-  }
+  source.pixels = std::move(image.bgr);
+  source.scale = image.scale;
+  source.full_width = image.full_width;
+  source.full_height = image.full_height;
+  source.error = std::move(image.error);
+  source.warning = std::move(image.warning);
   return source;
 }
 
@@ -222,67 +160,6 @@ cv::Mat PrepareCrop(const DecodedSource& source, const CropRect& rect, int rotat
       ResampleLikePil(window, box, cv::Size(out_size, out_size), CropFilter(rect, out_size),
                       transposed != nullptr ? &window_transposed : nullptr);
   return TurnCounterClockwise(resized, rotation_deg);
-}
-
-namespace {
-
-struct JpegErrorManager {
-  jpeg_error_mgr base;
-  std::jmp_buf jump;
-  char message[JMSG_LENGTH_MAX];
-};
-
-void JpegErrorExit(j_common_ptr info) {
-  auto* manager = reinterpret_cast<JpegErrorManager*>(info->err);
-  (*info->err->format_message)(info, manager->message);
-  std::longjmp(manager->jump, 1);
-}
-
-// libjpeg-turbo straight from OpenCV's BGR rows (no colour conversion copy), into memory.
-// Returns false with `error` set on failure. Only plain data lives across the setjmp.
-bool EncodeBgrJpeg(const cv::Mat& image, int quality, unsigned char** data, unsigned long* size,
-                   std::string* error) {
-  jpeg_compress_struct info;
-  JpegErrorManager manager;
-  info.err = jpeg_std_error(&manager.base);
-  manager.base.error_exit = JpegErrorExit;
-  if (setjmp(manager.jump)) {
-    *error = manager.message;
-    jpeg_destroy_compress(&info);
-    return false;
-  }
-  jpeg_create_compress(&info);
-  jpeg_mem_dest(&info, data, size);
-  info.image_width = static_cast<JDIMENSION>(image.cols);
-  info.image_height = static_cast<JDIMENSION>(image.rows);
-  info.input_components = 3;
-  info.in_color_space = JCS_EXT_BGR;
-  jpeg_set_defaults(&info);  // 4:2:0 chroma, as OpenCV's and PIL's encoders by default
-  jpeg_set_quality(&info, quality, TRUE);
-  jpeg_start_compress(&info, TRUE);
-  while (info.next_scanline < info.image_height) {
-    JSAMPROW row = const_cast<JSAMPROW>(image.ptr<uchar>(static_cast<int>(info.next_scanline)));
-    jpeg_write_scanlines(&info, &row, 1);
-  }
-  jpeg_finish_compress(&info);
-  jpeg_destroy_compress(&info);
-  return true;
-}
-
-}  // namespace
-
-std::string EncodeJpeg(const cv::Mat& image, int quality) {
-  XVC_CHECK(quality >= 1 && quality <= 100, "JPEG quality must be in 1-100");
-  XVC_CHECK(!image.empty() && image.depth() == CV_8U && image.channels() == 3,
-            "EncodeJpeg takes 8-bit BGR images");
-  unsigned char* data = nullptr;
-  unsigned long size = 0;
-  std::string error;
-  const bool ok = EncodeBgrJpeg(image, quality, &data, &size, &error);
-  std::string bytes = ok ? std::string(reinterpret_cast<const char*>(data), size) : std::string();
-  std::free(data);
-  if (!ok) throw std::runtime_error("JPEG encoding failed: " + error);
-  return bytes;
 }
 
 void WriteJpegAtomically(const std::string& path, const cv::Mat& image, int quality) {

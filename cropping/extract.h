@@ -13,6 +13,7 @@
 #include <vector>
 
 #include "cropping/crops.h"
+#include "cropping/image_codec.h"
 
 namespace xvc {
 
@@ -39,14 +40,16 @@ int ReducedDecodeScale(const std::vector<CropRect>& rects, int out_size);
 // A source image decoded for cropping. `scale` is what was applied: pixel (x, y) of `pixels`
 // covers [s x, s x + s) x [s y, s y + s) of the full-resolution image.
 struct DecodedSource {
-  cv::Mat pixels;      // BGR; empty when the file cannot be decoded
+  cv::Mat pixels;      // BGR; empty when the file cannot be decoded (`error` says why)
   cv::Mat transposed;  // TransposePixels(pixels), read by every crop's horizontal pass
   int scale = 1;
   int full_width = 0, full_height = 0;  // of the file, from its header
+  std::string error, warning;           // as DecodedImage's
 };
-// Decodes `path` (EXIF orientation ignored, as the catalogue's pixel coordinates are the file's)
-// at 1/scale through libjpeg's scaled inverse DCT when the file is a JPEG and scale > 1, else at
-// full size. Reads the file once. Throws DataError when it is not a regular file.
+// Decodes `path` with DecodeImageBgr (EXIF orientation ignored, as the catalogue's pixel
+// coordinates are the file's) at 1/scale through libjpeg's scaled inverse DCT when the file is a
+// JPEG and scale > 1, else at full size. Reads the file once. Throws DataError when it is not a
+// regular file; data that cannot be decoded give empty pixels and the reason in `error`.
 DecodedSource DecodeForCrops(const std::string& path, int scale);
 
 // PrepareCrop for a rectangle in full-resolution pixels on a DecodedSource: with scale 1 exactly
@@ -55,11 +58,8 @@ DecodedSource DecodeForCrops(const std::string& path, int scale);
 cv::Mat PrepareCrop(const DecodedSource& source, const CropRect& rect, int rotation_deg,
                     int out_size);
 
-// Baseline JPEG of an 8-bit BGR image (libjpeg-turbo, 4:2:0 chroma, its default tables scaled to
-// `quality`). Throws std::runtime_error with libjpeg's message on failure.
-std::string EncodeJpeg(const cv::Mat& image, int quality);
-
-// Encodes as JPEG and writes through a temporary file and a rename. Throws DataError on failure.
+// Encodes as JPEG (EncodeJpeg) and writes through a temporary file and a rename. Throws DataError
+// on failure.
 void WriteJpegAtomically(const std::string& path, const cv::Mat& image, int quality);
 
 // ---- crops_release.txt (naver/croco's datasets/crops/README.MD and load_crop_file) ----

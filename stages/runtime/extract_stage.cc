@@ -233,9 +233,11 @@ StageSummary RunExtract(const ExtractOptions& options, const CommonStageOptions&
                   continue;
                 }
                 if (source.pixels.empty()) {
-                  fail_all("unreadable image", path + ": cannot decode the image");
+                  fail_all("unreadable image", path + ": cannot decode the image: " + source.error);
                   continue;
                 }
+                if (!source.warning.empty())
+                  SPDLOG_WARN("{}: {}: decoded despite: {}", unit.name, path, source.warning);
                 if (image.width > 0 &&
                     (source.full_width != image.width || source.full_height != image.height)) {
                   fail_all("image size disagrees with the catalogue",

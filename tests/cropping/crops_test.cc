@@ -2,9 +2,12 @@
 #include "cropping/crops.h"
 
 #include <gtest/gtest.h>
+#include <png.h>
 
 #include <Eigen/Geometry>
 #include <cmath>
+#include <cstdio>
+#include <filesystem>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <random>
@@ -12,11 +15,15 @@
 
 #include "cropping/correspondence.h"
 #include "cropping/extract.h"
+#include "cropping/image_codec.h"
 #include "cropping/resample.h"
 #include "cropping/tracks.h"
 #include "geometry/error.h"
 #include "geometry/file_util.h"
 #include "tests/test_util.h"
+
+// jpeglib.h needs <cstdio> before it.
+#include <jpeglib.h>
 
 namespace xvc {
 namespace {
@@ -404,6 +411,205 @@ TEST(ReducedDecode, ScaleKeepsEveryCropShrinkingAndFallsBackOffJpeg) {
   EXPECT_THROW(DecodeForCrops(dir.File("missing.jpg"), 1), DataError);
   WriteFileAtomically(dir.File("garbage.jpg"), "\xFF\xD8\xFF not a JPEG");
   EXPECT_TRUE(DecodeForCrops(dir.File("garbage.jpg"), 2).pixels.empty());
+}
+
+// ---- DecodeImageBgr against cv::imdecode ----
+
+cv::Mat OpenCvDecode(const std::string& bytes, int flags) {
+  return cv::imdecode(
+      cv::Mat(1, static_cast<int>(bytes.size()), CV_8U, const_cast<char*>(bytes.data())),
+      flags | cv::IMREAD_IGNORE_ORIENTATION);
+}
+
+// Largest per-channel difference of two images of one size and type; -1 if they differ in that.
+int MaxDifference(const cv::Mat& a, const cv::Mat& b) {
+  if (a.size() != b.size() || a.type() != b.type()) return -1;
+  double most = 0;
+  cv::minMaxLoc(cv::Mat(cv::abs(a - b)).reshape(1), nullptr, &most);
+  return static_cast<int>(most);
+}
+
+// A PNG libpng writes from 8- or 16-bit rows: what OpenCV's encoder cannot make (palettes with
+// transparency, grey + alpha, 1-bit grey, Adam7 interlacing).
+std::string WritePng(int width, int height, int bit_depth, int color_type, bool interlaced,
+                     const std::vector<uint8_t>& samples, const std::vector<png_color>& palette,
+                     const std::vector<uint8_t>& palette_alpha) {
+  std::string bytes;
+  png_structp png = png_create_write_struct(PNG_LIBPNG_VER_STRING, nullptr, nullptr, nullptr);
+  png_infop info = png_create_info_struct(png);
+  png_set_write_fn(
+      png, &bytes,
+      [](png_structp p, png_bytep data, png_size_t n) {
+        static_cast<std::string*>(png_get_io_ptr(p))->append(reinterpret_cast<char*>(data), n);
+      },
+      nullptr);
+  png_set_IHDR(png, info, width, height, bit_depth, color_type,
+               interlaced ? PNG_INTERLACE_ADAM7 : PNG_INTERLACE_NONE, PNG_COMPRESSION_TYPE_DEFAULT,
+               PNG_FILTER_TYPE_DEFAULT);
+  if (!palette.empty()) png_set_PLTE(png, info, palette.data(), static_cast<int>(palette.size()));
+  if (!palette_alpha.empty())
+    png_set_tRNS(png, info, palette_alpha.data(), static_cast<int>(palette_alpha.size()), nullptr);
+  png_write_info(png, info);
+  if (bit_depth == 16) png_set_swap(png);  // the samples are little-endian uint16
+  const size_t row_bytes = samples.size() / height;
+  std::vector<png_bytep> rows(height);
+  for (int y = 0; y < height; ++y) rows[y] = const_cast<png_bytep>(samples.data()) + y * row_bytes;
+  png_write_image(png, rows.data());
+  png_write_end(png, nullptr);
+  png_destroy_write_struct(&png, &info);
+  return bytes;
+}
+
+// A CMYK JPEG as Photoshop writes it (Adobe marker, inverted samples).
+std::string WriteCmykJpeg(const cv::Mat& cmyk) {
+  jpeg_compress_struct info;
+  jpeg_error_mgr error;
+  info.err = jpeg_std_error(&error);
+  jpeg_create_compress(&info);
+  unsigned char* data = nullptr;
+  unsigned long size = 0;
+  jpeg_mem_dest(&info, &data, &size);
+  info.image_width = cmyk.cols;
+  info.image_height = cmyk.rows;
+  info.input_components = 4;
+  info.in_color_space = JCS_CMYK;
+  jpeg_set_defaults(&info);
+  jpeg_set_quality(&info, 90, TRUE);
+  jpeg_start_compress(&info, TRUE);
+  while (info.next_scanline < info.image_height) {
+    JSAMPROW row = const_cast<JSAMPROW>(cmyk.ptr<uchar>(static_cast<int>(info.next_scanline)));
+    jpeg_write_scanlines(&info, &row, 1);
+  }
+  jpeg_finish_compress(&info);
+  jpeg_destroy_compress(&info);
+  std::string bytes(reinterpret_cast<char*>(data), size);
+  std::free(data);
+  return bytes;
+}
+
+TEST(DecodeImageBgr, EqualsOpenCvOnRealPhotosAtEveryScale) {
+  const std::filesystem::path folder =
+      std::filesystem::path(test::FixturesDir()) / "real-photos/megadepth-layout/0001/images";
+  int photos = 0;
+  for (const auto& entry : std::filesystem::directory_iterator(folder)) {
+    const std::string bytes = ReadFileToString(entry.path().string());
+    for (const auto& [scale, flag] :
+         std::vector<std::pair<int, int>>{{1, cv::IMREAD_COLOR},
+                                          {2, cv::IMREAD_REDUCED_COLOR_2},
+                                          {4, cv::IMREAD_REDUCED_COLOR_4},
+                                          {8, cv::IMREAD_REDUCED_COLOR_8}}) {
+      const DecodedImage ours = DecodeImageBgr(bytes, scale);
+      const cv::Mat theirs = OpenCvDecode(bytes, flag);
+      ASSERT_TRUE(ours.error.empty()) << entry.path() << ": " << ours.error;
+      EXPECT_EQ(ours.scale, scale);
+      EXPECT_EQ(MaxDifference(ours.bgr, theirs), 0) << entry.path() << " at 1/" << scale;
+      const cv::Mat full = OpenCvDecode(bytes, cv::IMREAD_COLOR);
+      EXPECT_EQ(ours.full_width, full.cols);
+      EXPECT_EQ(ours.full_height, full.rows);
+    }
+    ++photos;
+  }
+  EXPECT_EQ(photos, 10);
+  // A greyscale and a CMYK JPEG, as OpenCV reads them.
+  cv::Mat grey(37, 53, CV_8UC1);
+  cv::randu(grey, 0, 256);
+  std::vector<uchar> encoded;
+  ASSERT_TRUE(cv::imencode(".jpg", grey, encoded));
+  const std::string grey_jpeg(encoded.begin(), encoded.end());
+  for (const int scale : {1, 2}) {
+    EXPECT_EQ(MaxDifference(DecodeImageBgr(grey_jpeg, scale).bgr,
+                            OpenCvDecode(grey_jpeg, scale == 1 ? cv::IMREAD_COLOR
+                                                               : cv::IMREAD_REDUCED_COLOR_2)),
+              0)
+        << "grey at 1/" << scale;
+  }
+  cv::Mat cmyk(29, 41, CV_8UC4);
+  cv::randu(cmyk, 0, 256);
+  const std::string cmyk_jpeg = WriteCmykJpeg(cmyk);
+  const DecodedImage from_cmyk = DecodeImageBgr(cmyk_jpeg);
+  ASSERT_TRUE(from_cmyk.error.empty()) << from_cmyk.error;
+  EXPECT_EQ(MaxDifference(from_cmyk.bgr, OpenCvDecode(cmyk_jpeg, cv::IMREAD_COLOR)), 0) << "CMYK";
+}
+
+TEST(DecodeImageBgr, EqualsOpenCvOnEveryPngKind) {
+  std::mt19937 random(7);
+  std::uniform_int_distribution<int> byte(0, 255);
+  const int w = 23, h = 17;
+  auto samples = [&](size_t n) {
+    std::vector<uint8_t> v(n);
+    for (uint8_t& x : v) x = static_cast<uint8_t>(byte(random));
+    return v;
+  };
+  struct Case {
+    const char* name;
+    std::string bytes;
+  };
+  std::vector<Case> cases;
+  for (const int channels : {1, 3, 4}) {
+    for (const int depth : {CV_8U, CV_16U}) {
+      cv::Mat image(h, w, CV_MAKETYPE(depth, channels));
+      cv::randu(image, 0, depth == CV_8U ? 256 : 65536);
+      std::vector<uchar> encoded;
+      ASSERT_TRUE(cv::imencode(".png", image, encoded));
+      cases.push_back({"OpenCV's encoder", std::string(encoded.begin(), encoded.end())});
+    }
+  }
+  std::vector<png_color> palette(16);
+  for (png_color& c : palette)
+    c = {static_cast<png_byte>(byte(random)), static_cast<png_byte>(byte(random)),
+         static_cast<png_byte>(byte(random))};
+  std::vector<uint8_t> indices(w * h);
+  for (uint8_t& i : indices) i = static_cast<uint8_t>(byte(random) % 16);
+  cases.push_back(
+      {"palette", WritePng(w, h, 8, PNG_COLOR_TYPE_PALETTE, false, indices, palette, {})});
+  cases.push_back({"palette + transparency, interlaced",
+                   WritePng(w, h, 8, PNG_COLOR_TYPE_PALETTE, true, indices, palette,
+                            std::vector<uint8_t>(16, 100))});
+  cases.push_back({"grey + alpha", WritePng(w, h, 8, PNG_COLOR_TYPE_GRAY_ALPHA, false,
+                                            samples(w * h * 2), {}, {})});
+  cases.push_back({"grey + alpha, 16-bit", WritePng(w, h, 16, PNG_COLOR_TYPE_GRAY_ALPHA, false,
+                                                    samples(w * h * 4), {}, {})});
+  cases.push_back({"1-bit grey", WritePng(w, h, 1, PNG_COLOR_TYPE_GRAY, false,
+                                          samples(((w + 7) / 8) * h), {}, {})});
+  cases.push_back(
+      {"RGB, interlaced", WritePng(w, h, 8, PNG_COLOR_TYPE_RGB, true, samples(w * h * 3), {}, {})});
+  for (const Case& c : cases) {
+    const DecodedImage ours = DecodeImageBgr(c.bytes, 4);
+    ASSERT_TRUE(ours.error.empty()) << c.name << ": " << ours.error;
+    EXPECT_EQ(ours.scale, 1) << "PNGs decode at full size";
+    EXPECT_EQ(ours.full_width, w);
+    EXPECT_EQ(ours.full_height, h);
+    EXPECT_EQ(MaxDifference(ours.bgr, OpenCvDecode(c.bytes, cv::IMREAD_COLOR)), 0) << c.name;
+  }
+}
+
+TEST(DecodeImageBgr, DamagedDataIsAnErrorWithTheDecodersReason) {
+  const std::filesystem::path photo =
+      std::filesystem::path(test::FixturesDir()) /
+      "real-photos/megadepth-layout/0001/images/03903474_1471484089.jpg";
+  const std::string jpeg = ReadFileToString(photo.string());
+  // Cut short: libjpeg would fill the rest with grey (and OpenCV return that); here it fails.
+  const DecodedImage cut = DecodeImageBgr(jpeg.substr(0, jpeg.size() / 2), 2);
+  EXPECT_TRUE(cut.bgr.empty());
+  EXPECT_NE(cut.error.find("truncated"), std::string::npos) << cut.error;
+  EXPECT_FALSE(OpenCvDecode(jpeg.substr(0, jpeg.size() / 2), cv::IMREAD_COLOR).empty())
+      << "what OpenCV does with it";
+  EXPECT_NE(DecodeImageBgr("\xFF\xD8\xFF not a JPEG").error.find("JPEG: "), std::string::npos);
+  cv::Mat image(40, 30, CV_8UC3, cv::Scalar(1, 2, 3));
+  std::vector<uchar> encoded;
+  ASSERT_TRUE(cv::imencode(".png", image, encoded));
+  const std::string png(encoded.begin(), encoded.end());
+  for (const size_t keep : {size_t(20), png.size() / 2, png.size() - 13}) {
+    const DecodedImage damaged = DecodeImageBgr(png.substr(0, keep));
+    EXPECT_TRUE(damaged.bgr.empty()) << keep;
+    EXPECT_EQ(damaged.error.rfind("PNG: ", 0), 0u) << damaged.error;
+  }
+  std::string bad_crc = png;
+  bad_crc[bad_crc.size() / 2] ^= 0x55;  // inside the image data
+  EXPECT_TRUE(DecodeImageBgr(bad_crc).bgr.empty());
+  EXPECT_EQ(DecodeImageBgr("GIF89a....").error, "neither a JPEG nor a PNG");
+  EXPECT_EQ(DecodeImageBgr("").error, "neither a JPEG nor a PNG");
+  EXPECT_THROW(DecodeImageBgr(png, 3), std::logic_error);
 }
 
 TEST(EncodeJpeg, RoundTripsWithinQualityNoiseAndRejectsBadInput) {
