@@ -3,6 +3,7 @@
 #include <filesystem>
 
 #include "geometry/error.h"
+#include "geometry/file_util.h"
 #include "stages/runtime/json_text.h"
 #include "stages/runtime/manifest.h"
 #include "stages/runtime/sfm_ingest.h"
@@ -157,6 +158,16 @@ StageSummary RunIngest(const IngestOptions& options, const CommonStageOptions& c
       // Excluded scenes (benchmark test scenes, exclude_scenes) are never mined: recorded for the
       // report, and removed with everything computed from them if an earlier run ingested them.
       catalogue.SetExcludedScenes(manifest.name, manifest.excluded);
+      // Provenance for the report: the manifest this dataset was last ingested from, as written
+      // (not part of the units' configuration: moving a manifest redoes nothing).
+      catalogue.db()
+          .Prepare(
+              "INSERT INTO meta(key, value) VALUES (?1, ?2) ON CONFLICT(key) DO UPDATE SET "
+              "value = excluded.value")
+          .Bind(1, "manifest:" + manifest.name)
+          .Bind(2, JsonText({{"path", fs::absolute(manifest.path).lexically_normal().string()},
+                             {"text", ReadFileToString(manifest.path)}}))
+          .Run();
       for (const auto& [folder, reason] : manifest.excluded)
         SPDLOG_INFO("{}/{}: not mined: {}", manifest.name, folder, reason);
       for (const SceneRecord& scene : catalogue.Scenes(manifest.name)) {

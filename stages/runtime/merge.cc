@@ -42,6 +42,10 @@ MergeSummary MergeCatalogues(const std::string& target, const std::vector<std::s
       db.Execute(
           "INSERT INTO datasets(name, kind, root) SELECT name, kind, root FROM src.datasets WHERE "
           "true ON CONFLICT(name) DO NOTHING");
+      // The manifest a dataset was ingested from (report provenance): the target's stays.
+      db.Execute(
+          "INSERT INTO meta(key, value) SELECT key, value FROM src.meta WHERE key LIKE "
+          "'manifest:%' ON CONFLICT(key) DO NOTHING");
       {
         Statement datasets = db.Prepare("SELECT COUNT(*) FROM src.datasets");
         datasets.Step();

@@ -695,8 +695,18 @@ nlohmann::json BuildReport(Catalogue* catalogue, const ReportOptions& options) {
                                                           crop_stats["extracted"].get<int64_t>()}}
                : nlohmann::json::object());
     }
+    nlohmann::json manifest;  // null: imported crops, or ingested by an older xvc
+    {
+      Statement stored = catalogue->db().Prepare("SELECT value FROM meta WHERE key = ?1");
+      stored.Bind(1, "manifest:" + dataset.name);
+      if (stored.Step()) {
+        manifest = nlohmann::json::parse(stored.ColumnText(0), nullptr, false);
+        if (manifest.is_discarded()) manifest = nullptr;
+      }
+    }
     datasets.push_back(
         {{"name", dataset.name},
+         {"manifest", manifest},
          {"kind", dataset.kind},
          {"funnel", funnel},
          {"configuration", configuration},
@@ -1070,8 +1080,17 @@ std::string RenderReportHtml(const nlohmann::json& report) {
          << "</td></tr>\n";
   }
   html << "</table></div>\n<h2>Provenance</h2><p>Report by xvc " << Escape(report["xvc_version"])
-       << "; the effective configuration of each stage, as recorded with its runs:</p>\n";
+       << "; the manifest each dataset was ingested from and the effective configuration of "
+          "each stage, as recorded with its runs:</p>\n";
   for (const auto& d : report["datasets"]) {
+    if (d["manifest"].is_object()) {
+      html << "<details><summary>" << Escape(d["name"]) << ": manifest "
+           << Escape(d["manifest"]["path"]) << "</summary><pre>" << Escape(d["manifest"]["text"])
+           << "</pre></details>\n";
+    } else {
+      html << "<p>" << Escape(d["name"])
+           << ": no manifest recorded (imported crops, or ingested by an older xvc).</p>\n";
+    }
     for (const auto& [stage, configs] : d["configuration"].items()) {
       for (const auto& c : configs)
         html << "<details><summary>" << Escape(d["name"]) << ": " << Escape(stage) << " ("

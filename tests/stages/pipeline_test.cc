@@ -284,6 +284,16 @@ TEST(Pipeline, ShardsMergeIntoTheSingleRunCatalogue) {
   ASSERT_EQ(r.exit_code, 0) << r.output;
   const std::string single = test::DumpCatalogue(dir.File("single.sqlite"));
   EXPECT_EQ(FirstDifference(test::DumpCatalogue(dir.File("merged.sqlite")), single), "");
+  {
+    // The manifest each dataset came from travels with the merge (the report's provenance).
+    Catalogue merged(dir.File("merged.sqlite"));
+    Statement s = merged.db().Prepare("SELECT value FROM meta WHERE key LIKE 'manifest:%'");
+    ASSERT_TRUE(s.Step());
+    EXPECT_NE(s.ColumnText(0).find(fs::absolute(manifest).lexically_normal().string()),
+              std::string::npos)
+        << s.ColumnText(0);
+    EXPECT_FALSE(s.Step()) << "one dataset, one manifest entry";
+  }
   r = RunStage("merge", {"--into", dir.File("merged.sqlite"), dir.File("shard1.sqlite")});
   ASSERT_EQ(r.exit_code, 0) << r.output;
   EXPECT_EQ(FirstDifference(test::DumpCatalogue(dir.File("merged.sqlite")), single), "");

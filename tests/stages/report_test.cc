@@ -117,6 +117,15 @@ TEST(ReportInABrowser, EverySectionAxesOnEveryPlotAndNoOverflowAt1400And420Pixel
   EXPECT_NE(html.find("class='frames'><img"), std::string::npos) << "frames with crop boxes";
   EXPECT_NE(html.find(" crop pairs: "), std::string::npos) << "the crop stage's throughput";
   EXPECT_NE(html.find("/s per thread"), std::string::npos);
+  // Provenance: the manifest as written, with its absolute path, escaped.
+  const nlohmann::json figures = nlohmann::json::parse(ReadFileToString(dir.File("report.json")));
+  EXPECT_EQ(figures["datasets"][0]["manifest"]["path"],
+            fs::absolute(dir.File("manifest.yaml")).lexically_normal().string());
+  EXPECT_EQ(figures["datasets"][0]["manifest"]["text"],
+            ReadFileToString(dir.File("manifest.yaml")));
+  EXPECT_NE(html.find("name: rooms &lt;&amp;&gt; &quot;quoted&quot;\nkind: arkitscenes"),
+            std::string::npos)
+      << "the manifest's text in the provenance section";
   // A folder that is no training run is named as such.
   r = test::RunStage("report", {"--catalogue", catalogue, "--out", dir.File("x.html"),
                                 "--train-run", dir.File("crops")});
