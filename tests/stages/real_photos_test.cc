@@ -88,7 +88,9 @@ void CheckSelectedPairsYieldCrops(Catalogue* catalogue, const SceneRecord& scene
         scene.name.c_str(), static_cast<long long>(cp.pair_id), selected[cp.pair_id].iou,
         selected[cp.pair_id].angle_deg, cp.shared_tracks, cp.num_verified, cp.num_correspondences,
         cp.status.c_str(), cp.reason.c_str());
-    if (cp.shared_tracks >= 30) EXPECT_EQ(cp.status, "ok") << cp.reason;
+    if (cp.shared_tracks >= 30) {
+      EXPECT_EQ(cp.status, "ok") << cp.reason;
+    }
     with_crops += cp.status == "ok";
   }
   EXPECT_EQ(catalogue->CropPairs(scene.scene_id).size(), selected.size());
