@@ -111,37 +111,21 @@ int ReducedDecodeScale(const std::vector<CropRect>& rects, int out_size) {
   return scale;
 }
 
-namespace {
-
-DecodedSource Decode(const std::string& path, int scale) {
-  // ReadFileToString names a missing or irregular file; libjpeg scales only JPEGs.
-  DecodedImage image = DecodeImageBgr(ReadFileToString(path), scale);
-  DecodedSource source;
-  source.pixels = std::move(image.bgr);
-  source.scale = image.scale;
-  source.full_width = image.full_width;
-  source.full_height = image.full_height;
-  source.error = std::move(image.error);
-  source.warning = std::move(image.warning);
-  return source;
-}
-
-}  // namespace
-
 DecodedSource DecodeForCrops(const std::string& path, int scale) {
-  DecodedSource source = Decode(path, scale);
-  if (!source.pixels.empty()) source.transposed = TransposePixels(source.pixels);
+  // ReadFileToString names a missing or irregular file; libjpeg scales only JPEGs.
+  DecodedSource source;
+  static_cast<DecodedImage&>(source) = DecodeImageBgr(ReadFileToString(path), scale);
+  if (!source.bgr.empty()) source.transposed = TransposePixels(source.bgr);
   return source;
 }
 
 cv::Mat PrepareCrop(const DecodedSource& source, const CropRect& rect, int rotation_deg,
                     int out_size) {
   const cv::Mat* transposed = source.transposed.empty() ? nullptr : &source.transposed;
-  if (source.scale == 1)
-    return CutAndResize(source.pixels, transposed, rect, rotation_deg, out_size);
+  if (source.scale == 1) return CutAndResize(source.bgr, transposed, rect, rotation_deg, out_size);
   XVC_CHECK(rect.InsideImage(source.full_width, source.full_height),
             "crop rectangle outside the image");
-  const cv::Mat& image = source.pixels;
+  const cv::Mat& image = source.bgr;
   const double s = source.scale;
   const double x0 = rect.left / s, y0 = rect.top / s;
   const double x1 = rect.right / s, y1 = rect.bottom / s;

@@ -37,14 +37,12 @@ cv::Mat PrepareCrop(const cv::Mat& image, const CropRect& rect, int rotation_deg
 // shrinks (or keeps its size) from the reduced image. 1 when `rects` is empty.
 int ReducedDecodeScale(const std::vector<CropRect>& rects, int out_size);
 
-// A source image decoded for cropping. `scale` is what was applied: pixel (x, y) of `pixels`
-// covers [s x, s x + s) x [s y, s y + s) of the full-resolution image.
-struct DecodedSource {
-  cv::Mat pixels;      // BGR; empty when the file cannot be decoded (`error` says why)
-  cv::Mat transposed;  // TransposePixels(pixels), read by every crop's horizontal pass
-  int scale = 1;
-  int full_width = 0, full_height = 0;  // of the file, from its header
-  std::string error, warning;           // as DecodedImage's
+// A source image decoded for cropping: the decoded image (`bgr` empty and `error` saying why when
+// the data cannot be decoded; `scale` what was applied, pixel (x, y) covering [s x, s x + s) x
+// [s y, s y + s) of the full-resolution image) and its transpose, which every crop's horizontal
+// pass reads.
+struct DecodedSource : DecodedImage {
+  cv::Mat transposed;  // TransposePixels(bgr)
 };
 // Decodes `path` with DecodeImageBgr (EXIF orientation ignored, as the catalogue's pixel
 // coordinates are the file's) at 1/scale through libjpeg's scaled inverse DCT when the file is a

@@ -232,7 +232,7 @@ StageSummary RunExtract(const ExtractOptions& options, const CommonStageOptions&
                   fail_all("unreadable image", e.what());
                   continue;
                 }
-                if (source.pixels.empty()) {
+                if (source.bgr.empty()) {
                   fail_all("unreadable image", path + ": cannot decode the image: " + source.error);
                   continue;
                 }

@@ -394,7 +394,7 @@ TEST(ReducedDecode, ScaleKeepsEveryCropShrinkingAndFallsBackOffJpeg) {
   // libjpeg's scaled output is ceil(size / scale); the full size comes from the header.
   const DecodedSource half = DecodeForCrops(jpeg, 2);
   EXPECT_EQ(half.scale, 2);
-  EXPECT_EQ(half.pixels.size(), cv::Size(202, 151));
+  EXPECT_EQ(half.bgr.size(), cv::Size(202, 151));
   EXPECT_EQ(half.full_width, 403);
   EXPECT_EQ(half.full_height, 301);
   EXPECT_EQ(half.transposed.size(), cv::Size(151, 202));
@@ -407,10 +407,10 @@ TEST(ReducedDecode, ScaleKeepsEveryCropShrinkingAndFallsBackOffJpeg) {
   // Other formats decode at full size whatever the request.
   const DecodedSource from_png = DecodeForCrops(png, 4);
   EXPECT_EQ(from_png.scale, 1);
-  EXPECT_EQ(from_png.pixels.size(), image.size());
+  EXPECT_EQ(from_png.bgr.size(), image.size());
   EXPECT_THROW(DecodeForCrops(dir.File("missing.jpg"), 1), DataError);
   WriteFileAtomically(dir.File("garbage.jpg"), "\xFF\xD8\xFF not a JPEG");
-  EXPECT_TRUE(DecodeForCrops(dir.File("garbage.jpg"), 2).pixels.empty());
+  EXPECT_TRUE(DecodeForCrops(dir.File("garbage.jpg"), 2).bgr.empty());
 }
 
 // ---- DecodeImageBgr against cv::imdecode ----
