@@ -1,15 +1,18 @@
 // Visibility stage throughput against a bare Embree loop over the same rays, in the same run.
 //
-//   build/bench/bench_visibility [--cell-m 0.016] [--frames 500] [--threads 0]
+//   build/bench/bench_visibility [--cell-m 0.016] [--frames 500] [--threads 0] [--repeat 1]
 //
 // The scene: a procedural room tessellated to >= 1M triangles, 500 frames along the camera path at
 // 640x480. "stage" = VisibleVerticesPerFrame (projection, culling, packet set-up, rtcOccluded16,
 // result lists); "bare" = rtcOccluded16 over precomputed packets of exactly the same rays in the
-// same packing order (nothing else), same threads.
+// same packing order (nothing else), same threads. With --repeat N the two run alternately N times
+// in the process and the figures are medians (the ratio is the median of the N per-round ratios),
+// which is what makes the ratio readable on a noisy machine.
 #include <tbb/parallel_for.h>
 #include <tbb/task_arena.h>
 
 #include <CLI/CLI.hpp>
+#include <algorithm>
 #include <cstdio>
 
 #include "bench/bench_util.h"
@@ -20,11 +23,13 @@ using namespace xvc;
 
 int main(int argc, char** argv) {
   double cell_m = 0.016;
-  int frames = 500, threads = 0;
+  int frames = 500, threads = 0, repeat = 1;
   CLI::App app("Visibility benchmark");
   app.add_option("--cell-m", cell_m);
   app.add_option("--frames", frames);
   app.add_option("--threads", threads);
+  app.add_option("--repeat", repeat, "alternate stage and bare runs this many times")
+      ->check(CLI::PositiveNumber);
   CLI11_PARSE(app, argc, argv);
 
   SyntheticRoomOptions room_options;
@@ -47,11 +52,6 @@ int main(int argc, char** argv) {
 
   // Warm-up, then the stage's function.
   VisibleVerticesPerFrame(scene, room.mesh.vertices_in_world, {views[0]}, options);
-  const uint64_t rays_before = VisibilityRaysCast();
-  std::vector<std::vector<uint32_t>> sets;
-  const double stage_s = bench::Seconds(
-      [&] { sets = VisibleVerticesPerFrame(scene, room.mesh.vertices_in_world, views, options); });
-  const uint64_t rays = VisibilityRaysCast() - rays_before;
 
   // The per-scene chunk build alone, and the per-frame work alone (chunks prebuilt), to split the
   // stage's cost.
@@ -108,9 +108,8 @@ int main(int argc, char** argv) {
   }
   const int arena_threads = threads > 0 ? threads : tbb::this_task_arena::max_concurrency();
   tbb::task_arena arena(arena_threads);
-  uint64_t bare_visible = 0;
   std::vector<uint64_t> visible_per_frame(views.size(), 0);
-  const double bare_s = bench::Seconds([&] {
+  auto run_bare = [&] {
     arena.execute([&] {
       tbb::parallel_for(size_t(0), views.size(), [&](size_t f) {
         uint64_t count = 0;
@@ -122,24 +121,46 @@ int main(int argc, char** argv) {
         visible_per_frame[f] = count;
       });
     });
-  });
+  };
+  std::vector<std::vector<uint32_t>> sets;
+  std::vector<double> stage_runs, bare_runs, ratio_runs;
+  uint64_t rays = 0;
+  for (int round = 0; round < repeat; ++round) {
+    const uint64_t rays_before = VisibilityRaysCast();
+    stage_runs.push_back(bench::Seconds([&] {
+      sets = VisibleVerticesPerFrame(scene, room.mesh.vertices_in_world, views, options);
+    }));
+    rays = VisibilityRaysCast() - rays_before;
+    bare_runs.push_back(bench::Seconds(run_bare));
+    ratio_runs.push_back((rays / stage_runs.back()) / (bare_rays / bare_runs.back()));
+    if (repeat > 1)
+      std::fprintf(stderr, "round %d: stage %.3f s, bare %.3f s, ratio %.3f\n", round + 1,
+                   stage_runs.back(), bare_runs.back(), ratio_runs.back());
+  }
+  auto median = [](std::vector<double> v) {
+    std::sort(v.begin(), v.end());
+    const size_t n = v.size();
+    return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
+  };
+  const double stage_s = median(stage_runs), bare_s = median(bare_runs);
+  const double ratio = median(ratio_runs);
+  uint64_t bare_visible = 0;
   for (uint64_t c : visible_per_frame) bare_visible += c;
   uint64_t stage_visible = 0;
   for (const auto& s : sets) stage_visible += s.size();
 
   std::printf(
       "{\"bench\": \"visibility\", \"triangles\": %zu, \"vertices\": %zu, \"frames\": %d, "
-      "\"threads\": %d,\n"
+      "\"threads\": %d, \"rounds\": %d,\n"
       " \"stage_rays\": %llu, \"stage_s\": %.3f, \"stage_mrays_per_s\": %.2f,\n"
       " \"bare_rays\": %llu, \"bare_s\": %.3f, \"bare_mrays_per_s\": %.2f, "
       "\"ratio_stage_over_bare\": %.3f,\n"
       " \"chunk_build_s\": %.3f, \"per_frame_work_s\": %.3f,\n \"visible_stage\": %llu, "
       "\"visible_bare\": %llu, \"peak_rss_mib\": %.0f}\n",
-      room.mesh.NumFaces(), room.mesh.NumVertices(), frames, arena_threads,
+      room.mesh.NumFaces(), room.mesh.NumVertices(), frames, arena_threads, repeat,
       static_cast<unsigned long long>(rays), stage_s, rays / stage_s / 1e6,
-      static_cast<unsigned long long>(bare_rays), bare_s, bare_rays / bare_s / 1e6,
-      (rays / stage_s) / (bare_rays / bare_s), chunks_s, frames_s,
-      static_cast<unsigned long long>(stage_visible), static_cast<unsigned long long>(bare_visible),
-      bench::PeakRssMiB());
+      static_cast<unsigned long long>(bare_rays), bare_s, bare_rays / bare_s / 1e6, ratio, chunks_s,
+      frames_s, static_cast<unsigned long long>(stage_visible),
+      static_cast<unsigned long long>(bare_visible), bench::PeakRssMiB());
   return 0;
 }

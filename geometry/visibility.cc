@@ -7,15 +7,89 @@
 #include <tbb/task_arena.h>
 
 #include <algorithm>
+#include <array>
 #include <atomic>
 #include <cmath>
+#include <cstring>
 #include <limits>
 #include <memory>
+
+#if defined(__AVX2__)
+#include <immintrin.h>
+#endif
 
 namespace xvc {
 namespace {
 
 std::atomic<uint64_t> g_rays_cast{0};
+
+#if defined(__AVX2__)
+// For each 8-bit lane mask, the indices of its set lanes first, in order: with
+// _mm256_permutevar8x32 this packs the selected lanes of a vector to its front (AVX2 has no
+// compress instruction).
+struct CompressTable {
+  alignas(32) std::array<std::array<int32_t, 8>, 256> lanes;
+  CompressTable() {
+    for (int mask = 0; mask < 256; ++mask) {
+      int out = 0;
+      for (int k = 0; k < 8; ++k)
+        if (mask & (1 << k)) lanes[mask][out++] = k;
+      for (; out < 8; ++out) lanes[mask][out] = 0;
+    }
+  }
+};
+const CompressTable kCompressTable;
+#endif
+
+// The rays of one frame, staged by field in the order they are cast, so that a packet is filled
+// by copying 16 consecutive entries of each field.
+struct RayStaging {
+  static constexpr size_t kCapacity = VertexChunks::kChunkSize + 16 + 8;
+  alignas(64) float dir_x[kCapacity], dir_y[kCapacity], dir_z[kCapacity], t_end[kCapacity];
+  alignas(64) uint32_t vertex[kCapacity];
+  size_t count = 0;
+};
+
+// Appends the entries i < n with kind[i] == 1 to the staging, in order.
+void StageSelected(const int32_t* kind, const float* dir_x, const float* dir_y, const float* dir_z,
+                   const float* t_end, const uint32_t* vertex, size_t n, RayStaging* staging) {
+  size_t count = staging->count;
+  size_t i = 0;
+#if defined(__AVX2__)
+  const __m256i one = _mm256_set1_epi32(1);
+  for (; i + 8 <= n; i += 8) {
+    const __m256i selected =
+        _mm256_cmpeq_epi32(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(kind + i)), one);
+    const int mask = _mm256_movemask_ps(_mm256_castsi256_ps(selected));
+    if (mask == 0) continue;
+    const __m256i order =
+        _mm256_load_si256(reinterpret_cast<const __m256i*>(kCompressTable.lanes[mask].data()));
+    _mm256_storeu_ps(staging->dir_x + count,
+                     _mm256_permutevar8x32_ps(_mm256_loadu_ps(dir_x + i), order));
+    _mm256_storeu_ps(staging->dir_y + count,
+                     _mm256_permutevar8x32_ps(_mm256_loadu_ps(dir_y + i), order));
+    _mm256_storeu_ps(staging->dir_z + count,
+                     _mm256_permutevar8x32_ps(_mm256_loadu_ps(dir_z + i), order));
+    _mm256_storeu_ps(staging->t_end + count,
+                     _mm256_permutevar8x32_ps(_mm256_loadu_ps(t_end + i), order));
+    _mm256_storeu_si256(
+        reinterpret_cast<__m256i*>(staging->vertex + count),
+        _mm256_permutevar8x32_epi32(
+            _mm256_loadu_si256(reinterpret_cast<const __m256i*>(vertex + i)), order));
+    count += __builtin_popcount(static_cast<unsigned>(mask));
+  }
+#endif
+  // Without AVX2, and for the tail: every entry is written, the count advances for selected ones.
+  for (; i < n; ++i) {
+    staging->dir_x[count] = dir_x[i];
+    staging->dir_y[count] = dir_y[i];
+    staging->dir_z[count] = dir_z[i];
+    staging->t_end[count] = t_end[i];
+    staging->vertex[count] = vertex[i];
+    count += kind[i] == 1;
+  }
+  staging->count = count;
+}
 
 }  // namespace
 
@@ -47,13 +121,16 @@ VertexChunks::VertexChunks(const std::vector<Eigen::Vector3f>& vertices_in_world
     x = (x | (x << 2)) & 0x9249249;
     return x;
   };
-  std::vector<std::pair<uint32_t, uint32_t>> coded(vertices_in_world.size());
+  // Code in the high 32 bits, index in the low ones: one integer comparison sorts by code, then
+  // index.
+  std::vector<uint64_t> coded(vertices_in_world.size());
   for (size_t i = 0; i < vertices_in_world.size(); ++i) {
     const Eigen::Vector3f q =
         ((vertices_in_world[i] - bounds.min()).cwiseQuotient(extent) * 1023.0f);
-    coded[i] = {spread(static_cast<uint32_t>(q.x())) | (spread(static_cast<uint32_t>(q.y())) << 1) |
-                    (spread(static_cast<uint32_t>(q.z())) << 2),
-                static_cast<uint32_t>(i)};
+    const uint32_t code = spread(static_cast<uint32_t>(q.x())) |
+                          (spread(static_cast<uint32_t>(q.y())) << 1) |
+                          (spread(static_cast<uint32_t>(q.z())) << 2);
+    coded[i] = (static_cast<uint64_t>(code) << 32) | i;
   }
   tbb::parallel_sort(coded.begin(), coded.end());
   order.resize(coded.size());
@@ -61,8 +138,8 @@ VertexChunks::VertexChunks(const std::vector<Eigen::Vector3f>& vertices_in_world
   y.resize(coded.size());
   z.resize(coded.size());
   for (size_t i = 0; i < coded.size(); ++i) {
-    order[i] = coded[i].second;
-    const Eigen::Vector3f& p = vertices_in_world[coded[i].second];
+    order[i] = static_cast<uint32_t>(coded[i]);
+    const Eigen::Vector3f& p = vertices_in_world[order[i]];
     x[i] = p.x();
     y[i] = p.y();
     z[i] = p.z();
@@ -71,7 +148,64 @@ VertexChunks::VertexChunks(const std::vector<Eigen::Vector3f>& vertices_in_world
     Eigen::AlignedBox3f box;
     for (size_t i = begin; i < std::min(order.size(), begin + kChunkSize); ++i)
       box.extend(Point(i));
-    boxes.push_back(box);
+    const Eigen::Vector3f center = box.center(), half = 0.5f * box.sizes();
+    center_x.push_back(center.x());
+    center_y.push_back(center.y());
+    center_z.push_back(center.z());
+    half_x.push_back(half.x());
+    half_y.push_back(half.y());
+    half_z.push_back(half.z());
+  }
+}
+
+void MarkChunksInFrustum(const VertexChunks& chunks, const FrameView& view,
+                         const MeshVisibilityOptions& options, std::vector<uint8_t>* keep) {
+  const Eigen::Matrix3f rotation = view.cam_from_world.RotationMatrix().cast<float>();
+  const Eigen::Vector3f translation = view.cam_from_world.translation.cast<float>();
+  const PinholeCamera& camera = view.camera;
+  const float fx = camera.fx, fy = camera.fy, cx = camera.cx, cy = camera.cy;
+  const float u_min = options.border_px, v_min = options.border_px;
+  const float u_max = camera.width - options.border_px, v_max = camera.height - options.border_px;
+  const float min_depth = std::max(options.min_depth_m, 1e-6);
+  // In the camera frame the planes are z > min_depth, z < max_depth, fx x + (cx - u) z >= 0 for
+  // u = u_min (and <= 0 for u_max), same in y. A plane a . p_cam + b is a . R p_world + (a . t + b)
+  // in the world, and over a box its largest value is the value at the centre plus
+  // |R^T a| . half extent. A chunk is dropped when that largest value is negative for one plane.
+  // The test runs for all chunks at once (a loop over the centre and extent arrays that the
+  // compiler vectorises), with a margin that keeps rounding from dropping a chunk on the boundary:
+  // culling only saves work, the per-vertex test decides.
+  struct Plane {
+    float nx, ny, nz, d;
+  };
+  auto plane = [&](const Eigen::Vector3f& a_cam, float b) {
+    const Eigen::Vector3f n = rotation.transpose() * a_cam;
+    return Plane{n.x(), n.y(), n.z(), a_cam.dot(translation) + b};
+  };
+  // Each plane is oriented so that inside means >= 0.
+  std::vector<Plane> planes = {
+      plane({0, 0, 1}, -min_depth),      plane({fx, 0, cx - u_min}, 0),
+      plane({-fx, 0, -(cx - u_max)}, 0), plane({0, fy, cy - v_min}, 0),
+      plane({0, -fy, -(cy - v_max)}, 0),
+  };
+  if (options.max_depth_m > 0)
+    planes.push_back(plane({0, 0, -1}, static_cast<float>(options.max_depth_m)));
+  const size_t num_chunks = chunks.num_chunks();
+  keep->assign(num_chunks, 1);
+  const float* __restrict bx = chunks.center_x.data();
+  const float* __restrict by = chunks.center_y.data();
+  const float* __restrict bz = chunks.center_z.data();
+  const float* __restrict hx = chunks.half_x.data();
+  const float* __restrict hy = chunks.half_y.data();
+  const float* __restrict hz = chunks.half_z.data();
+  uint8_t* __restrict kept = keep->data();
+  for (const Plane& pl : planes) {
+    const float ax = std::abs(pl.nx), ay = std::abs(pl.ny), az = std::abs(pl.nz);
+    for (size_t c = 0; c < num_chunks; ++c) {
+      const float at_center = pl.nx * bx[c] + pl.ny * by[c] + pl.nz * bz[c] + pl.d;
+      const float reach = ax * hx[c] + ay * hy[c] + az * hz[c];
+      const float margin = 1e-4f * (std::abs(at_center) + reach) + 1e-6f;
+      kept[c] &= static_cast<uint8_t>(at_center + reach + margin >= 0);
+    }
   }
 }
 
@@ -103,46 +237,36 @@ std::vector<uint32_t> VisibleVertices(const EmbreeScene& scene, const VertexChun
     last_word = std::max(last_word, word);
     ++num_visible;
   };
+  // The fields every ray of the frame shares (origin, tnear, time, mask, id, flags) are written
+  // once; rtcOccluded16 writes only tfar back, so each ray then fills just its direction and end.
+  // Lanes left over from the previous packet stay well-formed rays, which matters: Debian's Embree
+  // checks every lane of a packet (its AVX2 kernels assert ray.valid()), whatever the valid mask.
   alignas(64) RTCRay16 packet;
   alignas(64) int valid[16];
-  uint32_t lane_vertex[16];
-  int lanes = 0;
+  for (int k = 0; k < 16; ++k) {
+    SetRayLane(&packet, k, center, Eigen::Vector3f::UnitZ(), 0.0f);
+    valid[k] = 0;
+  }
+  thread_local RayStaging staging;
+  staging.count = 0;
   uint64_t rays = 0;
 
-  auto flush = [&]() {
-    // Unused lanes get a well-formed ray too: Debian's Embree checks every lane of a packet
-    // (its AVX2 kernels assert ray.valid()), whatever the valid mask says.
-    for (int k = lanes; k < 16; ++k) {
-      valid[k] = 0;
-      SetRayLane(&packet, k, center, Eigen::Vector3f::UnitZ(), 0.0f);
-    }
+  // Casts `lanes` staged rays (at most 16) from `offset` on as one packet and marks the unoccluded.
+  auto cast_packet = [&](size_t lanes, size_t offset) {
+    std::memcpy(packet.dir_x, staging.dir_x + offset, lanes * sizeof(float));
+    std::memcpy(packet.dir_y, staging.dir_y + offset, lanes * sizeof(float));
+    std::memcpy(packet.dir_z, staging.dir_z + offset, lanes * sizeof(float));
+    std::memcpy(packet.tfar, staging.t_end + offset, lanes * sizeof(float));
+    for (size_t k = 0; k < 16; ++k) valid[k] = k < lanes ? -1 : 0;
     scene.Occluded16(valid, &packet);
-    for (int k = 0; k < lanes; ++k) {
-      if (packet.tfar[k] >= 0) mark(lane_vertex[k]);
+    for (size_t k = 0; k < lanes; ++k) {
+      if (packet.tfar[k] >= 0) mark(staging.vertex[offset + k]);
     }
     rays += lanes;
-    lanes = 0;
   };
 
-  // A chunk is skipped when all eight corners of its box lie outside one frustum plane. In the
-  // camera frame the planes are z > min_depth, z < max_depth, fx x + (cx - u) z >= 0 for u = u_min
-  // (and <= 0 for u_max), same in y.
-  auto outside = [&](const Eigen::AlignedBox3f& box) {
-    int out[6] = {0, 0, 0, 0, 0, 0};
-    for (int c = 0; c < 8; ++c) {
-      const Eigen::Vector3f p =
-          rotation * box.corner(static_cast<Eigen::AlignedBox3f::CornerType>(c)) + translation;
-      out[0] += p.z() <= min_depth;
-      out[1] += p.z() > max_depth;
-      out[2] += fx * p.x() + (cx - u_min) * p.z() < 0;
-      out[3] += fx * p.x() + (cx - u_max) * p.z() >= 0;
-      out[4] += fy * p.y() + (cy - v_min) * p.z() < 0;
-      out[5] += fy * p.y() + (cy - v_max) * p.z() >= 0;
-    }
-    for (int k = 0; k < 6; ++k)
-      if (out[k] == 8) return true;
-    return false;
-  };
+  thread_local std::vector<uint8_t> keep;
+  MarkChunksInFrustum(chunks, view, options, &keep);
 
   // Per chunk: projection, frustum and depth tests, ray direction and end for every slot at once
   // (plain loops over the coordinate arrays, which the compiler vectorises), then the survivors
@@ -155,13 +279,14 @@ std::vector<uint32_t> VisibleVertices(const EmbreeScene& scene, const VertexChun
   const float r20 = rotation(2, 0), r21 = rotation(2, 1), r22 = rotation(2, 2);
   const float t0 = translation.x(), t1 = translation.y(), t2 = translation.z();
   const float c0 = center.x(), c1 = center.y(), c2 = center.z();
-  for (size_t chunk = 0; chunk < chunks.boxes.size(); ++chunk) {
-    if (outside(chunks.boxes[chunk])) continue;
+  for (size_t chunk = 0; chunk < chunks.num_chunks(); ++chunk) {
+    if (!keep[chunk]) continue;
     const size_t begin = chunk * kChunk;
     const size_t n = std::min(chunks.size(), begin + kChunk) - begin;
     const float* __restrict xs = chunks.x.data() + begin;
     const float* __restrict ys = chunks.y.data() + begin;
     const float* __restrict zs = chunks.z.data() + begin;
+    int32_t any_near = 0;
     for (size_t i = 0; i < n; ++i) {
       const float px = xs[i], py = ys[i], pz = zs[i];
       const float cam_x = r00 * px + r01 * py + r02 * pz + t0;
@@ -182,25 +307,31 @@ std::vector<uint32_t> VisibleVertices(const EmbreeScene& scene, const VertexChun
       // The direction is unnormalised: t = 1 at the vertex; the ray stops short by the tolerance.
       t_end[i] = 1.0f - tolerance / distance;
       // Nothing can lie between the camera and a vertex within the tolerance of it.
-      kind[i] = inside * (1 + static_cast<int32_t>(distance <= tolerance));
+      const int32_t near = static_cast<int32_t>(distance <= tolerance);
+      kind[i] = inside * (1 + near);
+      any_near |= inside & near;
     }
-    // Survivors listed without branches, then copied into packet lanes.
-    alignas(64) uint32_t cast[kChunk];
-    size_t num_cast = 0;
-    for (size_t i = 0; i < n; ++i) {
-      cast[num_cast] = static_cast<uint32_t>(i);
-      num_cast += kind[i] == 1;
-      if (kind[i] == 2) mark(chunks.order[begin + i]);
+    // Survivors staged in order (no branches), then cast 16 at a time; fewer than 16 wait for the
+    // next chunk.
+    if (any_near) {
+      for (size_t i = 0; i < n; ++i) {
+        if (kind[i] == 2) mark(chunks.order[begin + i]);
+      }
     }
-    for (size_t j = 0; j < num_cast; ++j) {
-      const uint32_t i = cast[j];
-      SetRayLane(&packet, lanes, center, Eigen::Vector3f(dir_x[i], dir_y[i], dir_z[i]), t_end[i]);
-      valid[lanes] = -1;
-      lane_vertex[lanes] = chunks.order[begin + i];
-      if (++lanes == 16) flush();
+    StageSelected(kind, dir_x, dir_y, dir_z, t_end, chunks.order.data() + begin, n, &staging);
+    size_t offset = 0;
+    for (; offset + 16 <= staging.count; offset += 16) cast_packet(16, offset);
+    const size_t left = staging.count - offset;
+    if (offset > 0 && left > 0) {
+      std::memmove(staging.dir_x, staging.dir_x + offset, left * sizeof(float));
+      std::memmove(staging.dir_y, staging.dir_y + offset, left * sizeof(float));
+      std::memmove(staging.dir_z, staging.dir_z + offset, left * sizeof(float));
+      std::memmove(staging.t_end, staging.t_end + offset, left * sizeof(float));
+      std::memmove(staging.vertex, staging.vertex + offset, left * sizeof(uint32_t));
     }
+    staging.count = left;
   }
-  if (lanes > 0) flush();
+  if (staging.count > 0) cast_packet(staging.count, 0);
   g_rays_cast.fetch_add(rays, std::memory_order_relaxed);
   std::vector<uint32_t> visible;
   visible.reserve(num_visible);

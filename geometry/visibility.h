@@ -50,8 +50,16 @@ struct VertexChunks {
   std::vector<float> x, y, z;   // vertices in slot order, by coordinate (vectorises)
   size_t size() const { return order.size(); }
   Eigen::Vector3f Point(size_t slot) const { return {x[slot], y[slot], z[slot]}; }
-  std::vector<Eigen::AlignedBox3f> boxes;  // one per chunk
+  // Each chunk's bounding box as centre and half extent, by coordinate (one entry per chunk).
+  std::vector<float> center_x, center_y, center_z, half_x, half_y, half_z;
+  size_t num_chunks() const { return center_x.size(); }
 };
+
+// Sets (*keep)[c] to 0 for every chunk c whose bounding box lies wholly outside the frame's view
+// volume (image rectangle less the border, min and max depth), 1 otherwise (conservative: a kept
+// chunk may still have no vertex inside).
+void MarkChunksInFrustum(const VertexChunks& chunks, const FrameView& view,
+                         const MeshVisibilityOptions& options, std::vector<uint8_t>* keep);
 
 // The sorted indices of the vertices visible in one frame.
 std::vector<uint32_t> VisibleVertices(const EmbreeScene& scene, const VertexChunks& chunks,

@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 
 #include <limits>
+#include <random>
 
 #include "geometry/render.h"
 #include "geometry/synthetic_room.h"
@@ -82,6 +83,52 @@ TEST(MeshVisibility, PacketsMatchSingleRayReference) {
                                 std::back_inserter(difference));
   EXPECT_LE(difference.size(), reference.size() / 200)
       << visible.size() << " vs " << reference.size();
+}
+
+// Chunk culling drops no chunk that holds a vertex inside the view volume, for random poses, image
+// borders and depth limits over a whole room; and it does drop most chunks of a narrow view.
+TEST(MeshVisibility, ChunkCullingKeepsEveryChunkWithAVertexInside) {
+  SyntheticRoomOptions room_options;
+  room_options.cell_m = 0.05;
+  const SyntheticScene room = MakeSyntheticRoom(room_options);
+  const VertexChunks chunks(room.mesh.vertices_in_world);
+  ASSERT_GT(chunks.num_chunks(), 100u);
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<double> uniform(0, 1);
+  size_t inside_total = 0, dropped_total = 0, chunk_views = 0;
+  for (int trial = 0; trial < 60; ++trial) {
+    FrameView view{SmallCamera(), CameraPoseAt(room, CameraPathOptions(), 60.0 * uniform(rng))};
+    if (trial % 3 == 1) view.camera.fx = view.camera.fy = 600;  // narrow: most chunks outside
+    MeshVisibilityOptions options;
+    options.border_px = trial % 2 ? 0 : 10;
+    options.min_depth_m = trial % 4 == 0 ? 0.5 : 0.05;
+    options.max_depth_m = trial % 5 == 0 ? 0 : 1.5 + 3 * uniform(rng);
+    std::vector<uint8_t> keep;
+    MarkChunksInFrustum(chunks, view, options, &keep);
+    ASSERT_EQ(keep.size(), chunks.num_chunks());
+    std::vector<uint8_t> has_inside(chunks.num_chunks(), 0);
+    for (size_t slot = 0; slot < chunks.size(); ++slot) {
+      const Eigen::Vector3d p_cam = view.cam_from_world * chunks.Point(slot).cast<double>();
+      const double z = p_cam.z();
+      if (!(z > options.min_depth_m) || (options.max_depth_m > 0 && z > options.max_depth_m))
+        continue;
+      const double u = view.camera.fx * p_cam.x() / z + view.camera.cx;
+      const double v = view.camera.fy * p_cam.y() / z + view.camera.cy;
+      if (u < options.border_px || u >= view.camera.width - options.border_px ||
+          v < options.border_px || v >= view.camera.height - options.border_px)
+        continue;
+      has_inside[slot / VertexChunks::kChunkSize] = 1;
+    }
+    for (size_t c = 0; c < chunks.num_chunks(); ++c) {
+      inside_total += has_inside[c];
+      dropped_total += !keep[c];
+      EXPECT_FALSE(has_inside[c] && !keep[c]) << "trial " << trial << " chunk " << c;
+    }
+    chunk_views += chunks.num_chunks();
+  }
+  EXPECT_GT(inside_total, 500u);
+  // Culling earns its keep: well over half of all (chunk, view) pairs are dropped.
+  EXPECT_GT(dropped_total, chunk_views / 2) << dropped_total << " of " << chunk_views;
 }
 
 // Two cameras on opposite sides of a full dividing wall, each facing it, share no visible vertex:
