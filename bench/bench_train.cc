@@ -62,6 +62,25 @@ double PeakGflops() {
   return peak;
 }
 
+// Nanoseconds per element of the GELU kernels on one thread (best of 5 over 1M elements in
+// [-4, 4]): about 1 ns forward when the loops are vectorised, several times that when a compiler
+// or flag change has left them scalar, which this line is here to show.
+std::pair<double, double> GeluKernelNanoseconds() {
+  const int64_t n = 1 << 20;
+  const torch::Tensor x = torch::rand({n}) * 8 - 4, dy = torch::randn({n});
+  torch::Tensor y = torch::empty({n}), dx = torch::empty({n});
+  double forward = 1e30, backward = 1e30;
+  for (int r = 0; r < 5; ++r) {
+    double start = Now();
+    kernels::GeluForward(x.data_ptr<float>(), y.data_ptr<float>(), n);
+    forward = std::min(forward, Now() - start);
+    start = Now();
+    kernels::GeluBackward(x.data_ptr<float>(), dy.data_ptr<float>(), dx.data_ptr<float>(), n);
+    backward = std::min(backward, Now() - start);
+  }
+  return {1e9 * forward / n, 1e9 * backward / n};
+}
+
 int main(int argc, char** argv) {
   xvc::EnsureThreadWaitEnvironment(argv);  // first: it may re-execute the program
   std::vector<std::string> presets = {"vitb_small", "tiny"};
@@ -99,6 +118,9 @@ int main(int argc, char** argv) {
       "machine: %d torch threads, %d BLAS threads (0 = all cores), %s BLAS, torch::mm peak "
       "%.1f GFLOP/s before the steps\n",
       torch::get_num_threads(), threads.blas_threads, BlasKind().c_str(), peak_before);
+  const auto [gelu_forward_ns, gelu_backward_ns] = GeluKernelNanoseconds();
+  std::printf("GELU kernels: %.2f ns forward, %.2f ns backward per element on one thread\n",
+              gelu_forward_ns, gelu_backward_ns);
   struct Result {
     std::string label;
     int batch;

@@ -193,11 +193,13 @@ void AttentionSliceBackward(const AttentionSlice& s, const float* p, const float
 float ExpNonPositive(float a) { return ExpNeg(a); }
 
 void GeluForward(const float* __restrict x, float* __restrict y, int64_t n) {
+#pragma omp simd
   for (int64_t i = 0; i < n; ++i) y[i] = x[i] * StandardNormal(x[i]).cdf;
 }
 
 void GeluBackward(const float* __restrict x, const float* __restrict dy, float* __restrict dx,
                   int64_t n) {
+#pragma omp simd
   for (int64_t i = 0; i < n; ++i) {
     const Normal normal = StandardNormal(x[i]);
     dx[i] = dy[i] * (normal.cdf + x[i] * normal.pdf);
