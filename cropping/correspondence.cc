@@ -8,16 +8,11 @@
 #include <sstream>
 #include <unordered_map>
 
+#include "geometry/error.h"
 #include "geometry/render.h"
 
 namespace xvc {
 namespace {
-
-std::string Joined(std::ostringstream& problem) {
-  std::string text = problem.str();
-  if (!text.empty()) text.resize(text.size() - 2);
-  return text;
-}
 
 // Keeps the strongest keypoints of each grid cell.
 std::vector<cv::KeyPoint> SpreadOverGrid(std::vector<cv::KeyPoint> keypoints, int width, int height,
@@ -198,7 +193,7 @@ std::string DepthCorrespondenceOptions::Check() const {
   if (stride_px < 1) problem << "stride_px must be >= 1; ";
   if (!(relative_tolerance > 0 && relative_tolerance < 1))
     problem << "relative_tolerance must be in (0, 1); ";
-  return Joined(problem);
+  return JoinedProblems(problem);
 }
 
 bool TrueMatch(const cv::Mat& depth1_m, const PinholeCamera& camera1,
@@ -275,7 +270,7 @@ std::string ImageMatchingOptions::Check() const {
     problem << "guided_radius_share must be in (0, 1); ";
   if (!(guided_max_descriptor_distance > 0))
     problem << "guided_max_descriptor_distance must be > 0; ";
-  return Joined(problem);
+  return JoinedProblems(problem);
 }
 
 std::vector<Correspondence> MatchImages(const cv::Mat& image1, const cv::Mat& image2,

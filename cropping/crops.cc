@@ -9,6 +9,8 @@
 #include <opencv2/calib3d.hpp>
 #include <sstream>
 
+#include "geometry/error.h"
+
 namespace xvc {
 namespace {
 
@@ -70,9 +72,7 @@ std::string CropOptions::Check() const {
   if (min_pair_correspondences < 3) problem << "min_pair_correspondences must be >= 3; ";
   if (max_crops_per_pair < 0) problem << "max_crops_per_pair must be >= 0; ";
   if (max_fit_correspondences < 10) problem << "max_fit_correspondences must be >= 10; ";
-  std::string text = problem.str();
-  if (!text.empty()) text.resize(text.size() - 2);
-  return text;
+  return JoinedProblems(problem);
 }
 
 double EstimateInPlaneRotationDeg(const std::vector<Correspondence>& correspondences) {

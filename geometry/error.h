@@ -9,6 +9,7 @@
 //    record the unit as failed with that message and go on with the others.
 
 #include <cstdint>
+#include <sstream>
 #include <stdexcept>
 #include <string>
 
@@ -32,6 +33,14 @@ class DataError : public std::runtime_error {
   std::string location_;
   std::string problem_;
 };
+
+// What an options struct's Check() collected as "a; b; " (each problem followed by "; "), as the
+// one line "a; b"; "" when there is none.
+inline std::string JoinedProblems(const std::ostringstream& problems) {
+  std::string text = problems.str();
+  if (text.size() >= 2 && text.compare(text.size() - 2, 2, "; ") == 0) text.resize(text.size() - 2);
+  return text;
+}
 
 // "line 12" for a 1-based line number.
 inline std::string LineLocation(int64_t line) { return "line " + std::to_string(line); }

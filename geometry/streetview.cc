@@ -113,9 +113,7 @@ std::string PseudoCloudOptions::Check() const {
   std::ostringstream problem;
   if (!(width_m > 0 && height_m > 0)) problem << "grid width and height must be > 0; ";
   if (columns < 1 || rows < 1) problem << "grid columns and rows must be >= 1; ";
-  std::string text = problem.str();
-  if (!text.empty()) text.resize(text.size() - 2);
-  return text;
+  return JoinedProblems(problem);
 }
 
 std::vector<Eigen::Vector3f> PseudoPointCloud(const Eigen::Vector3d& target_enu,

@@ -6,15 +6,15 @@
 #include <stdexcept>
 #include <unordered_map>
 
+#include "geometry/error.h"
+
 namespace xvc {
 
 std::string ViewTupleOptions::Check() const {
   std::ostringstream problem;
   if (views < 2) problem << "views must be >= 2, got " << views << "; ";
   if (!(min_iou >= 0 && min_iou <= 1)) problem << "min_iou must be in [0, 1], got " << min_iou;
-  std::string text = problem.str();
-  if (text.size() >= 2 && text.compare(text.size() - 2, 2, "; ") == 0) text.resize(text.size() - 2);
-  return text;
+  return JoinedProblems(problem);
 }
 
 namespace {

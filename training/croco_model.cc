@@ -14,6 +14,7 @@
 #include <sstream>
 #include <stdexcept>
 
+#include "geometry/error.h"
 #include "geometry/file_util.h"
 #include "training/cpu_kernels.h"
 #include "training/torch_file.h"
@@ -367,9 +368,7 @@ std::string CrocoConfig::Check() const {
   }
   if (!(mask_ratio >= 0 && mask_ratio < 1)) problem << "mask_ratio must be in [0, 1); ";
   if (enc_depth < 1 || dec_depth < 1) problem << "depths must be >= 1; ";
-  std::string text = problem.str();
-  if (!text.empty()) text.resize(text.size() - 2);
-  return text;
+  return JoinedProblems(problem);
 }
 
 // ---- RoPE 2D ----

@@ -11,6 +11,8 @@
 #include <torch/csrc/distributed/c10d/ProcessGroupGloo.hpp>
 #include <torch/csrc/distributed/c10d/TCPStore.hpp>
 
+#include "geometry/error.h"
+
 namespace xvc::croco {
 namespace {
 
@@ -53,9 +55,7 @@ std::string DistributedOptions::Check() const {
   if (master_port < 1 || master_port > 65535) problem << "master port must be in [1, 65535]; ";
   if (!(timeout_seconds > 0)) problem << "the timeout must be > 0 s; ";
   if (bucket_bytes < 1024) problem << "buckets must hold at least 1024 bytes; ";
-  std::string text = problem.str();
-  if (!text.empty()) text.resize(text.size() - 2);
-  return text;
+  return JoinedProblems(problem);
 }
 
 std::string FirstHostOfNodeList(const std::string& node_list) {

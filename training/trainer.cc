@@ -19,6 +19,7 @@
 #include <sstream>
 #include <thread>
 
+#include "geometry/error.h"
 #include "geometry/file_util.h"
 #include "stages/runtime/catalogue.h"
 #include "training/torch_runtime.h"
@@ -30,12 +31,6 @@ namespace {
 
 constexpr int kTrainSize = 224;
 const float kMean[3] = {0.485f, 0.456f, 0.406f}, kStd[3] = {0.229f, 0.224f, 0.225f};
-
-std::string Joined(std::ostringstream& problem) {
-  std::string text = problem.str();
-  if (!text.empty()) text.resize(text.size() - 2);
-  return text;
-}
 
 // A 64-bit seed for draw `k` of kind `kind` at step `step` (splitmix64 of the three).
 uint64_t SeedFor(uint64_t seed, int64_t step, int64_t k, uint64_t kind) {
@@ -416,7 +411,7 @@ std::string DataOptions::Check() const {
   for (const auto& [name, w] : weights)
     if (!(w > 0)) problem << "weight of dataset " << name << " must be > 0; ";
   if (max_pairs < 0) problem << "max_pairs must be >= 0; ";
-  return Joined(problem);
+  return JoinedProblems(problem);
 }
 
 std::string TrainOptions::Check() const {
@@ -443,7 +438,7 @@ std::string TrainOptions::Check() const {
   if (on_data_change != "refuse" && on_data_change != "restart")
     problem << "on_data_change must be refuse or restart, not '" << on_data_change << "'; ";
   if (const std::string d = data.Check(); !d.empty()) problem << d << "; ";
-  return Joined(problem);
+  return JoinedProblems(problem);
 }
 
 std::vector<PairSample> CollectPairs(const DataOptions& options) {
@@ -497,7 +492,7 @@ std::string InferOptions::Check() const {
   if (weights.empty()) problem << "weights (a state dict) are required; ";
   if (image1.empty() || image2.empty()) problem << "image1 and image2 are required; ";
   if (out_dir.empty()) problem << "out_dir is required; ";
-  return Joined(problem);
+  return JoinedProblems(problem);
 }
 
 InferResult InferCompletion(const InferOptions& options) {

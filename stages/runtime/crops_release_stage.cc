@@ -62,7 +62,7 @@ std::string ImportCropsOptions::Check() const {
   if (dataset.empty()) problem << "dataset (a name for the imported dataset) is required; ";
   if (root.empty()) problem << "root (the folder image paths are relative to) is required; ";
   if (scene_depth < 0) problem << "scene_depth must be >= 0; ";
-  return Joined(problem);
+  return JoinedProblems(problem);
 }
 
 ImportSummary ImportCropsRelease(Catalogue* catalogue, const ImportCropsOptions& options) {

@@ -46,7 +46,7 @@ std::string CropsStageOptions::Check() const {
   for (const std::string& p : {crop.Check(), depth.Check(), matching.Check()})
     if (!p.empty()) problem << p << "; ";
   if (ground_truth_stride < 1) problem << "ground_truth_stride must be >= 1; ";
-  return Joined(problem);
+  return JoinedProblems(problem);
 }
 
 nlohmann::json CropsStageOptions::ToJson() const {

@@ -34,7 +34,7 @@ std::string ExtractOptions::Check() const {
   if (out.empty()) problem << "out (the output folder) is required; ";
   if (size < 16 || size > 4096) problem << "size must be in [16, 4096]; ";
   if (jpeg_quality < 1 || jpeg_quality > 100) problem << "jpeg_quality must be in [1, 100]; ";
-  return Joined(problem);
+  return JoinedProblems(problem);
 }
 
 nlohmann::json ExtractOptions::ToJson() const {

@@ -80,9 +80,7 @@ std::string Dust3rExportOptions::Check() const {
   if (out.empty()) problem << "out (the folder to write) is required; ";
   if (!split.empty() && split != "Training" && split != "Test")
     problem << "split must be Training or Test, got '" << split << "'; ";
-  std::string text = problem.str();
-  if (!text.empty()) text.resize(text.size() - 2);
-  return text;
+  return JoinedProblems(problem);
 }
 
 std::string PairGraphExportOptions::Check() const {
@@ -92,9 +90,7 @@ std::string PairGraphExportOptions::Check() const {
     problem << "views must be 0 (no tuples) or >= 2, got " << views << "; ";
   if (!(tuple_min_iou >= 0 && tuple_min_iou <= 1))
     problem << "tuple_min_iou must be in [0, 1], got " << tuple_min_iou << "; ";
-  std::string text = problem.str();
-  if (!text.empty()) text.resize(text.size() - 2);
-  return text;
+  return JoinedProblems(problem);
 }
 
 std::string SkyDirection(const std::vector<Rigid3d>& cam_from_world) {

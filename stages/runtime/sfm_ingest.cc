@@ -156,7 +156,7 @@ std::vector<SfmUnit> ExpandSfmScene(const DatasetManifest& manifest, const std::
     if (!HasMetadataFiles(root / folder) &&
         HasMetadataFiles(root / folder / fs::path(folder).filename()))
       path = folder + "/" + fs::path(folder).filename().string();
-    units.push_back({folder, path, path, path});
+    units.push_back({folder, path, path, path, {}});
     return units;
   }
   if (manifest.kind == "kapture") {
@@ -177,17 +177,17 @@ std::vector<SfmUnit> ExpandSfmScene(const DatasetManifest& manifest, const std::
   const std::string images = folder + "/images";
   if (manifest.kind == "megadepth") {
     for (const std::string& k : ModelSubfolders(root / folder / "sparse" / "manhattan"))
-      units.push_back({folder + "/" + k, folder, folder + "/sparse/manhattan/" + k, images});
+      units.push_back({folder + "/" + k, folder, folder + "/sparse/manhattan/" + k, images, {}});
   } else if (HasColmapModel(root / folder / "sparse")) {
-    units.push_back({folder, folder, folder + "/sparse", images});
+    units.push_back({folder, folder, folder + "/sparse", images, {}});
   } else if (HasColmapModel(root / folder / "reconstruction")) {
     // kapture_export_colmap's layout (and kapture's samples): <scene>/{images/, reconstruction/}.
-    units.push_back({folder, folder, folder + "/reconstruction", images});
+    units.push_back({folder, folder, folder + "/reconstruction", images, {}});
   } else {
     for (const std::string& k : ModelSubfolders(root / folder / "sparse"))
-      units.push_back({folder + "/" + k, folder, folder + "/sparse/" + k, images});
+      units.push_back({folder + "/" + k, folder, folder + "/sparse/" + k, images, {}});
   }
-  if (units.empty()) units.push_back({folder, folder, "", images});
+  if (units.empty()) units.push_back({folder, folder, "", images, {}});
   return units;
 }
 

@@ -113,9 +113,7 @@ std::string SfmStageOptions::Check() const {
               << "' is not STEP:--Name=value with STEP feature_extractor, matcher or mapper "
                  "(e.g. mapper:--Mapper.init_min_tri_angle=8); ";
   }
-  std::string text = problem.str();
-  if (!text.empty()) text.resize(text.size() - 2);
-  return text;
+  return JoinedProblems(problem);
 }
 
 SfmStageSummary RunSfm(const SfmStageOptions& options) {

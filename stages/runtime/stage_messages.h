@@ -1,6 +1,6 @@
 #pragma once
-// Messages shared by the crop stages: option problems joined into one line, and skipped items
-// counted by reason (logged one by one, summed in the unit's message).
+// Messages shared by the crop stages: skipped items counted by reason (logged one by one, summed
+// in the unit's message). Option problems are joined by JoinedProblems (geometry/error.h).
 
 #include <spdlog/spdlog.h>
 
@@ -10,12 +10,6 @@
 #include <string>
 
 namespace xvc {
-
-inline std::string Joined(std::ostringstream& problem) {
-  std::string text = problem.str();
-  if (!text.empty()) text.resize(text.size() - 2);
-  return text;
-}
 
 // A pair skipped inside a unit: the countable reason, and the detail for the log.
 struct PairSkip {

@@ -295,7 +295,11 @@ int RunWorkflow(const Workflow& workflow, const RunWorkflowOptions& options) {
     }
     const std::string binary = (fs::path(options.bin_dir) / ("xvc-" + step.stage)).string();
     std::string command = ShellQuoted(binary);
-    for (const auto& a : arguments) command += " " + ShellQuoted(a);
+    for (const auto& a : arguments) {
+      // Appended in two steps: `" " + ShellQuoted(a)` trips GCC 12's false -Wrestrict (PR 105651).
+      command += ' ';
+      command += ShellQuoted(a);
+    }
     if (options.dry_run) {
       std::string why;
       if (!out_of_date_since.empty()) {
