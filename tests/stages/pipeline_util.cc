@@ -25,11 +25,20 @@ CommandResult RunCommand(const std::string& command) {
 }
 
 CommandResult RunStage(const std::string& stage, const std::vector<std::string>& args) {
-  std::string command = "'" + BinDir() + "/xvc-" + stage + "' --no-progress";
-  if (stage == "run" || stage == "merge" || stage == "report" || stage == "export" ||
-      stage == "import-crops" || stage == "train" || stage == "infer" || stage == "sfm")
-    command = "'" + BinDir() + "/xvc-" + stage + "'";
-  for (const std::string& a : args) command += " '" + a + "'";
+  // Built by appending (`"'" + std::string` trips GCC 12's false -Wrestrict, PR 105651).
+  std::string command = "'";
+  command += BinDir();
+  command += "/xvc-";
+  command += stage;
+  command += "'";
+  if (!(stage == "run" || stage == "merge" || stage == "report" || stage == "export" ||
+        stage == "import-crops" || stage == "train" || stage == "infer" || stage == "sfm"))
+    command += " --no-progress";
+  for (const std::string& a : args) {
+    command += " '";
+    command += a;
+    command += "'";
+  }
   return RunCommand(command);
 }
 
