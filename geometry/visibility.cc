@@ -181,14 +181,13 @@ void MarkChunksInFrustum(const VertexChunks& chunks, const FrameView& view,
     const Eigen::Vector3f n = rotation.transpose() * a_cam;
     return Plane{n.x(), n.y(), n.z(), a_cam.dot(translation) + b};
   };
-  // Each plane is oriented so that inside means >= 0.
-  std::vector<Plane> planes = {
+  // Each plane is oriented so that inside means >= 0; the far plane only with a depth limit.
+  const Plane planes[6] = {
       plane({0, 0, 1}, -min_depth),      plane({fx, 0, cx - u_min}, 0),
       plane({-fx, 0, -(cx - u_max)}, 0), plane({0, fy, cy - v_min}, 0),
-      plane({0, -fy, -(cy - v_max)}, 0),
+      plane({0, -fy, -(cy - v_max)}, 0), plane({0, 0, -1}, static_cast<float>(options.max_depth_m)),
   };
-  if (options.max_depth_m > 0)
-    planes.push_back(plane({0, 0, -1}, static_cast<float>(options.max_depth_m)));
+  const int num_planes = options.max_depth_m > 0 ? 6 : 5;
   const size_t num_chunks = chunks.num_chunks();
   keep->assign(num_chunks, 1);
   const float* __restrict bx = chunks.center_x.data();
@@ -198,7 +197,8 @@ void MarkChunksInFrustum(const VertexChunks& chunks, const FrameView& view,
   const float* __restrict hy = chunks.half_y.data();
   const float* __restrict hz = chunks.half_z.data();
   uint8_t* __restrict kept = keep->data();
-  for (const Plane& pl : planes) {
+  for (int p = 0; p < num_planes; ++p) {
+    const Plane& pl = planes[p];
     const float ax = std::abs(pl.nx), ay = std::abs(pl.ny), az = std::abs(pl.nz);
     for (size_t c = 0; c < num_chunks; ++c) {
       const float at_center = pl.nx * bx[c] + pl.ny * by[c] + pl.nz * bz[c] + pl.d;
@@ -311,13 +311,13 @@ std::vector<uint32_t> VisibleVertices(const EmbreeScene& scene, const VertexChun
       kind[i] = inside * (1 + near);
       any_near |= inside & near;
     }
-    // Survivors staged in order (no branches), then cast 16 at a time; fewer than 16 wait for the
-    // next chunk.
     if (any_near) {
       for (size_t i = 0; i < n; ++i) {
         if (kind[i] == 2) mark(chunks.order[begin + i]);
       }
     }
+    // Survivors staged in order (no branches), then cast 16 at a time; fewer than 16 wait for the
+    // next chunk.
     StageSelected(kind, dir_x, dir_y, dir_z, t_end, chunks.order.data() + begin, n, &staging);
     size_t offset = 0;
     for (; offset + 16 <= staging.count; offset += 16) cast_packet(16, offset);
