@@ -11,6 +11,7 @@ xvc_add_library(NAME geometry
     image_check.cc
     kapture.cc
     mesh.cc
+    model_check.cc
     pose.cc
     render.cc
     streetview.cc

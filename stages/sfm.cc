@@ -24,6 +24,20 @@ int main(int argc, char** argv) {
                  "SIFT runs on images downscaled to this side");
   app.add_option("--min-model-size", options.min_model_size,
                  "Keep COLMAP sub-models with at least this many images");
+  app.add_option("--mapper-attempts", options.mapper_attempts,
+                 "Run COLMAP's mapper up to this many times (another seed each, keeping only "
+                 "larger models) until a model has --good-model-share of the photos")
+      ->check(CLI::PositiveNumber);
+  app.add_option("--good-model-share", options.good_model_share,
+                 "Share of the photos the largest model must register to stop retrying")
+      ->check(CLI::Range(0.0, 1.0));
+  app.add_option("--matching-rounds", options.matching_rounds,
+                 "Rerun COLMAP's matcher and the mapper attempts up to this many times in all "
+                 "while no attempt gives a usable model")
+      ->check(CLI::PositiveNumber);
+  app.add_option("--retry-init-trials", options.retry_init_trials,
+                 "COLMAP's Mapper.init_num_trials on the later mapper attempts")
+      ->check(CLI::PositiveNumber);
   app.add_option("--threads", options.threads, "Threads (0 = all cores)");
   app.add_option("--colmap-option", options.colmap_options,
                  "A COLMAP option for one step, STEP:--Name=value (STEP: feature_extractor, "
@@ -35,11 +49,11 @@ int main(int argc, char** argv) {
     SetUpLogging(log_level);
     const SfmStageSummary s = RunSfm(options);
     SPDLOG_INFO(
-        "xvc-sfm: {} photos ({} left out), {} steps run, {} skipped; {} sub-models, largest {} "
-        "images and {} "
-        "points; {:.1f} s",
-        s.images, s.images_skipped, s.steps_run.size(), s.steps_skipped.size(), s.models,
-        s.registered, s.points, s.seconds);
+        "xvc-sfm: {} photos ({} left out), {} steps run, {} skipped; {} mapper attempts in {} "
+        "matching rounds, {} collapsed sub-models rejected; {} sub-models, largest {} images and "
+        "{} points; {:.1f} s",
+        s.images, s.images_skipped, s.steps_run.size(), s.steps_skipped.size(), s.mapper_attempts,
+        s.matching_rounds, s.models_rejected, s.models, s.registered, s.points, s.seconds);
     return kExitOk;
   });
 }

@@ -16,6 +16,8 @@
 #include "geometry/error.h"
 #include "geometry/file_util.h"
 #include "geometry/image_check.h"
+#include "geometry/model_check.h"
+#include "stages/runtime/sqlite.h"
 
 #ifndef XVC_COLMAP_PROGRAM
 #define XVC_COLMAP_PROGRAM "colmap"
@@ -88,6 +90,161 @@ std::string MapperHint(const std::string& log) {
          "  - few features: --max-image-size 3200; or add photos that overlap more.";
 }
 
+// COLMAP's sub-model folders (0, 1, ...) under `dir`, in numeric order.
+std::vector<fs::path> SubModelFolders(const fs::path& dir) {
+  std::vector<fs::path> folders;
+  if (!fs::is_directory(dir)) return folders;
+  for (const auto& entry : fs::directory_iterator(dir))
+    if (entry.is_directory()) folders.push_back(entry.path());
+  std::sort(folders.begin(), folders.end(), [](const fs::path& a, const fs::path& b) {
+    const std::string x = a.filename().string(), y = b.filename().string();
+    return x.size() != y.size() ? x.size() < y.size() : x < y;
+  });
+  return folders;
+}
+
+struct MapperAttempt {
+  int registered = 0;  // images of the largest usable sub-model
+  int rejected = 0;    // collapsed sub-models removed
+};
+
+// Reads every sub-model the mapper wrote under `dir`, removes the collapsed ones and numbers the
+// rest 0, 1, ... in COLMAP's order.
+MapperAttempt KeepUsableModels(const fs::path& dir, int attempt) {
+  MapperAttempt result;
+  std::vector<fs::path> kept;
+  for (const fs::path& folder : SubModelFolders(dir)) {
+    const ColmapModel model = ReadColmapModel(folder.string());
+    const double collapsed = CollapsedPointShare(model);
+    if (collapsed > kMaxCollapsedPointShare) {
+      SPDLOG_WARN(
+          "colmap mapper attempt {}: sub-model {} ({} images, {} points) rejected: {:.0f} % of its "
+          "points lie at a camera centre (a collapsed reconstruction)",
+          attempt + 1, folder.filename().string(), model.images.size(), model.points.size(),
+          100 * collapsed);
+      fs::remove_all(folder);
+      ++result.rejected;
+      continue;
+    }
+    result.registered = std::max(result.registered, static_cast<int>(model.images.size()));
+    kept.push_back(folder);
+  }
+  for (size_t k = 0; k < kept.size(); ++k) fs::rename(kept[k], dir / ("kept-" + std::to_string(k)));
+  for (size_t k = 0; k < kept.size(); ++k)
+    fs::rename(dir / ("kept-" + std::to_string(k)), dir / std::to_string(k));
+  return result;
+}
+
+// The mapper step: up to options.mapper_attempts runs (see SfmStageOptions); the best attempt's
+// usable sub-models end up in `models`.
+// The matcher step as the mapper step reruns it: its arguments, and its marker (removed while
+// the matches are redone, so that a run killed then redoes the matching when resumed).
+struct MatcherRerun {
+  std::vector<std::string> arguments;
+  fs::path marker;
+  std::string marker_text;
+};
+
+void RunMapperAttempts(const std::string& program, const std::vector<std::string>& arguments,
+                       const MatcherRerun& matcher, const std::string& database,
+                       const SfmStageOptions& options, int photos, const fs::path& scene,
+                       const fs::path& models, const fs::path& work, SfmStageSummary* summary) {
+  const fs::path attempts_dir = work / "mapper-attempts";
+  fs::remove_all(attempts_dir);
+  MapperAttempt best;
+  fs::path best_dir;
+  std::string last_log;
+  const int total = options.mapper_attempts * options.matching_rounds;
+  summary->matching_rounds = 1;
+  for (int k = 0; k < total; ++k) {
+    if (k > 0 && k % options.mapper_attempts == 0) {
+      // Another matching round: COLMAP's geometric verification draws again.
+      const int round = k / options.mapper_attempts + 1;
+      summary->matching_rounds = round;
+      const std::string log = (work / ("matcher-" + std::to_string(round) + ".log")).string();
+      SPDLOG_INFO("colmap {} again (matching round {} of {}) ...", matcher.arguments[0], round,
+                  options.matching_rounds);
+      fs::remove(matcher.marker);
+      Database(database, false).Execute("DELETE FROM matches; DELETE FROM two_view_geometries;");
+      const int code = RunLogged(program, matcher.arguments, log);
+      if (code != 0)
+        throw std::runtime_error("colmap " + matcher.arguments[0] + " failed (exit " +
+                                 std::to_string(code) + ") for " + scene.string() + "; log " + log +
+                                 ":" + LogTail(log, 8));
+      WriteFileAtomically(matcher.marker.string(), matcher.marker_text);
+    }
+    const fs::path dir = attempts_dir / std::to_string(k);
+    fs::create_directories(dir);
+    const int min_model_size =
+        k == 0 ? options.min_model_size : std::max(options.min_model_size, best.registered + 1);
+    std::vector<std::string> args = {arguments[0], "--random_seed",
+                                     std::to_string(k % options.mapper_attempts)};
+    if (k % options.mapper_attempts > 0) {
+      args.push_back("--Mapper.init_num_trials");
+      args.push_back(std::to_string(options.retry_init_trials));
+    }
+    for (size_t a = 1; a < arguments.size(); ++a) {
+      args.push_back(arguments[a]);
+      if (a + 1 == arguments.size()) continue;
+      if (arguments[a] == "--output_path") {
+        args.push_back(dir.string());
+        ++a;
+      } else if (arguments[a] == "--Mapper.min_model_size") {
+        args.push_back(std::to_string(min_model_size));
+        ++a;
+      }
+    }
+    last_log =
+        (work / (k == 0 ? std::string("mapper.log") : "mapper-" + std::to_string(k + 1) + ".log"))
+            .string();
+    SPDLOG_INFO("colmap mapper ({} photos{}) ...", photos,
+                k == 0 ? std::string()
+                       : ", attempt " + std::to_string(k + 1) + ", --random_seed " +
+                             std::to_string(k % options.mapper_attempts) + ", models of at least " +
+                             std::to_string(min_model_size) + " photos");
+    const auto start = std::chrono::steady_clock::now();
+    const int code = RunLogged(program, args, last_log);
+    // COLMAP's mapper exits 1 when it made no model at all: an attempt without a result.
+    if (code != 0 &&
+        !(SubModelFolders(dir).empty() &&
+          ReadFileToString(last_log).find("failed to create sparse model") != std::string::npos)) {
+      throw std::runtime_error("colmap mapper failed (exit " + std::to_string(code) + ") for " +
+                               scene.string() + "; log " + last_log + ":" + LogTail(last_log, 8) +
+                               MapperHint(last_log));
+    }
+    ++summary->mapper_attempts;
+    const MapperAttempt attempt = KeepUsableModels(dir, k);
+    summary->models_rejected += attempt.rejected;
+    SPDLOG_INFO("colmap mapper done in {:.1f} s: largest usable model {} of {} photos",
+                std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(),
+                attempt.registered, photos);
+    if (attempt.registered > best.registered) {
+      if (!best_dir.empty()) fs::remove_all(best_dir);
+      best = attempt;
+      best_dir = dir;
+    } else {
+      fs::remove_all(dir);
+    }
+    if (best.registered >= options.good_model_share * photos) break;
+    // A new matching round only when this round gave no usable model at all (matching costs far
+    // more than mapping).
+    if ((k + 1) % options.mapper_attempts == 0 && !best_dir.empty()) break;
+  }
+  fs::remove_all(models);
+  fs::create_directories(models.parent_path());
+  if (best_dir.empty()) {
+    fs::remove_all(attempts_dir);
+    throw std::runtime_error(
+        "colmap mapper gave no usable model for " + scene.string() + " in " +
+        std::to_string(summary->mapper_attempts) + " attempts (" +
+        std::to_string(summary->models_rejected) +
+        " collapsed sub-models rejected; too little overlap or texture?); log " + last_log + ":" +
+        LogTail(last_log, 6) + MapperHint(last_log));
+  }
+  fs::rename(best_dir, models);
+  fs::remove_all(attempts_dir);
+}
+
 }  // namespace
 
 std::string SfmStageOptions::Check() const {
@@ -102,6 +259,11 @@ std::string SfmStageOptions::Check() const {
     problem << "unknown COLMAP camera model '" << camera_model << "'; ";
   if (max_image_size < 100) problem << "max_image_size must be >= 100; ";
   if (min_model_size < 2) problem << "min_model_size must be >= 2; ";
+  if (mapper_attempts < 1) problem << "mapper_attempts must be >= 1; ";
+  if (retry_init_trials < 1) problem << "retry_init_trials must be >= 1; ";
+  if (matching_rounds < 1) problem << "matching_rounds must be >= 1; ";
+  if (!(good_model_share > 0 && good_model_share <= 1))
+    problem << "good_model_share must be in (0, 1]; ";
   if (threads < 0) problem << "threads must be >= 0; ";
   for (const std::string& option : colmap_options) {
     const size_t colon = option.find(':');
@@ -166,7 +328,7 @@ SfmStageSummary RunSfm(const SfmStageOptions& options) {
     std::vector<std::string> arguments;
     std::vector<fs::path> outputs;  // removed before a (re)run
   };
-  const std::vector<Step> steps = {
+  std::vector<Step> steps = {
       {"feature_extractor",
        {"feature_extractor", "--database_path", database, "--image_path", images.string(),
         "--ImageReader.camera_model", options.camera_model, "--ImageReader.single_camera",
@@ -183,21 +345,30 @@ SfmStageSummary RunSfm(const SfmStageOptions& options) {
         models.string(), "--Mapper.num_threads", threads_text, "--Mapper.min_model_size",
         std::to_string(options.min_model_size)},
        {models}}};
-  std::string chain = HashHex(listing);
+  // The user's COLMAP options for each step, after xvc's (COLMAP takes the last value given).
   for (size_t k = 0; k < steps.size(); ++k) {
-    Step step = steps[k];
-    // The user's COLMAP options for this step, after xvc's (COLMAP takes the last value given).
     for (const std::string& option : options.colmap_options) {
       const size_t colon = option.find(':'), equals = option.find('=', colon);
       const std::string target = option.substr(0, colon);
-      if (target == step.name || (target == "matcher" && k == 1)) {
-        step.arguments.push_back(option.substr(colon + 1, equals - colon - 1));
-        step.arguments.push_back(option.substr(equals + 1));
+      if (target == steps[k].name || (target == "matcher" && k == 1)) {
+        steps[k].arguments.push_back(option.substr(colon + 1, equals - colon - 1));
+        steps[k].arguments.push_back(option.substr(equals + 1));
       }
     }
+  }
+  std::string chain = HashHex(listing), matcher_chain;
+  for (size_t k = 0; k < steps.size(); ++k) {
+    const Step& step = steps[k];
     std::string configuration = chain;
     for (const std::string& a : step.arguments) configuration += " " + a;
+    if (step.name == "mapper") {
+      configuration += " attempts=" + std::to_string(options.mapper_attempts);
+      configuration += " share=" + std::to_string(options.good_model_share);
+      configuration += " trials=" + std::to_string(options.retry_init_trials);
+      configuration += " rounds=" + std::to_string(options.matching_rounds);
+    }
     chain = HashHex(configuration);
+    if (k == 1) matcher_chain = chain;
     const fs::path marker = work / (step.name + ".done");
     if (fs::exists(marker) && ReadFileToString(marker.string()) == chain) {
       summary.steps_skipped.push_back(step.name);
@@ -207,7 +378,15 @@ SfmStageSummary RunSfm(const SfmStageOptions& options) {
     for (size_t later = k; later < steps.size(); ++later)
       fs::remove(work / (steps[later].name + ".done"));
     for (const fs::path& output : step.outputs) fs::remove_all(output);
-    if (step.name == "mapper") fs::create_directories(models);
+    if (step.name == "mapper") {
+      const MatcherRerun matcher = {steps[1].arguments, work / (steps[1].name + ".done"),
+                                    matcher_chain};
+      RunMapperAttempts(program, step.arguments, matcher, database, options, summary.images, scene,
+                        models, work, &summary);
+      WriteFileAtomically(marker.string(), chain);
+      summary.steps_run.push_back(step.name);
+      continue;
+    }
     const std::string log = (work / (step.name + ".log")).string();
     SPDLOG_INFO("colmap {} ({} photos) ...", step.name, summary.images);
     const auto step_start = std::chrono::steady_clock::now();

@@ -6,6 +6,11 @@
 // Each COLMAP step logs to `<root>/<scene>/.xvc-sfm/<step>.log` and leaves a marker with the
 // configuration when it completes; a rerun skips completed steps with the same configuration and
 // redoes an interrupted one from its start (its partial output is removed first).
+//
+// COLMAP's matcher and mapper are not reproducible from run to run (their RANSAC draws are seeded
+// per thread), and on a few wide-baseline photos a run can end with a model of three photos of ten,
+// or with one collapsed onto a camera centre. The mapper step therefore checks what COLMAP wrote
+// and, when it is poor, runs the mapper again with another seed (mapper_attempts).
 
 #include <string>
 #include <vector>
@@ -22,8 +27,24 @@ struct SfmStageOptions {
   int max_image_size = 1600;                   // SIFT on images downscaled to this side
   int min_model_size = 3;  // COLMAP keeps sub-models with at least this many images (its own
                            // default, 10, drops every model of a small collection)
-  int threads = 0;         // 0 = all cores
-  std::string colmap;      // the program; empty = the one found at configure time
+  // COLMAP's mapper runs at most this many times (attempt k with --random_seed k) until the largest
+  // usable sub-model registers at least `good_model_share` of the photos. Each later attempt keeps
+  // only models larger than the best so far, so COLMAP discards a small model and starts again
+  // from another initial pair instead of keeping it; the best attempt's models are kept. Collapsed
+  // sub-models (geometry/model_check.h) are rejected from every attempt.
+  int mapper_attempts = 3;
+  double good_model_share = 0.5;
+  // COLMAP's Mapper.init_num_trials on the later attempts of a round. Its default, 200, lets a
+  // search for a larger model than the data hold try every initial pair, five times over as COLMAP
+  // relaxes its initialisation thresholds (10 gave 50 initialisations, 1.7 min, on 14 frames here);
+  // 2 still took the failed runs' databases above to 10 of 10 photos.
+  int retry_init_trials = 3;
+  // When no attempt of a round gives a usable model, the matcher runs again (its geometric
+  // verification draws anew: on ten web photos, some runs' matches lead every seed to a collapsed
+  // model) and the mapper attempts follow: at most this many rounds.
+  int matching_rounds = 2;
+  int threads = 0;     // 0 = all cores
+  std::string colmap;  // the program; empty = the one found at configure time
   // COLMAP options passed through, "STEP:--Name=value" with STEP feature_extractor, matcher or
   // mapper (e.g. "mapper:--Mapper.init_min_tri_angle=4"); given after xvc's own, so they win.
   std::vector<std::string> colmap_options;
@@ -31,11 +52,14 @@ struct SfmStageOptions {
 };
 
 struct SfmStageSummary {
-  int images = 0;          // photos copied into the scene
-  int images_skipped = 0;  // unreadable photos left out (logged with the reason)
-  int models = 0;          // sub-models COLMAP wrote
-  int registered = 0;      // images registered in the largest sub-model
-  size_t points = 0;       // 3D points in the largest sub-model
+  int images = 0;           // photos copied into the scene
+  int images_skipped = 0;   // unreadable photos left out (logged with the reason)
+  int models = 0;           // sub-models COLMAP wrote
+  int registered = 0;       // images registered in the largest sub-model
+  size_t points = 0;        // 3D points in the largest sub-model
+  int mapper_attempts = 0;  // mapper runs this time (0 when the mapper step was skipped)
+  int matching_rounds = 0;  // matching rounds the mapper step used (0 when it was skipped)
+  int models_rejected = 0;  // collapsed sub-models removed, over all attempts
   std::vector<std::string> steps_run, steps_skipped;
   double seconds = 0;
 };

@@ -2,10 +2,12 @@
 
 #include <gtest/gtest.h>
 
+#include <cmath>
 #include <filesystem>
 
 #include "geometry/error.h"
 #include "geometry/file_util.h"
+#include "geometry/model_check.h"
 #include "tests/stages/pipeline_util.h"
 #include "tests/test_util.h"
 
@@ -175,6 +177,31 @@ TEST(Colmap, HugeCoordinatesAreDataErrors) {
   e = ErrorOf([&] { ReadColmapBinary(dir.File("bin")); });
   EXPECT_NE(e.find("is beyond"), std::string::npos) << e;
   EXPECT_NE(e.find(dir.File("bin")), std::string::npos) << e;
+}
+
+// A ring of cameras around a cloud: nothing collapsed; the same with a third of its points put at
+// a camera centre: a third; the real models of the fixtures: nothing.
+TEST(ModelCheck, CollapsedPointShareOfRingsAndRealModels) {
+  EXPECT_EQ(CollapsedPointShare(test::RingModel(6, 200)), 0.0);
+  EXPECT_NEAR(CollapsedPointShare(test::RingModel(6, 200, 100)), 100.0 / 300, 1e-12);
+  EXPECT_GT(CollapsedPointShare(test::RingModel(6, 0, 50)), kMaxCollapsedPointShare);
+  EXPECT_TRUE(std::isnan(CollapsedPointShare(test::RingModel(1, 20))));
+  EXPECT_TRUE(std::isnan(CollapsedPointShare(test::RingModel(4, 0))));
+  // Points behind a camera that observes them count too.
+  ColmapModel behind = test::RingModel(6, 200);
+  const Rigid3d& first = behind.images.at(1).cam_from_world;
+  for (auto& [id, point] : behind.points)
+    if (id % 2 == 0)
+      point.xyz = CameraCenterInWorld(first) - 2 * OpticalAxisInWorld(first) + 0.1 * point.xyz;
+  EXPECT_EQ(CollapsedPointShare(behind), 0.5);
+  const std::string real =
+      test::SourceDir() + "/tests/fixtures/real-photos/megadepth-layout/0001/sparse/manhattan/0";
+  const double landmark = CollapsedPointShare(ReadColmapModel(real));
+  const double room = CollapsedPointShare(ReadColmapModel(Maupertuis()));
+  std::printf("[figures] collapsed point share: Sacre-Coeur model %.4f, maupertuis %.4f\n",
+              landmark, room);
+  EXPECT_LT(landmark, 0.01);
+  EXPECT_LT(room, 0.01);
 }
 
 }  // namespace

@@ -3,7 +3,10 @@
 #include <gtest/gtest.h>
 #include <sys/wait.h>
 
+#include <Eigen/Geometry>
+#include <cmath>
 #include <cstdio>
+#include <random>
 #include <sstream>
 #include <stdexcept>
 
@@ -119,6 +122,52 @@ void RunStagesOn(const std::string& catalogue,
     const CommandResult r = RunStage(stage, full);
     ASSERT_EQ(r.exit_code, 0) << stage << ": " << r.output;
   }
+}
+
+ColmapModel RingModel(int images, int points, int collapsed_points) {
+  ColmapModel model;
+  ColmapCamera camera;
+  camera.camera_id = 1;
+  camera.intrinsics.model = "PINHOLE";
+  camera.intrinsics.width = 640;
+  camera.intrinsics.height = 480;
+  camera.intrinsics.params = {500, 500, 320, 240};
+  model.cameras[1] = camera;
+  for (int i = 0; i < images; ++i) {
+    const double angle = 2 * M_PI * i / images;
+    const Eigen::Vector3d centre_world(5 * std::cos(angle), 0, 5 * std::sin(angle));
+    const Eigen::Vector3d z = -centre_world.normalized();
+    const Eigen::Vector3d x = Eigen::Vector3d::UnitY().cross(z).normalized();
+    Eigen::Matrix3d cam_from_world_rotation;
+    cam_from_world_rotation << x.transpose(), z.cross(x).transpose(), z.transpose();
+    ColmapImage image;
+    image.image_id = static_cast<uint32_t>(i + 1);
+    image.camera_id = 1;
+    image.name = "ring_" + std::to_string(i + 1) + ".jpg";
+    image.cam_from_world = Rigid3d(Eigen::Quaterniond(cam_from_world_rotation),
+                                   -(cam_from_world_rotation * centre_world));
+    model.images[image.image_id] = image;
+  }
+  std::mt19937 random(7);
+  std::uniform_real_distribution<double> cube(-1, 1);
+  const ColmapImage& first = model.images.at(1);
+  const Eigen::Vector3d first_centre = CameraCenterInWorld(first.cam_from_world);
+  const Eigen::Vector3d first_axis = OpticalAxisInWorld(first.cam_from_world);
+  for (int p = 0; p < points + collapsed_points; ++p) {
+    ColmapPoint3D point;
+    point.point3d_id = static_cast<uint64_t>(p + 1);
+    point.xyz = p < points ? Eigen::Vector3d(cube(random), cube(random), cube(random))
+                           : Eigen::Vector3d(first_centre + 1e-5 * first_axis +
+                                             1e-6 * Eigen::Vector3d(cube(random), cube(random), 0));
+    for (auto& [id, image] : model.images) {
+      const auto pixel = camera.intrinsics.Project(image.cam_from_world * point.xyz);
+      point.track.emplace_back(id, static_cast<uint32_t>(image.points2d.size()));
+      image.points2d.push_back(pixel ? *pixel : Eigen::Vector2d(320, 240));
+      image.point3d_ids.push_back(static_cast<int64_t>(point.point3d_id));
+    }
+    model.points[point.point3d_id] = point;
+  }
+  return model;
 }
 
 }  // namespace xvc::test

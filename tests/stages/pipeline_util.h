@@ -5,6 +5,8 @@
 #include <utility>
 #include <vector>
 
+#include "geometry/colmap.h"
+
 namespace xvc::test {
 
 struct CommandResult {
@@ -31,5 +33,10 @@ std::string DumpCatalogue(const std::string& path);
 // Renders small ARKitScenes-format rooms (160x120, few frames) into root for the given video ids.
 void RenderSmallScenes(const std::string& root, const std::vector<std::string>& ids,
                        int frames = 24);
+
+// A COLMAP model of `images` pinhole cameras (640x480) on a ring of radius 5 around the origin,
+// all looking at it, and `points` 3D points in the cube [-1, 1]^3 each seen by every image; then
+// `collapsed_points` more, 1e-5 in front of image 1's camera centre (a collapsed reconstruction).
+ColmapModel RingModel(int images, int points, int collapsed_points = 0);
 
 }  // namespace xvc::test

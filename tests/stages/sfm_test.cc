@@ -1,13 +1,18 @@
 // xvc-sfm: COLMAP on rendered frames of a finely textured room; the model lands in the MegaDepth
 // layout, its relative rotations agree with the renderer's ground truth, the MegaDepth path mines
-// pairs from it, a rerun skips the finished steps, and a folder without photos fails clearly.
+// pairs from it, a rerun skips the finished steps, and a folder without photos fails clearly. The
+// mapper attempts (collapsed models rejected, another seed, another matching round) run against a
+// stand-in colmap that replays prepared models; the photos workflow runs the real one.
 #include <gtest/gtest.h>
 
 #include <Eigen/Geometry>
 #include <filesystem>
 #include <map>
 
+#include "geometry/colmap.h"
+#include "geometry/file_util.h"
 #include "stages/runtime/catalogue.h"
+#include "stages/runtime/sqlite.h"
 #include "tests/stages/pipeline_util.h"
 #include "tests/test_util.h"
 
@@ -29,7 +34,10 @@ TEST(Sfm, ColmapOnRenderedFramesMatchesGroundTruthAndFeedsTheMegaDepthPath) {
                                         // COLMAP's multi-threaded mapper sometimes splits the
                                         // sequence (seen under load: 5 + 5 + 3 frames) and a
                                         // 3-frame fragment can be mirrored: keep >= 5 frames.
-                                        "--min-model-size", "5"};
+                                        "--min-model-size", "5",
+                                        // One mapper run: the ground truth is the subject here,
+                                        // the attempts are tested below.
+                                        "--mapper-attempts", "1"};
   r = RunStage("sfm", sfm);
   ASSERT_EQ(r.exit_code, 0) << r.output;
   EXPECT_NE(r.output.find("3 steps run, 0 skipped"), std::string::npos) << r.output;
@@ -145,6 +153,140 @@ TEST(Sfm, MapperFailureSaysWhatToTryAndThePassedOptionsWork) {
   EXPECT_GE(images, 2);
 }
 
+// The mapper attempts, with a stand-in for the colmap program that replays prepared models by
+// seed: attempt 1 gives a collapsed model and a model of 2 of the 5 photos, attempt 2 the small
+// one again, attempt 3 all five. The collapsed one is rejected, each later attempt asks COLMAP for
+// larger models only, and the full model is what stays.
+TEST(Sfm, MapperRejectsCollapsedModelsAndRetriesWithAnotherSeed) {
+  test::TempDir dir;
+  const fs::path photos = dir.File("photos");
+  fs::create_directories(photos);
+  int copied = 0;
+  for (const auto& entry :
+       fs::directory_iterator(test::FixturesDir() + "/real-photos/megadepth-layout/0001/images"))
+    if (copied < 5 && entry.path().extension() == ".jpg") {
+      fs::copy_file(entry.path(), photos / entry.path().filename());
+      ++copied;
+    }
+  ASSERT_EQ(copied, 5);
+  WriteColmapBinary(dir.File("models/full"), test::RingModel(5, 100));
+  WriteColmapBinary(dir.File("models/small"), test::RingModel(2, 50));
+  WriteColmapBinary(dir.File("models/collapsed"), test::RingModel(5, 0, 60));
+  auto count_matches = [](const std::string& path) {
+    Database db(path, false);
+    Statement count = db.Prepare(
+        "SELECT (SELECT COUNT(*) FROM matches) + "
+        "(SELECT COUNT(*) FROM two_view_geometries)");
+    count.Step();
+    return count.ColumnInt(0);
+  };
+  {
+    Database db(dir.File("models/features.db"), true);
+    db.Execute(
+        "CREATE TABLE matches (pair_id INTEGER, rows INTEGER); CREATE TABLE two_view_geometries "
+        "(pair_id INTEGER, rows INTEGER); INSERT INTO matches VALUES (1, 40); INSERT INTO "
+        "two_view_geometries VALUES (1, 30);");
+  }
+  auto fake_colmap = [&](const std::string& name, const std::string& mapper) {
+    test::WriteText(
+        dir.File(name),
+        "#!/bin/bash\n"
+        "echo \"$*\" >> '" +
+            dir.File(name + ".calls") +
+            "'\n"
+            "step=$1; shift; out=; seed=0; db=\n"
+            "while [ $# -gt 0 ]; do case $1 in --output_path) out=$2; shift;;\n"
+            "  --random_seed) seed=$2; shift;; --database_path) db=$2; shift;; esac; shift; "
+            "done\n"
+            "M='" +
+            dir.File("models") +
+            "'\n"
+            "case $step in feature_extractor) cp $M/features.db \"$db\";;\n"
+            "  *_matcher) echo matched >> '" +
+            dir.File(name + ".matched") +
+            "';;\n"
+            "  mapper) " +
+            mapper + ";;\nesac\n");
+    fs::permissions(dir.File(name), fs::perms::owner_all);
+    return dir.File(name);
+  };
+  const std::string replay =
+      fake_colmap("colmap",
+                  "case $seed in 0) cp -r $M/collapsed $out/0; cp -r $M/small $out/1;;\n"
+                  "    1) cp -r $M/small $out/0;; *) cp -r $M/full $out/0;; esac");
+  const std::vector<std::string> args = {
+      "--images", photos.string(), "--root", dir.File("root"),   "--scene",
+      "0001",     "--colmap",      replay,   "--min-model-size", "2"};
+  test::CommandResult r = RunStage("sfm", args);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("3 mapper attempts in 1 matching rounds, 1 collapsed sub-models "
+                          "rejected; 1 sub-models, largest 5 images"),
+            std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("sub-model 0 (5 images, 60 points) rejected: 100 % of its points"),
+            std::string::npos)
+      << r.output;
+  const std::vector<std::string> calls = ReadLines(dir.File("colmap.calls"));
+  std::vector<std::string> mapper_calls;
+  for (const std::string& call : calls)
+    if (call.rfind("mapper ", 0) == 0) mapper_calls.push_back(call);
+  ASSERT_EQ(mapper_calls.size(), 3u);
+  const char* expected[3][2] = {{"--random_seed 0", "--Mapper.min_model_size 2"},
+                                {"--random_seed 1", "--Mapper.min_model_size 3"},
+                                {"--random_seed 2", "--Mapper.min_model_size 3"}};
+  EXPECT_EQ(mapper_calls[0].find("--Mapper.init_num_trials"), std::string::npos);
+  EXPECT_NE(mapper_calls[1].find("--Mapper.init_num_trials 3"), std::string::npos);
+  for (int k = 0; k < 3; ++k)
+    for (const char* part : expected[k])
+      EXPECT_NE(mapper_calls[k].find(part), std::string::npos) << mapper_calls[k];
+  const fs::path models = dir.File("root/0001/sparse/manhattan");
+  std::vector<std::string> kept;
+  for (const auto& entry : fs::directory_iterator(models))
+    kept.push_back(entry.path().filename().string());
+  ASSERT_EQ(kept, std::vector<std::string>{"0"});
+  EXPECT_EQ(ReadColmapModel((models / "0").string()).images.size(), 5u);
+  EXPECT_FALSE(fs::exists(dir.File("root/0001/.xvc-sfm/mapper-attempts")));
+  r = RunStage("sfm", args);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("0 steps run, 3 skipped; 0 mapper attempts in 0 matching rounds"),
+            std::string::npos)
+      << r.output;
+
+  EXPECT_EQ(count_matches(dir.File("root/0001/database.db")), 2) << "one matching round";
+
+  // Matches that lead every seed to a collapsed model: the matcher runs again (on a database
+  // without the old matches) and the next round's mapper gives the model.
+  const std::string rounds =
+      fake_colmap("colmap-rounds",
+                  "if [ $(wc -l < '" + dir.File("colmap-rounds.matched") +
+                      "') -ge 2 ]; then cp -r $M/full $out/0; else cp -r $M/collapsed $out/0; fi");
+  r = RunStage("sfm", {"--images", photos.string(), "--root", dir.File("root3"), "--scene", "0001",
+                       "--colmap", rounds, "--mapper-attempts", "2"});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("3 mapper attempts in 2 matching rounds, 2 collapsed sub-models "
+                          "rejected; 1 sub-models, largest 5 images"),
+            std::string::npos)
+      << r.output;
+  EXPECT_EQ(ReadLines(dir.File("colmap-rounds.matched")).size(), 2u);
+  EXPECT_EQ(count_matches(dir.File("root3/0001/database.db")), 0)
+      << "the second round matched a database cleared of the first round's matches";
+  r = RunStage("sfm", {"--images", photos.string(), "--root", dir.File("root3"), "--scene", "0001",
+                       "--colmap", rounds, "--mapper-attempts", "2"});
+  EXPECT_NE(r.output.find("0 steps run, 3 skipped"), std::string::npos) << r.output;
+
+  // Nothing but collapsed models: a clear failure, and no model left behind.
+  const std::string collapsed = fake_colmap("colmap-collapsed", "cp -r $M/collapsed $out/0");
+  r = RunStage("sfm", {"--images", photos.string(), "--root", dir.File("root2"), "--scene", "0001",
+                       "--colmap", collapsed, "--mapper-attempts", "2", "--matching-rounds", "1"});
+  EXPECT_NE(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("colmap mapper gave no usable model for " + dir.File("root2/0001") +
+                          " in 2 attempts (2 collapsed sub-models rejected"),
+            std::string::npos)
+      << r.output;
+  EXPECT_TRUE(!fs::exists(dir.File("root2/0001/sparse/manhattan")) ||
+              fs::is_empty(dir.File("root2/0001/sparse/manhattan")));
+}
+
 // One command from a folder of real photos (the ten Sacre-Coeur photos, without their model) to
 // crops, a report and a short training: workflows/photos.yaml, as its header tells a user to run
 // it.
@@ -168,8 +310,9 @@ TEST(Sfm, OneCommandFromRealPhotosToCropsReportAndTraining) {
       "registered, %d selected pairs, %d crop pairs\n",
       c.Scenes().size(), images, selected, crops);
   // COLMAP's result on these wide-baseline web photos varies from run to run (its RANSAC and
-  // threads): 10 and 3 of the 10 photos registered in two runs here. The chain must still go
-  // through to crops and a trained model.
+  // threads): a single mapper run registered 10, 3 or 4 of the 10 photos, or collapsed; xvc-sfm's
+  // checked mapper attempts (the test above) give the chain a usable model to go through to crops
+  // and a trained model.
   EXPECT_GE(images, 3);
   EXPECT_GE(selected, 1);
   EXPECT_GE(crops, 1);
