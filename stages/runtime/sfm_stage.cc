@@ -78,7 +78,8 @@ bool IsPhoto(const fs::path& path) {
 std::string MapperHint(const std::string& log) {
   const std::string text = fs::exists(log) ? ReadFileToString(log) : "";
   if (text.find("No good initial image pair") == std::string::npos) return "";
-  return "\nCOLMAP found no pair of photos to start the model from. Try, in this order:\n"
+  return "\nCOLMAP found no pair of photos to start the model from (its log: \"No good initial "
+         "image pair found\"). Try, in this order:\n"
          "  - photos taken walking forward, or from nearby places: --colmap-option "
          "mapper:--Mapper.init_max_forward_motion=1 --colmap-option "
          "mapper:--Mapper.init_min_tri_angle=2 --colmap-option "
