@@ -121,6 +121,10 @@ int main(int argc, char** argv) {
   const auto [gelu_forward_ns, gelu_backward_ns] = GeluKernelNanoseconds();
   std::printf("GELU kernels: %.2f ns forward, %.2f ns backward per element on one thread\n",
               gelu_forward_ns, gelu_backward_ns);
+  std::printf("xvc's linears and attention products: %s\n",
+              croco::kernels::HaveDnnlSgemm()
+                  ? "oneDNN dnnl_sgemm"
+                  : "BLAS sgemm_ (no dnnl_sgemm, or XVC_NO_DNNL_SGEMM)");
   struct Result {
     std::string label;
     int batch;

@@ -5,7 +5,9 @@
 #include <algorithm>
 #include <bit>
 #include <cmath>
+#include <cstdlib>
 #include <cstring>
+#include <string>
 
 namespace xvc::croco::kernels {
 namespace {
@@ -61,12 +63,27 @@ SgemmFn Sgemm() {
   return f;
 }
 
-// Row-major C (rows x cols) = alpha op(A) op(B) + beta C with row strides: column-major sgemm on
-// the transposes, C^T = op(B)^T op(A)^T.
+// oneDNN's row-major sgemm (dnnl.h; status 0 = success), when the process has loaded libdnnl.
+using DnnlSgemmFn = int (*)(char, char, int64_t, int64_t, int64_t, float, const float*, int64_t,
+                            const float*, int64_t, float, float*, int64_t);
+DnnlSgemmFn DnnlSgemm() {
+  static const DnnlSgemmFn f = [] {
+    const char* off = std::getenv("XVC_NO_DNNL_SGEMM");
+    return off && *off && std::string(off) != "0"
+               ? nullptr
+               : reinterpret_cast<DnnlSgemmFn>(dlsym(RTLD_DEFAULT, "dnnl_sgemm"));
+  }();
+  return f;
+}
+
 void RowMajorGemm(bool trans_a, bool trans_b, int rows, int cols, int inner, float alpha,
                   const float* a, int64_t lda, const float* b, int64_t ldb, float beta, float* c,
                   int64_t ldc) {
   const char ta = trans_a ? 'T' : 'N', tb = trans_b ? 'T' : 'N';
+  if (const DnnlSgemmFn dnnl = DnnlSgemm();
+      dnnl && dnnl(ta, tb, rows, cols, inner, alpha, a, lda, b, ldb, beta, c, ldc) == 0)
+    return;
+  // Column-major sgemm on the transposes, C^T = op(B)^T op(A)^T.
   const int la = static_cast<int>(lda), lb = static_cast<int>(ldb), lc = static_cast<int>(ldc);
   Sgemm()(&tb, &ta, &cols, &rows, &inner, &alpha, b, &lb, a, &la, &beta, c, &lc);
 }
@@ -111,6 +128,12 @@ void RotateRows(const float* x, int64_t x_stride, const float* cos, const float*
 }
 
 bool HaveSgemm() { return Sgemm() != nullptr; }
+bool HaveDnnlSgemm() { return DnnlSgemm() != nullptr; }
+
+void Gemm(bool trans_a, bool trans_b, int rows, int cols, int inner, float alpha, const float* a,
+          int64_t lda, const float* b, int64_t ldb, float beta, float* c, int64_t ldc) {
+  RowMajorGemm(trans_a, trans_b, rows, cols, inner, alpha, a, lda, b, ldb, beta, c, ldc);
+}
 
 void SoftmaxRows(float* x, int n, int m) {
   for (int i = 0; i < n; ++i) {

@@ -57,6 +57,15 @@ void RotateRows(const float* x, int64_t x_stride, const float* cos, const float*
 
 // Whether the loaded BLAS exports sgemm_ (looked up once; libtorch links the system BLAS).
 bool HaveSgemm();
+// Whether the products go through oneDNN's dnnl_sgemm (Debian's libtorch loads libdnnl; on this
+// machine's shapes it beat OpenBLAS by 10-40 % on the attention slices and the small linears);
+// XVC_NO_DNNL_SGEMM=1 keeps them on sgemm_.
+bool HaveDnnlSgemm();
+
+// Row-major C (rows x cols) = alpha op(A) op(B) + beta C, row strides lda, ldb, ldc: dnnl_sgemm
+// when loaded (threads: OpenMP's, one inside a parallel region), else sgemm_ (HaveSgemm must hold).
+void Gemm(bool trans_a, bool trans_b, int rows, int cols, int inner, float alpha, const float* a,
+          int64_t lda, const float* b, int64_t ldb, float beta, float* c, int64_t ldc);
 
 // Row-wise softmax of an n x m matrix in place, and its backward: ds = p * (dp - rowsum(dp * p))
 // (in place in dp). Exposed for their tests.

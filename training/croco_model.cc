@@ -263,9 +263,64 @@ class GeluFunction : public torch::autograd::Function<GeluFunction> {
   }
 };
 
+// y = x W^T + b, x of any leading shape (contiguous), W out x in, b out, with the three products
+// of forward and backward through kernels::Gemm (oneDNN's sgemm when loaded): on this machine's
+// CroCo shapes it beats ATen's OpenBLAS mm on the small ones (masked image 1 through the encoder,
+// the decoder) and folds the bias in one pass.
+class LinearFunction : public torch::autograd::Function<LinearFunction> {
+ public:
+  static torch::Tensor forward(torch::autograd::AutogradContext* ctx, const torch::Tensor& x,
+                               const torch::Tensor& weight, const torch::Tensor& bias) {
+    const int64_t in = weight.size(1), out = weight.size(0), rows = x.numel() / in;
+    std::vector<int64_t> sizes = x.sizes().vec();
+    sizes.back() = out;
+    torch::Tensor y = torch::empty({rows, out}, x.options());
+    kernels::Gemm(false, true, static_cast<int>(rows), static_cast<int>(out), static_cast<int>(in),
+                  1.0f, x.data_ptr<float>(), in, weight.data_ptr<float>(), in, 0.0f,
+                  y.data_ptr<float>(), out);
+    y.add_(bias);
+    ctx->save_for_backward({x, weight});
+    return y.view(sizes);
+  }
+
+  static torch::autograd::variable_list backward(torch::autograd::AutogradContext* ctx,
+                                                 torch::autograd::variable_list grads) {
+    const auto saved = ctx->get_saved_variables();
+    const torch::Tensor &x = saved[0], &weight = saved[1];
+    const int64_t in = weight.size(1), out = weight.size(0), rows = x.numel() / in;
+    const torch::Tensor dy = grads[0].contiguous();
+    torch::Tensor dx, dweight, dbias;
+    if (ctx->needs_input_grad(0)) {
+      dx = torch::empty_like(x);
+      kernels::Gemm(false, false, static_cast<int>(rows), static_cast<int>(in),
+                    static_cast<int>(out), 1.0f, dy.data_ptr<float>(), out,
+                    weight.data_ptr<float>(), in, 0.0f, dx.data_ptr<float>(), in);
+    }
+    if (ctx->needs_input_grad(1)) {
+      dweight = torch::empty_like(weight);
+      kernels::Gemm(true, false, static_cast<int>(out), static_cast<int>(in),
+                    static_cast<int>(rows), 1.0f, dy.data_ptr<float>(), out, x.data_ptr<float>(),
+                    in, 0.0f, dweight.data_ptr<float>(), in);
+    }
+    if (ctx->needs_input_grad(2)) dbias = dy.view({rows, out}).sum(0);
+    return {dx, dweight, dbias};
+  }
+};
+
 std::atomic<bool> g_fused_cpu_kernels{true};
 
 }  // namespace
+
+torch::Tensor ApplyLinear(torch::nn::Linear layer, const torch::Tensor& x) {
+  const torch::Tensor &weight = layer->weight, &bias = layer->bias;
+  constexpr int64_t kIntMax = (int64_t{1} << 31) - 1;
+  if (!FusedCpuKernelsEnabled() || !(kernels::HaveDnnlSgemm() || kernels::HaveSgemm()) ||
+      !x.device().is_cpu() || x.scalar_type() != torch::kFloat32 || !bias.defined() ||
+      !weight.is_contiguous() || x.dim() < 1 || x.size(-1) != weight.size(1) ||
+      x.numel() / std::max<int64_t>(1, weight.size(1)) > kIntMax || weight.numel() > kIntMax)
+    return layer(x);
+  return LinearFunction::apply(x.contiguous(), weight, bias);
+}
 
 void UseFusedCpuKernels(bool enable) { g_fused_cpu_kernels = enable; }
 bool FusedCpuKernelsEnabled() { return g_fused_cpu_kernels; }
@@ -432,7 +487,9 @@ MlpImpl::MlpImpl(int dim, int hidden) {
   fc2 = register_module("fc2", Linear(hidden, dim));
 }
 
-torch::Tensor MlpImpl::forward(const torch::Tensor& x) { return fc2(Gelu(fc1(x))); }
+torch::Tensor MlpImpl::forward(const torch::Tensor& x) {
+  return ApplyLinear(fc2, Gelu(ApplyLinear(fc1, x)));
+}
 
 AttentionImpl::AttentionImpl(int dim, int heads_in) : heads(heads_in) {
   qkv = register_module("qkv", Linear(dim, 3 * dim));
@@ -442,17 +499,19 @@ AttentionImpl::AttentionImpl(int dim, int heads_in) : heads(heads_in) {
 torch::Tensor AttentionImpl::forward(const torch::Tensor& x, const RopeRows& rope) {
   const auto b = x.size(0), n = x.size(1), c = x.size(2);
   if (FusedAttentionApplies(x, n, n, c / heads)) {
-    return proj(FusedSelfAttention::apply(qkv(x).contiguous(), ContiguousOrEmpty(rope.cos),
-                                          ContiguousOrEmpty(rope.sin), heads));
+    return ApplyLinear(proj, FusedSelfAttention::apply(ApplyLinear(qkv, x).contiguous(),
+                                                       ContiguousOrEmpty(rope.cos),
+                                                       ContiguousOrEmpty(rope.sin), heads));
   }
-  const torch::Tensor qkv_heads = qkv(x).view({b, n, 3, heads, c / heads}).permute({2, 0, 3, 1, 4});
+  const torch::Tensor qkv_heads =
+      ApplyLinear(qkv, x).view({b, n, 3, heads, c / heads}).permute({2, 0, 3, 1, 4});
   torch::Tensor q = qkv_heads[0], k = qkv_heads[1];
   const torch::Tensor v = qkv_heads[2];
   if (rope.cos.defined()) {
     q = Rope2d::Apply(q, rope.cos, rope.sin);
     k = Rope2d::Apply(k, rope.cos, rope.sin);
   }
-  return proj(AttendAndMerge(q, k, v));
+  return ApplyLinear(proj, AttendAndMerge(q, k, v));
 }
 
 CrossAttentionImpl::CrossAttentionImpl(int dim, int heads_in) : heads(heads_in) {
@@ -465,18 +524,21 @@ CrossAttentionImpl::CrossAttentionImpl(int dim, int heads_in) : heads(heads_in) 
 torch::Tensor CrossAttentionImpl::forward(const torch::Tensor& query, const torch::Tensor& memory,
                                           const RopeRows& query_rope, const RopeRows& memory_rope) {
   if (FusedAttentionApplies(query, query.size(1), memory.size(1), query.size(2) / heads)) {
-    return proj(FusedCrossAttention::apply(
-        projq(query).contiguous(), projk(memory).contiguous(), projv(memory).contiguous(),
-        ContiguousOrEmpty(query_rope.cos), ContiguousOrEmpty(query_rope.sin),
-        ContiguousOrEmpty(memory_rope.cos), ContiguousOrEmpty(memory_rope.sin), heads));
+    return ApplyLinear(
+        proj, FusedCrossAttention::apply(
+                  ApplyLinear(projq, query).contiguous(), ApplyLinear(projk, memory).contiguous(),
+                  ApplyLinear(projv, memory).contiguous(), ContiguousOrEmpty(query_rope.cos),
+                  ContiguousOrEmpty(query_rope.sin), ContiguousOrEmpty(memory_rope.cos),
+                  ContiguousOrEmpty(memory_rope.sin), heads));
   }
-  torch::Tensor q = SplitHeads(projq(query), heads), k = SplitHeads(projk(memory), heads);
-  const torch::Tensor v = SplitHeads(projv(memory), heads);
+  torch::Tensor q = SplitHeads(ApplyLinear(projq, query), heads),
+                k = SplitHeads(ApplyLinear(projk, memory), heads);
+  const torch::Tensor v = SplitHeads(ApplyLinear(projv, memory), heads);
   if (query_rope.cos.defined()) {
     q = Rope2d::Apply(q, query_rope.cos, query_rope.sin);
     k = Rope2d::Apply(k, memory_rope.cos, memory_rope.sin);
   }
-  return proj(AttendAndMerge(q, k, v));
+  return ApplyLinear(proj, AttendAndMerge(q, k, v));
 }
 
 BlockImpl::BlockImpl(int dim, int heads, double mlp_ratio) {
@@ -618,8 +680,8 @@ std::pair<torch::Tensor, torch::Tensor> CrocoNetImpl::Encode(
 torch::Tensor CrocoNetImpl::Decode(const torch::Tensor& visible1, const torch::Tensor& index1,
                                    const torch::Tensor& features2,
                                    std::vector<torch::Tensor>* block_outputs) {
-  const torch::Tensor v1 = decoder_embed(visible1);
-  torch::Tensor f2 = decoder_embed(features2);
+  const torch::Tensor v1 = ApplyLinear(decoder_embed, visible1);
+  torch::Tensor f2 = ApplyLinear(decoder_embed, features2);
   const auto b = v1.size(0), c = v1.size(2);
   const int64_t n = config.NumPatches();
   torch::Tensor f1;
@@ -657,7 +719,7 @@ CrocoOutput CrocoNetImpl::forward(const torch::Tensor& img1, const torch::Tensor
   const auto [visible1, index1] = Encode(img1, mask);
   const auto [features2, index2] = Encode(img2, torch::Tensor());
   CrocoOutput out;
-  out.prediction = prediction_head(Decode(visible1, index1, features2));
+  out.prediction = ApplyLinear(prediction_head, Decode(visible1, index1, features2));
   out.mask = mask;
   out.target = Patchify(img1);
   return out;

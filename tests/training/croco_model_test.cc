@@ -236,6 +236,42 @@ TEST(AttentionModules, FusedEqualsReferenceWithRope) {
   }
 }
 
+// ApplyLinear's fused function against the module's own forward: 2D, 3D and non-contiguous
+// inputs, the gradients of input, weight and bias, and an input that needs no gradient.
+TEST(ApplyLinear, FusedEqualsModuleForwardAndBackward) {
+  torch::manual_seed(8);
+  torch::nn::Linear layer(torch::nn::LinearOptions(48, 80));
+  const std::vector<torch::Tensor> inputs = {torch::randn({33, 48}), torch::randn({3, 17, 48}),
+                                             torch::randn({3, 48, 17}).transpose(1, 2)};
+  for (size_t k = 0; k < inputs.size(); ++k) {
+    for (const bool input_grad : {true, false}) {
+      std::vector<torch::Tensor> outputs, grads;
+      for (const bool fused : {false, true}) {
+        UseFusedCpuKernels(fused);
+        layer->zero_grad();
+        const torch::Tensor x = inputs[k].clone().requires_grad_(input_grad);
+        const torch::Tensor y = ApplyLinear(layer, x);
+        const torch::Tensor g = torch::linspace(-1, 1, y.numel()).view(y.sizes());
+        (y * g).sum().backward();
+        outputs.push_back(y.detach());
+        grads.push_back(input_grad ? x.grad() : torch::zeros({1}));
+        grads.push_back(layer->weight.grad().clone());
+        grads.push_back(layer->bias.grad().clone());
+      }
+      UseFusedCpuKernels(true);
+      ASSERT_EQ(outputs[1].sizes(), outputs[0].sizes()) << k;
+      EXPECT_LT((outputs[1] - outputs[0]).abs().max().item<double>(), 1e-5) << k;
+      for (int j = 0; j < 3; ++j) {
+        const torch::Tensor &ref = grads[j], &value = grads[3 + j];
+        ASSERT_TRUE(value.defined()) << k << " " << j;
+        EXPECT_LT((value - ref).abs().max().item<double>(),
+                  2e-5 * std::max(1.0, ref.abs().max().item<double>()))
+            << "input " << k << ", gradient " << j << (input_grad ? "" : " (x needs none)");
+      }
+    }
+  }
+}
+
 // The whole tiny network, forward and backward, fused against reference: same loss, same
 // gradients of every parameter.
 TEST(CrocoNet, FusedKernelsGiveTheReferenceLossAndGradients) {
