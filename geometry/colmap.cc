@@ -333,6 +333,22 @@ ColmapModel ReadColmapBinary(const std::string& dir) {
   return model;
 }
 
+bool HasColmapModel(const std::string& dir) {
+  return fs::exists(fs::path(dir) / "cameras.bin") || fs::exists(fs::path(dir) / "cameras.txt");
+}
+
+std::vector<std::string> ColmapModelSubfolders(const std::string& dir) {
+  std::vector<std::string> names;
+  if (!fs::is_directory(dir)) return names;
+  for (const auto& e : fs::directory_iterator(dir))
+    if (e.is_directory() && HasColmapModel(e.path().string()))
+      names.push_back(e.path().filename().string());
+  std::sort(names.begin(), names.end(), [](const std::string& a, const std::string& b) {
+    return a.size() != b.size() ? a.size() < b.size() : a < b;
+  });
+  return names;
+}
+
 ColmapModel ReadColmapModel(const std::string& dir) {
   if (!fs::is_directory(dir)) throw DataError(dir, "", "COLMAP model folder does not exist");
   if (fs::exists(fs::path(dir) / "cameras.bin")) return ReadColmapBinary(dir);

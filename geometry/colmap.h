@@ -49,6 +49,11 @@ struct ColmapModel {
 
 // Reads `dir`/{cameras,images,points3D}.bin when cameras.bin exists, else the .txt files.
 ColmapModel ReadColmapModel(const std::string& dir);
+// Whether `dir` holds a model (cameras.bin or cameras.txt).
+bool HasColmapModel(const std::string& dir);
+// The names of the sub-folders of `dir` that hold a model (COLMAP's sub-models 0, 1, ...), in
+// numeric order when they are numbers; none when `dir` is not a folder.
+std::vector<std::string> ColmapModelSubfolders(const std::string& dir);
 ColmapModel ReadColmapText(const std::string& dir);
 ColmapModel ReadColmapBinary(const std::string& dir);
 // Writers (atomic files); text uses COLMAP's headers and precision.

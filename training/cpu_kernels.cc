@@ -76,18 +76,6 @@ DnnlSgemmFn DnnlSgemm() {
   return f;
 }
 
-void RowMajorGemm(bool trans_a, bool trans_b, int rows, int cols, int inner, float alpha,
-                  const float* a, int64_t lda, const float* b, int64_t ldb, float beta, float* c,
-                  int64_t ldc) {
-  const char ta = trans_a ? 'T' : 'N', tb = trans_b ? 'T' : 'N';
-  if (const DnnlSgemmFn dnnl = DnnlSgemm();
-      dnnl && dnnl(ta, tb, rows, cols, inner, alpha, a, lda, b, ldb, beta, c, ldc) == 0)
-    return;
-  // Column-major sgemm on the transposes, C^T = op(B)^T op(A)^T.
-  const int la = static_cast<int>(lda), lb = static_cast<int>(ldb), lc = static_cast<int>(ldc);
-  Sgemm()(&tb, &ta, &cols, &rows, &inner, &alpha, b, &lb, a, &la, &beta, c, &lc);
-}
-
 // dx = R^T(dy): dx[j] = c[j] dy[j] + s[p(j)] dy[p(j)] (dy contiguous, dx at dx_stride).
 void RotateRowsTransposed(const float* dy, const float* cos, const float* sin, int rows, int d,
                           float* dx, int64_t dx_stride) {
@@ -132,7 +120,13 @@ bool HaveDnnlSgemm() { return DnnlSgemm() != nullptr; }
 
 void Gemm(bool trans_a, bool trans_b, int rows, int cols, int inner, float alpha, const float* a,
           int64_t lda, const float* b, int64_t ldb, float beta, float* c, int64_t ldc) {
-  RowMajorGemm(trans_a, trans_b, rows, cols, inner, alpha, a, lda, b, ldb, beta, c, ldc);
+  const char ta = trans_a ? 'T' : 'N', tb = trans_b ? 'T' : 'N';
+  if (const DnnlSgemmFn dnnl = DnnlSgemm();
+      dnnl && dnnl(ta, tb, rows, cols, inner, alpha, a, lda, b, ldb, beta, c, ldc) == 0)
+    return;
+  // Column-major sgemm on the transposes, C^T = op(B)^T op(A)^T.
+  const int la = static_cast<int>(lda), lb = static_cast<int>(ldb), lc = static_cast<int>(ldc);
+  Sgemm()(&tb, &ta, &cols, &rows, &inner, &alpha, b, &lb, a, &la, &beta, c, &lc);
 }
 
 void SoftmaxRows(float* x, int n, int m) {
@@ -180,9 +174,9 @@ void AttentionSliceForward(const AttentionSlice& s, float* p, float* out, int64_
     RotateRows(s.k, s.k_stride, s.k_cos, s.k_sin, s.m, s.d, kr);
     q = qr, k = kr, q_stride = k_stride = s.d;
   }
-  RowMajorGemm(false, true, s.n, s.m, s.d, s.scale, q, q_stride, k, k_stride, 0.0f, p, s.m);
+  Gemm(false, true, s.n, s.m, s.d, s.scale, q, q_stride, k, k_stride, 0.0f, p, s.m);
   SoftmaxRows(p, s.n, s.m);
-  RowMajorGemm(false, false, s.n, s.d, s.m, 1.0f, p, s.m, s.v, s.v_stride, 0.0f, out, out_stride);
+  Gemm(false, false, s.n, s.d, s.m, 1.0f, p, s.m, s.v, s.v_stride, 0.0f, out, out_stride);
 }
 
 void AttentionSliceBackward(const AttentionSlice& s, const float* p, const float* dout,
@@ -199,16 +193,16 @@ void AttentionSliceBackward(const AttentionSlice& s, const float* p, const float
     q = qr, k = kr, q_stride = k_stride = s.d;
   }
   // dV = P^T dO; dP = dO V^T; dS = softmax backward; dQr = scale dS Kr; dKr = scale dS^T Qr.
-  RowMajorGemm(true, false, s.m, s.d, s.n, 1.0f, p, s.m, dout, dout_stride, 0.0f, dv, dv_stride);
-  RowMajorGemm(false, true, s.n, s.m, s.d, 1.0f, dout, dout_stride, s.v, s.v_stride, 0.0f, ds, s.m);
+  Gemm(true, false, s.m, s.d, s.n, 1.0f, p, s.m, dout, dout_stride, 0.0f, dv, dv_stride);
+  Gemm(false, true, s.n, s.m, s.d, 1.0f, dout, dout_stride, s.v, s.v_stride, 0.0f, ds, s.m);
   SoftmaxRowsBackward(p, ds, s.n, s.m);
   if (!rope) {
-    RowMajorGemm(false, false, s.n, s.d, s.m, s.scale, ds, s.m, k, k_stride, 0.0f, dq, dq_stride);
-    RowMajorGemm(true, false, s.m, s.d, s.n, s.scale, ds, s.m, q, q_stride, 0.0f, dk, dk_stride);
+    Gemm(false, false, s.n, s.d, s.m, s.scale, ds, s.m, k, k_stride, 0.0f, dq, dq_stride);
+    Gemm(true, false, s.m, s.d, s.n, s.scale, ds, s.m, q, q_stride, 0.0f, dk, dk_stride);
     return;
   }
-  RowMajorGemm(false, false, s.n, s.d, s.m, s.scale, ds, s.m, kr, s.d, 0.0f, dqr, s.d);
-  RowMajorGemm(true, false, s.m, s.d, s.n, s.scale, ds, s.m, qr, s.d, 0.0f, dkr, s.d);
+  Gemm(false, false, s.n, s.d, s.m, s.scale, ds, s.m, kr, s.d, 0.0f, dqr, s.d);
+  Gemm(true, false, s.m, s.d, s.n, s.scale, ds, s.m, qr, s.d, 0.0f, dkr, s.d);
   RotateRowsTransposed(dqr, s.q_cos, s.q_sin, s.n, s.d, dq, dq_stride);
   RotateRowsTransposed(dkr, s.k_cos, s.k_sin, s.m, s.d, dk, dk_stride);
 }

@@ -265,8 +265,8 @@ class GeluFunction : public torch::autograd::Function<GeluFunction> {
 
 // y = x W^T + b, x of any leading shape (contiguous), W out x in, b out, with the three products
 // of forward and backward through kernels::Gemm (oneDNN's sgemm when loaded): on this machine's
-// CroCo shapes it beats ATen's OpenBLAS mm on the small ones (masked image 1 through the encoder,
-// the decoder) and folds the bias in one pass.
+// CroCo shapes it beats ATen's OpenBLAS mm, most on the small ones (masked image 1 through the
+// encoder, the decoder).
 class LinearFunction : public torch::autograd::Function<LinearFunction> {
  public:
   static torch::Tensor forward(torch::autograd::AutogradContext* ctx, const torch::Tensor& x,

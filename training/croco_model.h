@@ -82,11 +82,12 @@ torch::Tensor Gelu(const torch::Tensor& x);
 // the default) and ATen's composite operators (the reference, for tests and same-run
 // benchmarks). Results agree to float rounding (tests/training/croco_model_test.cc).
 void UseFusedCpuKernels(bool enable);
+bool FusedCpuKernelsEnabled();
+
 // layer(x) for the network's linear layers: on CPU float32 with the fused kernels selected, one
 // autograd function whose products go through kernels::Gemm (oneDNN's sgemm when loaded);
 // otherwise the module's own forward.
 torch::Tensor ApplyLinear(torch::nn::Linear layer, const torch::Tensor& x);
-bool FusedCpuKernelsEnabled();
 
 // Per-forward RoPE rows for a token sequence (undefined tensors for cosine embeddings).
 struct RopeRows {

@@ -14,22 +14,6 @@ namespace xvc {
 namespace fs = std::filesystem;
 namespace {
 
-bool HasColmapModel(const fs::path& dir) {
-  return fs::exists(dir / "cameras.bin") || fs::exists(dir / "cameras.txt");
-}
-
-// Sub-folders holding a model, in numeric order when their names are numbers.
-std::vector<std::string> ModelSubfolders(const fs::path& dir) {
-  std::vector<std::string> names;
-  if (!fs::is_directory(dir)) return names;
-  for (const auto& e : fs::directory_iterator(dir))
-    if (e.is_directory() && HasColmapModel(e.path())) names.push_back(e.path().filename().string());
-  std::sort(names.begin(), names.end(), [](const std::string& a, const std::string& b) {
-    return a.size() != b.size() ? a.size() < b.size() : a < b;
-  });
-  return names;
-}
-
 void CheckImageFile(const fs::path& file, int width, int height, bool check) {
   if (!fs::exists(file)) throw DataError(file.string(), "", "image file is missing");
   if (!check) return;
@@ -176,15 +160,16 @@ std::vector<SfmUnit> ExpandSfmScene(const DatasetManifest& manifest, const std::
   }
   const std::string images = folder + "/images";
   if (manifest.kind == "megadepth") {
-    for (const std::string& k : ModelSubfolders(root / folder / "sparse" / "manhattan"))
+    for (const std::string& k :
+         ColmapModelSubfolders((root / folder / "sparse" / "manhattan").string()))
       units.push_back({folder + "/" + k, folder, folder + "/sparse/manhattan/" + k, images, {}});
-  } else if (HasColmapModel(root / folder / "sparse")) {
+  } else if (HasColmapModel((root / folder / "sparse").string())) {
     units.push_back({folder, folder, folder + "/sparse", images, {}});
-  } else if (HasColmapModel(root / folder / "reconstruction")) {
+  } else if (HasColmapModel((root / folder / "reconstruction").string())) {
     // kapture_export_colmap's layout (and kapture's samples): <scene>/{images/, reconstruction/}.
     units.push_back({folder, folder, folder + "/reconstruction", images, {}});
   } else {
-    for (const std::string& k : ModelSubfolders(root / folder / "sparse"))
+    for (const std::string& k : ColmapModelSubfolders((root / folder / "sparse").string()))
       units.push_back({folder + "/" + k, folder, folder + "/sparse/" + k, images, {}});
   }
   if (units.empty()) units.push_back({folder, folder, "", images, {}});

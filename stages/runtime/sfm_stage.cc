@@ -91,21 +91,10 @@ std::string MapperHint(const std::string& log) {
          "  - few features: --max-image-size 3200; or add photos that overlap more.";
 }
 
-// COLMAP's sub-model folders (0, 1, ...) under `dir`, in numeric order.
-std::vector<fs::path> SubModelFolders(const fs::path& dir) {
-  std::vector<fs::path> folders;
-  if (!fs::is_directory(dir)) return folders;
-  for (const auto& entry : fs::directory_iterator(dir))
-    if (entry.is_directory()) folders.push_back(entry.path());
-  std::sort(folders.begin(), folders.end(), [](const fs::path& a, const fs::path& b) {
-    const std::string x = a.filename().string(), y = b.filename().string();
-    return x.size() != y.size() ? x.size() < y.size() : x < y;
-  });
-  return folders;
-}
-
 struct MapperAttempt {
+  int models = 0;      // usable sub-models
   int registered = 0;  // images of the largest usable sub-model
+  size_t points = 0;   // its 3D points
   int rejected = 0;    // collapsed sub-models removed
 };
 
@@ -114,7 +103,8 @@ struct MapperAttempt {
 MapperAttempt KeepUsableModels(const fs::path& dir, int attempt) {
   MapperAttempt result;
   std::vector<fs::path> kept;
-  for (const fs::path& folder : SubModelFolders(dir)) {
+  for (const std::string& name : ColmapModelSubfolders(dir.string())) {
+    const fs::path folder = dir / name;
     const ColmapModel model = ReadColmapModel(folder.string());
     const double collapsed = CollapsedPointShare(model);
     if (collapsed > kMaxCollapsedPointShare) {
@@ -127,7 +117,11 @@ MapperAttempt KeepUsableModels(const fs::path& dir, int attempt) {
       ++result.rejected;
       continue;
     }
-    result.registered = std::max(result.registered, static_cast<int>(model.images.size()));
+    if (static_cast<int>(model.images.size()) > result.registered) {
+      result.registered = static_cast<int>(model.images.size());
+      result.points = model.points.size();
+    }
+    ++result.models;
     kept.push_back(folder);
   }
   for (size_t k = 0; k < kept.size(); ++k) fs::rename(kept[k], dir / ("kept-" + std::to_string(k)));
@@ -136,8 +130,6 @@ MapperAttempt KeepUsableModels(const fs::path& dir, int attempt) {
   return result;
 }
 
-// The mapper step: up to options.mapper_attempts runs (see SfmStageOptions); the best attempt's
-// usable sub-models end up in `models`.
 // The matcher step as the mapper step reruns it: its arguments, and its marker (removed while
 // the matches are redone, so that a run killed then redoes the matching when resumed).
 struct MatcherRerun {
@@ -146,6 +138,8 @@ struct MatcherRerun {
   std::string marker_text;
 };
 
+// The mapper step: up to options.mapper_attempts runs per matching round (see SfmStageOptions);
+// the best attempt's usable sub-models end up in `models`, its figures in `summary`.
 void RunMapperAttempts(const std::string& program, const std::vector<std::string>& arguments,
                        const MatcherRerun& matcher, const std::string& database,
                        const SfmStageOptions& options, int photos, const fs::path& scene,
@@ -207,7 +201,7 @@ void RunMapperAttempts(const std::string& program, const std::vector<std::string
     const int code = RunLogged(program, args, last_log);
     // COLMAP's mapper exits 1 when it made no model at all: an attempt without a result.
     if (code != 0 &&
-        !(SubModelFolders(dir).empty() &&
+        !(ColmapModelSubfolders(dir.string()).empty() &&
           ReadFileToString(last_log).find("failed to create sparse model") != std::string::npos)) {
       throw std::runtime_error("colmap mapper failed (exit " + std::to_string(code) + ") for " +
                                scene.string() + "; log " + last_log + ":" + LogTail(last_log, 8) +
@@ -244,6 +238,9 @@ void RunMapperAttempts(const std::string& program, const std::vector<std::string
   }
   fs::rename(best_dir, models);
   fs::remove_all(attempts_dir);
+  summary->models = best.models;
+  summary->registered = best.registered;
+  summary->points = best.points;
 }
 
 }  // namespace
@@ -404,14 +401,16 @@ SfmStageSummary RunSfm(const SfmStageOptions& options) {
     summary.steps_run.push_back(step.name);
   }
 
-  // The result: every sub-model must read back; the largest is reported.
-  for (const auto& entry : fs::directory_iterator(models)) {
-    if (!entry.is_directory()) continue;
-    const ColmapModel model = ReadColmapModel(entry.path().string());
-    ++summary.models;
-    if (static_cast<int>(model.images.size()) > summary.registered) {
-      summary.registered = static_cast<int>(model.images.size());
-      summary.points = model.points.size();
+  // A skipped mapper step: the models of the earlier run must read back; the largest is reported.
+  // (A mapper step that ran has read its models already.)
+  if (summary.mapper_attempts == 0) {
+    for (const std::string& name : ColmapModelSubfolders(models.string())) {
+      const ColmapModel model = ReadColmapModel((models / name).string());
+      ++summary.models;
+      if (static_cast<int>(model.images.size()) > summary.registered) {
+        summary.registered = static_cast<int>(model.images.size());
+        summary.points = model.points.size();
+      }
     }
   }
   if (summary.models == 0) {
