@@ -25,6 +25,8 @@ int main(int argc, char** argv) {
                   s.scenes_unchanged);
     for (const std::string& unit : s.kept_over_failed)
       SPDLOG_WARN("{}: failed in an input, the target's good copy is kept", unit);
+    for (const std::string& unit : s.kept_more_complete)
+      SPDLOG_WARN("{}: the target's copy completed more stages and is kept", unit);
     return kExitOk;
   });
 }

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <ctime>
 #include <filesystem>
@@ -160,6 +161,31 @@ const std::string& CheckedCataloguePath(const std::string& path, bool must_exist
   return path;
 }
 
+// An image's `params` column: a JSON list of finite numbers, as many as its camera model takes
+// (any number for UNKNOWN, the model of imported crops, whose images have no calibration).
+std::vector<double> ParsedParams(const std::string& catalogue, const std::string& image,
+                                 const std::string& model, const std::string& text) {
+  const std::string where = "image " + image;
+  const nlohmann::json json = nlohmann::json::parse(text, nullptr, false);
+  if (json.is_discarded() || !json.is_array())
+    throw DataError(catalogue, where, "camera params '" + text.substr(0, 80) + "' are not a list");
+  std::vector<double> params;
+  for (const nlohmann::json& value : json) {
+    if (!value.is_number() || !std::isfinite(value.get<double>()))
+      throw DataError(catalogue, where,
+                      "camera params '" + text.substr(0, 80) + "' hold a non-number");
+    params.push_back(value.get<double>());
+  }
+  if (model == "UNKNOWN") return params;
+  const CameraModelInfo* info = FindCameraModel(model);
+  if (info == nullptr) throw DataError(catalogue, where, "unknown camera model '" + model + "'");
+  if (static_cast<int>(params.size()) != info->num_params)
+    throw DataError(catalogue, where,
+                    "camera model " + model + " takes " + std::to_string(info->num_params) +
+                        " params, the catalogue holds " + std::to_string(params.size()));
+  return params;
+}
+
 }  // namespace
 
 PinholeCamera ImageRecord::Pinhole() const {
@@ -250,6 +276,19 @@ Catalogue::Catalogue(const std::string& path, OpenMode mode)
                                       "any stage on it (or on a writable copy) first"
                                     : ""));
     return;
+  }
+  if (mode == OpenMode::kExisting) {
+    // Only ingest and import start a catalogue: an empty file (or any SQLite file without xvc's
+    // meta table) given to a later stage is a mistake, not a new empty catalogue.
+    Statement has_meta =
+        db_.Prepare("SELECT COUNT(*) FROM sqlite_master WHERE type = 'table' AND name = 'meta'");
+    has_meta.Step();
+    if (has_meta.ColumnInt(0) == 0)
+      throw std::runtime_error(path + ": not an xvc catalogue (" +
+                               (fs::is_regular_file(path) && fs::file_size(path) == 0
+                                    ? std::string("an empty file")
+                                    : std::string("no meta table")) +
+                               "; xvc-ingest or xvc-import-crops creates one: check --catalogue)");
   }
   db_.Execute("PRAGMA journal_mode = WAL");
   db_.Execute("PRAGMA synchronous = NORMAL");
@@ -512,7 +551,7 @@ std::vector<ImageRecord> Catalogue::Images(int64_t scene_id) {
     r.width = static_cast<int>(s.ColumnInt(3));
     r.height = static_cast<int>(s.ColumnInt(4));
     r.camera_model = s.ColumnText(5);
-    r.params = nlohmann::json::parse(s.ColumnText(6)).get<std::vector<double>>();
+    r.params = ParsedParams(path(), r.path, r.camera_model, s.ColumnText(6));
     r.cam_from_world =
         Rigid3d(Eigen::Quaterniond(s.ColumnDouble(7), s.ColumnDouble(8), s.ColumnDouble(9),
                                    s.ColumnDouble(10)),

@@ -1,11 +1,24 @@
 #include "stages/runtime/merge.h"
 
 #include <filesystem>
+#include <set>
 #include <stdexcept>
 
 #include "stages/runtime/catalogue.h"
 
 namespace xvc {
+namespace {
+
+bool SameRoot(const std::string& a, const std::string& b) {
+  auto normal = [](const std::string& p) {
+    std::string n = std::filesystem::path(p).lexically_normal().string();
+    while (n.size() > 1 && n.back() == '/') n.pop_back();
+    return n;
+  };
+  return a == b || normal(a) == normal(b);
+}
+
+}  // namespace
 
 MergeSummary MergeCatalogues(const std::string& target, const std::vector<std::string>& inputs) {
   MergeSummary summary;
@@ -17,20 +30,22 @@ MergeSummary MergeCatalogues(const std::string& target, const std::vector<std::s
     if (std::filesystem::equivalent(input, target))
       throw std::runtime_error(input + ": cannot merge a catalogue into itself");
     {
-      Catalogue check(input);  // validates (and migrates) the input's schema
-      if (check.SchemaVersion() != Catalogue::kSchemaVersion)
-        throw std::runtime_error(input + ": schema mismatch");
+      // Inputs are only read: an input at another schema version is refused, not migrated.
+      Catalogue check(input, Catalogue::OpenMode::kReadOnly);
     }
-    db.Prepare("ATTACH DATABASE ?1 AS src").Bind(1, input).Run();
+    db.Prepare("ATTACH DATABASE ?1 AS src").Bind(1, ReadOnlyUri(input)).Run();
     try {
       Transaction transaction(&db);
-      // Datasets: matched by name; the same name with another root or kind is another dataset,
-      // not a shard of this one.
+      // Datasets: matched by name; the same name with another root (compared as normalised
+      // paths: "/x/" is "/x") or kind is another dataset, not a shard of this one.
       {
         Statement datasets = db.Prepare(
             "SELECT s.name, s.kind, s.root, m.kind, m.root FROM src.datasets s JOIN main.datasets "
-            "m ON m.name = s.name WHERE m.root != s.root OR m.kind != s.kind");
-        if (datasets.Step()) {
+            "m ON m.name = s.name");
+        while (datasets.Step()) {
+          if (datasets.ColumnText(1) == datasets.ColumnText(3) &&
+              SameRoot(datasets.ColumnText(2), datasets.ColumnText(4)))
+            continue;
           throw std::runtime_error(
               input + ": dataset '" + datasets.ColumnText(0) + "' is " + datasets.ColumnText(1) +
               " at " + datasets.ColumnText(2) + " there but " + datasets.ColumnText(3) + " at " +
@@ -64,6 +79,15 @@ MergeSummary MergeCatalogues(const std::string& target, const std::vector<std::s
           while (runs.Step()) tokens.push_back(runs.ColumnText(0));
           return tokens;
         };
+        // The stages that completed on the unit (done runs), by name.
+        auto done_stages = [&](const char* schema, const std::string& unit) {
+          Statement runs = db.Prepare(std::string("SELECT stage FROM ") + schema +
+                                      ".stage_runs WHERE unit = ?1 AND status = 'done'");
+          runs.Bind(1, unit);
+          std::set<std::string> stages;
+          while (runs.Step()) stages.insert(runs.ColumnText(0));
+          return stages;
+        };
         Statement scenes = db.Prepare(
             "SELECT s.scene_id, sd.name || '/' || s.name, s.status, m.status FROM src.scenes s "
             "JOIN src.datasets sd USING (dataset_id) JOIN main.datasets md ON md.name = sd.name "
@@ -78,6 +102,16 @@ MergeSummary MergeCatalogues(const std::string& target, const std::vector<std::s
             }
             if (runs_of("src", unit) == runs_of("main", unit)) {
               ++summary.scenes_unchanged;
+              continue;
+            }
+            // A copy that completed fewer stages never replaces one that completed more: the
+            // target's later results (pairs, crops, ...) would go.
+            const std::set<std::string> in_input = done_stages("src", unit);
+            std::string missing;
+            for (const std::string& stage : done_stages("main", unit))
+              if (!in_input.count(stage)) missing += (missing.empty() ? "" : ", ") + stage;
+            if (!missing.empty()) {
+              summary.kept_more_complete.push_back(unit + " (the input lacks " + missing + ")");
               continue;
             }
           }

@@ -8,31 +8,34 @@
 
 namespace xvc {
 
-Database::Database(const std::string& path, bool create, bool read_only) : path_(path) {
-  int flags = (read_only ? SQLITE_OPEN_READONLY
-                         : SQLITE_OPEN_READWRITE | (create ? SQLITE_OPEN_CREATE : 0)) |
-              SQLITE_OPEN_NOMUTEX;
-  std::string name = path;
-  if (read_only) {
-    const std::string folder = std::filesystem::path(path).parent_path().string();
-    if (::access(path.c_str(), W_OK) != 0 ||
-        ::access(folder.empty() ? "." : folder.c_str(), W_OK) != 0) {
-      // Nothing may be written beside it (no -shm for WAL): read it as immutable. A URI needs
-      // '?', '#' and '%' escaped.
-      std::string escaped;
-      for (char c : std::filesystem::absolute(path).string()) {
-        if (c == '?' || c == '#' || c == '%') {
-          char hex[4];
-          std::snprintf(hex, sizeof(hex), "%%%02X", static_cast<unsigned char>(c));
-          escaped += hex;
-        } else {
-          escaped += c;
-        }
-      }
-      name = "file:" + escaped + "?immutable=1";
-      flags |= SQLITE_OPEN_URI;
+std::string ReadOnlyUri(const std::string& path) {
+  // A URI needs '?', '#' and '%' escaped.
+  std::string escaped;
+  for (char c : std::filesystem::absolute(path).lexically_normal().string()) {
+    if (c == '?' || c == '#' || c == '%') {
+      char hex[4];
+      std::snprintf(hex, sizeof(hex), "%%%02X", static_cast<unsigned char>(c));
+      escaped += hex;
+    } else {
+      escaped += c;
     }
   }
+  const std::string folder = std::filesystem::path(path).parent_path().string();
+  // Nothing may be written beside it (no -shm for WAL): read it as immutable.
+  const bool writable = ::access(path.c_str(), W_OK) == 0 &&
+                        ::access(folder.empty() ? "." : folder.c_str(), W_OK) == 0;
+  return "file:" + escaped + (writable ? "?mode=ro" : "?immutable=1");
+}
+
+Database::Database(const std::string& path, bool create, bool read_only) : path_(path) {
+  // URIs on, so that ATTACH can name a database read-only (ReadOnlyUri); a plain path that happens
+  // to start with "file:" is kept a path.
+  const int flags = (read_only ? SQLITE_OPEN_READONLY
+                               : SQLITE_OPEN_READWRITE | (create ? SQLITE_OPEN_CREATE : 0)) |
+                    SQLITE_OPEN_NOMUTEX | SQLITE_OPEN_URI;
+  std::string name = read_only                     ? ReadOnlyUri(path)
+                     : path.rfind("file:", 0) == 0 ? "./" + path
+                                                   : path;
   if (sqlite3_open_v2(name.c_str(), &db_, flags, nullptr) != SQLITE_OK) {
     const std::string message = db_ ? sqlite3_errmsg(db_) : "out of memory";
     if (db_) sqlite3_close(db_);

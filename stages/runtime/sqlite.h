@@ -13,6 +13,10 @@ namespace xvc {
 
 class Statement;
 
+// A URI that opens `path` read-only (for sqlite3_open_v2 or ATTACH): mode=ro, or immutable=1 when
+// nothing may be written beside it (a read-only file or folder: no -shm for WAL).
+std::string ReadOnlyUri(const std::string& path);
+
 class Database {
  public:
   // Opens (creating when `create` is true) the database at `path`, with foreign keys on and a 60 s

@@ -7,6 +7,7 @@
 #include <algorithm>
 #include <cctype>
 #include <chrono>
+#include <csignal>
 #include <cstring>
 #include <filesystem>
 #include <map>
@@ -41,8 +42,7 @@ int WaitFor(pid_t pid) {
 
 // Converts one YAML arg to command-line words per the stage's option description.
 void AppendArgument(const std::string& path, const std::string& key, const YAML::Node& value,
-                    const nlohmann::json& option, std::vector<std::string>* out) {
-  const std::string flag = "--" + key;
+                    const nlohmann::json& option, std::vector<StepArgument>* out) {
   const std::string type = option.value("type", "");
   const int line = YamlLine(value);
   auto check_scalar = [&](const YAML::Node& v) {
@@ -68,22 +68,60 @@ void AppendArgument(const std::string& path, const std::string& key, const YAML:
     bool on = false;
     if (!value.IsScalar() || !YAML::convert<bool>::decode(value, on))
       throw DataError(path, LineLocation(line), "key '" + key + "': expected true or false");
-    if (on) out->push_back(flag);
+    if (on) out->push_back(OptionWords(key, {}));
     return;
   }
   if (value.IsSequence()) {
     if (!option.value("multiple", false))
       throw DataError(path, LineLocation(line), "key '" + key + "': takes one value, not a list");
     if (value.size() == 0) return;
-    out->push_back(flag);
-    for (const YAML::Node& item : value) out->push_back(check_scalar(item));
+    std::vector<std::string> values;
+    for (const YAML::Node& item : value) values.push_back(check_scalar(item));
+    out->push_back(OptionWords(key, values));
     return;
   }
-  out->push_back(flag);
-  out->push_back(check_scalar(value));
+  out->push_back(OptionWords(key, {check_scalar(value)}));
+}
+
+std::vector<std::string> Flattened(const std::vector<StepArgument>& options) {
+  std::vector<std::string> words;
+  for (const StepArgument& option : options)
+    words.insert(words.end(), option.words.begin(), option.words.end());
+  return words;
 }
 
 }  // namespace
+
+StepArgument OptionWords(const std::string& key, const std::vector<std::string>& values) {
+  StepArgument option{key, {}};
+  const bool dashed = std::any_of(values.begin(), values.end(),
+                                  [](const std::string& v) { return !v.empty() && v[0] == '-'; });
+  if (!dashed) {
+    option.words.push_back("--" + key);
+    option.words.insert(option.words.end(), values.begin(), values.end());
+  } else {
+    for (const std::string& v : values) option.words.push_back("--" + key + "=" + v);
+  }
+  return option;
+}
+
+std::string DescribeExitCode(int code) {
+  if (code > 128 && code < 128 + 65) {
+    const int signal = code - 128;
+    const char* name = sigabbrev_np(signal);
+    const char* what = sigdescr_np(signal);
+    if (name != nullptr)
+      return std::string("killed by SIG") + name + (what ? std::string(" (") + what + ")" : "");
+  }
+  return "exit code " + std::to_string(code);
+}
+
+bool IsSafeStepName(const std::string& name) {
+  if (name.empty() || name.size() > 64 || name[0] == '-' || name[0] == '.') return false;
+  return std::all_of(name.begin(), name.end(), [](char c) {
+    return std::isalnum(static_cast<unsigned char>(c)) || c == '_' || c == '-' || c == '.';
+  });
+}
 
 bool StageUsesCatalogue(const std::string& stage) { return stage != "render" && stage != "sfm"; }
 
@@ -172,6 +210,16 @@ Workflow ReadWorkflow(const std::string& path, const std::string& bin_dir) {
     step.line = YamlLine(node);
     step.stage = YamlString(path, node, "stage", true);
     step.name = YamlString(path, node, "name", false, step.stage);
+    // Names become file names (markers, logs) and job names on the engines: a safe set only.
+    if (!IsSafeStepName(step.stage))
+      throw DataError(path, LineLocation(YamlLine(node["stage"])),
+                      "key 'stage': '" + step.stage +
+                          "' is not a stage name (lower-case letters, digits and '-')");
+    if (!IsSafeStepName(step.name))
+      throw DataError(path, LineLocation(YamlLine(node["name"] ? node["name"] : node)),
+                      "key 'name': step name '" + step.name +
+                          "' may hold only letters, digits, '_', '-' and '.' (not first), at most "
+                          "64 characters: it names files and cluster jobs");
     for (const WorkflowStep& other : workflow.steps) {
       if (other.name == step.name)
         throw DataError(path, LineLocation(step.line),
@@ -205,18 +253,21 @@ Workflow ReadWorkflow(const std::string& path, const std::string& bin_dir) {
           throw DataError(path, LineLocation(YamlLine(it->first)),
                           "unknown key '" + key + "' for stage " + step.stage + why);
         }
-        AppendArgument(path, key, it->second, options[key], &step.arguments);
+        for (const StepArgument& other : step.options)
+          if (other.key == key)
+            throw DataError(path, LineLocation(YamlLine(it->first)),
+                            "key '" + key + "' is given twice in this step's args");
+        AppendArgument(path, key, it->second, options[key], &step.options);
       }
     }
     if (StageUsesCatalogue(step.stage)) {
-      step.arguments.insert(step.arguments.begin(), {"--catalogue", workflow.catalogue});
+      step.options.insert(step.options.begin(), OptionWords("catalogue", {workflow.catalogue}));
       if (options.contains("manifest")) {
-        for (const std::string& m : workflow.manifests) {
-          step.arguments.push_back("--manifest");
-          step.arguments.push_back(m);
-        }
+        for (const std::string& m : workflow.manifests)
+          step.options.push_back(OptionWords("manifest", {m}));
       }
     }
+    step.arguments = Flattened(step.options);
     workflow.steps.push_back(step);
   }
   // Manifests are validated now, not halfway through the chain.
@@ -274,7 +325,7 @@ int RunWorkflow(const Workflow& workflow, const RunWorkflowOptions& options) {
   std::vector<std::string> untracked;  // dry run: steps without per-unit records, nothing before
   for (size_t k = first; k < last; ++k) {
     const WorkflowStep& step = workflow.steps[k];
-    std::vector<std::string> arguments = step.arguments;
+    std::vector<StepArgument> step_options = step.options;
     auto accepts = [&](const std::string& option) {
       const std::string name = option.substr(option.find_first_not_of('-'));
       return std::find(step.option_names.begin(), step.option_names.end(), name) !=
@@ -282,17 +333,15 @@ int RunWorkflow(const Workflow& workflow, const RunWorkflowOptions& options) {
     };
     for (const std::vector<std::string>& option : options.stage_options) {
       if (option.empty() || !accepts(option[0])) continue;
-      // The command line's value replaces the step's own.
-      for (auto it = arguments.begin(); it != arguments.end();) {
-        if (*it != option[0]) {
-          ++it;
-          continue;
-        }
-        it = arguments.erase(it);
-        while (it != arguments.end() && it->rfind("--", 0) != 0) it = arguments.erase(it);
-      }
-      arguments.insert(arguments.end(), option.begin(), option.end());
+      // The command line's value replaces the step's own (the whole option: its values are never
+      // read as options).
+      const std::string key = option[0].substr(option[0].find_first_not_of('-'));
+      step_options.erase(std::remove_if(step_options.begin(), step_options.end(),
+                                        [&](const StepArgument& a) { return a.key == key; }),
+                         step_options.end());
+      step_options.push_back(OptionWords(key, {option.begin() + 1, option.end()}));
     }
+    const std::vector<std::string> arguments = Flattened(step_options);
     const std::string binary = (fs::path(options.bin_dir) / ("xvc-" + step.stage)).string();
     std::string command = ShellQuoted(binary);
     for (const auto& a : arguments) {
@@ -346,8 +395,8 @@ int RunWorkflow(const Workflow& workflow, const RunWorkflowOptions& options) {
                   step.name);
       result = kExitUnitsFailed;
     } else {
-      SPDLOG_ERROR("step {} failed with exit code {} after {:.1f} s; stopping. Rerun to resume.",
-                   step.name, code, seconds);
+      SPDLOG_ERROR("step {} failed ({}) after {:.1f} s; stopping. Rerun to resume.", step.name,
+                   DescribeExitCode(code), seconds);
       return kExitCouldNotRun;
     }
   }

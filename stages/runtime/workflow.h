@@ -23,10 +23,18 @@
 
 namespace xvc {
 
+// One option of a step as command-line words: {"--key", values...}, or {"--key=v1", "--key=v2"}
+// when a value starts with '-' (so that a value such as "--force" from ${ENV} stays a value).
+struct StepArgument {
+  std::string key;  // the option's name without dashes
+  std::vector<std::string> words;
+};
+
 struct WorkflowStep {
   std::string name;
   std::string stage;
-  std::vector<std::string> arguments;     // command-line arguments built from args (validated)
+  std::vector<StepArgument> options;      // built from args (validated), the catalogue's included
+  std::vector<std::string> arguments;     // `options` as one list of command-line words
   std::vector<std::string> option_names;  // the options the stage accepts (--describe-options)
   int line = 0;
 };
@@ -43,6 +51,13 @@ struct Workflow {
 
 // Stages that take --catalogue / --manifest from the workflow.
 bool StageUsesCatalogue(const std::string& stage);
+// Step and stage names: letters, digits, '_', '-', '.' (not first), at most 64 characters.
+bool IsSafeStepName(const std::string& name);
+// The words of option `key` with `values`: "--key v..." or, when a value starts with '-',
+// "--key=v" for each value.
+StepArgument OptionWords(const std::string& key, const std::vector<std::string>& values);
+// "exit code N", or for 128 + a signal number "killed by SIGSEGV (Segmentation fault)".
+std::string DescribeExitCode(int code);
 
 // Parses and validates a workflow file against the stage binaries in `bin_dir` (their
 // --describe-options). Throws DataError naming the file, line and key.

@@ -1,7 +1,10 @@
 #include "stages/runtime/yaml_util.h"
 
+#include <yaml-cpp/depthguard.h>
+
 #include <cstdlib>
 #include <filesystem>
+#include <map>
 
 namespace xvc {
 
@@ -9,6 +12,11 @@ YAML::Node LoadYamlFile(const std::string& path) {
   if (!std::filesystem::exists(path)) throw DataError(path, "", "file does not exist");
   try {
     return YAML::LoadFile(path);
+  } catch (const YAML::DeepRecursion& e) {
+    // yaml-cpp's own message for this is "bad file".
+    throw DataError(path, LineLocation(e.mark.line + 1),
+                    "nested more than " + std::to_string(e.depth() - 1) +
+                        " levels deep (lists or mappings inside each other)");
   } catch (const YAML::ParserException& e) {
     throw DataError(path, LineLocation(e.mark.line + 1), "YAML syntax error: " + e.msg);
   } catch (const YAML::BadFile&) {
@@ -21,8 +29,17 @@ void CheckYamlKeys(const std::string& path, const YAML::Node& map,
   if (!map.IsMap())
     throw DataError(path, LineLocation(YamlLine(map)),
                     where + " must be a mapping of keys to values");
+  std::map<std::string, int> seen;  // key -> its line
   for (auto it = map.begin(); it != map.end(); ++it) {
+    if (!it->first.IsScalar())
+      throw DataError(path, LineLocation(YamlLine(it->first)),
+                      "a key in " + where + " must be a plain word, not a list or mapping");
     const std::string key = it->first.as<std::string>();
+    const auto [earlier, first] = seen.emplace(key, YamlLine(it->first));
+    if (!first)
+      throw DataError(path, LineLocation(YamlLine(it->first)),
+                      "key '" + key + "' is given twice in " + where + " (first on line " +
+                          std::to_string(earlier->second) + ")");
     if (!allowed.count(key)) {
       std::string list;
       for (const auto& a : allowed) list += (list.empty() ? "" : ", ") + a;

@@ -4,6 +4,7 @@
 
 #include <filesystem>
 
+#include "geometry/error.h"
 #include "stages/runtime/merge.h"
 #include "stages/runtime/report.h"
 #include "tests/test_util.h"
@@ -195,6 +196,57 @@ TEST(Catalogue, CropPathsAreRelativeSoTheCatalogueCanMove) {
 
 // An image that sees nothing (a frame facing no mesh, a camera inside a ball) is stored as an empty
 // set, not refused by the NOT NULL column, and reads back empty beside its neighbours.
+// Every reader of an image's params checks them against its camera model: a tampered row is an
+// error naming the catalogue, the image and the counts (the pair-graph export crashed on [] and
+// read past the buffer on two values). Imported crops' images (UNKNOWN) hold none.
+TEST(Catalogue, ImageParamsAreCheckedAgainstTheCameraModel) {
+  test::TempDir dir;
+  Catalogue catalogue(dir.File("c.sqlite"));
+  const int64_t dataset = catalogue.UpsertDataset("d", "colmap", "/data");
+  const int64_t scene = catalogue.UpsertScene(dataset, "s1", "s1", "");
+  catalogue.ReplaceImages(scene, {Image("a.png")});
+  for (const auto& [params, problem] : std::vector<std::pair<std::string, std::string>>{
+           {"[]", "camera model PINHOLE takes 4 params, the catalogue holds 0"},
+           {"[500, 501]", "camera model PINHOLE takes 4 params, the catalogue holds 2"},
+           {"[500, \"x\", 1, 2]", "hold a non-number"},
+           {"{}", "are not a list"},
+           {"oops", "are not a list"}}) {
+    catalogue.db().Prepare("UPDATE images SET params = ?1").Bind(1, params).Run();
+    try {
+      catalogue.Images(scene);
+      ADD_FAILURE() << params << " was accepted";
+    } catch (const DataError& error) {
+      const std::string message = error.what();
+      EXPECT_NE(message.find(dir.File("c.sqlite")), std::string::npos) << message;
+      EXPECT_NE(message.find("image a.png"), std::string::npos) << message;
+      EXPECT_NE(message.find(problem), std::string::npos) << message;
+    }
+  }
+  catalogue.db().Execute("UPDATE images SET params = '[]', camera_model = 'UNKNOWN'");
+  EXPECT_TRUE(catalogue.Images(scene)[0].params.empty());
+  catalogue.db().Execute("UPDATE images SET params = '[1, 2, 3]', camera_model = 'FISHEYE9'");
+  EXPECT_THROW(catalogue.Images(scene), DataError);
+}
+
+// Only ingest and import create catalogues: a 0-byte file (or any SQLite file without xvc's meta
+// table) given to a later stage is refused and left as it was.
+TEST(Catalogue, EmptyFileIsNotAnExistingCatalogue) {
+  test::TempDir dir;
+  test::WriteText(dir.File("empty.sqlite"), "");
+  for (const auto mode : {Catalogue::OpenMode::kExisting, Catalogue::OpenMode::kReadOnly}) {
+    try {
+      Catalogue catalogue(dir.File("empty.sqlite"), mode);
+      ADD_FAILURE() << "an empty file opened as a catalogue";
+    } catch (const std::runtime_error& error) {
+      EXPECT_NE(std::string(error.what()).find("not an xvc catalogue"), std::string::npos)
+          << error.what();
+    }
+  }
+  EXPECT_EQ(std::filesystem::file_size(dir.File("empty.sqlite")), 0u);
+  Catalogue created(dir.File("empty.sqlite"), Catalogue::OpenMode::kCreate);
+  EXPECT_EQ(created.SchemaVersion(), Catalogue::kSchemaVersion);
+}
+
 TEST(Catalogue, EmptyVisibleSetIsStored) {
   test::TempDir dir;
   Catalogue catalogue(dir.File("c.sqlite"));

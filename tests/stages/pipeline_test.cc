@@ -6,6 +6,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
 #include <filesystem>
 #include <fstream>
@@ -302,6 +303,72 @@ TEST(Pipeline, ShardsMergeIntoTheSingleRunCatalogue) {
   EXPECT_NE(r.output.find("0 done, 5 skipped"), std::string::npos) << r.output;
 }
 
+// A shard that ran fewer stages of a scene (here only ingest) never replaces the target's more
+// complete copy: merging it keeps the target's pairs and says so. Inputs are only read (their
+// xvc_version and bytes stay as they were), and a dataset root that differs only by a trailing
+// slash is the same root.
+TEST(Pipeline, MergeKeepsTheMoreCompleteSceneAndNeverWritesItsInputs) {
+  const std::vector<std::string> ids = {"3101", "3102"};
+  test::TempDir dir;
+  test::RenderSmallScenes(dir.File("raw"), ids, 16);
+  const std::string manifest = Manifest(dir, ids);
+  const std::string complete = dir.File("complete.sqlite"), partial = dir.File("partial.sqlite");
+  test::RunStagesOn(
+      complete,
+      {{"ingest", {"--manifest", manifest}}, {"visibility", {}}, {"overlap", {}}, {"select", {}}});
+  test::RunStagesOn(partial, {{"ingest", {"--manifest", manifest}}});
+  auto count_pairs = [](const std::string& path) {
+    Catalogue c(path, Catalogue::OpenMode::kReadOnly);
+    Statement s = c.db().Prepare("SELECT COUNT(*) FROM pairs");
+    s.Step();
+    return s.ColumnInt(0);
+  };
+  const int64_t pairs = count_pairs(complete);
+  ASSERT_GT(pairs, 0);
+  {
+    Database db(partial, false);
+    db.Execute("UPDATE meta SET value = 'an older xvc' WHERE key = 'xvc_version'");
+  }
+  fs::copy_file(partial, dir.File("slash.sqlite"));
+  {
+    Database db(dir.File("slash.sqlite"), false);
+    db.Execute("UPDATE datasets SET root = root || '/'");
+  }
+  const std::string bytes_before = ReadFileToString(partial);
+  test::CommandResult r = RunStage("merge", {"--into", complete, partial});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("synth/3101 (the input lacks overlap, select, visibility): the target's "
+                          "copy completed more stages and is kept"),
+            std::string::npos)
+      << r.output;
+  EXPECT_EQ(count_pairs(complete), pairs) << "the merge wiped computed pairs";
+  EXPECT_EQ(ReadFileToString(partial), bytes_before) << "the input was written";
+  {
+    Catalogue input(partial, Catalogue::OpenMode::kReadOnly);
+    Statement s = input.db().Prepare("SELECT value FROM meta WHERE key = 'xvc_version'");
+    ASSERT_TRUE(s.Step());
+    EXPECT_EQ(s.ColumnText(0), "an older xvc");
+  }
+  r = RunStage("merge", {"--into", complete, dir.File("slash.sqlite")});
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_EQ(r.output.find("share its root"), std::string::npos) << r.output;
+  EXPECT_EQ(count_pairs(complete), pairs);
+  // The complete copy merged into a fresh target, then the partial one: still complete.
+  r = RunStage("merge", {"--into", dir.File("fresh.sqlite"), complete, partial});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_EQ(count_pairs(dir.File("fresh.sqlite")), pairs);
+  // A 0-byte file is not a catalogue: not as an input, nor for a later stage.
+  test::WriteText(dir.File("empty.sqlite"), "");
+  r = RunStage("merge", {"--into", dir.File("fresh.sqlite"), dir.File("empty.sqlite")});
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("empty.sqlite: not an xvc catalogue"), std::string::npos) << r.output;
+  r = RunStage("overlap", {"--catalogue", dir.File("empty.sqlite")});
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("empty.sqlite: not an xvc catalogue (an empty file"), std::string::npos)
+      << r.output;
+  EXPECT_EQ(fs::file_size(dir.File("empty.sqlite")), 0u);
+}
+
 // Every workflow shipped in workflows/ validates against the stages (keys, types) and plans.
 TEST(Workflow, ShippedWorkflowsValidate) {
   test::TempDir dir;
@@ -406,7 +473,71 @@ TEST(Workflow, ValidatesAndPlans) {
   wf = WriteWorkflow(dir, {"4001"}, "  - stage: report\n    args: {out: r.html, bins: 1}\n");
   r = RunStage("run", {wf});
   EXPECT_EQ(r.exit_code, 2) << r.output;
-  EXPECT_NE(r.output.find("step report failed with exit code 2"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("step report failed (exit code 2)"), std::string::npos) << r.output;
+}
+
+// Hostile or careless workflow files: a step name that would run a command where an engine puts
+// it into a shell, duplicate keys (yaml-cpp keeps the first silently), deep nesting, and a value
+// from ${ENV} that looks like an option. Each is a named error, or stays a value.
+TEST(Workflow, RefusesUnsafeNamesDuplicateKeysAndKeepsDashedValuesValues) {
+  test::TempDir dir;
+  const std::string pwned = dir.File("PWNED");
+  std::string wf =
+      WriteWorkflow(dir, {"4101"}, "  - stage: report\n    name: 'report$(touch " + pwned + ")'\n");
+  test::CommandResult r = RunStage("run", {wf, "--dry-run"});
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find(":line 21: key 'name': step name 'report$(touch"), std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("may hold only letters, digits"), std::string::npos) << r.output;
+  r = RunStage("run", {wf, "--plan-json"});
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_FALSE(fs::exists(pwned));
+
+  test::WriteText(dir.File("dup.yaml"),
+                  "workflow: x\nworkdir: a\nworkdir: b\nsteps:\n  - stage: report\n");
+  r = RunStage("run", {dir.File("dup.yaml"), "--dry-run"});
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("dup.yaml:line 3: key 'workdir' is given twice in a workflow (first on "
+                          "line 2)"),
+            std::string::npos)
+      << r.output;
+  wf = WriteWorkflow(dir, {"4101"}, "  - stage: report\n    args: {out: a.html, out: b.html}\n");
+  r = RunStage("run", {wf, "--dry-run"});
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("key 'out' is given twice in this step's args"), std::string::npos)
+      << r.output;
+  // 5,000 levels of nesting: named as the file's problem, not "bad file" or a crash.
+  test::WriteText(
+      dir.File("deep.yaml"),
+      "workflow: x\nworkdir: w\nsteps: " + std::string(5000, '[') + std::string(5000, ']') + "\n");
+  r = RunStage("run", {dir.File("deep.yaml"), "--dry-run"});
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find(dir.File("deep.yaml") + ":line 3: nested more than"), std::string::npos)
+      << r.output;
+  EXPECT_EQ(r.output.find("bad file"), std::string::npos) << r.output;
+
+  // An option-like value from the environment stays the value of its option, also when the
+  // command line's --units replaces that option.
+  setenv("XVC_TEST_UNIT", "--force", 1);
+  wf = WriteWorkflow(
+      dir, {"4101"},
+      "  - stage: report\n    args: {out: r.html}\n"
+      "  - stage: visibility\n    name: again\n    args: {units: [\"${XVC_TEST_UNIT}\"]}\n");
+  r = RunStage("run", {wf, "--plan-json"});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const nlohmann::json plan = nlohmann::json::parse(r.output.substr(r.output.find('{')));
+  const std::vector<std::string> words = plan["steps"][8]["arguments"];
+  EXPECT_NE(std::find(words.begin(), words.end(), "--units=--force"), words.end())
+      << plan["steps"][8].dump();
+  EXPECT_EQ(std::find(words.begin(), words.end(), "--force"), words.end());
+  r = RunStage("run", {wf, "--dry-run", "--units", "synth/4101"});
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  const size_t again = r.output.find("step 9/9 again");
+  ASSERT_NE(again, std::string::npos) << r.output;
+  EXPECT_EQ(r.output.find("--force", again), std::string::npos) << r.output.substr(again);
+  EXPECT_NE(r.output.find("--units synth/4101", again), std::string::npos)
+      << r.output.substr(again);
+  unsetenv("XVC_TEST_UNIT");
 }
 
 // xvc-render --mesh renders any coloured PLY (here the mesh of a rendered room) into the same

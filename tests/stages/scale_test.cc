@@ -11,9 +11,11 @@
 
 #include <filesystem>
 #include <map>
+#include <regex>
 
 #include "geometry/file_util.h"
 #include "stages/runtime/stage.h"
+#include "stages/runtime/workflow.h"
 #include "tests/stages/pipeline_util.h"
 #include "tests/test_util.h"
 
@@ -119,6 +121,74 @@ TEST_F(ScaleOut, SnakemakeLocallyWithShardsEqualsXvcRun) {
   // Nothing is left to do.
   r = test::RunCommand(Snakemake(work.path().string(), shards, "--dry-run"));
   EXPECT_NE(r.output.find("Nothing to be done"), std::string::npos) << r.output;
+}
+
+// xvc-slurm with a stand-in sbatch that runs each job's script at once (array tasks one by one):
+// a workdir holding quotes, '$(...)' and spaces ends up quoted in every job script (nothing runs
+// that the workflow did not name), the markers land in that folder, and a step name that is a
+// command is refused before anything is submitted.
+TEST(XvcSlurm, InterpolatedValuesAreQuotedAndUnsafeStepNamesRefused) {
+  test::TempDir dir;
+  const std::string fake = dir.File("bin");
+  fs::create_directories(fake);
+  test::WriteText(
+      fake + "/sbatch",
+      "#!/bin/sh\n"
+      "array=; script=\n"
+      "while [ $# -gt 0 ]; do case \"$1\" in --array=*) array=\"${1#--array=}\";;\n"
+      "  --wrap) shift; script=\"$1\";; esac; shift; done\n"
+      "n=$(cat \"$FAKE_STATE/n\" 2>/dev/null || echo 100); n=$((n + 1)); "
+      "echo $n > \"$FAKE_STATE/n\"\n"
+      "printf '%s\\n' \"$script\" >> \"$FAKE_STATE/scripts\"\n"
+      "if [ -n \"$array\" ]; then\n"
+      "  for id in $(echo \"$array\" | sed 's/%.*//' | tr ',' ' '); do\n"
+      "    (cd \"$FAKE_STATE\" && SLURM_ARRAY_TASK_ID=$id sh -c \"$script\") "
+      ">> \"$FAKE_STATE/jobs.log\" 2>&1\n"
+      "  done\n"
+      "else (cd \"$FAKE_STATE\" && sh -c \"$script\") >> \"$FAKE_STATE/jobs.log\" 2>&1; fi\n"
+      "echo $n\n");
+  fs::permissions(fake + "/sbatch", fs::perms::owner_all);
+  const std::string state = dir.File("state");
+  fs::create_directories(state);
+  // The fixture workflow, with a hostile workdir (and the same steps).
+  const std::string hostile = dir.File("odd \"dir\" $(touch PWNED) `touch PWNED2` 'q'");
+  std::string text = ReadFileToString(Workflow());
+  const size_t at = text.find("workdir: ");
+  text.replace(at, text.find('\n', at) - at, "workdir: '${XVC_HOSTILE}'");
+  text =
+      std::regex_replace(text, std::regex("\\.\\./data-manifests/"), Source() + "/data-manifests/");
+  test::WriteText(dir.File("hostile.yaml"), text);
+  const std::string env = "export PATH='" + fake + "':\"$PATH\" FAKE_STATE='" + state +
+                          "' XVC_HOSTILE=" + ShellQuoted(hostile) + "; cd '" + state + "' && ";
+  test::CommandResult r =
+      test::RunCommand(env + "'" + Source() + "/scripts/xvc-slurm' submit '" +
+                       dir.File("hostile.yaml") + "' --shards 2 --bin-dir '" + Bin() + "'");
+  ASSERT_EQ(r.exit_code, 0) << r.output << ReadFileToString(state + "/jobs.log");
+  for (const std::string& where : {state, dir.path().string(), hostile}) {
+    EXPECT_FALSE(fs::exists(where + "/PWNED")) << where;
+    EXPECT_FALSE(fs::exists(where + "/PWNED2")) << where;
+  }
+  for (int k = 0; k < 2; ++k)
+    EXPECT_TRUE(
+        fs::exists(hostile + "/.xvc-shards/shard-" + std::to_string(k) + "-of-2/05-extract.done"))
+        << k << ": " << ReadFileToString(state + "/jobs.log");
+  EXPECT_TRUE(fs::exists(hostile + "/catalogue.sqlite"));
+  EXPECT_TRUE(fs::exists(hostile + "/crops/listing.txt"));
+
+  // A step name that is a command: refused by the plan, nothing submitted.
+  std::string named = ReadFileToString(dir.File("hostile.yaml"));
+  named.replace(named.find("  - stage: visibility\n"), 22,
+                "  - stage: visibility\n    name: 'v$(touch${IFS}PWNED)'\n");
+  test::WriteText(dir.File("named.yaml"), named);
+  fs::remove(state + "/n");
+  r = test::RunCommand(env + "'" + Source() + "/scripts/xvc-slurm' submit '" +
+                       dir.File("named.yaml") + "' --shards 2 --bin-dir '" + Bin() + "'");
+  EXPECT_NE(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("key 'name': step name 'v$(touch${IFS}PWNED)' may hold only"),
+            std::string::npos)
+      << r.output;
+  EXPECT_FALSE(fs::exists(state + "/n")) << "a job was submitted";
+  EXPECT_FALSE(fs::exists(state + "/PWNED"));
 }
 
 // A single-node Slurm of Debian's packages, state in a temporary folder: Snakemake's own Slurm
