@@ -6,6 +6,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <limits>
+#include <new>
 #include <opencv2/imgproc.hpp>
 #include <sstream>
 
@@ -13,6 +14,7 @@
 #include "cropping/resample.h"
 #include "geometry/error.h"
 #include "geometry/file_util.h"
+#include "geometry/image_check.h"
 
 namespace xvc {
 namespace {
@@ -112,10 +114,19 @@ int ReducedDecodeScale(const std::vector<CropRect>& rects, int out_size) {
 }
 
 DecodedSource DecodeForCrops(const std::string& path, int scale) {
-  // ReadFileToString names a missing or irregular file; libjpeg scales only JPEGs.
+  // The header first (missing, irregular and hostile files are named before anything is read
+  // whole); libjpeg scales only JPEGs.
+  ReadImageHeader(path);
   DecodedSource source;
-  static_cast<DecodedImage&>(source) = DecodeImageBgr(ReadFileToString(path), scale);
-  if (!source.bgr.empty()) source.transposed = TransposePixels(source.bgr);
+  try {
+    static_cast<DecodedImage&>(source) = DecodeImageBgr(ReadFileToString(path), scale);
+    // The transposed copy speeds up the resampler's vertical passes; a large image keeps one
+    // copy only (each crop's band is transposed instead).
+    if (!source.bgr.empty() && source.bgr.total() * source.bgr.elemSize() <= kMaxTransposedBytes)
+      source.transposed = TransposePixels(source.bgr);
+  } catch (const std::bad_alloc&) {
+    throw DataError(path, "", "not enough memory to decode the image");
+  }
   return source;
 }
 

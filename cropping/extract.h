@@ -42,12 +42,16 @@ int ReducedDecodeScale(const std::vector<CropRect>& rects, int out_size);
 // [s y, s y + s) of the full-resolution image) and its transpose, which every crop's horizontal
 // pass reads.
 struct DecodedSource : DecodedImage {
-  cv::Mat transposed;  // TransposePixels(bgr)
+  cv::Mat transposed;  // TransposePixels(bgr); empty for images over kMaxTransposedBytes
 };
+// Decoded images larger than this keep no transposed copy (peak memory: one copy of the pixels).
+constexpr size_t kMaxTransposedBytes = size_t{96} << 20;
 // Decodes `path` with DecodeImageBgr (EXIF orientation ignored, as the catalogue's pixel
 // coordinates are the file's) at 1/scale through libjpeg's scaled inverse DCT when the file is a
-// JPEG and scale > 1, else at full size. Reads the file once. Throws DataError when it is not a
-// regular file; data that cannot be decoded give empty pixels and the reason in `error`.
+// JPEG and scale > 1, else at full size. Checks the header first (geometry/image_check.h's
+// ReadImageHeader: size bounds, before the file is read), then reads the file once. Throws
+// DataError when it is not a regular file, when its header breaks a bound, or when memory runs
+// out; data that cannot be decoded give empty pixels and the reason in `error`.
 DecodedSource DecodeForCrops(const std::string& path, int scale);
 
 // PrepareCrop for a rectangle in full-resolution pixels on a DecodedSource: with scale 1 exactly

@@ -18,10 +18,6 @@
 namespace xvc {
 namespace {
 
-// No decoded image may take more than this (8-bit BGR): a header claiming more is an error rather
-// than an allocation that takes the machine's memory.
-constexpr size_t kMaxDecodedBytes = size_t(3) << 30;
-
 // ---- JPEG ----------------------------------------------------------------------------------
 
 struct JpegErrorManager {
@@ -31,6 +27,25 @@ struct JpegErrorManager {
   char warning[JMSG_LENGTH_MAX] = {0};
   bool data_ended_early = false;
 };
+
+// libjpeg's progress hook, used to stop a decode with too many scans as soon as it reaches them.
+struct JpegScanLimit {
+  jpeg_progress_mgr base;
+  JpegErrorManager* manager = nullptr;
+  int max_scans = 0;
+};
+
+void JpegProgress(j_common_ptr info) {
+  auto* limit = reinterpret_cast<JpegScanLimit*>(info->progress);
+  if (!info->is_decompressor) return;
+  const int scans = reinterpret_cast<j_decompress_ptr>(info)->input_scan_number;
+  if (scans > limit->max_scans) {
+    std::snprintf(limit->manager->message, sizeof(limit->manager->message),
+                  "more than %d scans (a crafted file: each scan is decoded in full)",
+                  limit->max_scans);
+    std::longjmp(limit->manager->jump, 1);
+  }
+}
 
 void JpegErrorExit(j_common_ptr info) {
   auto* manager = reinterpret_cast<JpegErrorManager*>(info->err);
@@ -54,26 +69,33 @@ void JpegEmitMessage(j_common_ptr info, int level) {
 // Everything the decoder writes lives here, outside the function that calls setjmp.
 struct JpegDecode {
   JpegErrorManager manager;
-  cv::Mat bgr;
-  cv::Mat cmyk;
+  JpegScanLimit scan_limit;
+  cv::Mat pixels;           // BGR, or grey
+  std::vector<uchar> cmyk;  // one row, for CMYK/YCCK files
   int full_width = 0, full_height = 0;
 };
 
-// Adobe's inverted CMYK (what Photoshop writes, and what cv::imdecode assumes) to BGR.
-void CmykToBgr(const cv::Mat& cmyk, cv::Mat* bgr) {
-  for (int y = 0; y < cmyk.rows; ++y) {
-    const uchar* in = cmyk.ptr<uchar>(y);
-    uchar* out = bgr->ptr<uchar>(y);
-    for (int x = 0; x < cmyk.cols; ++x, in += 4, out += 3) {
-      const int k = in[3];
-      out[2] = static_cast<uchar>(k - (((255 - in[0]) * k) >> 8));
-      out[1] = static_cast<uchar>(k - (((255 - in[1]) * k) >> 8));
-      out[0] = static_cast<uchar>(k - (((255 - in[2]) * k) >> 8));
-    }
+// Adobe's inverted CMYK (what Photoshop writes, and what cv::imdecode assumes) to BGR, one row.
+void CmykRowToBgr(const uchar* in, int width, uchar* out) {
+  for (int x = 0; x < width; ++x, in += 4, out += 3) {
+    const int k = in[3];
+    out[2] = static_cast<uchar>(k - (((255 - in[0]) * k) >> 8));
+    out[1] = static_cast<uchar>(k - (((255 - in[1]) * k) >> 8));
+    out[0] = static_cast<uchar>(k - (((255 - in[2]) * k) >> 8));
   }
 }
 
-bool DecodeJpeg(const std::string& data, int scale, JpegDecode* state) {
+// One CMYK row to grey: BGR as above, then ITU-R 601 luma as cv::cvtColor rounds it.
+void CmykRowToGrey(const uchar* in, int width, uchar* out) {
+  for (int x = 0; x < width; ++x, in += 4) {
+    uchar bgr[3];
+    CmykRowToBgr(in, 1, bgr);
+    out[x] = static_cast<uchar>((bgr[0] * 1868 + bgr[1] * 9617 + bgr[2] * 4899 + 8192) >> 14);
+  }
+}
+
+bool DecodeJpeg(const std::string& data, int scale, bool grey, const DecodeLimits& limits,
+                JpegDecode* state) {
   jpeg_decompress_struct info;
   info.err = jpeg_std_error(&state->manager.base);
   state->manager.base.error_exit = JpegErrorExit;
@@ -83,36 +105,65 @@ bool DecodeJpeg(const std::string& data, int scale, JpegDecode* state) {
     return false;
   }
   jpeg_create_decompress(&info);
+  // libjpeg's memory manager refuses to allocate beyond this (its whole-image buffers included:
+  // without a backing store a request past it is an error, not an allocation).
+  info.mem->max_memory_to_use = static_cast<long>(limits.max_decoder_bytes);
+  state->scan_limit.base.progress_monitor = JpegProgress;
+  state->scan_limit.manager = &state->manager;
+  state->scan_limit.max_scans = limits.max_jpeg_scans;
+  info.progress = &state->scan_limit.base;
   jpeg_mem_src(&info, reinterpret_cast<const unsigned char*>(data.data()),
                static_cast<unsigned long>(data.size()));
   jpeg_read_header(&info, TRUE);
   state->full_width = static_cast<int>(info.image_width);
   state->full_height = static_cast<int>(info.image_height);
-  info.scale_num = 1;
-  info.scale_denom = static_cast<unsigned int>(scale);
-  const bool cmyk = info.jpeg_color_space == JCS_CMYK || info.jpeg_color_space == JCS_YCCK;
-  info.out_color_space = cmyk ? JCS_CMYK : JCS_EXT_BGR;  // greyscale is replicated by libjpeg
-  jpeg_calc_output_dimensions(&info);
-  if (size_t(info.output_width) * info.output_height * 4 > kMaxDecodedBytes) {
+  const int64_t pixels = int64_t{info.image_width} * info.image_height;
+  if (pixels > limits.max_pixels) {
     std::snprintf(state->manager.message, sizeof(state->manager.message),
-                  "%ux%u pixels is too large to decode", info.image_width, info.image_height);
+                  "%ux%u pixels, more than %lld (the decompression-bomb limit)", info.image_width,
+                  info.image_height, static_cast<long long>(limits.max_pixels));
     jpeg_destroy_decompress(&info);
     return false;
   }
+  // Huffman-coded DCT data take at least one bit per block of the first component (its DC codes):
+  // a file declaring more blocks is truncated or crafted (the whole-image buffers of a progressive
+  // JPEG would be allocated before any of it is read).
+  if (!info.arith_code && info.num_components > 0 &&
+      int64_t(data.size()) * 8 <
+          int64_t{info.comp_info[0].width_in_blocks} * info.comp_info[0].height_in_blocks) {
+    std::snprintf(state->manager.message, sizeof(state->manager.message),
+                  "%ux%u pixels declared in only %zu bytes (truncated or crafted)",
+                  info.image_width, info.image_height, data.size());
+    jpeg_destroy_decompress(&info);
+    return false;
+  }
+  info.scale_num = 1;
+  info.scale_denom = static_cast<unsigned int>(scale);
+  const bool cmyk = info.jpeg_color_space == JCS_CMYK || info.jpeg_color_space == JCS_YCCK;
+  // Greyscale files are replicated by libjpeg for BGR; colour files give their luminance for grey.
+  info.out_color_space = cmyk ? JCS_CMYK : grey ? JCS_GRAYSCALE : JCS_EXT_BGR;
   jpeg_start_decompress(&info);
-  cv::Mat* rows = cmyk ? &state->cmyk : &state->bgr;
-  rows->create(static_cast<int>(info.output_height), static_cast<int>(info.output_width),
-               cmyk ? CV_8UC4 : CV_8UC3);
+  const int width = static_cast<int>(info.output_width);
+  try {
+    state->pixels.create(static_cast<int>(info.output_height), width, grey ? CV_8UC1 : CV_8UC3);
+    if (cmyk) state->cmyk.resize(size_t(width) * 4);
+  } catch (...) {  // out of memory: libjpeg's own memory goes first
+    jpeg_destroy_decompress(&info);
+    throw;
+  }
   while (info.output_scanline < info.output_height) {
-    JSAMPROW row = rows->ptr<uchar>(static_cast<int>(info.output_scanline));
+    const int y = static_cast<int>(info.output_scanline);
+    JSAMPROW row = cmyk ? state->cmyk.data() : state->pixels.ptr<uchar>(y);
     jpeg_read_scanlines(&info, &row, 1);
+    if (cmyk) {
+      if (grey)
+        CmykRowToGrey(state->cmyk.data(), width, state->pixels.ptr<uchar>(y));
+      else
+        CmykRowToBgr(state->cmyk.data(), width, state->pixels.ptr<uchar>(y));
+    }
   }
   jpeg_finish_decompress(&info);
   jpeg_destroy_decompress(&info);
-  if (cmyk) {
-    state->bgr.create(state->cmyk.size(), CV_8UC3);
-    CmykToBgr(state->cmyk, &state->bgr);
-  }
   return !state->manager.data_ended_early;
 }
 
@@ -121,9 +172,11 @@ bool DecodeJpeg(const std::string& data, int scale, JpegDecode* state) {
 struct PngDecode {
   const std::string* data = nullptr;
   size_t at = 0;
+  bool grey = false;
+  int64_t max_pixels = 0;
   char message[256] = {0};
   char warning[256] = {0};
-  cv::Mat bgr;
+  cv::Mat pixels;  // BGR, or grey
   std::vector<png_bytep> rows;
   int width = 0, height = 0;
 };
@@ -167,27 +220,41 @@ bool DecodePng(PngDecode* state) {
   png_uint_32 width = 0, height = 0;
   int bit_depth = 0, color_type = 0;
   png_get_IHDR(png, info, &width, &height, &bit_depth, &color_type, nullptr, nullptr, nullptr);
-  if (size_t(width) * height * 3 > kMaxDecodedBytes)
-    png_error(png, "the image is too large to decode");
-  // cv::imdecode's IMREAD_COLOR conversions, in its order.
+  if (int64_t{width} * height > state->max_pixels) {
+    std::snprintf(state->message, sizeof(state->message),
+                  "%ux%u pixels, more than %lld (the decompression-bomb limit)", width, height,
+                  static_cast<long long>(state->max_pixels));
+    png_longjmp(png, 1);
+  }
+  // cv::imdecode's IMREAD_COLOR (or IMREAD_GRAYSCALE) conversions, in its order.
   if (bit_depth == 16) png_set_strip_16(png);
   png_set_strip_alpha(png);
   if (color_type == PNG_COLOR_TYPE_PALETTE) png_set_palette_to_rgb(png);
   if ((color_type & PNG_COLOR_MASK_COLOR) == 0 && bit_depth < 8)
     png_set_expand_gray_1_2_4_to_8(png);
-  if ((color_type & PNG_COLOR_MASK_COLOR) != 0)
+  const bool colour = (color_type & PNG_COLOR_MASK_COLOR) != 0;
+  if (state->grey) {
+    if (colour) png_set_rgb_to_gray(png, 1, 0.299, 0.587);
+  } else if (colour) {
     png_set_bgr(png);
-  else
+  } else {
     png_set_gray_to_rgb(png);
+  }
   png_set_interlace_handling(png);
   png_read_update_info(png, info);
-  if (png_get_rowbytes(png, info) != size_t(width) * 3)
-    png_error(png, "unexpected row layout after conversion to BGR");
+  const int channels = state->grey ? 1 : 3;
+  if (png_get_rowbytes(png, info) != size_t(width) * channels)
+    png_error(png, "unexpected row layout after conversion");
   state->width = static_cast<int>(width);
   state->height = static_cast<int>(height);
-  state->bgr.create(state->height, state->width, CV_8UC3);
-  state->rows.resize(height);
-  for (png_uint_32 y = 0; y < height; ++y) state->rows[y] = state->bgr.ptr<uchar>(int(y));
+  try {
+    state->pixels.create(state->height, state->width, state->grey ? CV_8UC1 : CV_8UC3);
+    state->rows.resize(height);
+  } catch (...) {  // out of memory: libpng's own memory goes first
+    png_destroy_read_struct(&png, &info, nullptr);
+    throw;
+  }
+  for (png_uint_32 y = 0; y < height; ++y) state->rows[y] = state->pixels.ptr<uchar>(int(y));
   png_read_image(png, state->rows.data());
   png_read_end(png, nullptr);
   png_destroy_read_struct(&png, &info, nullptr);
@@ -236,14 +303,17 @@ ImageFormat SniffImageFormat(const std::string& data) {
   return ImageFormat::kOther;
 }
 
-DecodedImage DecodeImageBgr(const std::string& data, int scale) {
+namespace {
+
+DecodedImage Decode(const std::string& data, int scale, bool grey, const DecodeLimits& limits) {
   XVC_CHECK(scale == 1 || scale == 2 || scale == 4 || scale == 8,
             "decode scale must be 1, 2, 4 or 8");
   DecodedImage result;
+  cv::Mat& out = grey ? result.grey : result.bgr;
   switch (SniffImageFormat(data)) {
     case ImageFormat::kJpeg: {
       JpegDecode state;
-      const bool ok = DecodeJpeg(data, scale, &state);
+      const bool ok = DecodeJpeg(data, scale, grey, limits, &state);
       result.full_width = state.full_width;
       result.full_height = state.full_height;
       result.warning = state.manager.warning;
@@ -253,20 +323,22 @@ DecodedImage DecodeImageBgr(const std::string& data, int scale) {
             (state.manager.data_ended_early ? " (the file is truncated or damaged)" : "");
         return result;
       }
-      result.bgr = std::move(state.bgr);
+      out = std::move(state.pixels);
       result.scale = scale;
       return result;
     }
     case ImageFormat::kPng: {
       PngDecode state;
       state.data = &data;
+      state.grey = grey;
+      state.max_pixels = limits.max_pixels;
       const bool ok = DecodePng(&state);
       result.warning = state.warning;
       if (!ok) {
         result.error = std::string("PNG: ") + state.message;
         return result;
       }
-      result.bgr = std::move(state.bgr);
+      out = std::move(state.pixels);
       result.full_width = state.width;
       result.full_height = state.height;
       return result;
@@ -276,6 +348,16 @@ DecodedImage DecodeImageBgr(const std::string& data, int scale) {
   }
   result.error = "neither a JPEG nor a PNG";
   return result;
+}
+
+}  // namespace
+
+DecodedImage DecodeImageBgr(const std::string& data, int scale, const DecodeLimits& limits) {
+  return Decode(data, scale, /*grey=*/false, limits);
+}
+
+DecodedImage DecodeImageGrey(const std::string& data, const DecodeLimits& limits) {
+  return Decode(data, 1, /*grey=*/true, limits);
 }
 
 std::string EncodeJpeg(const cv::Mat& image, int quality) {

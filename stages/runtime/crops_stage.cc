@@ -8,7 +8,6 @@
 #include <atomic>
 #include <chrono>
 #include <filesystem>
-#include <opencv2/imgcodecs.hpp>
 #include <sstream>
 #include <unordered_map>
 
@@ -130,9 +129,18 @@ PairCropOutcome CutPairCrops(const CropsStageOptions& options, const std::string
       int width = 0, height = 0;
       if (use_matching) {
         cv::Mat& grey = image == &image1 ? grey1 : grey2;
-        RequireRegularFile(path);
-        grey = cv::imread(path, cv::IMREAD_GRAYSCALE | cv::IMREAD_IGNORE_ORIENTATION);
-        if (grey.empty()) throw DataError(path, "", "cannot decode the image");
+        // As extraction decodes it: bounds checked on the header first, and a file whose data
+        // end early is an error (not pixels filled with grey).
+        ReadImageHeader(path);
+        DecodedImage decoded;
+        try {
+          decoded = DecodeImageGrey(ReadFileToString(path));
+        } catch (const std::bad_alloc&) {
+          throw DataError(path, "", "not enough memory to decode the image");
+        }
+        if (decoded.grey.empty())
+          throw DataError(path, "", "cannot decode the image: " + decoded.error);
+        grey = std::move(decoded.grey);
         width = grey.cols;
         height = grey.rows;
       } else {

@@ -3,11 +3,16 @@
 
 #include <gtest/gtest.h>
 #include <png.h>
+#include <sys/resource.h>
+#include <sys/wait.h>
+#include <unistd.h>
 
 #include <Eigen/Geometry>
+#include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
+#include <functional>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <random>
@@ -20,6 +25,7 @@
 #include "cropping/tracks.h"
 #include "geometry/error.h"
 #include "geometry/file_util.h"
+#include "geometry/image_check.h"
 #include "tests/test_util.h"
 
 // jpeglib.h needs <cstdio> before it.
@@ -410,7 +416,7 @@ TEST(ReducedDecode, ScaleKeepsEveryCropShrinkingAndFallsBackOffJpeg) {
   EXPECT_EQ(from_png.bgr.size(), image.size());
   EXPECT_THROW(DecodeForCrops(dir.File("missing.jpg"), 1), DataError);
   WriteFileAtomically(dir.File("garbage.jpg"), "\xFF\xD8\xFF not a JPEG");
-  EXPECT_TRUE(DecodeForCrops(dir.File("garbage.jpg"), 2).bgr.empty());
+  EXPECT_THROW(DecodeForCrops(dir.File("garbage.jpg"), 2), DataError) << "its header is checked";
 }
 
 // ---- DecodeImageBgr against cv::imdecode ----
@@ -610,6 +616,218 @@ TEST(DecodeImageBgr, DamagedDataIsAnErrorWithTheDecodersReason) {
   EXPECT_EQ(DecodeImageBgr("GIF89a....").error, "neither a JPEG nor a PNG");
   EXPECT_EQ(DecodeImageBgr("").error, "neither a JPEG nor a PNG");
   EXPECT_THROW(DecodeImageBgr(png, 3), std::logic_error);
+}
+
+// The grey decode the crop stage matches on is cv::imread's IMREAD_GRAYSCALE, pixel for pixel.
+TEST(DecodeImageGrey, EqualsOpenCvGreyscaleOnRealPhotosAndPngKinds) {
+  const std::filesystem::path folder =
+      std::filesystem::path(test::FixturesDir()) / "real-photos/megadepth-layout/0001/images";
+  int photos = 0;
+  for (const auto& entry : std::filesystem::directory_iterator(folder)) {
+    const std::string bytes = ReadFileToString(entry.path().string());
+    const DecodedImage ours = DecodeImageGrey(bytes);
+    ASSERT_TRUE(ours.error.empty()) << entry.path() << ": " << ours.error;
+    EXPECT_TRUE(ours.bgr.empty());
+    EXPECT_EQ(MaxDifference(ours.grey, OpenCvDecode(bytes, cv::IMREAD_GRAYSCALE)), 0)
+        << entry.path();
+    ++photos;
+  }
+  EXPECT_EQ(photos, 10);
+  std::mt19937 random(11);
+  for (const int channels : {1, 3, 4}) {
+    cv::Mat image(19, 27, CV_8UC(channels));
+    cv::randu(image, 0, 256);
+    std::vector<uchar> encoded;
+    ASSERT_TRUE(cv::imencode(".png", image, encoded));
+    const std::string png(encoded.begin(), encoded.end());
+    EXPECT_EQ(MaxDifference(DecodeImageGrey(png).grey, OpenCvDecode(png, cv::IMREAD_GRAYSCALE)), 0)
+        << channels << " channels";
+  }
+  const std::string cut = ReadFileToString((folder / "03903474_1471484089.jpg").string());
+  const DecodedImage damaged = DecodeImageGrey(cut.substr(0, cut.size() / 2));
+  EXPECT_TRUE(damaged.grey.empty()) << "a truncated JPEG is an error, not grey-filled pixels";
+  EXPECT_NE(damaged.error.find("truncated"), std::string::npos) << damaged.error;
+}
+
+// A progressive JPEG of noise (libjpeg's default progression: several scans).
+std::string ProgressiveJpeg(int width, int height) {
+  cv::Mat image(height, width, CV_8UC3);
+  cv::randu(image, 0, 256);
+  jpeg_compress_struct info;
+  jpeg_error_mgr error;
+  info.err = jpeg_std_error(&error);
+  jpeg_create_compress(&info);
+  unsigned char* data = nullptr;
+  unsigned long size = 0;
+  jpeg_mem_dest(&info, &data, &size);
+  info.image_width = width;
+  info.image_height = height;
+  info.input_components = 3;
+  info.in_color_space = JCS_EXT_BGR;
+  jpeg_set_defaults(&info);
+  jpeg_simple_progression(&info);
+  jpeg_start_compress(&info, TRUE);
+  while (info.next_scanline < info.image_height) {
+    JSAMPROW row = image.ptr<uchar>(static_cast<int>(info.next_scanline));
+    jpeg_write_scanlines(&info, &row, 1);
+  }
+  jpeg_finish_compress(&info);
+  jpeg_destroy_compress(&info);
+  std::string bytes(reinterpret_cast<char*>(data), size);
+  std::free(data);
+  return bytes;
+}
+
+// Offsets of a JPEG's markers of one kind (0xDA: start of scan, 0xC2: progressive frame).
+std::vector<size_t> MarkerOffsets(const std::string& jpeg, unsigned char marker) {
+  std::vector<size_t> at;
+  for (size_t k = 0; k + 1 < jpeg.size(); ++k)
+    if (static_cast<unsigned char>(jpeg[k]) == 0xFF &&
+        static_cast<unsigned char>(jpeg[k + 1]) == marker)
+      at.push_back(k);
+  return at;
+}
+
+// Peak resident memory (MB) of `work` run in a child process, and whether it returned true there.
+std::pair<double, bool> PeakMegabytesOf(const std::function<bool()>& work) {
+  const pid_t pid = fork();
+  if (pid == 0) _exit(work() ? 0 : 1);
+  int status = 0;
+  struct rusage usage {};
+  wait4(pid, &status, 0, &usage);
+  return {usage.ru_maxrss / 1024.0, WIFEXITED(status) && WEXITSTATUS(status) == 0};
+}
+
+// Decompression bombs and other hostile files are refused from their headers, in bounded memory
+// and time: a 300-byte progressive JPEG declaring 12000x12000 (libjpeg would allocate a 432 MB
+// coefficient buffer), one scan repeated thousands of times, a tiny PNG declaring 20000x20000, a
+// sparse 1.5 GB file with a JPEG's header; and libjpeg's memory limit is honoured.
+TEST(DecodeLimits, HostileImagesAreRefusedFromTheirHeadersInBoundedMemory) {
+  test::TempDir dir;
+  // The bomb: a small progressive JPEG whose frame header is made to say 12000x12000 (under the
+  // pixel limit: its 432 MB coefficient buffer is what it aims at), cut after its first scan's
+  // header.
+  std::string bomb = ProgressiveJpeg(16, 16);
+  const std::vector<size_t> sof = MarkerOffsets(bomb, 0xC2), sos = MarkerOffsets(bomb, 0xDA);
+  ASSERT_EQ(sof.size(), 1u);
+  ASSERT_GE(sos.size(), 3u) << "a progressive file has several scans";
+  for (const size_t k : {sof[0] + 5, sof[0] + 7}) {
+    bomb[k] = 0x2E;
+    bomb[k + 1] = static_cast<char>(0xE0);
+  }
+  bomb = bomb.substr(0, sos[0] + 40) + "\xFF\xD9";
+  ASSERT_LT(bomb.size(), 400u);
+  const auto start = std::chrono::steady_clock::now();
+  const auto [bomb_mb, bomb_refused] = PeakMegabytesOf([&] {
+    const DecodedImage decoded = DecodeImageBgr(bomb);
+    return decoded.bgr.empty() && decoded.error.find("12000x12000") != std::string::npos;
+  });
+  EXPECT_TRUE(bomb_refused);
+  EXPECT_LT(bomb_mb, 400) << "peak memory decoding the bomb";
+  test::WriteText(dir.File("bomb.jpg"), bomb);
+  try {
+    ReadImageHeader(dir.File("bomb.jpg"));
+    ADD_FAILURE() << "the bomb's header was accepted";
+  } catch (const DataError& error) {
+    EXPECT_NE(std::string(error.what()).find("(truncated or crafted)"), std::string::npos)
+        << error.what();
+  }
+  EXPECT_THROW(DecodeForCrops(dir.File("bomb.jpg"), 1), DataError);
+
+  // One scan repeated 5000 times (each is decoded in full): stopped at the scan limit.
+  const std::string progressive = ProgressiveJpeg(64, 64);
+  const std::vector<size_t> scans = MarkerOffsets(progressive, 0xDA);
+  std::string repeated = progressive.substr(0, scans[1]);
+  const std::string first_scan = progressive.substr(scans[0], scans[1] - scans[0]);
+  for (int k = 0; k < 5000; ++k) repeated += first_scan;
+  repeated += progressive.substr(scans[1]);
+  const auto scans_start = std::chrono::steady_clock::now();
+  const DecodedImage stopped = DecodeImageBgr(repeated);
+  const double scans_s =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - scans_start).count();
+  EXPECT_TRUE(stopped.bgr.empty());
+  EXPECT_NE(stopped.error.find("more than 100 scans"), std::string::npos) << stopped.error;
+  DecodeLimits unlimited;
+  unlimited.max_jpeg_scans = 1 << 30;
+  EXPECT_FALSE(DecodeImageBgr(repeated, 1, unlimited).bgr.empty())
+      << "without the limit libjpeg decodes it (warning about the progression)";
+  EXPECT_FALSE(DecodeImageBgr(progressive).bgr.empty());
+
+  // libjpeg's own memory limit (its whole-image coefficient buffer) is in force.
+  const std::string big = ProgressiveJpeg(512, 512);
+  DecodeLimits small;
+  small.max_decoder_bytes = 256 << 10;
+  const DecodedImage refused = DecodeImageBgr(big, 1, small);
+  EXPECT_TRUE(refused.bgr.empty()) << "a 1.5 MB coefficient buffer under a 256 KB limit";
+  EXPECT_FALSE(refused.error.empty());
+  EXPECT_FALSE(DecodeImageBgr(big).bgr.empty());
+
+  // A PNG of a few bytes declaring 20000x20000.
+  cv::Mat tiny(2, 2, CV_8UC3, cv::Scalar(9, 9, 9));
+  std::vector<uchar> encoded;
+  ASSERT_TRUE(cv::imencode(".png", tiny, encoded));
+  std::string png(encoded.begin(), encoded.end());
+  for (const size_t k : {size_t(16), size_t(20)}) {
+    png[k] = 0;
+    png[k + 1] = 0;
+    png[k + 2] = 0x4E;
+    png[k + 3] = 0x20;  // 20000
+  }
+  uint32_t crc = 0xFFFFFFFFu;  // the IHDR chunk's CRC-32 (over its type and data) made to match
+  for (size_t k = 12; k < 29; ++k) {
+    crc ^= static_cast<unsigned char>(png[k]);
+    for (int bit = 0; bit < 8; ++bit) crc = (crc >> 1) ^ (0xEDB88320u & (0u - (crc & 1u)));
+  }
+  crc ^= 0xFFFFFFFFu;
+  for (int k = 0; k < 4; ++k) png[29 + k] = static_cast<char>(crc >> (24 - 8 * k));
+  const auto [png_mb, png_refused] = PeakMegabytesOf([&] {
+    const DecodedImage decoded = DecodeImageBgr(png);
+    return decoded.bgr.empty() && decoded.error.find("20000x20000") != std::string::npos;
+  });
+  EXPECT_TRUE(png_refused);
+  EXPECT_LT(png_mb, 400);
+  test::WriteText(dir.File("bomb.png"), png);
+  EXPECT_THROW(ReadImageHeader(dir.File("bomb.png")), DataError);
+  EXPECT_THROW(DecodeForCrops(dir.File("bomb.png"), 1), DataError);
+
+  // A sparse 1.5 GB file that starts as a real photo: refused without reading it.
+  const std::string photo = ReadFileToString(
+      test::FixturesDir() + "/real-photos/megadepth-layout/0001/images/03903474_1471484089.jpg");
+  test::WriteText(dir.File("sparse.jpg"), photo);
+  std::filesystem::resize_file(dir.File("sparse.jpg"), uintmax_t{1536} << 20);
+  const auto [sparse_mb, sparse_refused] = PeakMegabytesOf([&] {
+    try {
+      DecodeForCrops(dir.File("sparse.jpg"), 1);
+    } catch (const DataError& error) {
+      return std::string(error.what()).find("far more than a JPEG") != std::string::npos;
+    }
+    return false;
+  });
+  EXPECT_TRUE(sparse_refused);
+  EXPECT_LT(sparse_mb, 400);
+  std::printf(
+      "[figures] hostile images: progressive bomb (%zu bytes declaring 12000x12000) refused at a "
+      "peak of %.0f MB; %zu-byte JPEG of 5001 scans stopped in %.3f s; 20000x20000 PNG header "
+      "refused at %.0f MB; sparse 1.5 GB file refused at %.0f MB (peak resident memory of each "
+      "decode, in its own process)\n",
+      bomb.size(), bomb_mb, repeated.size(), scans_s, png_mb, sparse_mb);
+  EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(), 20);
+}
+
+// An image too large for a transposed copy keeps one copy of its pixels; its crops are the same.
+TEST(DecodeForCrops, LargeImagesKeepOneCopyAndCropTheSame) {
+  test::TempDir dir;
+  cv::Mat image(5800, 5800, CV_8UC3);
+  cv::randu(image, 0, 256);
+  cv::GaussianBlur(image, image, cv::Size(9, 9), 3);
+  ASSERT_GT(image.total() * image.elemSize(), kMaxTransposedBytes);
+  WriteFileAtomically(dir.File("large.jpg"), EncodeJpeg(image, 80));
+  const DecodedSource source = DecodeForCrops(dir.File("large.jpg"), 1);
+  ASSERT_FALSE(source.bgr.empty()) << source.error;
+  EXPECT_TRUE(source.transposed.empty());
+  const CropRect rect{100, 200, 100 + 1024, 200 + 1024};
+  EXPECT_EQ(
+      MaxDifference(PrepareCrop(source, rect, 90, 256), PrepareCrop(source.bgr, rect, 90, 256)), 0);
 }
 
 TEST(EncodeJpeg, RoundTripsWithinQualityNoiseAndRejectsBadInput) {
