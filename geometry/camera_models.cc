@@ -55,9 +55,12 @@ Eigen::Vector4d CameraIntrinsics::PinholePart() const {
   const auto& p = params;
   // Models with a single focal length: SIMPLE_PINHOLE, SIMPLE_RADIAL, RADIAL, the simple/radial
   // fisheyes.
-  if (model == "SIMPLE_PINHOLE" || model == "SIMPLE_RADIAL" || model == "RADIAL" ||
-      model == "SIMPLE_RADIAL_FISHEYE" || model == "RADIAL_FISHEYE")
-    return {p[0], p[0], p[1], p[2]};
+  const bool single_focal = model == "SIMPLE_PINHOLE" || model == "SIMPLE_RADIAL" ||
+                            model == "RADIAL" || model == "SIMPLE_RADIAL_FISHEYE" ||
+                            model == "RADIAL_FISHEYE";
+  // Too few parameters (Check() names that): NaN rather than a read past the end.
+  if (p.size() < (single_focal ? 3u : 4u)) return Eigen::Vector4d::Constant(std::nan(""));
+  if (single_focal) return {p[0], p[0], p[1], p[2]};
   return {p[0], p[1], p[2], p[3]};
 }
 

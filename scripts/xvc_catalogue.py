@@ -58,12 +58,25 @@ class Catalogue:
         if not os.path.isfile(path):
             raise FileNotFoundError(f"{path}: no such catalogue")
         self.path = os.path.abspath(path)
-        uri = "file:" + urllib.parse.quote(self.path) + "?mode=ro"
+        # Read-only; where nothing may be written beside the file (a read-only file or folder:
+        # SQLite's WAL mode needs a -shm file there) it is opened as immutable, as xvc's stages do.
+        writable = os.access(self.path, os.W_OK) and os.access(os.path.dirname(self.path), os.W_OK)
+        uri = "file:" + urllib.parse.quote(self.path) + ("?mode=ro" if writable else "?immutable=1")
         self.db = sqlite3.connect(uri, uri=True)
         try:
-            version = int(self.db.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()[0])
-        except (sqlite3.DatabaseError, TypeError) as error:
+            row = self.db.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
+        except sqlite3.OperationalError as error:
+            if "no such table" in str(error):
+                raise ValueError(f"{path}: not an xvc catalogue (no meta table)") from None
+            raise OSError(f"{path}: cannot read the catalogue: {error}") from None
+        except sqlite3.DatabaseError as error:
             raise ValueError(f"{path}: not an xvc catalogue ({error})") from None
+        if row is None:
+            raise ValueError(f"{path}: not an xvc catalogue (no schema version in its meta table)")
+        try:
+            version = int(row[0])
+        except ValueError:
+            raise ValueError(f"{path}: not an xvc catalogue (schema version {row[0]!r})") from None
         if version not in SCHEMA_VERSIONS:
             raise ValueError(f"{path}: schema version {version}; this reader knows {SCHEMA_VERSIONS}")
         self.schema_version = version
@@ -94,11 +107,11 @@ class Catalogue:
         df = self.sql(
             "SELECT i.*, s.name AS scene, d.name AS dataset, d.root FROM images i "
             "JOIN scenes s USING (scene_id) JOIN datasets d USING (dataset_id) ORDER BY i.image_id")
-        q = df[["qw", "qx", "qy", "qz"]].to_numpy()
-        t = df[["tx", "ty", "tz"]].to_numpy()
+        q = df[["qw", "qx", "qy", "qz"]].to_numpy(dtype=np.float64).reshape(-1, 4)
+        t = df[["tx", "ty", "tz"]].to_numpy(dtype=np.float64).reshape(-1, 3)
         rotations = quaternions_to_matrices(q)
-        centres = -np.einsum("nji,nj->ni", rotations, t)
-        df["cx_world"], df["cy_world"], df["cz_world"] = centres.T
+        centres = -np.einsum("nji,nj->ni", rotations, t).reshape(-1, 3)
+        df["cx_world"], df["cy_world"], df["cz_world"] = centres[:, 0], centres[:, 1], centres[:, 2]
         df["abs_path"] = [os.path.join(r, p) for r, p in zip(df["root"], df["path"])]
         return df
 
@@ -161,7 +174,9 @@ class Catalogue:
 
 def quaternions_to_matrices(q):
     """Rotation matrices (n, 3, 3) of Hamilton quaternions (n, 4) in w, x, y, z order."""
-    q = np.asarray(q, dtype=np.float64)
+    q = np.asarray(q, dtype=np.float64).reshape(-1, 4)
+    if q.shape[0] == 0:
+        return np.zeros((0, 3, 3))
     q = q / np.linalg.norm(q, axis=1, keepdims=True)
     w, x, y, z = q.T
     return np.stack([

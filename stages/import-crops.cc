@@ -26,8 +26,9 @@ int main(int argc, char** argv) {
     Catalogue catalogue(catalogue_path);
     const ImportSummary s = ImportCropsRelease(&catalogue, options);
     SPDLOG_INFO(
-        "xvc-import-crops: {} scenes, {} pairs, {} crops, {} images ({} not found under {})",
-        s.scenes, s.pairs, s.crops, s.images, s.images_missing, options.root);
+        "xvc-import-crops: {} scenes, {} pairs, {} crops, {} images ({} not found and {} "
+        "unreadable under {})",
+        s.scenes, s.pairs, s.crops, s.images, s.images_missing, s.images_unreadable, options.root);
     if (s.headers_flipped > 0)
       SPDLOG_INFO(
           "{} headers named their pair in the other order than its first header: their "

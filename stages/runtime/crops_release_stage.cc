@@ -92,7 +92,7 @@ ImportSummary ImportCropsRelease(Catalogue* catalogue, const ImportCropsOptions&
     // Images in order of first appearance, with their size from the file header when present.
     std::vector<ImageRecord> images;
     std::unordered_map<std::string, size_t> index_of;
-    int missing = 0;
+    int missing = 0, unreadable = 0;  // images not there; there but not a readable image
     auto image_index = [&](const std::string& path) {
       auto [it, inserted] = index_of.emplace(path, images.size());
       if (inserted) {
@@ -105,7 +105,8 @@ ImportSummary ImportCropsRelease(Catalogue* catalogue, const ImportCropsOptions&
           image.width = header.width;
           image.height = header.height;
         } catch (const DataError& error) {
-          ++missing;
+          std::error_code exists_error;
+          ++(fs::exists(fs::path(root) / path, exists_error) ? unreadable : missing);
           SPDLOG_WARN("{}", error.what());
         }
         images.push_back(image);
@@ -184,7 +185,8 @@ ImportSummary ImportCropsRelease(Catalogue* catalogue, const ImportCropsOptions&
     nlohmann::json info = {{"imported_from", fs::absolute(options.crops).string()},
                            {"pairs", records.size()},
                            {"crops", crops.size()},
-                           {"images_missing", missing}};
+                           {"images_missing", missing},
+                           {"images_unreadable", unreadable}};
     catalogue->SetSceneInfo(scene_id, JsonText(info));
     catalogue->SetSceneStatus(scene_id, "ok", "", "");
     // Recorded as this unit's crops run, so that xvc-extract's resume logic sees its input.
@@ -206,6 +208,7 @@ ImportSummary ImportCropsRelease(Catalogue* catalogue, const ImportCropsOptions&
     summary.crops += static_cast<int>(crops.size());
     summary.images += static_cast<int>(images.size());
     summary.images_missing += missing;
+    summary.images_unreadable += unreadable;
   }
   return summary;
 }

@@ -22,8 +22,10 @@ struct ImportCropsOptions {
   std::string Check() const;
 };
 struct ImportSummary {
-  int scenes = 0, pairs = 0, crops = 0, images = 0, images_missing = 0;
-  int headers_flipped = 0;  // headers naming a pair in the other order than its first header
+  int scenes = 0, pairs = 0, crops = 0, images = 0;
+  int images_missing = 0;     // not found under the root
+  int images_unreadable = 0;  // there, but not a readable PNG or JPEG (named in the log)
+  int headers_flipped = 0;    // headers naming a pair in the other order than its first header
 };
 // One transaction per scene; rerunning replaces the scenes it names.
 ImportSummary ImportCropsRelease(Catalogue* catalogue, const ImportCropsOptions& options);

@@ -52,6 +52,10 @@ std::u32string DecodeUtf8(const std::string& text) {
       if ((next >> 6) != 0x2) ok = false;
       code = (code << 6) | (next & 0x3f);
     }
+    // Well-formed only: no overlong form, no surrogate, nothing past U+10FFFF (numpy refuses
+    // those code points).
+    static constexpr char32_t kLeast[] = {0, 0, 0x80, 0x800, 0x10000};
+    if (code < kLeast[length] || (code >= 0xd800 && code <= 0xdfff) || code > 0x10ffff) ok = false;
     out.push_back(ok ? code : 0xfffd);
     i += ok ? length : 1;
   }

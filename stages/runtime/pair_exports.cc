@@ -15,6 +15,7 @@
 
 #include "geometry/camera_models.h"
 #include "geometry/error.h"
+#include "geometry/file_util.h"
 #include "stages/runtime/npz.h"
 
 namespace xvc {
@@ -38,12 +39,31 @@ struct ScenePairs {
   std::vector<PairRecord> pairs;                  // by score, best first
 };
 
+// The scene-local index of one of a pair's images; a pair naming an image of another scene (a
+// damaged or hand-edited catalogue) is an error that says so.
+int32_t ImageIndex(const ScenePairs& s, const PairRecord& pair, int64_t image_id,
+                   const std::string& catalogue) {
+  const auto it = s.index_of.find(image_id);
+  if (it == s.index_of.end())
+    throw DataError(catalogue, "pair " + std::to_string(pair.pair_id),
+                    "names image " + std::to_string(image_id) +
+                        ", which is not an image of scene " + s.scene.Unit() +
+                        " (a damaged catalogue?)");
+  return it->second;
+}
+
 std::vector<ScenePairs> LoadScenes(Catalogue* catalogue, const DatasetRecord& dataset,
                                    ExportSummary* summary) {
   std::vector<ScenePairs> scenes;
   for (const SceneRecord& scene : catalogue->Scenes(dataset.name)) {
     if (scene.status != "ok") {
       summary->skipped.push_back(scene.name + ": failed at " + scene.failed_stage);
+      continue;
+    }
+    // Scene names become folders under --out (ARKitScenes layout): never outside it.
+    if (dataset.kind == "arkitscenes" && !StaysUnderBase(scene.name)) {
+      summary->skipped.push_back(scene.name +
+                                 ": the scene name is not a folder below --out; not exported");
       continue;
     }
     ScenePairs s;
@@ -148,13 +168,15 @@ ExportSummary ExportDust3rPairs(Catalogue* catalogue, const Dust3rExportOptions&
       for (const PairRecord& p : s.pairs) {
         if (!exported(p)) continue;
         for (const int64_t id : {p.image1_id, p.image2_id}) {
-          const int32_t i = s.index_of.at(id);
+          const int32_t i = ImageIndex(s, p, id, catalogue->path());
           if (position.emplace(i, static_cast<int64_t>(selection.size())).second)
             selection.push_back(FileName(s.images[i].path));
         }
-        rows.insert(rows.end(),
-                    {static_cast<double>(position[s.index_of.at(p.image1_id)]),
-                     static_cast<double>(position[s.index_of.at(p.image2_id)]), p.score});
+        rows.insert(
+            rows.end(),
+            {static_cast<double>(position[ImageIndex(s, p, p.image1_id, catalogue->path())]),
+             static_cast<double>(position[ImageIndex(s, p, p.image2_id, catalogue->path())]),
+             p.score});
       }
       if (rows.empty()) {
         summary.skipped.push_back(s.scene.name + ": no pairs to export");
@@ -197,7 +219,7 @@ ExportSummary ExportDust3rPairs(Catalogue* catalogue, const Dust3rExportOptions&
         int64_t ids[2];
         int k = 0;
         for (const int64_t id : {p.image1_id, p.image2_id}) {
-          const int32_t i = s.index_of.at(id);
+          const int32_t i = ImageIndex(s, p, id, catalogue->path());
           auto [it, added] = position.emplace(i, static_cast<int64_t>(image_names.size()));
           if (added) image_names.push_back(FileName(s.images[i].path));
           ids[k++] = it->second;
@@ -250,7 +272,10 @@ ExportSummary ExportPairGraph(Catalogue* catalogue, const PairGraphExportOptions
       camera_models.push_back(image.camera_model);
       image_scene.push_back(scene_index);
       image_size.insert(image_size.end(), {image.width, image.height});
-      const Eigen::Vector4d k = image.Intrinsics().PinholePart();  // fx fy cx cy
+      // fx fy cx cy; NaN for images without a calibration (imported crops: UNKNOWN).
+      const Eigen::Vector4d k = image.camera_model == "UNKNOWN"
+                                    ? Eigen::Vector4d::Constant(std::nan(""))
+                                    : image.Intrinsics().PinholePart();
       intrinsics.insert(intrinsics.end(), {k[0], 0, k[2], 0, k[1], k[3], 0, 0, 1});
       const Eigen::Matrix3d r = image.cam_from_world.RotationMatrix();
       const Eigen::Vector3d& t = image.cam_from_world.translation;
@@ -261,7 +286,8 @@ ExportSummary ExportPairGraph(Catalogue* catalogue, const PairGraphExportOptions
     std::vector<CovisibilityEdge> edges;
     std::vector<std::pair<int32_t, int32_t>> seeds;
     for (const PairRecord& p : s.pairs) {
-      const int32_t a = s.index_of.at(p.image1_id), b = s.index_of.at(p.image2_id);
+      const int32_t a = ImageIndex(s, p, p.image1_id, catalogue->path()),
+                    b = ImageIndex(s, p, p.image2_id, catalogue->path());
       Append(&records, offset + a);
       Append(&records, offset + b);
       Append(&records, p.iou);

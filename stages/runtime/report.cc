@@ -15,6 +15,7 @@
 
 #include "geometry/error.h"
 #include "geometry/file_util.h"
+#include "geometry/image_check.h"
 #include "stages/runtime/benchmark_scenes.h"
 #include "stages/runtime/json_text.h"
 #include "stages/runtime/stage.h"
@@ -23,15 +24,22 @@
 namespace xvc {
 namespace {
 
+// The bin of `value` in [lo, hi) cut into `bins` (values outside go to the first or last bin), or
+// -1 for a value that is not finite (left out of every plot, and counted).
+int BinOf(double value, double lo, double hi, int bins) {
+  if (!std::isfinite(value)) return -1;
+  const double at = std::floor((value - lo) / (hi - lo) * bins);
+  return static_cast<int>(std::clamp(at, 0.0, static_cast<double>(bins - 1)));
+}
+
 struct Histogram {
   double lo, hi;
   std::vector<int64_t> candidates, selected;
   Histogram(double lo_in, double hi_in, int bins)
       : lo(lo_in), hi(hi_in), candidates(bins, 0), selected(bins, 0) {}
   void Add(double value, bool is_selected) {
-    const int bins = static_cast<int>(candidates.size());
-    int b = static_cast<int>(std::floor((value - lo) / (hi - lo) * bins));
-    b = std::clamp(b, 0, bins - 1);
+    const int b = BinOf(value, lo, hi, static_cast<int>(candidates.size()));
+    if (b < 0) return;
     ++candidates[b];
     if (is_selected) ++selected[b];
   }
@@ -223,7 +231,7 @@ std::string ScatterSvg(const nlohmann::json& points) {
          "(grey: candidates, blue: selected)</text>";
   double max_angle = 10;
   for (const auto& p : points) max_angle = std::max(max_angle, p[1].get<double>());
-  max_angle = std::ceil(max_angle / 10) * 10;
+  max_angle = std::ceil(std::min(max_angle, 180.0) / 10) * 10;  // beyond 180 degrees: damage
   auto x_of = [&](double angle) { return f.left + f.plot_w * angle / max_angle; };
   auto y_of = [&](double iou) { return f.top + f.plot_h - f.plot_h * iou; };
   AxisTicks y_ticks, x_ticks;
@@ -234,7 +242,8 @@ std::string ScatterSvg(const nlohmann::json& points) {
       if (p[2].get<bool>() != selected) continue;
       char dot[160];
       std::snprintf(dot, sizeof(dot), "<circle cx='%.1f' cy='%.1f' r='%s' fill='%s'/>",
-                    x_of(p[1].get<double>()), y_of(p[0].get<double>()), selected ? "2.6" : "1.6",
+                    x_of(std::min(p[1].get<double>(), max_angle)),
+                    y_of(std::clamp(p[0].get<double>(), 0.0, 1.0)), selected ? "2.6" : "1.6",
                     selected ? "#2a6fdb" : "#bbb");
       svg << dot;
     }
@@ -274,7 +283,7 @@ std::string LossChartSvg(const std::vector<double>& steps, const std::vector<dou
 std::vector<int64_t> Bin(const std::vector<double>& values, double lo, double hi, int bins) {
   std::vector<int64_t> counts(bins, 0);
   for (double v : values)
-    ++counts[std::clamp(static_cast<int>(std::floor((v - lo) / (hi - lo) * bins)), 0, bins - 1)];
+    if (const int b = BinOf(v, lo, hi, bins); b >= 0) ++counts[b];
   return counts;
 }
 
@@ -462,6 +471,11 @@ nlohmann::json CropStatistics(Catalogue* catalogue, const DatasetRecord& dataset
 // A frame downscaled to `width` pixels with a crop's box drawn, as an embedded JPEG, or a note
 // when the frame cannot be read.
 std::string FrameWithBox(const std::string& path, const std::array<int, 4>& box, int width) {
+  try {
+    ReadImageHeader(path);  // size bounds from the header before anything is decoded
+  } catch (const DataError& error) {
+    return "<span class='missing'>unreadable: " + Escape(error.what()) + "</span>";
+  }
   const cv::Mat frame = cv::imread(path, cv::IMREAD_COLOR | cv::IMREAD_IGNORE_ORIENTATION);
   if (frame.empty()) return "<span class='missing'>unreadable: " + Escape(path) + "</span>";
   const double scale = static_cast<double>(width) / frame.cols;
@@ -482,6 +496,10 @@ std::string FrameWithBox(const std::string& path, const std::array<int, 4>& box,
 std::string GalleryHtml(const nlohmann::json& gallery) {
   std::ostringstream html;
   html << "<div class='gallery'>";
+  // A gallery number; NaN where the catalogue held none (a non-finite value is written as null).
+  auto num = [](const nlohmann::json& g, const char* key) {
+    return g.contains(key) && g[key].is_number() ? g[key].get<double>() : std::nan("");
+  };
   for (const auto& g : gallery) {
     html << "<figure><div class='frames'>"
          << FrameWithBox(g["frame1"], g["box1"].get<std::array<int, 4>>(), 200)
@@ -502,10 +520,10 @@ std::string GalleryHtml(const nlohmann::json& gallery) {
         caption, sizeof(caption),
         "score %.3f (top %.0f %%): IoU %.2f, angle %.1f&deg;; crop fit %.2f%s, "
         "rotation %d&deg;",
-        g["score"].get<double>(), 100 * g["score_rank"].get<double>() + 0.5, g["iou"].get<double>(),
-        g["angle_deg"].get<double>(), g["quality"].get<double>(),
-        g["true_share"].get<double>() >= 0
-            ? (", true share " + std::to_string(g["true_share"].get<double>()).substr(0, 4)).c_str()
+        num(g, "score"), 100 * num(g, "score_rank") + 0.5, num(g, "iou"), num(g, "angle_deg"),
+        num(g, "quality"),
+        num(g, "true_share") >= 0
+            ? (", true share " + std::to_string(num(g, "true_share")).substr(0, 4)).c_str()
             : "",
         g["rotation"].get<int>());
     html << "<figcaption>" << Escape(g["scene"]) << ": " << caption << "</figcaption></figure>";
@@ -562,7 +580,7 @@ nlohmann::json BuildReport(Catalogue* catalogue, const ReportOptions& options) {
     {
       Statement most = catalogue->db().Prepare(
           "SELECT MAX(angle_deg) FROM pairs p JOIN scenes s USING (scene_id) WHERE s.dataset_id = "
-          "?1");
+          "?1 AND angle_deg <= 180");  // an angle between optical axes; inf or 1e300 is damage
       most.Bind(1, dataset.dataset_id);
       if (most.Step() && !most.ColumnIsNull(0)) max_angle = std::max(10.0, most.ColumnDouble(0));
     }
@@ -573,6 +591,7 @@ nlohmann::json BuildReport(Catalogue* catalogue, const ReportOptions& options) {
     int64_t above_threshold = 0;
     nlohmann::json scenes = nlohmann::json::array();
     int64_t images_total = 0, candidates_total = 0, selected_total = 0, failed = 0;
+    int64_t not_finite = 0;  // pairs with an IoU, angle or score that is inf or NaN
     std::map<std::string, int64_t> frames_dropped;
     int64_t frames_listed = 0;
     std::map<std::string, int64_t> failed_at;
@@ -588,6 +607,13 @@ nlohmann::json BuildReport(Catalogue* catalogue, const ReportOptions& options) {
       pairs.Bind(1, scene.scene_id);
       while (pairs.Step()) {
         const bool selected = pairs.ColumnInt(3) != 0;
+        if (!std::isfinite(pairs.ColumnDouble(0)) || !std::isfinite(pairs.ColumnDouble(1)) ||
+            !std::isfinite(pairs.ColumnDouble(2))) {
+          ++not_finite;  // counted as a candidate, left out of the plots
+          ++num_candidates;
+          num_selected += selected;
+          continue;
+        }
         iou.Add(pairs.ColumnDouble(0), selected);
         angle.Add(pairs.ColumnDouble(1), selected);
         score.Add(pairs.ColumnDouble(2), selected);
@@ -728,6 +754,7 @@ nlohmann::json BuildReport(Catalogue* catalogue, const ReportOptions& options) {
          {"selected_pairs", selected_total},
          {"histograms",
           {{"iou", iou.ToJson()}, {"angle_deg", angle.ToJson()}, {"score", score.ToJson()}}},
+         {"pairs_not_finite", not_finite},
          {"crops", crop_stats}});
   }
   report["datasets"] = datasets;
@@ -897,6 +924,10 @@ std::string RenderReportHtml(const nlohmann::json& report) {
            << BarChartSvg("Score IoU·4cos(α)(1−cos(α))", "score", 0, 1, histogram("score"),
                           threshold("min_score"), "--min-score")
            << ScatterSvg(d["scatter"]) << "</div>\n";
+      if (d.value("pairs_not_finite", int64_t{0}) > 0)
+        html << "<p class='note'>" << d["pairs_not_finite"].get<int64_t>()
+             << " candidate pairs have an IoU, angle or score that is not a finite number (a "
+                "damaged catalogue?): they are counted above but left out of these plots.</p>\n";
     }
     if (d["visible_points"]["hi"].get<double>() > 1)
       html << "<div class='plots'>"

@@ -3,6 +3,7 @@
 // MegaDepth (the real Sacre-Coeur photos) and ARKitScenes (rendered rooms), the covisibility graph
 // with N-view tuples, and xvc_catalogue.py's tables, visible sets and crop Dataset.
 #include <gtest/gtest.h>
+#include <unistd.h>
 
 #include <cmath>
 #include <cstdio>
@@ -223,6 +224,58 @@ TEST(Exports, SacreCoeurAsDust3rMegaDepthPairsAndAsAPairGraphWithTuples) {
   EXPECT_LT(Figure(r.output, "iou_err"), 1e-6);
   EXPECT_EQ(Figure(r.output, "pairs"), Selected(&c, false).count);
 
+  // Hostile catalogues (copies, tampered): params that do not fit the camera model, a pair whose
+  // images are in two scenes, an image path that is not valid UTF-8. Named errors, never a crash
+  // or intrinsics read past a buffer; U+FFFD where the bytes are not UTF-8.
+  auto tampered = [&](const std::string& name, const std::string& sql) {
+    const std::string copy = dir.File(name);
+    fs::copy_file(catalogue, copy, fs::copy_options::overwrite_existing);
+    Database db(copy, false);
+    db.Execute(sql);
+    return copy;
+  };
+  for (const auto& [params, count] :
+       std::vector<std::pair<std::string, std::string>>{{"[]", "0"}, {"[1000, 500]", "2"}}) {
+    const std::string copy =
+        tampered("params.sqlite", "UPDATE images SET params = '" + params +
+                                      "' WHERE image_id = (SELECT MIN(image_id) FROM images)");
+    r = RunStage("export",
+                 {"--catalogue", copy, "--format", "pair-graph", "--out", dir.File("bad.npz")});
+    EXPECT_EQ(r.exit_code, 2) << r.output;
+    EXPECT_NE(r.output.find("params, the catalogue holds " + count), std::string::npos) << r.output;
+  }
+  const std::string two_scenes = tampered(
+      "scenes.sqlite",
+      "INSERT INTO scenes(dataset_id, name, path) SELECT dataset_id, 'other', 'other' FROM "
+      "datasets; INSERT INTO images(scene_id, path, width, height, camera_model, params, qw, qx, "
+      "qy, qz, tx, ty, tz) SELECT MAX(scene_id), 'x.jpg', 10, 10, 'PINHOLE', '[5, 5, 5, 5]', 1, 0, "
+      "0, 0, 0, 0, 0 FROM scenes; UPDATE pairs SET image2_id = (SELECT MAX(image_id) FROM images) "
+      "WHERE pair_id = (SELECT MIN(pair_id) FROM pairs)");
+  for (const std::string format : {"pair-graph", "dust3r"}) {
+    std::vector<std::string> args = {"--catalogue", two_scenes, "--format",
+                                     format,        "--out",    dir.File("two-" + format)};
+    if (format == "dust3r") args.push_back("--all-candidates");
+    r = RunStage("export", args);
+    EXPECT_EQ(r.exit_code, 2) << r.output;
+    EXPECT_NE(r.output.find("which is not an image of scene"), std::string::npos) << r.output;
+    EXPECT_EQ(r.output.find("unordered_map"), std::string::npos) << r.output;
+  }
+  const std::string not_utf8 = tampered(
+      "utf8.sqlite",
+      "UPDATE images SET path = CAST(X'6162EDA080F4908080C0AF2E6A7067' AS TEXT) WHERE image_id "
+      "= (SELECT MIN(image_id) FROM images)");
+  r = RunStage("export",
+               {"--catalogue", not_utf8, "--format", "pair-graph", "--out", dir.File("utf8.npz")});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  r = RunPython(
+      dir, "utf8.py",
+      "import sys, numpy as np\nnames = [str(n) for n in np.load(sys.argv[1])['images']]\n"
+      "print('replaced', sum(n.count('\\ufffd') for n in names), names[0].encode())\n",
+      {dir.File("utf8.npz")});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("replaced "), std::string::npos) << r.output;
+  EXPECT_GE(Figure(r.output, "replaced"), 3) << r.output;
+
   // Mistakes: an option of another format, a kind DUSt3R has no loader for.
   r = RunStage("export", {"--catalogue", catalogue, "--format", "croco", "--views", "3", "--out",
                           dir.File("x.txt")});
@@ -272,8 +325,28 @@ TEST(Exports, RenderedRoomsAsDust3rArkitScenesPairsAndCropsAsATorchDataset) {
   EXPECT_NEAR(Figure(r.output, "score_sum"), selected.score_sum, 1e-9);
   EXPECT_NE(r.output.find("sky UP\n"), std::string::npos) << "the renderer holds cameras upright";
 
-  // The catalogue and its crops moved together still read: crop paths are relative.
+  // A tampered scene name would make the ARKitScenes layout write outside --out: left out, named.
+  {
+    fs::copy_file(catalogue, dir.File("tampered.sqlite"));
+    Database db(dir.File("tampered.sqlite"), false);
+    db.Execute("UPDATE scenes SET name = '../../escape' WHERE name = '6001'");
+  }
+  r = RunStage("export", {"--catalogue", dir.File("tampered.sqlite"), "--format", "dust3r", "--out",
+                          dir.File("d2")});
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("left out ../../escape: the scene name is not a folder below --out"),
+            std::string::npos)
+      << r.output;
+  EXPECT_FALSE(fs::exists(dir.File("escape")));
+  EXPECT_TRUE(fs::exists(dir.File("d2/Training/6002/selected_pairs.npz")));
+
+  // The catalogue and its crops moved together still read: crop paths are relative, and the
+  // extraction's recorded configuration too (nothing is extracted again).
   fs::rename(dir.path() / "work", dir.path() / "moved");
+  r = RunStage("extract", {"--catalogue", dir.File("moved/c.sqlite"), "--out",
+                           dir.File("moved/crops"), "--no-progress"});
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("0 done, 2 skipped"), std::string::npos) << r.output;
   r = RunPython(dir, "reader.py", kReaderConsumer, {dir.File("moved/c.sqlite"), "crops"});
   ASSERT_EQ(r.exit_code, 0) << r.output;
   std::printf("[figures] rendered rooms through xvc_catalogue.py: %s", r.output.c_str());
@@ -282,6 +355,37 @@ TEST(Exports, RenderedRoomsAsDust3rArkitScenesPairsAndCropsAsATorchDataset) {
   r = RunStage("extract", {"--catalogue", dir.File("moved/c.sqlite"), "--out",
                            dir.File("moved/crops"), "--check"});
   EXPECT_EQ(r.exit_code, 0) << r.output;
+}
+
+// The Python reader on a catalogue without images, and on one in a folder its user cannot write
+// (WAL mode needs a -shm file beside the database: opened as immutable, as the stages do).
+TEST(Exports, PythonReaderOnEmptyAndReadOnlyCatalogues) {
+  test::TempDir dir;
+  const std::string catalogue = dir.File("ro/c.sqlite");
+  {
+    Catalogue c(catalogue);
+    c.UpsertDataset("d", "colmap", "/data");
+  }
+  const std::string script =
+      "import sys\nimport xvc_catalogue as xc\ncat = xc.Catalogue(sys.argv[1])\n"
+      "print('images', len(cat.images()), 'pairs', len(cat.pairs()))\n";
+  test::CommandResult r = RunPython(dir, "empty.py", script, {catalogue});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_EQ(Figure(r.output, "images"), 0) << r.output;
+  if (::geteuid() != 0 || test::RunCommand("id nobody >/dev/null 2>&1").exit_code != 0)
+    GTEST_SKIP() << "the read-only case runs as root (to switch to the user nobody)";
+  fs::permissions(dir.path(), fs::perms::owner_all | fs::perms::group_read | fs::perms::group_exec |
+                                  fs::perms::others_read | fs::perms::others_exec);
+  fs::permissions(dir.File("ro"),
+                  fs::perms::owner_all | fs::perms::others_read | fs::perms::others_exec);
+  r = test::RunCommand(
+      "cd / && setpriv --reuid=nobody --regid=nogroup --clear-groups env "
+      "PYTHONPATH='" +
+      test::SourceDir() + "/scripts' /usr/bin/python3 '" + dir.File("empty.py") + "' '" +
+      catalogue + "' 2>&1");
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_EQ(Figure(r.output, "images"), 0) << r.output;
+  EXPECT_EQ(r.output.find("not an xvc catalogue"), std::string::npos) << r.output;
 }
 
 // DUSt3R's rule for how the device was held, on cameras looking along +x with the image's y axis

@@ -374,6 +374,23 @@ TEST(FixtureWorkflows, BenchmarkTestScenesAreNeverMined) {
 }
 
 // Every binary answers --version with its name and xvc's version, and exits 0.
+// xvc-import-crops tells an image that is not there from one that is there but unreadable.
+TEST(FixtureWorkflows, ImportCropsTellsMissingFromUnreadableImages) {
+  test::TempDir dir;
+  fs::create_directories(dir.File("root/s"));
+  test::WriteText(dir.File("root/s/bad.jpg"), "not a JPEG at all");
+  test::WriteText(dir.File("release.txt"),
+                  "s/bad.jpg, s/none.jpg, 0\n1, 101, 2, 102, 3, 103, 4, 104\n");
+  const test::CommandResult r = test::RunStage(
+      "import-crops", {"--catalogue", dir.File("c.sqlite"), "--crops", dir.File("release.txt"),
+                       "--dataset", "d", "--root", dir.File("root")});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("(1 not found and 1 unreadable under"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find(dir.File("root/s/bad.jpg") + ":byte 0: neither a PNG nor a JPEG"),
+            std::string::npos)
+      << r.output;
+}
+
 TEST(FixtureWorkflows, EveryBinaryPrintsItsVersion) {
   int checked = 0;
   for (const auto& entry : fs::directory_iterator(test::BinDir())) {

@@ -8,6 +8,7 @@
 #include <nlohmann/json.hpp>
 
 #include "geometry/file_util.h"
+#include "stages/runtime/sqlite.h"
 #include "tests/stages/pipeline_util.h"
 #include "tests/test_util.h"
 
@@ -85,6 +86,39 @@ nlohmann::json LookAt(const test::TempDir& dir, const std::string& report, int w
   }
   return nlohmann::json::parse(
       Unescape(dom.output.substr(start + open.size(), end - start - open.size())));
+}
+
+// A damaged catalogue's angles (inf, 1e300) do not stop the report: the pairs are counted, left
+// out of the plots, and the page says how many.
+TEST(Report, NonFiniteAndAbsurdPairValuesAreCountedNotPlotted) {
+  test::TempDir dir;
+  test::RenderSmallScenes(dir.File("raw"), {"7101"}, 16);
+  test::WriteText(dir.File("manifest.yaml"),
+                  "name: rooms\nkind: arkitscenes\nroot: raw\nscenes: [\"7101\"]\n");
+  const std::string catalogue = dir.File("c.sqlite");
+  test::RunStagesOn(catalogue, {{"ingest", {"--manifest", dir.File("manifest.yaml")}},
+                                {"visibility", {}},
+                                {"overlap", {}},
+                                {"select", {}},
+                                {"crops", {}}});
+  if (HasFatalFailure()) return;
+  {
+    Database db(catalogue, false);
+    db.Execute(
+        "UPDATE pairs SET angle_deg = 1e999 WHERE pair_id = (SELECT MIN(pair_id) FROM pairs WHERE "
+        "selected = 1); UPDATE pairs SET angle_deg = 1e300 WHERE pair_id = (SELECT MAX(pair_id) "
+        "FROM pairs); UPDATE pairs SET score = -1e999 WHERE pair_id = (SELECT MAX(pair_id) - 1 "
+        "FROM pairs)");
+  }
+  const test::CommandResult r =
+      test::RunStage("report", {"--catalogue", catalogue, "--out", dir.File("report.html")});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const std::string html = ReadFileToString(dir.File("report.html"));
+  EXPECT_NE(html.find("2 candidate pairs have an IoU, angle or score that is not a finite number"),
+            std::string::npos);
+  const nlohmann::json figures = nlohmann::json::parse(ReadFileToString(dir.File("report.json")));
+  EXPECT_EQ(figures["datasets"][0]["pairs_not_finite"], 2);
+  EXPECT_LE(figures["datasets"][0]["histograms"]["angle_deg"]["hi"].get<double>(), 180);
 }
 
 TEST(ReportInABrowser, EverySectionAxesOnEveryPlotAndNoOverflowAt1400And420Pixels) {
