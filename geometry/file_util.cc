@@ -1,14 +1,18 @@
 #include "geometry/file_util.h"
 
 #include <fcntl.h>
+#include <signal.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
+#include <algorithm>
+#include <cctype>
 #include <cerrno>
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <sstream>
 
 #include "geometry/error.h"
@@ -54,7 +58,7 @@ std::string ReadFileToString(const std::string& path) {
 
 void WriteFileAtomically(const std::string& path, const std::string& contents) {
   const std::filesystem::path target(path);
-  const std::string temporary = path + ".tmp." + std::to_string(::getpid());
+  const std::string temporary = TemporaryPath(path);
   // The folder is created only when it is missing (the common case, writing many files into a
   // few folders, costs one open).
   int fd = ::open(temporary.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
@@ -90,6 +94,82 @@ void WriteFileAtomically(const std::string& path, const std::string& contents) {
         path, "",
         std::string("cannot rename the written file into place: ") + std::strerror(error));
   }
+}
+
+namespace {
+
+// Field 22 of /proc/<pid>/stat (start time in clock ticks since boot), "" when there is no such
+// process. The command name (field 2) may hold spaces and parentheses: fields count from the last
+// ')'.
+std::string ProcessStartTicks(long pid) {
+  std::ifstream in("/proc/" + std::to_string(pid) + "/stat");
+  std::string stat((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  const size_t close = stat.rfind(')');
+  if (close == std::string::npos) return "";
+  std::istringstream fields(stat.substr(close + 1));
+  std::string field;
+  if (!(fields >> field) || field == "Z" || field == "X") return "";  // state: a zombie is gone
+  for (int k = 4; k <= 22 && fields >> field; ++k) {
+    if (k == 22) return field;
+  }
+  return "";
+}
+
+std::string HostAndNamespace() {
+  char name[256] = {};
+  ::gethostname(name, sizeof(name) - 1);
+  std::string host;
+  for (const char* c = name; *c != 0; ++c)
+    host += std::isalnum(static_cast<unsigned char>(*c)) || *c == '-' ? *c : '_';
+  if (host.empty()) host.push_back('_');
+  // The PID namespace's inode: "pid:[4026531836]".
+  std::string ns = "0";
+  char link[64] = {};
+  if (::readlink("/proc/self/ns/pid", link, sizeof(link) - 1) > 0) {
+    const std::string text = link;
+    const size_t open = text.find('['), close = text.find(']');
+    if (open != std::string::npos && close != std::string::npos && close > open + 1)
+      ns = text.substr(open + 1, close - open - 1);
+  }
+  return host + "." + ns;
+}
+
+}  // namespace
+
+std::string TemporaryOwnerTag() {
+  static const std::string tag =
+      std::to_string(::getpid()) + "." + ProcessStartTicks(::getpid()) + "." + HostAndNamespace();
+  // A fork keeps the parent's statics: the tag is rebuilt when the pid is not the cached one.
+  if (tag.rfind(std::to_string(::getpid()) + ".", 0) == 0) return tag;
+  return std::to_string(::getpid()) + "." + ProcessStartTicks(::getpid()) + "." +
+         HostAndNamespace();
+}
+
+std::string TemporaryPath(const std::string& path) { return path + ".tmp." + TemporaryOwnerTag(); }
+
+TemporaryKind ClassifyTemporary(const std::string& path, std::string* target) {
+  const size_t at = path.rfind(".tmp.");
+  if (at == std::string::npos || at == 0) return TemporaryKind::kNotATemporary;
+  const std::string owner = path.substr(at + 5);
+  const std::vector<std::string> parts = SplitTokens(owner, ".");
+  auto digits = [](const std::string& t) {
+    return !t.empty() && t.size() <= 20 &&
+           std::all_of(t.begin(), t.end(), [](char c) { return c >= '0' && c <= '9'; });
+  };
+  if (target) *target = path.substr(0, at);
+  if (parts.size() == 1 && digits(parts[0]) && owner == parts[0]) {
+    // Earlier versions: "<path>.tmp.<pid>", written on this host.
+    const long pid = std::strtol(parts[0].c_str(), nullptr, 10);
+    if (pid == ::getpid()) return TemporaryKind::kLive;
+    return pid > 0 && ::kill(static_cast<pid_t>(pid), 0) == 0 ? TemporaryKind::kLive
+                                                              : TemporaryKind::kAbandoned;
+  }
+  if (parts.size() != 4 || !digits(parts[0]) || !digits(parts[1]) || !digits(parts[3]) ||
+      owner != parts[0] + "." + parts[1] + "." + parts[2] + "." + parts[3])
+    return TemporaryKind::kNotATemporary;
+  if (parts[2] + "." + parts[3] != HostAndNamespace()) return TemporaryKind::kForeign;
+  const long pid = std::strtol(parts[0].c_str(), nullptr, 10);
+  return ProcessStartTicks(pid) == parts[1] ? TemporaryKind::kLive : TemporaryKind::kAbandoned;
 }
 
 std::vector<std::string> ReadLines(const std::string& path) {

@@ -1,6 +1,7 @@
 #pragma once
 // Small file helpers with the error behaviour every reader needs.
 
+#include <cstdint>
 #include <string>
 #include <vector>
 
@@ -15,10 +16,27 @@ void RequireRegularFile(const std::string& path);
 // or unreadable.
 std::string ReadFileToString(const std::string& path);
 
-// Writes `contents` to `path` through a temporary file in the same folder and a rename, so a reader
-// never sees a half-written file and a killed writer leaves at most a stray temporary. Creates
-// parent folders.
+// Writes `contents` to `path` through a temporary file in the same folder (TemporaryPath) and a
+// rename, so a reader never sees a half-written file and a killed writer leaves at most a stray
+// temporary. Creates parent folders.
 void WriteFileAtomically(const std::string& path, const std::string& contents);
+
+// The temporary a writer in this process uses for `path`: "<path>.tmp.<owner>" with owner
+// "<pid>.<process start, clock ticks since boot>.<host>.<PID namespace>", so that a folder
+// shared by several hosts or containers tells whose a temporary is.
+std::string TemporaryPath(const std::string& path);
+std::string TemporaryOwnerTag();
+
+// What a file named like a temporary is, for clean-up of what killed writers left.
+enum class TemporaryKind {
+  kNotATemporary,
+  kLive,       // its writer runs (this process, or one on this host and PID namespace)
+  kAbandoned,  // its writer is gone: on this host and namespace, no process with that pid and
+               // start time (or, for the "<path>.tmp.<pid>" of earlier versions, no such pid)
+  kForeign,    // another host's or namespace's, whose liveness cannot be told from here
+};
+// Classifies `path` and sets `target` to the file it was to become.
+TemporaryKind ClassifyTemporary(const std::string& path, std::string* target);
 
 // The lines of a text file (without '\n' or a trailing '\r').
 std::vector<std::string> ReadLines(const std::string& path);

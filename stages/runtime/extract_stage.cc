@@ -11,9 +11,9 @@
 #include <algorithm>
 #include <array>
 #include <cerrno>
+#include <chrono>
 #include <cstring>
 #include <filesystem>
-#include <regex>
 #include <set>
 #include <sstream>
 #include <unordered_map>
@@ -37,8 +37,14 @@ std::string ExtractOptions::Check() const {
   return JoinedProblems(problem);
 }
 
-nlohmann::json ExtractOptions::ToJson() const {
-  return {{"out", fs::absolute(out).lexically_normal().string()},
+nlohmann::json ExtractOptions::ToJson(const std::string& catalogue_folder) const {
+  const fs::path absolute = fs::absolute(out).lexically_normal();
+  std::string stored = absolute.string();
+  if (!catalogue_folder.empty()) {
+    const fs::path relative = absolute.lexically_relative(catalogue_folder);
+    if (!relative.empty()) stored = relative.string();
+  }
+  return {{"out", stored},
           {"size", size},
           {"jpeg_quality", jpeg_quality},
           {"reduced_decode", reduced_decode}};
@@ -113,22 +119,32 @@ std::vector<ExtractedCrop> ExtractedUnder(Catalogue* catalogue, const std::strin
   return result;
 }
 
-// Removes the temporaries an interrupted run of xvc left under `out`: "<file>.tmp.<pid>" where
-// <file> is a file xvc records (or a listing file) and no process <pid> runs. Nothing else.
+// Removes the temporaries an interrupted run of xvc left under `out` (geometry/file_util.h's
+// TemporaryPath) of files xvc records (or of listing files), when their writer is gone: on this
+// host and PID namespace, no process with the pid and start time the name gives. Another host's or
+// container's temporary is left alone unless it is older than a day (a writer holds one for the
+// time of one file write). Nothing else is touched.
 void RemoveOwnTemporaries(Catalogue* catalogue, const fs::path& out) {
-  static const std::regex pattern(R"((.*)\.tmp\.([0-9]+)$)");
+  const auto day_ago = fs::file_time_type::clock::now() - std::chrono::hours(24);
   for (const auto& entry : fs::recursive_directory_iterator(out)) {
     if (!entry.is_regular_file()) continue;
     const std::string path = entry.path().string();
-    std::smatch match;
-    if (!std::regex_match(path, match, pattern)) continue;
-    const fs::path base = match[1].str();
+    std::string target;
+    const TemporaryKind kind = ClassifyTemporary(path, &target);
+    if (kind == TemporaryKind::kNotATemporary || kind == TemporaryKind::kLive) continue;
+    const fs::path base = target;
     const bool ours = catalogue->IsWrittenFile(base.string()) || base == out / "listing.txt" ||
                       base.parent_path() == ListingPartsDir(out);
     if (!ours) continue;
-    const long pid = std::strtol(match[2].str().c_str(), nullptr, 10);
-    if (pid > 0 && pid != ::getpid() && ::kill(static_cast<pid_t>(pid), 0) == 0) continue;
-    SPDLOG_INFO("removing the temporary {} left by an interrupted run", path);
+    if (kind == TemporaryKind::kForeign) {
+      std::error_code error;
+      const auto written = fs::last_write_time(entry.path(), error);
+      if (error || written > day_ago) continue;
+      SPDLOG_INFO("removing the temporary {} of another host or container, untouched for a day",
+                  path);
+    } else {
+      SPDLOG_INFO("removing the temporary {} left by an interrupted run", path);
+    }
     fs::remove(entry.path());
   }
 }
@@ -143,7 +159,7 @@ StageSummary RunExtract(const ExtractOptions& options, const CommonStageOptions&
   std::map<std::string, DatasetRecord> datasets;
   for (const DatasetRecord& d : catalogue.Datasets()) datasets[d.name] = d;
 
-  StageContext context{"extract", "crops", options.ToJson(), common, {}};
+  StageContext context{"extract", "crops", options.ToJson(catalogue.folder()), common, {}};
   int not_eligible = 0;
   const std::vector<WorkUnit> units =
       SelectUnits(context, catalogue.Scenes(common.dataset), &not_eligible);

@@ -19,7 +19,10 @@ struct ExtractOptions {
   // it still shrinks from there (ReducedDecodeScale); false: always at full size.
   bool reduced_decode = true;
   std::string Check() const;
-  nlohmann::json ToJson() const;
+  // The configuration a unit's run records. `out` is written relative to `catalogue_folder` (as
+  // the catalogue stores the crops' paths), so that a catalogue moved together with its crops
+  // folder finds its units done; absolute when no folder is given (for messages).
+  nlohmann::json ToJson(const std::string& catalogue_folder = "") const;
 };
 StageSummary RunExtract(const ExtractOptions& options, const CommonStageOptions& common);
 

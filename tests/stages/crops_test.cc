@@ -5,6 +5,7 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <chrono>
 #include <filesystem>
 #include <map>
 #include <nlohmann/json.hpp>
@@ -202,14 +203,30 @@ TEST_F(CropStages, ExtractCheckExportImportRoundTrip) {
       << r.output;
   r = RunStage("extract", {"--catalogue", catalogue, "--out", out, "--check", "--prune"});
   EXPECT_TRUE(fs::exists(out + "/stray_1.jpg"));
-  // A temporary of a file xvc records, left by a killed run, is removed by the next run.
-  test::WriteText(out + "/" + listing[2] + "_1.jpg.tmp.999999999", "half a JPEG");
+  // A temporary of a file xvc records, left by a killed run, is removed by the next run: one of
+  // this host and PID namespace whose writer (pid and start time) is gone, or one in the format
+  // of earlier versions. Another host's (or container's) is left alone while it is recent: its
+  // writer may be running there; after a day untouched it goes.
+  const std::string tag = TemporaryOwnerTag();  // <pid>.<start>.<host>.<namespace>
+  const std::string here = tag.substr(tag.find('.', tag.find('.') + 1) + 1);
+  const std::string base = out + "/" + listing[2] + "_1.jpg";
+  const std::string dead = base + ".tmp.999999999.12345." + here;
+  const std::string legacy = base + ".tmp.999999999";
+  const std::string elsewhere = base + ".tmp.4242.777.another-host.4026531836";
+  const std::string old_elsewhere = out + "/" + listing[3] + "_2.jpg.tmp.4243.778.another-host.1";
+  for (const std::string& path : {dead, legacy, elsewhere, old_elsewhere})
+    test::WriteText(path, "half a JPEG");
+  fs::last_write_time(old_elsewhere, fs::file_time_type::clock::now() - std::chrono::hours(30));
   ASSERT_EQ(
       RunStage("extract", {"--catalogue", catalogue, "--out", out, "--force", "--no-progress"})
           .exit_code,
       0);
+  EXPECT_FALSE(fs::exists(dead));
+  EXPECT_FALSE(fs::exists(legacy));
+  EXPECT_FALSE(fs::exists(old_elsewhere));
+  EXPECT_TRUE(fs::exists(elsewhere)) << "another host's writer may still be writing it";
+  fs::remove(elsewhere);
   EXPECT_EQ(RunStage("extract", {"--catalogue", catalogue, "--out", out, "--check"}).exit_code, 0);
-  EXPECT_FALSE(fs::exists(out + "/" + listing[2] + "_1.jpg.tmp.999999999"));
   EXPECT_TRUE(fs::exists(out + "/notes.txt.tmp.12345"));
   EXPECT_TRUE(fs::exists(out + "/stray_1.jpg"));
   fs::remove(out + "/stray_1.jpg");
