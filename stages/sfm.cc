@@ -49,11 +49,13 @@ int main(int argc, char** argv) {
     SetUpLogging(log_level);
     const SfmStageSummary s = RunSfm(options);
     SPDLOG_INFO(
-        "xvc-sfm: {} photos ({} left out), {} steps run, {} skipped; {} mapper attempts in {} "
-        "matching rounds, {} collapsed sub-models rejected; {} sub-models, largest {} images and "
-        "{} points; {:.1f} s",
-        s.images, s.images_skipped, s.steps_run.size(), s.steps_skipped.size(), s.mapper_attempts,
-        s.matching_rounds, s.models_rejected, s.models, s.registered, s.points, s.seconds);
+        "xvc-sfm: {} photos ({} left out, {} removed since the last run), {} steps run, {} "
+        "skipped; {} mapper attempts in {} matching rounds, {} collapsed sub-models rejected, {} "
+        "thin; {} sub-models, largest {} images and {} points{}; {:.1f} s",
+        s.images, s.images_skipped, s.images_removed, s.steps_run.size(), s.steps_skipped.size(),
+        s.mapper_attempts, s.matching_rounds, s.models_rejected, s.models_thin, s.models,
+        s.registered, s.points,
+        s.target_share_missed ? " (under the target share of the photos)" : "", s.seconds);
     return kExitOk;
   });
 }

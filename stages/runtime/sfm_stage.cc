@@ -1,7 +1,9 @@
 #include "stages/runtime/sfm_stage.h"
 
 #include <fcntl.h>
+#include <signal.h>
 #include <spdlog/spdlog.h>
+#include <sys/prctl.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -9,6 +11,9 @@
 #include <chrono>
 #include <cstring>
 #include <filesystem>
+#include <fstream>
+#include <iterator>
+#include <set>
 #include <sstream>
 #include <thread>
 
@@ -27,12 +32,52 @@ namespace xvc {
 namespace fs = std::filesystem;
 namespace {
 
+// The COLMAP process a run started, recorded in <work>/colmap.pid as "<pid> <start ticks>" while
+// it runs: xvc-sfm killed with -9 takes its child with it (PR_SET_PDEATHSIG), and a rerun stops
+// one that is still there (it would hold the database's lock) before it starts.
+std::string ProcessStart(pid_t pid) {
+  std::ifstream in("/proc/" + std::to_string(pid) + "/stat");
+  std::string stat((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  const size_t close = stat.rfind(')');
+  if (close == std::string::npos) return "";
+  std::istringstream fields(stat.substr(close + 1));
+  std::string field;
+  if (!(fields >> field) || field == "Z" || field == "X") return "";  // state: a zombie is gone
+  for (int k = 4; k <= 22 && fields >> field; ++k)
+    if (k == 22) return field;
+  return "";
+}
+
+void StopLeftoverChild(const fs::path& pid_file) {
+  if (!fs::exists(pid_file)) return;
+  std::istringstream in(ReadFileToString(pid_file.string()));
+  long pid = 0;
+  std::string start;
+  in >> pid >> start;
+  if (pid > 0 && !start.empty() && ProcessStart(static_cast<pid_t>(pid)) == start) {
+    SPDLOG_WARN("a COLMAP process (pid {}) of an interrupted run is still running; stopping it",
+                pid);
+    ::kill(static_cast<pid_t>(pid), SIGTERM);
+    for (int k = 0; k < 100 && ProcessStart(static_cast<pid_t>(pid)) == start; ++k)
+      std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    if (ProcessStart(static_cast<pid_t>(pid)) == start) ::kill(static_cast<pid_t>(pid), SIGKILL);
+    for (int k = 0; k < 100 && ProcessStart(static_cast<pid_t>(pid)) == start; ++k)
+      std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  fs::remove(pid_file);
+}
+
 // Runs the program with stdout and stderr into `log`, QT on the offscreen platform (no display).
+// The child dies with this process; while it runs its pid is in `pid_file`.
 int RunLogged(const std::string& program, const std::vector<std::string>& arguments,
-              const std::string& log) {
+              const std::string& log, const fs::path& pid_file) {
+  const pid_t parent = ::getpid();
   const pid_t pid = fork();
   if (pid < 0) throw std::runtime_error(std::string("fork failed: ") + std::strerror(errno));
   if (pid == 0) {
+    // SIGKILL when the parent goes (even by kill -9); the parent may be gone already.
+    ::prctl(PR_SET_PDEATHSIG, SIGKILL);
+    if (::getppid() != parent) _exit(127);
     const int fd = ::open(log.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
     if (fd >= 0) {
       dup2(fd, STDOUT_FILENO);
@@ -49,9 +94,15 @@ int RunLogged(const std::string& program, const std::vector<std::string>& argume
     std::fprintf(stderr, "cannot execute %s: %s\n", program.c_str(), std::strerror(errno));
     _exit(127);
   }
+  try {
+    WriteFileAtomically(pid_file.string(), std::to_string(pid) + " " + ProcessStart(pid) + "\n");
+  } catch (const std::exception&) {
+    // Only the resume check needs it.
+  }
   int status = 0;
   while (waitpid(pid, &status, 0) < 0 && errno == EINTR) {
   }
+  fs::remove(pid_file);
   return WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
 }
 
@@ -91,11 +142,16 @@ std::string MapperHint(const std::string& log) {
          "  - few features: --max-image-size 3200; or add photos that overlap more.";
 }
 
+// A sub-model with fewer 3D points than this per registered image is rejected: its visible sets
+// would be a handful of points (a 4-image, 6-point model seen here beat a 3-image, 169-point one).
+constexpr size_t kMinPointsPerImage = 10;
+
 struct MapperAttempt {
   int models = 0;      // usable sub-models
   int registered = 0;  // images of the largest usable sub-model
   size_t points = 0;   // its 3D points
   int rejected = 0;    // collapsed sub-models removed
+  int thin = 0;        // sub-models with too few points removed
 };
 
 // Reads every sub-model the mapper wrote under `dir`, removes the collapsed ones and numbers the
@@ -107,6 +163,16 @@ MapperAttempt KeepUsableModels(const fs::path& dir, int attempt) {
     const fs::path folder = dir / name;
     const ColmapModel model = ReadColmapModel(folder.string());
     const double collapsed = CollapsedPointShare(model);
+    if (model.points.size() < kMinPointsPerImage * model.images.size()) {
+      SPDLOG_WARN(
+          "colmap mapper attempt {}: sub-model {} ({} images, {} points) rejected: fewer than {} "
+          "points per image (too thin to tell which images overlap)",
+          attempt + 1, folder.filename().string(), model.images.size(), model.points.size(),
+          kMinPointsPerImage);
+      fs::remove_all(folder);
+      ++result.thin;
+      continue;
+    }
     if (collapsed > kMaxCollapsedPointShare) {
       SPDLOG_WARN(
           "colmap mapper attempt {}: sub-model {} ({} images, {} points) rejected: {:.0f} % of its "
@@ -161,7 +227,7 @@ void RunMapperAttempts(const std::string& program, const std::vector<std::string
                   options.matching_rounds);
       fs::remove(matcher.marker);
       Database(database, false).Execute("DELETE FROM matches; DELETE FROM two_view_geometries;");
-      const int code = RunLogged(program, matcher.arguments, log);
+      const int code = RunLogged(program, matcher.arguments, log, work / "colmap.pid");
       if (code != 0)
         throw std::runtime_error("colmap " + matcher.arguments[0] + " failed (exit " +
                                  std::to_string(code) + ") for " + scene.string() + "; log " + log +
@@ -198,7 +264,7 @@ void RunMapperAttempts(const std::string& program, const std::vector<std::string
                              std::to_string(k % options.mapper_attempts) + ", models of at least " +
                              std::to_string(min_model_size) + " photos");
     const auto start = std::chrono::steady_clock::now();
-    const int code = RunLogged(program, args, last_log);
+    const int code = RunLogged(program, args, last_log, work / "colmap.pid");
     // COLMAP's mapper exits 1 when it made no model at all: an attempt without a result.
     if (code != 0 &&
         !(ColmapModelSubfolders(dir.string()).empty() &&
@@ -210,6 +276,7 @@ void RunMapperAttempts(const std::string& program, const std::vector<std::string
     ++summary->mapper_attempts;
     const MapperAttempt attempt = KeepUsableModels(dir, k);
     summary->models_rejected += attempt.rejected;
+    summary->models_thin += attempt.thin;
     SPDLOG_INFO("colmap mapper done in {:.1f} s: largest usable model {} of {} photos",
                 std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(),
                 attempt.registered, photos);
@@ -229,18 +296,26 @@ void RunMapperAttempts(const std::string& program, const std::vector<std::string
   fs::create_directories(models.parent_path());
   if (best_dir.empty()) {
     fs::remove_all(attempts_dir);
-    throw std::runtime_error(
-        "colmap mapper gave no usable model for " + scene.string() + " in " +
-        std::to_string(summary->mapper_attempts) + " attempts (" +
-        std::to_string(summary->models_rejected) +
-        " collapsed sub-models rejected; too little overlap or texture?); log " + last_log + ":" +
-        LogTail(last_log, 6) + MapperHint(last_log));
+    throw std::runtime_error("colmap mapper gave no usable model for " + scene.string() + " in " +
+                             std::to_string(summary->mapper_attempts) + " attempts (" +
+                             std::to_string(summary->models_rejected) +
+                             " collapsed sub-models rejected, " +
+                             std::to_string(summary->models_thin) +
+                             " with too few points; too little overlap or texture?); log " +
+                             last_log + ":" + LogTail(last_log, 6) + MapperHint(last_log));
   }
   fs::rename(best_dir, models);
   fs::remove_all(attempts_dir);
   summary->models = best.models;
   summary->registered = best.registered;
   summary->points = best.points;
+  if (best.registered < options.good_model_share * photos) {
+    summary->target_share_missed = true;
+    SPDLOG_WARN(
+        "colmap mapper: the largest model registers {} of {} photos, under the target share {:g} "
+        "(--good-model-share), after {} attempts; the photos left out are not mined",
+        best.registered, photos, options.good_model_share, summary->mapper_attempts);
+  }
 }
 
 }  // namespace
@@ -292,12 +367,39 @@ SfmStageSummary RunSfm(const SfmStageOptions& options) {
   fs::create_directories(work);
 
   SfmStageSummary summary;
-  // 1. The photos, checked and copied (a copy keeps the layout self-contained).
+  StopLeftoverChild(work / "colmap.pid");
+  // 1. The photos, checked and put into <scene>/images: hard links where the file system allows
+  // (photos are not stored twice), else copies with the photo's modification time. The copy
+  // follows the folder: a photo removed (or now unreadable) leaves it, a changed one (size or
+  // modification time) is linked or copied anew, and every step reruns (the listing below is in
+  // each step's configuration). Only files xvc-sfm put there (recorded in .xvc-sfm/photos.txt)
+  // are ever removed.
   std::vector<fs::path> photos;
-  for (const auto& entry : fs::directory_iterator(options.images))
-    if (entry.is_regular_file() && IsPhoto(entry.path())) photos.push_back(entry.path());
+  {
+    std::error_code error;
+    for (fs::directory_iterator it(options.images, error), end; !error && it != end;
+         it.increment(error)) {
+      if (!IsPhoto(it->path())) continue;
+      std::error_code status_error;
+      const bool regular = it->is_regular_file(status_error);
+      if (status_error) {
+        SPDLOG_WARN("photo left out: {}: {}", it->path().string(), status_error.message());
+        ++summary.images_skipped;
+        continue;
+      }
+      if (regular) photos.push_back(it->path());
+    }
+    if (error)
+      throw DataError(options.images, "", "cannot list the photo folder: " + error.message());
+  }
   std::sort(photos.begin(), photos.end());
-  std::string listing;
+  const fs::path placed_record = work / "photos.txt";
+  std::set<std::string> placed_before;
+  if (fs::exists(placed_record))
+    for (const std::string& name : ReadLines(placed_record.string()))
+      if (!name.empty()) placed_before.insert(name);
+  std::string listing, placed;
+  std::vector<std::string> names;
   for (const fs::path& photo : photos) {
     try {
       CheckImage(photo.string());
@@ -306,16 +408,57 @@ SfmStageSummary RunSfm(const SfmStageOptions& options) {
       ++summary.images_skipped;
       continue;
     }
-    const fs::path target = images / photo.filename();
-    if (!fs::exists(target) || fs::file_size(target) != fs::file_size(photo))
-      fs::copy_file(photo, target, fs::copy_options::overwrite_existing);
-    listing += photo.filename().string() + ":" + std::to_string(fs::file_size(photo)) + ";";
+    const std::string name = photo.filename().string();
+    const fs::path target = images / name;
+    const auto size = fs::file_size(photo);
+    const auto modified = fs::last_write_time(photo);
+    std::error_code same_error;
+    const bool current =
+        fs::exists(target) &&
+        (fs::equivalent(photo, target, same_error) ||
+         (fs::file_size(target) == size && fs::last_write_time(target) == modified));
+    if (!current) {
+      // Recorded first: a run killed between the record and the copy still owns the file.
+      placed_before.insert(name);
+      std::string record;
+      for (const std::string& n : placed_before) record += n + "\n";
+      WriteFileAtomically(placed_record.string(), record);
+      fs::remove(target);
+      std::error_code link_error;
+      fs::create_hard_link(photo, target, link_error);
+      if (link_error) {
+        fs::copy_file(photo, target, fs::copy_options::overwrite_existing);
+        fs::last_write_time(target, modified);
+      }
+    }
+    listing += name + ":" + std::to_string(size) + ":" +
+               std::to_string(modified.time_since_epoch().count()) + ";";
+    placed += name + "\n";
+    names.push_back(name);
     ++summary.images;
   }
+  // Photos placed by an earlier run that are no longer in the folder (or no longer readable).
+  const std::set<std::string> now(names.begin(), names.end());
+  for (const std::string& name : placed_before) {
+    if (now.count(name) || !StaysUnderBase(name)) continue;
+    if (fs::exists(images / name)) {
+      SPDLOG_INFO("{} is no longer among the photos: removed from {}", name, images.string());
+      fs::remove(images / name);
+    }
+    ++summary.images_removed;
+  }
+  WriteFileAtomically(placed_record.string(), placed);
   if (summary.images < 2)
     throw DataError(options.images, "",
                     "needs at least two readable photos (jpg, jpeg, png), found " +
                         std::to_string(summary.images));
+  // COLMAP reads exactly these photos, whatever else the images folder holds.
+  const std::string image_list = (work / "image-list.txt").string();
+  {
+    std::string text;
+    for (const std::string& name : names) text += name + "\n";
+    WriteFileAtomically(image_list, text);
+  }
 
   // 2-4. COLMAP, each step skipped when its marker holds the same configuration.
   const std::string database = (scene / "database.db").string();
@@ -329,10 +472,10 @@ SfmStageSummary RunSfm(const SfmStageOptions& options) {
   std::vector<Step> steps = {
       {"feature_extractor",
        {"feature_extractor", "--database_path", database, "--image_path", images.string(),
-        "--ImageReader.camera_model", options.camera_model, "--ImageReader.single_camera",
-        options.single_camera ? "1" : "0", "--SiftExtraction.use_gpu", "0",
-        "--SiftExtraction.num_threads", threads_text, "--SiftExtraction.max_image_size",
-        std::to_string(options.max_image_size)},
+        "--image_list_path", image_list, "--ImageReader.camera_model", options.camera_model,
+        "--ImageReader.single_camera", options.single_camera ? "1" : "0",
+        "--SiftExtraction.use_gpu", "0", "--SiftExtraction.num_threads", threads_text,
+        "--SiftExtraction.max_image_size", std::to_string(options.max_image_size)},
        {database, database + "-shm", database + "-wal"}},
       {options.matcher + "_matcher",
        {options.matcher + "_matcher", "--database_path", database, "--SiftMatching.use_gpu", "0",
@@ -388,7 +531,7 @@ SfmStageSummary RunSfm(const SfmStageOptions& options) {
     const std::string log = (work / (step.name + ".log")).string();
     SPDLOG_INFO("colmap {} ({} photos) ...", step.name, summary.images);
     const auto step_start = std::chrono::steady_clock::now();
-    const int code = RunLogged(program, step.arguments, log);
+    const int code = RunLogged(program, step.arguments, log, work / "colmap.pid");
     const double seconds =
         std::chrono::duration<double>(std::chrono::steady_clock::now() - step_start).count();
     if (code != 0) {

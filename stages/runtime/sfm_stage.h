@@ -52,14 +52,17 @@ struct SfmStageOptions {
 };
 
 struct SfmStageSummary {
-  int images = 0;           // photos copied into the scene
-  int images_skipped = 0;   // unreadable photos left out (logged with the reason)
-  int models = 0;           // sub-models COLMAP wrote
-  int registered = 0;       // images registered in the largest sub-model
-  size_t points = 0;        // 3D points in the largest sub-model
-  int mapper_attempts = 0;  // mapper runs this time (0 when the mapper step was skipped)
-  int matching_rounds = 0;  // matching rounds the mapper step used (0 when it was skipped)
-  int models_rejected = 0;  // collapsed sub-models removed, over all attempts
+  int images = 0;                    // photos copied into the scene
+  int images_skipped = 0;            // unreadable photos left out (logged with the reason)
+  int images_removed = 0;            // photos of an earlier run no longer in the folder, removed
+  bool target_share_missed = false;  // the best model registers under good_model_share
+  int models = 0;                    // sub-models COLMAP wrote
+  int registered = 0;                // images registered in the largest sub-model
+  size_t points = 0;                 // 3D points in the largest sub-model
+  int mapper_attempts = 0;           // mapper runs this time (0 when the mapper step was skipped)
+  int matching_rounds = 0;           // matching rounds the mapper step used (0 when it was skipped)
+  int models_rejected = 0;           // collapsed sub-models removed, over all attempts
+  int models_thin = 0;  // sub-models with too few points per image removed, over all attempts
   std::vector<std::string> steps_run, steps_skipped;
   double seconds = 0;
 };

@@ -4,10 +4,15 @@
 // mapper attempts (collapsed models rejected, another seed, another matching round) run against a
 // stand-in colmap that replays prepared models; the photos workflow runs the real one.
 #include <gtest/gtest.h>
+#include <signal.h>
 
 #include <Eigen/Geometry>
+#include <algorithm>
+#include <chrono>
 #include <filesystem>
 #include <map>
+#include <sstream>
+#include <thread>
 
 #include "geometry/colmap.h"
 #include "geometry/file_util.h"
@@ -220,7 +225,7 @@ TEST(Sfm, MapperRejectsCollapsedModelsAndRetriesWithAnotherSeed) {
   test::CommandResult r = RunStage("sfm", args);
   ASSERT_EQ(r.exit_code, 0) << r.output;
   EXPECT_NE(r.output.find("3 mapper attempts in 1 matching rounds, 1 collapsed sub-models "
-                          "rejected; 1 sub-models, largest 5 images"),
+                          "rejected, 0 thin; 1 sub-models, largest 5 images"),
             std::string::npos)
       << r.output;
   EXPECT_NE(r.output.find("sub-model 0 (5 images, 60 points) rejected: 100 % of its points"),
@@ -264,7 +269,7 @@ TEST(Sfm, MapperRejectsCollapsedModelsAndRetriesWithAnotherSeed) {
                        "--colmap", rounds, "--mapper-attempts", "2"});
   ASSERT_EQ(r.exit_code, 0) << r.output;
   EXPECT_NE(r.output.find("3 mapper attempts in 2 matching rounds, 2 collapsed sub-models "
-                          "rejected; 1 sub-models, largest 5 images"),
+                          "rejected, 0 thin; 1 sub-models, largest 5 images"),
             std::string::npos)
       << r.output;
   EXPECT_EQ(ReadLines(dir.File("colmap-rounds.matched")).size(), 2u);
@@ -285,6 +290,206 @@ TEST(Sfm, MapperRejectsCollapsedModelsAndRetriesWithAnotherSeed) {
       << r.output;
   EXPECT_TRUE(!fs::exists(dir.File("root2/0001/sparse/manhattan")) ||
               fs::is_empty(dir.File("root2/0001/sparse/manhattan")));
+}
+
+// A stand-in colmap (bash) for the tests below: it logs its calls, copies the prepared database
+// on feature extraction (and the image list it was given), and runs `mapper` for the mapper.
+std::string FakeColmap(const test::TempDir& dir, const std::string& name, const std::string& mapper,
+                       const std::string& extractor_extra = "") {
+  test::WriteText(dir.File(name),
+                  "#!/bin/bash\n"
+                  "echo \"$*\" >> '" +
+                      dir.File(name + ".calls") +
+                      "'\n"
+                      "step=$1; shift; out=; seed=0; db=; list=\n"
+                      "while [ $# -gt 0 ]; do case $1 in --output_path) out=$2; shift;;\n"
+                      "  --random_seed) seed=$2; shift;; --database_path) db=$2; shift;;\n"
+                      "  --image_list_path) list=$2; shift;; esac; shift; done\n"
+                      "M='" +
+                      dir.File("models") +
+                      "'\n"
+                      "case $step in feature_extractor) " +
+                      extractor_extra + " cp $M/features.db \"$db\"; cp \"$list\" '" +
+                      dir.File(name + ".list") +
+                      "';;\n"
+                      "  *_matcher) ;;\n"
+                      "  mapper) " +
+                      mapper + ";;\nesac\n");
+  fs::permissions(dir.File(name), fs::perms::owner_all);
+  return dir.File(name);
+}
+
+// Copies `count` of the Sacre-Coeur photos into `folder`.
+void CopyPhotos(const fs::path& folder, int count) {
+  fs::create_directories(folder);
+  int copied = 0;
+  std::vector<fs::path> all;
+  for (const auto& entry :
+       fs::directory_iterator(test::FixturesDir() + "/real-photos/megadepth-layout/0001/images"))
+    if (entry.path().extension() == ".jpg") all.push_back(entry.path());
+  std::sort(all.begin(), all.end());
+  for (const fs::path& photo : all)
+    if (copied++ < count) fs::copy_file(photo, folder / photo.filename());
+}
+
+void WriteFakeDatabase(const test::TempDir& dir) {
+  Database db(dir.File("models/features.db"), true);
+  db.Execute(
+      "CREATE TABLE matches (pair_id INTEGER, rows INTEGER); CREATE TABLE two_view_geometries "
+      "(pair_id INTEGER, rows INTEGER);");
+}
+
+// The scene's images folder follows the photo folder: a photo removed leaves it (and COLMAP's
+// image list) and every step reruns; a photo replaced by another of the same size is taken anew;
+// a file xvc-sfm did not put there stays but is not given to COLMAP; a symbolic link loop named
+// .jpg is left out with a warning. Photos are hard links where the file system allows.
+TEST(Sfm, ImagesFollowThePhotoFolder) {
+  test::TempDir dir;
+  const fs::path photos = dir.File("photos");
+  CopyPhotos(photos, 5);
+  WriteColmapBinary(dir.File("models/full"), test::RingModel(5, 100));
+  WriteFakeDatabase(dir);
+  const std::string colmap = FakeColmap(dir, "colmap", "cp -r $M/full $out/0");
+  const std::vector<std::string> args = {"--images", photos.string(), "--root",   dir.File("root"),
+                                         "--scene",  "0001",          "--colmap", colmap};
+  test::CommandResult r = RunStage("sfm", args);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const fs::path images = dir.File("root/0001/images");
+  std::vector<fs::path> names;
+  for (const auto& entry : fs::directory_iterator(photos)) names.push_back(entry.path().filename());
+  std::sort(names.begin(), names.end());
+  ASSERT_EQ(names.size(), 5u);
+  for (const fs::path& name : names)
+    EXPECT_TRUE(fs::equivalent(images / name, photos / name)) << name << " is not a hard link";
+  EXPECT_EQ(ReadLines(dir.File("colmap.list")).size(), 5u);
+
+  fs::remove(photos / names[1]);
+  test::WriteText((images / "stray.jpg").string(), ReadFileToString((photos / names[0]).string()));
+  r = RunStage("sfm", args);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("4 photos (0 left out, 1 removed since the last run), 3 steps run"),
+            std::string::npos)
+      << r.output;
+  EXPECT_FALSE(fs::exists(images / names[1]));
+  EXPECT_TRUE(fs::exists(images / "stray.jpg")) << "a file xvc-sfm did not put there was removed";
+  std::vector<std::string> listed = ReadLines(dir.File("colmap.list"));
+  EXPECT_EQ(listed.size(), 4u);
+  EXPECT_EQ(std::find(listed.begin(), listed.end(), "stray.jpg"), listed.end());
+  EXPECT_EQ(std::find(listed.begin(), listed.end(), names[1].string()), listed.end());
+
+  // Same size, other bytes (a photo replaced by another): taken anew, everything reruns.
+  std::string bytes = ReadFileToString((photos / names[2]).string());
+  bytes[bytes.size() / 2] = static_cast<char>(bytes[bytes.size() / 2] ^ 0x10);
+  fs::remove(photos / names[2]);
+  test::WriteText((photos / names[2]).string(), bytes);
+  fs::last_write_time(photos / names[2],
+                      fs::last_write_time(photos / names[0]) + std::chrono::hours(1));
+  r = RunStage("sfm", args);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("3 steps run, 0 skipped"), std::string::npos) << r.output;
+  EXPECT_EQ(ReadFileToString((images / names[2]).string()), bytes);
+
+  fs::create_symlink("loop.jpg", photos / "loop.jpg");
+  r = RunStage("sfm", args);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("photo left out: " + (photos / "loop.jpg").string()), std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("0 steps run, 3 skipped"), std::string::npos) << r.output;
+}
+
+// A mapper attempt whose largest model is thin (4 images, 6 points) loses to a smaller one with
+// points (3 images, 169); the summary says the target share of the photos was missed.
+TEST(Sfm, ThinModelsAreRejectedAndAMissedTargetShareIsSaid) {
+  test::TempDir dir;
+  CopyPhotos(dir.File("photos"), 5);
+  WriteColmapBinary(dir.File("models/thin"), test::RingModel(4, 6));
+  WriteColmapBinary(dir.File("models/three"), test::RingModel(3, 169));
+  WriteFakeDatabase(dir);
+  const std::string colmap = FakeColmap(
+      dir, "colmap", "case $seed in 0) cp -r $M/thin $out/0;; *) cp -r $M/three $out/0;; esac");
+  const test::CommandResult r = RunStage(
+      "sfm", {"--images", dir.File("photos"), "--root", dir.File("root"), "--scene", "0001",
+              "--colmap", colmap, "--min-model-size", "2", "--good-model-share", "0.8"});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(
+      r.output.find("sub-model 0 (4 images, 6 points) rejected: fewer than 10 points per image"),
+      std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("the largest model registers 3 of 5 photos, under the target share 0.8"),
+            std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("0 collapsed sub-models rejected, 1 thin; 1 sub-models, largest 3 images "
+                          "and 169 points (under the target share of the photos)"),
+            std::string::npos)
+      << r.output;
+}
+
+// Field 22 of /proc/<pid>/stat ("" for no process, or a zombie).
+std::string StartTicks(long pid) {
+  const std::string path = "/proc/" + std::to_string(pid) + "/stat";
+  if (!fs::exists(path)) return "";
+  std::string stat;
+  try {
+    stat = ReadFileToString(path);
+  } catch (const std::exception&) {
+    return "";
+  }
+  const size_t close = stat.rfind(')');
+  std::istringstream fields(stat.substr(close + 2));
+  std::string field, state;
+  fields >> state;
+  if (state == "Z" || state == "X") return "";
+  for (int k = 4; k <= 22 && fields >> field; ++k)
+    if (k == 22) return field;
+  return "";
+}
+
+// kill -9 of xvc-sfm takes COLMAP with it; a COLMAP left over from an interrupted run (its pid
+// file says which) is stopped before a rerun starts, which then completes.
+TEST(Sfm, KilledRunLeavesNoColmapRunningAndARerunStopsALeftover) {
+  test::TempDir dir;
+  CopyPhotos(dir.File("photos"), 3);
+  WriteColmapBinary(dir.File("models/full"), test::RingModel(3, 100));
+  WriteFakeDatabase(dir);
+  const std::string slow =
+      FakeColmap(dir, "colmap-slow", "cp -r $M/full $out/0",
+                 "echo $$ > '" + dir.File("colmap.running") + "'; exec sleep 60;");
+  const std::string args = " --images '" + dir.File("photos") + "' --root '" + dir.File("root") +
+                           "' --scene 0001 --colmap ";
+  test::RunCommand("'" + test::BinDir() + "/xvc-sfm'" + args + "'" + slow + "' > '" +
+                   dir.File("sfm.log") + "' 2>&1 & echo $! > '" + dir.File("sfm.pid") + "'");
+  long colmap_pid = 0;
+  for (int k = 0; k < 400 && colmap_pid == 0; ++k) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    if (fs::exists(dir.File("colmap.running")))
+      colmap_pid = std::atol(ReadFileToString(dir.File("colmap.running")).c_str());
+  }
+  ASSERT_GT(colmap_pid, 0) << ReadFileToString(dir.File("sfm.log"));
+  const long sfm_pid = std::atol(ReadFileToString(dir.File("sfm.pid")).c_str());
+  ASSERT_EQ(::kill(static_cast<pid_t>(sfm_pid), SIGKILL), 0);
+  bool gone = false;
+  for (int k = 0; k < 100 && !gone; ++k) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    gone = StartTicks(colmap_pid).empty();
+  }
+  EXPECT_TRUE(gone) << "COLMAP (pid " << colmap_pid << ") outlived the killed xvc-sfm";
+
+  // A leftover that did survive (simulated: a process named in the pid file).
+  test::RunCommand("sleep 60 > /dev/null 2>&1 & echo $! > '" + dir.File("leftover.pid") + "'");
+  const long leftover = std::atol(ReadFileToString(dir.File("leftover.pid")).c_str());
+  ASSERT_FALSE(StartTicks(leftover).empty());
+  test::WriteText(dir.File("root/0001/.xvc-sfm/colmap.pid"),
+                  std::to_string(leftover) + " " + StartTicks(leftover) + "\n");
+  const std::string quick = FakeColmap(dir, "colmap", "cp -r $M/full $out/0");
+  const test::CommandResult r =
+      test::RunCommand("'" + test::BinDir() + "/xvc-sfm'" + args + "'" + quick + "' 2>&1");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("a COLMAP process (pid " + std::to_string(leftover) +
+                          ") of an interrupted run is still running; stopping it"),
+            std::string::npos)
+      << r.output;
+  EXPECT_TRUE(StartTicks(leftover).empty());
+  EXPECT_FALSE(fs::exists(dir.File("root/0001/.xvc-sfm/colmap.pid")));
 }
 
 // One command from a folder of real photos (the ten Sacre-Coeur photos, without their model) to
