@@ -149,6 +149,13 @@ struct ProcessGroup::Impl {
 
 namespace {
 
+// An exception's message without the C++ backtrace c10::Error appends to what().
+std::string MessageOf(const std::exception& error) {
+  if (const auto* c10_error = dynamic_cast<const c10::Error*>(&error))
+    return c10_error->what_without_backtrace();
+  return error.what();
+}
+
 // Waits for `work`, turning a peer's death or a timeout into an error that says what happened.
 template <typename Work>
 void Wait(const Work& work, const DistributedOptions& options, const char* what) {
@@ -159,7 +166,7 @@ void Wait(const Work& work, const DistributedOptions& options, const char* what)
                              std::to_string(options.world_size) + ": " + what +
                              " failed (another rank stopped, or none answered within " +
                              std::to_string(static_cast<int64_t>(options.timeout_seconds)) +
-                             " s): " + std::string(error.what()).substr(0, 400));
+                             " s): " + MessageOf(error).substr(0, 400));
   }
 }
 
@@ -176,6 +183,7 @@ ProcessGroup::ProcessGroup(const DistributedOptions& options)
   store_options.waitWorkers = true;
   store_options.timeout = Milliseconds(options.timeout_seconds);
   const std::string where = options.master_addr + ":" + std::to_string(options.master_port);
+  const auto store_start = std::chrono::steady_clock::now();
   try {
     impl_->store = c10::make_intrusive<c10d::TCPStore>(options.master_addr, store_options);
   } catch (const std::exception& error) {
@@ -185,8 +193,18 @@ ProcessGroup::ProcessGroup(const DistributedOptions& options)
                                   ? " (cannot listen there, or not every rank connected within "
                                   : " (rank 0 not reachable, or not every rank connected within ") +
                              std::to_string(static_cast<int64_t>(options.timeout_seconds)) +
-                             " s): " + std::string(error.what()).substr(0, 300));
+                             " s): " + MessageOf(error).substr(0, 300));
   }
+  // LibTorch 1.13's store (rank 0, the server) waits for every rank until they all joined or the
+  // timeout passed, and then returns either way: Gloo would then wait as long again and fail
+  // with a backtrace. Returning only at the timeout means not every rank came.
+  if (options.rank == 0 && std::chrono::steady_clock::now() - store_start >=
+                               std::chrono::duration<double>(options.timeout_seconds))
+    throw std::runtime_error(
+        "rank 0 of " + std::to_string(options.world_size) + ": no rendezvous at " + where +
+        " (not every rank connected within " +
+        std::to_string(static_cast<int64_t>(options.timeout_seconds)) +
+        " s: are the other ranks started, with the same MASTER_ADDR and MASTER_PORT?)");
   auto group_options =
       c10d::ProcessGroupGloo::Options::create(Milliseconds(options.timeout_seconds));
   try {
@@ -203,8 +221,7 @@ ProcessGroup::ProcessGroup(const DistributedOptions& options)
   } catch (const std::exception& error) {
     throw std::runtime_error("rank " + std::to_string(options.rank) +
                              ": cannot set up Gloo (interface '" + options.interface +
-                             "', master " + where +
-                             "): " + std::string(error.what()).substr(0, 300));
+                             "', master " + where + "): " + MessageOf(error).substr(0, 300));
   }
   SPDLOG_INFO("rank {} of {} joined ({}, rendezvous {})", options.rank, options.world_size,
               options.source, where);
@@ -246,6 +263,23 @@ int ProcessGroup::RanksOnThisHost() {
 }
 
 void ProcessGroup::Barrier() { Wait(impl_->group->barrier(), options_, "a barrier"); }
+
+std::vector<std::string> ProcessGroup::AllGather(const std::string& key, const std::string& mine) {
+  std::vector<std::string> all(static_cast<size_t>(options_.world_size));
+  try {
+    impl_->store->set("xvc/" + key + "/" + std::to_string(options_.rank),
+                      std::vector<uint8_t>(mine.begin(), mine.end()));
+    for (int r = 0; r < options_.world_size; ++r) {
+      const std::vector<uint8_t> value = impl_->store->get("xvc/" + key + "/" + std::to_string(r));
+      all[static_cast<size_t>(r)].assign(value.begin(), value.end());
+    }
+  } catch (const c10::Error& error) {
+    throw std::runtime_error(
+        "rank " + std::to_string(options_.rank) + ": exchanging " + key +
+        " through the rendezvous store failed: " + error.what_without_backtrace());
+  }
+  return all;
+}
 
 bool ProcessGroup::AllEqual(uint64_t value) {
   // Max of v and of -v over the ranks: equal everywhere when max(v) == -max(-v).

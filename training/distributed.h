@@ -54,6 +54,8 @@ class ProcessGroup {
   void Broadcast(std::vector<torch::Tensor>* tensors, int root = 0);
   void AllReduceMax(std::vector<torch::Tensor>* tensors);
   void Barrier();
+  // Every rank's `mine` (by rank), exchanged through the rendezvous store under `key`.
+  std::vector<std::string> AllGather(const std::string& key, const std::string& mine);
 
   // Sums the gradients of `parameters` over the ranks and divides them by the world size, in
   // flat buckets of about options.bucket_bytes (the last parameters first, as backward produces

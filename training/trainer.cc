@@ -657,6 +657,33 @@ int ThreadsPerRank(int requested, int ranks_here) {
 
 }  // namespace
 
+// The settings that decide what a data-parallel run computes, named as xvc-train's options. Left
+// out: where each rank reads and writes (paths differ between hosts; the data themselves are
+// compared by fingerprint), its threads and loader, and what only rank 0 does (checkpoints, logs).
+nlohmann::json RankInvariantSettings(const TrainOptions& o) {
+  nlohmann::json weights = nlohmann::json::object();
+  for (const auto& [name, weight] : o.data.weights) weights[name] = weight;
+  return {{"preset", o.preset},
+          {"steps", o.steps},
+          {"batch-size", o.batch_size},
+          {"accumulation", o.accumulation},
+          {"base-lr", o.base_lr},
+          {"min-lr", o.min_lr},
+          {"warmup-steps", o.warmup_steps},
+          {"weight-decay", o.weight_decay},
+          {"beta1", o.beta1},
+          {"beta2", o.beta2},
+          {"clip-grad-norm", o.clip_grad_norm},
+          {"normalize-targets", o.normalize_targets},
+          {"seed", o.seed},
+          {"dataset", o.data.datasets},
+          {"min-quality", o.data.min_quality},
+          {"weight", weights},
+          {"max-pairs", o.data.max_pairs},
+          {"augment", o.data.augment},
+          {"jitter", o.data.jitter}};
+}
+
 TrainSummary Train(const TrainOptions& options) {
   if (const std::string problem = options.Check(); !problem.empty())
     throw std::invalid_argument(problem);
@@ -679,6 +706,29 @@ TrainSummary Train(const TrainOptions& options) {
   UseFusedCpuKernels(options.fused_cpu_kernels);
   const fs::path run_dir = fs::absolute(options.run_dir);
   if (lead) fs::create_directories(run_dir);
+
+  // The ranks train one model: the settings that decide what it computes must be the same on
+  // every rank (another preset would fail deep in Gloo, another seed would train silently on other
+  // samples than one process would). Checked before anything is built.
+  if (group) {
+    const nlohmann::json mine = RankInvariantSettings(options);
+    const std::vector<std::string> all = group->AllGather("settings", mine.dump());
+    std::string differences;
+    const nlohmann::json first = nlohmann::json::parse(all[0]);
+    for (size_t r = 1; r < all.size(); ++r) {
+      const nlohmann::json other = nlohmann::json::parse(all[r]);
+      for (const auto& [key, value] : first.items())
+        if (!other.contains(key) || other[key] != value)
+          differences += "; rank " + std::to_string(r) + " has --" + key + " " +
+                         (other.contains(key) ? other[key].dump() : "(none)") + ", rank 0 " +
+                         value.dump();
+    }
+    if (!differences.empty())
+      throw std::runtime_error(
+          "the ranks' training settings differ (every rank must be started "
+          "with the same ones)" +
+          differences);
+  }
 
   // Every rank reads the pairs; they must agree on them.
   std::vector<PairSample> pairs;

@@ -519,6 +519,54 @@ TEST_F(Train, DataParallelLaunchMistakesFailClearly) {
   EXPECT_EQ(r.exit_code, 0) << r.output;
 }
 
+// Ranks started with different training settings stop at once, every one of them, naming each
+// difference (another preset failed deep in Gloo; another seed trained silently on other samples
+// than one process would).
+TEST_F(Train, RanksWithDifferentSettingsStopNamingTheDifference) {
+  test::TempDir dir;
+  const int port = FreePort();
+  std::vector<std::string> args0 = DataParallelArgs(catalogue_, dir.File("run"), "4", "1");
+  std::vector<std::string> args1 = args0;
+  for (size_t k = 0; k + 1 < args1.size(); ++k) {
+    if (args1[k] == "--preset") args1[k + 1] = "croco_v1";
+    if (args1[k] == "--seed") args1[k + 1] = "6";
+  }
+  const pid_t rank0 = SpawnRank(args0, 0, 2, port, dir.File("r0.log"));
+  const pid_t rank1 = SpawnRank(args1, 1, 2, port, dir.File("r1.log"));
+  for (const auto& [pid, log] :
+       {std::pair{rank0, dir.File("r0.log")}, {rank1, dir.File("r1.log")}}) {
+    int status = 0;
+    waitpid(pid, &status, 0);
+    const std::string text = ReadFileToString(log);
+    ASSERT_TRUE(WIFEXITED(status)) << "killed by a signal: " << text;
+    EXPECT_EQ(WEXITSTATUS(status), 2) << text;
+    EXPECT_NE(text.find("the ranks' training settings differ"), std::string::npos) << text;
+    EXPECT_NE(text.find("rank 1 has --preset \"croco_v1\", rank 0 \"tiny\""), std::string::npos)
+        << text;
+    EXPECT_NE(text.find("rank 1 has --seed 6, rank 0 5"), std::string::npos) << text;
+    EXPECT_EQ(text.find("terminate"), std::string::npos) << text;
+  }
+}
+
+// Rank 0 alone (its partner never starts) gives up after one timeout, with a message and no
+// backtrace.
+TEST_F(Train, RankZeroAloneGivesUpAfterOneTimeout) {
+  test::TempDir dir;
+  const auto start = std::chrono::steady_clock::now();
+  const test::CommandResult r = test::RunCommand(
+      "RANK=0 WORLD_SIZE=2 MASTER_ADDR=127.0.0.1 MASTER_PORT=" + std::to_string(FreePort()) + " " +
+      test::BinDir() + "/xvc-train --catalogue " + catalogue_ + " --run-dir " + dir.File("run") +
+      " --steps 2 --batch-size 2 --dist-timeout 4 2>&1");
+  const double seconds =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("rank 0 of 2: no rendezvous at 127.0.0.1:"), std::string::npos)
+      << r.output;
+  EXPECT_LT(seconds, 7.5) << "waited more than one 4 s timeout: " << r.output;
+  EXPECT_EQ(r.output.find("Exception raised from"), std::string::npos) << r.output;
+  EXPECT_EQ(r.output.find("frame #"), std::string::npos) << r.output;
+}
+
 // The same 2-rank run launched by srun -n2 on a throw-away single-node Slurm (ranks from
 // SLURM_PROCID/SLURM_STEP_NUM_TASKS, the rendezvous from the node list) gives the same run.
 TEST_F(Train, TwoRanksUnderSrunGiveTheSameRun) {
