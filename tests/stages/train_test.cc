@@ -556,13 +556,14 @@ TEST_F(Train, RankZeroAloneGivesUpAfterOneTimeout) {
   const test::CommandResult r = test::RunCommand(
       "RANK=0 WORLD_SIZE=2 MASTER_ADDR=127.0.0.1 MASTER_PORT=" + std::to_string(FreePort()) + " " +
       test::BinDir() + "/xvc-train --catalogue " + catalogue_ + " --run-dir " + dir.File("run") +
-      " --steps 2 --batch-size 2 --dist-timeout 4 2>&1");
+      " --steps 2 --batch-size 2 --dist-timeout 8 2>&1");
   const double seconds =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   EXPECT_EQ(r.exit_code, 2) << r.output;
   EXPECT_NE(r.output.find("rank 0 of 2: no rendezvous at 127.0.0.1:"), std::string::npos)
       << r.output;
-  EXPECT_LT(seconds, 7.5) << "waited more than one 4 s timeout: " << r.output;
+  // One 8 s timeout plus start-up (2-3 s here); twice the timeout would be over 16 s.
+  EXPECT_LT(seconds, 14) << "waited more than one 8 s timeout: " << r.output;
   EXPECT_EQ(r.output.find("Exception raised from"), std::string::npos) << r.output;
   EXPECT_EQ(r.output.find("frame #"), std::string::npos) << r.output;
 }
