@@ -98,23 +98,6 @@ void WriteFileAtomically(const std::string& path, const std::string& contents) {
 
 namespace {
 
-// Field 22 of /proc/<pid>/stat (start time in clock ticks since boot), "" when there is no such
-// process. The command name (field 2) may hold spaces and parentheses: fields count from the last
-// ')'.
-std::string ProcessStartTicks(long pid) {
-  std::ifstream in("/proc/" + std::to_string(pid) + "/stat");
-  std::string stat((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
-  const size_t close = stat.rfind(')');
-  if (close == std::string::npos) return "";
-  std::istringstream fields(stat.substr(close + 1));
-  std::string field;
-  if (!(fields >> field) || field == "Z" || field == "X") return "";  // state: a zombie is gone
-  for (int k = 4; k <= 22 && fields >> field; ++k) {
-    if (k == 22) return field;
-  }
-  return "";
-}
-
 std::string HostAndNamespace() {
   char name[256] = {};
   ::gethostname(name, sizeof(name) - 1);
@@ -135,6 +118,21 @@ std::string HostAndNamespace() {
 }
 
 }  // namespace
+
+// The command name (field 2) may hold spaces and parentheses: fields count from the last ')'.
+std::string ProcessStartTicks(long pid) {
+  std::ifstream in("/proc/" + std::to_string(pid) + "/stat");
+  std::string stat((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  const size_t close = stat.rfind(')');
+  if (close == std::string::npos) return "";
+  std::istringstream fields(stat.substr(close + 1));
+  std::string field;
+  if (!(fields >> field) || field == "Z" || field == "X") return "";  // state: a zombie is gone
+  for (int k = 4; k <= 22 && fields >> field; ++k) {
+    if (k == 22) return field;
+  }
+  return "";
+}
 
 std::string TemporaryOwnerTag() {
   static const std::string tag =

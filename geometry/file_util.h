@@ -27,6 +27,11 @@ void WriteFileAtomically(const std::string& path, const std::string& contents);
 std::string TemporaryPath(const std::string& path);
 std::string TemporaryOwnerTag();
 
+// A process's start time in clock ticks since boot (/proc/<pid>/stat, field 22): with the pid it
+// names one process for good (pids are reused). "" when there is no such process or it is a
+// zombie.
+std::string ProcessStartTicks(long pid);
+
 // What a file named like a temporary is, for clean-up of what killed writers left.
 enum class TemporaryKind {
   kNotATemporary,

@@ -11,8 +11,6 @@
 #include <chrono>
 #include <cstring>
 #include <filesystem>
-#include <fstream>
-#include <iterator>
 #include <set>
 #include <sstream>
 #include <thread>
@@ -35,33 +33,20 @@ namespace {
 // The COLMAP process a run started, recorded in <work>/colmap.pid as "<pid> <start ticks>" while
 // it runs: xvc-sfm killed with -9 takes its child with it (PR_SET_PDEATHSIG), and a rerun stops
 // one that is still there (it would hold the database's lock) before it starts.
-std::string ProcessStart(pid_t pid) {
-  std::ifstream in("/proc/" + std::to_string(pid) + "/stat");
-  std::string stat((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
-  const size_t close = stat.rfind(')');
-  if (close == std::string::npos) return "";
-  std::istringstream fields(stat.substr(close + 1));
-  std::string field;
-  if (!(fields >> field) || field == "Z" || field == "X") return "";  // state: a zombie is gone
-  for (int k = 4; k <= 22 && fields >> field; ++k)
-    if (k == 22) return field;
-  return "";
-}
-
 void StopLeftoverChild(const fs::path& pid_file) {
   if (!fs::exists(pid_file)) return;
   std::istringstream in(ReadFileToString(pid_file.string()));
   long pid = 0;
   std::string start;
   in >> pid >> start;
-  if (pid > 0 && !start.empty() && ProcessStart(static_cast<pid_t>(pid)) == start) {
+  if (pid > 0 && !start.empty() && ProcessStartTicks(pid) == start) {
     SPDLOG_WARN("a COLMAP process (pid {}) of an interrupted run is still running; stopping it",
                 pid);
     ::kill(static_cast<pid_t>(pid), SIGTERM);
-    for (int k = 0; k < 100 && ProcessStart(static_cast<pid_t>(pid)) == start; ++k)
+    for (int k = 0; k < 100 && ProcessStartTicks(pid) == start; ++k)
       std::this_thread::sleep_for(std::chrono::milliseconds(50));
-    if (ProcessStart(static_cast<pid_t>(pid)) == start) ::kill(static_cast<pid_t>(pid), SIGKILL);
-    for (int k = 0; k < 100 && ProcessStart(static_cast<pid_t>(pid)) == start; ++k)
+    if (ProcessStartTicks(pid) == start) ::kill(static_cast<pid_t>(pid), SIGKILL);
+    for (int k = 0; k < 100 && ProcessStartTicks(pid) == start; ++k)
       std::this_thread::sleep_for(std::chrono::milliseconds(50));
   }
   fs::remove(pid_file);
@@ -95,7 +80,8 @@ int RunLogged(const std::string& program, const std::vector<std::string>& argume
     _exit(127);
   }
   try {
-    WriteFileAtomically(pid_file.string(), std::to_string(pid) + " " + ProcessStart(pid) + "\n");
+    WriteFileAtomically(pid_file.string(),
+                        std::to_string(pid) + " " + ProcessStartTicks(pid) + "\n");
   } catch (const std::exception&) {
     // Only the resume check needs it.
   }

@@ -466,8 +466,10 @@ std::string WritePng(int width, int height, int bit_depth, int color_type, bool 
   return bytes;
 }
 
-// A CMYK JPEG as Photoshop writes it (Adobe marker, inverted samples).
-std::string WriteCmykJpeg(const cv::Mat& cmyk) {
+// `pixels` (8-bit, 3 channels as BGR or 4 as CMYK) encoded by libjpeg: baseline, or progressive
+// (libjpeg's default progression, several scans). CMYK as Photoshop writes it (Adobe marker,
+// inverted samples).
+std::string LibjpegEncode(const cv::Mat& pixels, bool progressive) {
   jpeg_compress_struct info;
   jpeg_error_mgr error;
   info.err = jpeg_std_error(&error);
@@ -475,15 +477,16 @@ std::string WriteCmykJpeg(const cv::Mat& cmyk) {
   unsigned char* data = nullptr;
   unsigned long size = 0;
   jpeg_mem_dest(&info, &data, &size);
-  info.image_width = cmyk.cols;
-  info.image_height = cmyk.rows;
-  info.input_components = 4;
-  info.in_color_space = JCS_CMYK;
+  info.image_width = pixels.cols;
+  info.image_height = pixels.rows;
+  info.input_components = pixels.channels();
+  info.in_color_space = pixels.channels() == 4 ? JCS_CMYK : JCS_EXT_BGR;
   jpeg_set_defaults(&info);
   jpeg_set_quality(&info, 90, TRUE);
+  if (progressive) jpeg_simple_progression(&info);
   jpeg_start_compress(&info, TRUE);
   while (info.next_scanline < info.image_height) {
-    JSAMPROW row = const_cast<JSAMPROW>(cmyk.ptr<uchar>(static_cast<int>(info.next_scanline)));
+    JSAMPROW row = const_cast<JSAMPROW>(pixels.ptr<uchar>(static_cast<int>(info.next_scanline)));
     jpeg_write_scanlines(&info, &row, 1);
   }
   jpeg_finish_compress(&info);
@@ -531,7 +534,7 @@ TEST(DecodeImageBgr, EqualsOpenCvOnRealPhotosAtEveryScale) {
   }
   cv::Mat cmyk(29, 41, CV_8UC4);
   cv::randu(cmyk, 0, 256);
-  const std::string cmyk_jpeg = WriteCmykJpeg(cmyk);
+  const std::string cmyk_jpeg = LibjpegEncode(cmyk, /*progressive=*/false);
   const DecodedImage from_cmyk = DecodeImageBgr(cmyk_jpeg);
   ASSERT_TRUE(from_cmyk.error.empty()) << from_cmyk.error;
   EXPECT_EQ(MaxDifference(from_cmyk.bgr, OpenCvDecode(cmyk_jpeg, cv::IMREAD_COLOR)), 0) << "CMYK";
@@ -649,33 +652,11 @@ TEST(DecodeImageGrey, EqualsOpenCvGreyscaleOnRealPhotosAndPngKinds) {
   EXPECT_NE(damaged.error.find("truncated"), std::string::npos) << damaged.error;
 }
 
-// A progressive JPEG of noise (libjpeg's default progression: several scans).
+// A progressive JPEG of noise.
 std::string ProgressiveJpeg(int width, int height) {
   cv::Mat image(height, width, CV_8UC3);
   cv::randu(image, 0, 256);
-  jpeg_compress_struct info;
-  jpeg_error_mgr error;
-  info.err = jpeg_std_error(&error);
-  jpeg_create_compress(&info);
-  unsigned char* data = nullptr;
-  unsigned long size = 0;
-  jpeg_mem_dest(&info, &data, &size);
-  info.image_width = width;
-  info.image_height = height;
-  info.input_components = 3;
-  info.in_color_space = JCS_EXT_BGR;
-  jpeg_set_defaults(&info);
-  jpeg_simple_progression(&info);
-  jpeg_start_compress(&info, TRUE);
-  while (info.next_scanline < info.image_height) {
-    JSAMPROW row = image.ptr<uchar>(static_cast<int>(info.next_scanline));
-    jpeg_write_scanlines(&info, &row, 1);
-  }
-  jpeg_finish_compress(&info);
-  jpeg_destroy_compress(&info);
-  std::string bytes(reinterpret_cast<char*>(data), size);
-  std::free(data);
-  return bytes;
+  return LibjpegEncode(image, /*progressive=*/true);
 }
 
 // Offsets of a JPEG's markers of one kind (0xDA: start of scan, 0xC2: progressive frame).

@@ -194,8 +194,6 @@ TEST(Catalogue, CropPathsAreRelativeSoTheCatalogueCanMove) {
             "crops/x_1.jpg");
 }
 
-// An image that sees nothing (a frame facing no mesh, a camera inside a ball) is stored as an empty
-// set, not refused by the NOT NULL column, and reads back empty beside its neighbours.
 // Every reader of an image's params checks them against its camera model: a tampered row is an
 // error naming the catalogue, the image and the counts (the pair-graph export crashed on [] and
 // read past the buffer on two values). Imported crops' images (UNKNOWN) hold none.
@@ -247,6 +245,8 @@ TEST(Catalogue, EmptyFileIsNotAnExistingCatalogue) {
   EXPECT_EQ(created.SchemaVersion(), Catalogue::kSchemaVersion);
 }
 
+// An image that sees nothing (a frame facing no mesh, a camera inside a ball) is stored as an empty
+// set, not refused by the NOT NULL column, and reads back empty beside its neighbours.
 TEST(Catalogue, EmptyVisibleSetIsStored) {
   test::TempDir dir;
   Catalogue catalogue(dir.File("c.sqlite"));

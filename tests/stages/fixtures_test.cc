@@ -373,7 +373,6 @@ TEST(FixtureWorkflows, BenchmarkTestScenesAreNeverMined) {
   EXPECT_NE(html.find("<b>in the catalogue</b>"), std::string::npos);
 }
 
-// Every binary answers --version with its name and xvc's version, and exits 0.
 // xvc-import-crops tells an image that is not there from one that is there but unreadable.
 TEST(FixtureWorkflows, ImportCropsTellsMissingFromUnreadableImages) {
   test::TempDir dir;
@@ -391,6 +390,7 @@ TEST(FixtureWorkflows, ImportCropsTellsMissingFromUnreadableImages) {
       << r.output;
 }
 
+// Every binary answers --version with its name and xvc's version, and exits 0.
 TEST(FixtureWorkflows, EveryBinaryPrintsItsVersion) {
   int checked = 0;
   for (const auto& entry : fs::directory_iterator(test::BinDir())) {

@@ -11,7 +11,6 @@
 #include <chrono>
 #include <filesystem>
 #include <map>
-#include <sstream>
 #include <thread>
 
 #include "geometry/colmap.h"
@@ -424,26 +423,6 @@ TEST(Sfm, ThinModelsAreRejectedAndAMissedTargetShareIsSaid) {
       << r.output;
 }
 
-// Field 22 of /proc/<pid>/stat ("" for no process, or a zombie).
-std::string StartTicks(long pid) {
-  const std::string path = "/proc/" + std::to_string(pid) + "/stat";
-  if (!fs::exists(path)) return "";
-  std::string stat;
-  try {
-    stat = ReadFileToString(path);
-  } catch (const std::exception&) {
-    return "";
-  }
-  const size_t close = stat.rfind(')');
-  std::istringstream fields(stat.substr(close + 2));
-  std::string field, state;
-  fields >> state;
-  if (state == "Z" || state == "X") return "";
-  for (int k = 4; k <= 22 && fields >> field; ++k)
-    if (k == 22) return field;
-  return "";
-}
-
 // kill -9 of xvc-sfm takes COLMAP with it; a COLMAP left over from an interrupted run (its pid
 // file says which) is stopped before a rerun starts, which then completes.
 TEST(Sfm, KilledRunLeavesNoColmapRunningAndARerunStopsALeftover) {
@@ -470,16 +449,16 @@ TEST(Sfm, KilledRunLeavesNoColmapRunningAndARerunStopsALeftover) {
   bool gone = false;
   for (int k = 0; k < 100 && !gone; ++k) {
     std::this_thread::sleep_for(std::chrono::milliseconds(50));
-    gone = StartTicks(colmap_pid).empty();
+    gone = ProcessStartTicks(colmap_pid).empty();
   }
   EXPECT_TRUE(gone) << "COLMAP (pid " << colmap_pid << ") outlived the killed xvc-sfm";
 
   // A leftover that did survive (simulated: a process named in the pid file).
   test::RunCommand("sleep 60 > /dev/null 2>&1 & echo $! > '" + dir.File("leftover.pid") + "'");
   const long leftover = std::atol(ReadFileToString(dir.File("leftover.pid")).c_str());
-  ASSERT_FALSE(StartTicks(leftover).empty());
+  ASSERT_FALSE(ProcessStartTicks(leftover).empty());
   test::WriteText(dir.File("root/0001/.xvc-sfm/colmap.pid"),
-                  std::to_string(leftover) + " " + StartTicks(leftover) + "\n");
+                  std::to_string(leftover) + " " + ProcessStartTicks(leftover) + "\n");
   const std::string quick = FakeColmap(dir, "colmap", "cp -r $M/full $out/0");
   const test::CommandResult r =
       test::RunCommand("'" + test::BinDir() + "/xvc-sfm'" + args + "'" + quick + "' 2>&1");
@@ -488,7 +467,7 @@ TEST(Sfm, KilledRunLeavesNoColmapRunningAndARerunStopsALeftover) {
                           ") of an interrupted run is still running; stopping it"),
             std::string::npos)
       << r.output;
-  EXPECT_TRUE(StartTicks(leftover).empty());
+  EXPECT_TRUE(ProcessStartTicks(leftover).empty());
   EXPECT_FALSE(fs::exists(dir.File("root/0001/.xvc-sfm/colmap.pid")));
 }
 
