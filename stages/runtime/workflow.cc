@@ -213,8 +213,7 @@ Workflow ReadWorkflow(const std::string& path, const std::string& bin_dir) {
     // Names become file names (markers, logs) and job names on the engines: a safe set only.
     if (!IsSafeStepName(step.stage))
       throw DataError(path, LineLocation(YamlLine(node["stage"])),
-                      "key 'stage': '" + step.stage +
-                          "' is not a stage name (lower-case letters, digits and '-')");
+                      "key 'stage': '" + step.stage + "' is not a stage name");
     if (!IsSafeStepName(step.name))
       throw DataError(path, LineLocation(YamlLine(node["name"] ? node["name"] : node)),
                       "key 'name': step name '" + step.name +
