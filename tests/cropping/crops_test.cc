@@ -11,7 +11,9 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <cstring>
 #include <filesystem>
+#include <fstream>
 #include <functional>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
@@ -669,14 +671,35 @@ std::vector<size_t> MarkerOffsets(const std::string& jpeg, unsigned char marker)
   return at;
 }
 
-// Peak resident memory (MB) of `work` run in a child process, and whether it returned true there.
+// A field of /proc/self/status in MB (VmRSS: resident now; VmHWM: its peak).
+double StatusMegabytes(const char* field) {
+  std::ifstream status("/proc/self/status");
+  for (std::string line; std::getline(status, line);)
+    if (line.rfind(field, 0) == 0) return std::atof(line.c_str() + std::strlen(field)) / 1024.0;
+  return 0;
+}
+
+// What `work` adds to the peak resident memory (MB), run in a child process (whose peak starts at
+// the memory it shares with this one: under AddressSanitizer several hundred MB), and whether it
+// returned true there.
 std::pair<double, bool> PeakMegabytesOf(const std::function<bool()>& work) {
+  int fds[2];
+  if (pipe(fds) != 0) return {-1, false};
   const pid_t pid = fork();
-  if (pid == 0) _exit(work() ? 0 : 1);
+  if (pid == 0) {
+    const double before = StatusMegabytes("VmRSS:");
+    const bool ok = work();
+    const double added = StatusMegabytes("VmHWM:") - before;
+    if (write(fds[1], &added, sizeof added) != sizeof added) _exit(2);
+    _exit(ok ? 0 : 1);
+  }
+  close(fds[1]);
+  double added = -1;
+  if (read(fds[0], &added, sizeof added) != sizeof added) added = -1;
+  close(fds[0]);
   int status = 0;
-  struct rusage usage {};
-  wait4(pid, &status, 0, &usage);
-  return {usage.ru_maxrss / 1024.0, WIFEXITED(status) && WEXITSTATUS(status) == 0};
+  waitpid(pid, &status, 0);
+  return {added, WIFEXITED(status) && WEXITSTATUS(status) == 0};
 }
 
 // Decompression bombs and other hostile files are refused from their headers, in bounded memory
@@ -704,6 +727,7 @@ TEST(DecodeLimits, HostileImagesAreRefusedFromTheirHeadersInBoundedMemory) {
     return decoded.bgr.empty() && decoded.error.find("12000x12000") != std::string::npos;
   });
   EXPECT_TRUE(bomb_refused);
+  EXPECT_GE(bomb_mb, 0) << "measured";
   EXPECT_LT(bomb_mb, 400) << "peak memory decoding the bomb";
   test::WriteText(dir.File("bomb.jpg"), bomb);
   try {
@@ -766,6 +790,7 @@ TEST(DecodeLimits, HostileImagesAreRefusedFromTheirHeadersInBoundedMemory) {
     return decoded.bgr.empty() && decoded.error.find("20000x20000") != std::string::npos;
   });
   EXPECT_TRUE(png_refused);
+  EXPECT_GE(png_mb, 0);
   EXPECT_LT(png_mb, 400);
   test::WriteText(dir.File("bomb.png"), png);
   EXPECT_THROW(ReadImageHeader(dir.File("bomb.png")), DataError);
@@ -785,12 +810,13 @@ TEST(DecodeLimits, HostileImagesAreRefusedFromTheirHeadersInBoundedMemory) {
     return false;
   });
   EXPECT_TRUE(sparse_refused);
+  EXPECT_GE(sparse_mb, 0);
   EXPECT_LT(sparse_mb, 400);
   std::printf(
-      "[figures] hostile images: progressive bomb (%zu bytes declaring 12000x12000) refused at a "
-      "peak of %.0f MB; %zu-byte JPEG of 5001 scans stopped in %.3f s; 20000x20000 PNG header "
-      "refused at %.0f MB; sparse 1.5 GB file refused at %.0f MB (peak resident memory of each "
-      "decode, in its own process)\n",
+      "[figures] hostile images: progressive bomb (%zu bytes declaring 12000x12000) refused adding "
+      "%.0f MB; %zu-byte JPEG of 5001 scans stopped in %.3f s; 20000x20000 PNG header refused "
+      "adding %.0f MB; sparse 1.5 GB file refused adding %.0f MB (to the peak resident memory, "
+      "each decode in its own process)\n",
       bomb.size(), bomb_mb, repeated.size(), scans_s, png_mb, sparse_mb);
   EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(), 20);
 }
