@@ -70,7 +70,7 @@ xvc_require(GTest_FOUND "GoogleTest" libgtest-dev)
 find_program(XVC_COLMAP_EXECUTABLE colmap)
 xvc_require(XVC_COLMAP_EXECUTABLE "The colmap program" colmap)
 
-# ---- Libraries, in layer order: geometry -> pairing -> cropping -> stages/runtime; training beside ----
+# ---- Libraries, in layer order: geometry -> pairing -> cropping -> stages/*; training beside ----
 add_subdirectory(geometry)
 add_subdirectory(pairing)
 add_subdirectory(cropping)

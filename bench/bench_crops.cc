@@ -14,7 +14,7 @@
 #include "cropping/extract.h"
 #include "geometry/file_util.h"
 #include "geometry/mesh.h"
-#include "stages/runtime/catalogue.h"
+#include "stages/catalogue/catalogue.h"
 
 using namespace xvc;
 namespace fs = std::filesystem;

@@ -11,8 +11,8 @@
 #include <algorithm>
 #include <cstdio>
 
-#include "stages/runtime/catalogue.h"
-#include "stages/runtime/crops_stage.h"
+#include "stages/catalogue/catalogue.h"
+#include "stages/mining/crops_stage.h"
 
 using namespace xvc;
 

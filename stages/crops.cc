@@ -1,8 +1,8 @@
 // xvc-crops: crop pairs for every selected pair (CroCo v2 Sec. 3.1, "Crop generation per pair").
 #include <spdlog/spdlog.h>
 
-#include "stages/runtime/crops_stage.h"
-#include "stages/runtime/json_text.h"
+#include "stages/catalogue/json_text.h"
+#include "stages/mining/crops_stage.h"
 
 int main(int argc, char** argv) {
   using namespace xvc;

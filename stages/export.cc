@@ -2,9 +2,9 @@
 // family's precomputed-pair files, or the covisibility graph with N-view tuples (.npz).
 #include <spdlog/spdlog.h>
 
-#include "stages/runtime/crops_release_stage.h"
-#include "stages/runtime/pair_exports.h"
-#include "stages/runtime/stage.h"
+#include "stages/exports/crops_release_stage.h"
+#include "stages/exports/pair_exports.h"
+#include "stages/framework/stage.h"
 
 int main(int argc, char** argv) {
   using namespace xvc;

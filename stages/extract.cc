@@ -2,8 +2,8 @@
 // compares the files with the catalogue.
 #include <spdlog/spdlog.h>
 
-#include "stages/runtime/extract_stage.h"
-#include "stages/runtime/json_text.h"
+#include "stages/catalogue/json_text.h"
+#include "stages/mining/extract_stage.h"
 
 int main(int argc, char** argv) {
   using namespace xvc;

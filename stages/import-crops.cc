@@ -1,8 +1,8 @@
 // xvc-import-crops: naver/croco's crops_release.txt into the catalogue, ready for xvc-extract.
 #include <spdlog/spdlog.h>
 
-#include "stages/runtime/crops_release_stage.h"
-#include "stages/runtime/stage.h"
+#include "stages/exports/crops_release_stage.h"
+#include "stages/framework/stage.h"
 
 int main(int argc, char** argv) {
   using namespace xvc;

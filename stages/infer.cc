@@ -2,7 +2,7 @@
 // Python's torch.load reads and a completion figure, for number-for-number comparisons.
 #include <spdlog/spdlog.h>
 
-#include "stages/runtime/stage.h"
+#include "stages/framework/stage.h"
 #include "training/torch_runtime.h"
 #include "training/trainer.h"
 

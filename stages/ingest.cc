@@ -1,8 +1,8 @@
 // xvc-ingest: reads datasets in their on-disk format into the catalogue (datasets, scenes, images).
 #include <spdlog/spdlog.h>
 
-#include "stages/runtime/json_text.h"
-#include "stages/runtime/stages.h"
+#include "stages/catalogue/json_text.h"
+#include "stages/mining/stages.h"
 
 int main(int argc, char** argv) {
   using namespace xvc;

@@ -1,9 +1,9 @@
 // xvc-merge: combines shard catalogues into one, without duplicates.
-#include "stages/runtime/merge.h"
+#include "stages/catalogue/merge.h"
 
 #include <spdlog/spdlog.h>
 
-#include "stages/runtime/stage.h"
+#include "stages/framework/stage.h"
 
 int main(int argc, char** argv) {
   using namespace xvc;

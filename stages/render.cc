@@ -2,8 +2,8 @@
 // truth.
 #include <spdlog/spdlog.h>
 
-#include "stages/runtime/json_text.h"
-#include "stages/runtime/render_stage.h"
+#include "stages/catalogue/json_text.h"
+#include "stages/mining/render_stage.h"
 
 int main(int argc, char** argv) {
   using namespace xvc;

@@ -1,11 +1,11 @@
 // xvc-report: statistics of a catalogue as an HTML page with plots and the same figures as JSON.
-#include "stages/runtime/report.h"
+#include "stages/report/report.h"
 
 #include <spdlog/spdlog.h>
 
 #include <filesystem>
 
-#include "stages/runtime/stage.h"
+#include "stages/framework/stage.h"
 
 int main(int argc, char** argv) {
   using namespace xvc;

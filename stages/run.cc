@@ -6,9 +6,9 @@
 #include <cstdio>
 #include <filesystem>
 
-#include "stages/runtime/json_text.h"
-#include "stages/runtime/stage.h"
-#include "stages/runtime/workflow.h"
+#include "stages/catalogue/json_text.h"
+#include "stages/framework/stage.h"
+#include "stages/workflow/workflow.h"
 
 int main(int argc, char** argv) {
   using namespace xvc;

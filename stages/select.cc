@@ -1,8 +1,8 @@
 // xvc-select: CroCo v2's greedy diverse pair selection per scene (writes pairs.selected).
 #include <spdlog/spdlog.h>
 
-#include "stages/runtime/json_text.h"
-#include "stages/runtime/stages.h"
+#include "stages/catalogue/json_text.h"
+#include "stages/mining/stages.h"
 
 int main(int argc, char** argv) {
   using namespace xvc;

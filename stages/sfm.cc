@@ -2,8 +2,8 @@
 // the MegaDepth path mines pairs from any photo collection.
 #include <spdlog/spdlog.h>
 
-#include "stages/runtime/sfm_stage.h"
-#include "stages/runtime/stage.h"
+#include "stages/framework/stage.h"
+#include "stages/mining/sfm_stage.h"
 
 int main(int argc, char** argv) {
   using namespace xvc;

@@ -2,7 +2,7 @@
 // folders); resumable, exports a state dict Python's torch.load reads.
 #include <spdlog/spdlog.h>
 
-#include "stages/runtime/stage.h"
+#include "stages/framework/stage.h"
 #include "training/torch_runtime.h"
 #include "training/trainer.h"
 

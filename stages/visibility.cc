@@ -2,8 +2,8 @@
 // ARKitScenes).
 #include <spdlog/spdlog.h>
 
-#include "stages/runtime/json_text.h"
-#include "stages/runtime/stages.h"
+#include "stages/catalogue/json_text.h"
+#include "stages/mining/stages.h"
 
 int main(int argc, char** argv) {
   using namespace xvc;

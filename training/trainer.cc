@@ -21,7 +21,7 @@
 
 #include "geometry/error.h"
 #include "geometry/file_util.h"
-#include "stages/runtime/catalogue.h"
+#include "stages/catalogue/catalogue.h"
 #include "training/torch_runtime.h"
 
 namespace xvc::croco {

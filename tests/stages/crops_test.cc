@@ -16,7 +16,7 @@
 
 #include "cropping/extract.h"
 #include "geometry/file_util.h"
-#include "stages/runtime/catalogue.h"
+#include "stages/catalogue/catalogue.h"
 #include "tests/stages/pipeline_util.h"
 #include "tests/test_util.h"
 

@@ -9,8 +9,8 @@
 #include <cstdio>
 #include <filesystem>
 
-#include "stages/runtime/catalogue.h"
-#include "stages/runtime/pair_exports.h"
+#include "stages/catalogue/catalogue.h"
+#include "stages/exports/pair_exports.h"
 #include "tests/stages/pipeline_util.h"
 #include "tests/test_util.h"
 

@@ -19,9 +19,9 @@
 #include "geometry/file_util.h"
 #include "geometry/pose.h"
 #include "pairing/overlap.h"
-#include "stages/runtime/catalogue.h"
-#include "stages/runtime/crops_stage.h"
-#include "stages/runtime/version.h"
+#include "stages/catalogue/catalogue.h"
+#include "stages/catalogue/version.h"
+#include "stages/mining/crops_stage.h"
 #include "tests/stages/pipeline_util.h"
 #include "tests/test_util.h"
 

@@ -17,8 +17,8 @@
 #include "geometry/colmap.h"
 #include "geometry/file_util.h"
 #include "pairing/overlap.h"
-#include "stages/runtime/catalogue.h"
-#include "stages/runtime/workflow.h"
+#include "stages/catalogue/catalogue.h"
+#include "stages/workflow/workflow.h"
 #include "tests/stages/pipeline_util.h"
 #include "tests/test_util.h"
 

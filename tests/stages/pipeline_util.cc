@@ -10,7 +10,7 @@
 #include <sstream>
 #include <stdexcept>
 
-#include "stages/runtime/catalogue.h"
+#include "stages/catalogue/catalogue.h"
 #include "tests/test_util.h"
 
 namespace xvc::test {

@@ -17,9 +17,9 @@
 #include "cropping/correspondence.h"
 #include "cropping/extract.h"
 #include "cropping/tracks.h"
-#include "stages/runtime/catalogue.h"
-#include "stages/runtime/crops_stage.h"
-#include "stages/runtime/scene_tracks.h"
+#include "stages/catalogue/catalogue.h"
+#include "stages/mining/crops_stage.h"
+#include "stages/mining/scene_tracks.h"
 #include "tests/stages/pipeline_util.h"
 #include "tests/test_util.h"
 

@@ -8,7 +8,7 @@
 #include <nlohmann/json.hpp>
 
 #include "geometry/file_util.h"
-#include "stages/runtime/sqlite.h"
+#include "stages/catalogue/sqlite.h"
 #include "tests/stages/pipeline_util.h"
 #include "tests/test_util.h"
 

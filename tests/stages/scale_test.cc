@@ -14,8 +14,8 @@
 #include <regex>
 
 #include "geometry/file_util.h"
-#include "stages/runtime/stage.h"
-#include "stages/runtime/workflow.h"
+#include "stages/framework/stage.h"
+#include "stages/workflow/workflow.h"
 #include "tests/stages/pipeline_util.h"
 #include "tests/test_util.h"
 

@@ -15,8 +15,8 @@
 
 #include "geometry/colmap.h"
 #include "geometry/file_util.h"
-#include "stages/runtime/catalogue.h"
-#include "stages/runtime/sqlite.h"
+#include "stages/catalogue/catalogue.h"
+#include "stages/catalogue/sqlite.h"
 #include "tests/stages/pipeline_util.h"
 #include "tests/test_util.h"
 

@@ -9,7 +9,7 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include "geometry/error.h"
-#include "stages/runtime/catalogue.h"
+#include "stages/catalogue/catalogue.h"
 #include "tests/stages/pipeline_util.h"
 #include "tests/test_util.h"
 

@@ -1,0 +1,13 @@
+xvc_add_library(NAME mining
+  SRCS
+    crops_stage.cc
+    extract_stage.cc
+    ingest_stage.cc
+    pairs_stages.cc
+    render_stage.cc
+    scene_tracks.cc
+    sfm_ingest.cc
+    sfm_stage.cc
+    visibility_stage.cc
+  DEPS xvc::framework xvc::manifest xvc::geometry xvc::pairing xvc::cropping TBB::tbb)
+target_compile_definitions(xvc_mining PRIVATE XVC_COLMAP_PROGRAM="${XVC_COLMAP_EXECUTABLE}")

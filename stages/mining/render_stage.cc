@@ -1,0 +1,205 @@
+#include "stages/mining/render_stage.h"
+
+#include <spdlog/spdlog.h>
+
+#include <chrono>
+#include <cmath>
+#include <filesystem>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "geometry/arkitscenes.h"
+#include "geometry/embree_scene.h"
+#include "geometry/file_util.h"
+#include "geometry/render.h"
+#include "stages/catalogue/json_text.h"
+
+namespace xvc {
+namespace fs = std::filesystem;
+namespace {
+
+void WriteImage(const fs::path& path, const cv::Mat& image) {
+  std::vector<uchar> bytes;
+  if (!cv::imencode(".png", image, bytes))
+    throw std::runtime_error(path.string() + ": PNG encoding failed");
+  WriteFileAtomically(path.string(), std::string(bytes.begin(), bytes.end()));
+}
+
+cv::Mat DepthToMillimetres(const cv::Mat& depth_m) {
+  cv::Mat mm(depth_m.size(), CV_16U);
+  for (int y = 0; y < depth_m.rows; ++y)
+    for (int x = 0; x < depth_m.cols; ++x)
+      mm.at<uint16_t>(y, x) = static_cast<uint16_t>(
+          std::clamp(std::lround(depth_m.at<float>(y, x) * 1000.0f), 0L, 65535L));
+  return mm;
+}
+
+}  // namespace
+
+std::string RenderStageOptions::Check() const {
+  if (root.empty()) return "--root is required";
+  if (scenes.empty()) return "--scenes needs at least one video id";
+  for (const auto& s : scenes)
+    if (s.empty() || s.find('/') != std::string::npos || s.find('_') != std::string::npos)
+      return "--scenes: video id '" + s + "' must be non-empty without '/' or '_'";
+  if (frames < 2) return "--frames must be >= 2, got " + std::to_string(frames);
+  if (!(fps > 0 && fps <= 120)) return "--fps must be in (0, 120], got " + std::to_string(fps);
+  if (width < 16 || height < 16) return "--width and --height must be >= 16";
+  if (!(focal_share > 0.1 && focal_share < 10)) return "--focal-share must be in (0.1, 10)";
+  if (threads < 0) return "--threads must be >= 0";
+  return RoomOptionsFor(*this, scenes.front()).Check();
+}
+
+nlohmann::json RenderStageOptions::ToJson() const {
+  return {{"root", root},
+          {"scenes", scenes},
+          {"mesh", mesh},
+          {"frames", frames},
+          {"fps", fps},
+          {"width", width},
+          {"height", height},
+          {"focal_share", focal_share},
+          {"lowres", lowres},
+          {"cell_m", cell_m},
+          {"texture_scale", texture_scale},
+          {"boxes", boxes},
+          {"dividing_wall", dividing_wall},
+          {"seed", seed}};
+}
+
+SyntheticRoomOptions RoomOptionsFor(const RenderStageOptions& options,
+                                    const std::string& video_id) {
+  const uint64_t h = Fnv1a64(video_id + "#" + std::to_string(options.seed));
+  SyntheticRoomOptions room;
+  room.width_m = 5.0 + 2.0 * ((h & 0xFF) / 255.0);
+  room.depth_m = 4.0 + 2.0 * (((h >> 8) & 0xFF) / 255.0);
+  room.height_m = 2.6 + 0.4 * (((h >> 16) & 0xFF) / 255.0);
+  room.num_boxes = options.boxes;
+  room.cell_m = options.cell_m;
+  room.texture_scale = options.texture_scale;
+  room.dividing_wall = options.dividing_wall;
+  room.seed = h;
+  return room;
+}
+
+CameraPathOptions PathOptionsFor(const RenderStageOptions& options, const std::string& video_id) {
+  CameraPathOptions path;
+  path.duration_s = options.frames / options.fps;
+  path.seed = Fnv1a64(video_id + "#path#" + std::to_string(options.seed));
+  return path;
+}
+
+double FirstTimestampFor(const std::string& video_id) {
+  return 1000.0 + static_cast<double>(Fnv1a64(video_id) % 1000) + 0.137;
+}
+
+StageSummary RunRender(const RenderStageOptions& options) {
+  StageSummary summary;
+  summary.units = static_cast<int>(options.scenes.size());
+  const auto start = std::chrono::steady_clock::now();
+  const std::string config_hash = HashHex(JsonText(options.ToJson()));
+  for (const std::string& video_id : options.scenes) {
+    const fs::path dir = fs::path(options.root) / video_id;
+    const fs::path marker = dir / ".xvc-render.json";
+    if (!options.force && fs::exists(marker)) {
+      try {
+        if (nlohmann::json::parse(ReadFileToString(marker.string())).value("config_hash", "") ==
+            config_hash) {
+          ++summary.skipped;
+          continue;
+        }
+      } catch (const std::exception&) {
+        // A corrupt marker: render again.
+      }
+    }
+    try {
+      SyntheticScene room;
+      std::unique_ptr<TriangleMesh> loaded;
+      if (options.mesh.empty()) {
+        room = MakeSyntheticRoom(RoomOptionsFor(options, video_id));
+      } else {
+        room.mesh = ReadPly(options.mesh);
+        Eigen::AlignedBox3d box;
+        for (const auto& v : room.mesh.vertices_in_world) box.extend(v.cast<double>());
+        room.room = box;
+        room.light_in_world =
+            box.center().cast<float>() + Eigen::Vector3f(0, 0, 0.4f * box.sizes().z());
+      }
+      const SurfaceShader shader =
+          options.mesh.empty() ? room.Shader() : VertexColorShader(room.mesh);
+      const EmbreeScene scene(room.mesh);
+      const CameraPathOptions path = PathOptionsFor(options, video_id);
+      const double t0 = FirstTimestampFor(video_id);
+      RenderOptions render_options;
+      render_options.light_in_world = room.light_in_world;
+      render_options.num_threads = options.threads;
+
+      fs::create_directories(dir);
+      WritePly((dir / (video_id + "_3dod_mesh.ply")).string(), room.mesh);
+      // The traj at 3x the frame rate, from before the first to after the last frame: the reader
+      // interpolates.
+      std::string traj;
+      // Rows are offset from the frames by 12.3 ms and run one step past both ends.
+      const double traj_step = 1.0 / (3.0 * options.fps);
+      const int traj_rows = 3 * (options.frames - 1) + 3;
+      for (int k = -1; k <= traj_rows; ++k) {
+        const double t = t0 + 0.0123 + k * traj_step;
+        traj += FormatTrajRow({t, CameraPoseAt(room, path, t - t0)}) + "\n";
+      }
+      WriteFileAtomically((dir / "lowres_wide.traj").string(), traj);
+
+      PinholeCamera vga;
+      vga.width = options.width;
+      vga.height = options.height;
+      vga.fx = vga.fy = options.focal_share * options.width;
+      vga.cx = options.width / 2.0;
+      vga.cy = options.height / 2.0;
+      PinholeCamera lowres = vga;
+      const double scale = 256.0 / options.width;
+      lowres.width = 256;
+      lowres.height = static_cast<int>(std::lround(options.height * scale));
+      lowres.fx *= scale;
+      lowres.fy *= scale;
+      lowres.cx *= scale;
+      lowres.cy *= scale;
+
+      Progress progress("render " + video_id + " frames", options.frames, options.progress);
+      for (int i = 0; i < options.frames; ++i) {
+        const double t = std::round((t0 + i / options.fps) * 1000.0) / 1000.0;
+        const Rigid3d pose = CameraPoseAt(room, path, t - t0);
+        const std::string stem = ArkitFrameStem(video_id, t);
+        // Every fifth .pincam is named one millisecond late, as happens in the real data.
+        const std::string pincam_stem = ArkitFrameStem(video_id, i % 5 == 3 ? t + 0.001 : t);
+        const RenderedFrame frame = RenderFrame(scene, shader, vga, pose, render_options);
+        WriteImage(dir / "vga_wide" / (stem + ".png"), frame.bgr);
+        WriteFileAtomically((dir / "vga_wide_intrinsics" / (pincam_stem + ".pincam")).string(),
+                            FormatPincam(vga));
+        if (options.lowres) {
+          const RenderedFrame small = RenderFrame(scene, shader, lowres, pose, render_options);
+          WriteImage(dir / "lowres_wide" / (stem + ".png"), small.bgr);
+          WriteImage(dir / "lowres_depth" / (stem + ".png"), DepthToMillimetres(small.depth_m));
+          WriteFileAtomically((dir / "lowres_wide_intrinsics" / (pincam_stem + ".pincam")).string(),
+                              FormatPincam(lowres));
+        }
+        progress.Tick();
+      }
+      progress.Finish();
+      nlohmann::json done = options.ToJson();
+      done["config_hash"] = config_hash;
+      done["vertices"] = room.mesh.NumVertices();
+      done["faces"] = room.mesh.NumFaces();
+      WriteFileAtomically(marker.string(), JsonText(done, 2));
+      SPDLOG_INFO("{}: {} frames, mesh of {} vertices / {} faces", video_id, options.frames,
+                  room.mesh.NumVertices(), room.mesh.NumFaces());
+      ++summary.done;
+    } catch (const std::exception& error) {
+      SPDLOG_ERROR("{}: failed: {}", video_id, error.what());
+      ++summary.failed;
+      ++summary.failure_reasons[error.what()];
+    }
+  }
+  summary.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  return summary;
+}
+
+}  // namespace xvc

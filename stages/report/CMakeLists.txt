@@ -1,0 +1,4 @@
+xvc_add_library(NAME report
+  SRCS
+    report.cc
+  DEPS xvc::framework xvc::manifest)

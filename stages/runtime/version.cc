@@ -1,7 +1,0 @@
-#include "stages/runtime/version.h"
-
-namespace xvc {
-
-const char* XvcVersion() { return XVC_VERSION; }
-
-}  // namespace xvc

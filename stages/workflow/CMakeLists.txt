@@ -1,0 +1,4 @@
+xvc_add_library(NAME workflow
+  SRCS
+    workflow.cc
+  DEPS xvc::framework xvc::manifest yaml-cpp)
