@@ -16,6 +16,7 @@
 #include <cstdio>
 #include <memory>
 
+#include "stages/catalogue/catalogue.h"
 #include "training/cpu_kernels.h"
 #include "training/croco_model.h"
 #include "training/torch_runtime.h"
@@ -230,6 +231,13 @@ int main(int argc, char** argv) {
   if (!catalogue.empty()) {
     DataOptions data;
     data.catalogue = catalogue;
+    data.catalogue_reader = [](const std::string& path, double min_quality) {
+      Catalogue opened(path, Catalogue::OpenMode::kExisting);
+      std::vector<PairSample> pairs;
+      for (ExtractedCropPair& p : opened.ExtractedCropPairs(min_quality))
+        pairs.push_back({std::move(p.path1), std::move(p.path2), std::move(p.dataset)});
+      return pairs;
+    };
     const auto pairs = CollectPairs(data);
     std::printf("data loader alone on %zu pairs: %.1f images/s with 2 workers\n", pairs.size(),
                 MeasureLoaderImagesPerSecond(pairs, data, 16, 20, 2));

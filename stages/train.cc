@@ -2,9 +2,23 @@
 // folders); resumable, exports a state dict Python's torch.load reads.
 #include <spdlog/spdlog.h>
 
+#include "stages/catalogue/catalogue.h"
 #include "stages/framework/stage.h"
 #include "training/torch_runtime.h"
 #include "training/trainer.h"
+
+namespace {
+
+// What the trainer reads of a catalogue: the extracted crops of its selected pairs.
+std::vector<xvc::croco::PairSample> CataloguePairs(const std::string& path, double min_quality) {
+  xvc::Catalogue catalogue(path, xvc::Catalogue::OpenMode::kExisting);
+  std::vector<xvc::croco::PairSample> pairs;
+  for (xvc::ExtractedCropPair& p : catalogue.ExtractedCropPairs(min_quality))
+    pairs.push_back({std::move(p.path1), std::move(p.path2), std::move(p.dataset)});
+  return pairs;
+}
+
+}  // namespace
 
 int main(int argc, char** argv) {
   xvc::EnsureThreadWaitEnvironment(argv);  // first: it may re-execute the program
@@ -12,6 +26,7 @@ int main(int argc, char** argv) {
   CLI::App app("CroCo v2 pre-training (LibTorch) on extracted crop pairs; rerun to resume.",
                "train");
   croco::TrainOptions options;
+  options.data.catalogue_reader = CataloguePairs;
   std::string log_level = "info";
   std::vector<std::string> weights;
   app.add_option("--catalogue", options.data.catalogue, "Catalogue with extracted crops");

@@ -21,7 +21,6 @@
 
 #include "geometry/error.h"
 #include "geometry/file_util.h"
-#include "stages/catalogue/catalogue.h"
 #include "training/torch_runtime.h"
 
 namespace xvc::croco {
@@ -407,6 +406,7 @@ void WriteLossCurve(const std::vector<std::pair<int64_t, double>>& losses,
 std::string DataOptions::Check() const {
   std::ostringstream problem;
   if (catalogue.empty() && listings.empty()) problem << "give a catalogue or listing folders; ";
+  if (!catalogue.empty() && !catalogue_reader) problem << "a catalogue needs a catalogue reader; ";
   if (!(jitter >= 0 && jitter < 1)) problem << "jitter must be in [0, 1); ";
   for (const auto& [name, w] : weights)
     if (!(w > 0)) problem << "weight of dataset " << name << " must be > 0; ";
@@ -446,17 +446,9 @@ std::vector<PairSample> CollectPairs(const DataOptions& options) {
   if (!options.catalogue.empty()) {
     if (!fs::exists(options.catalogue))
       throw std::runtime_error(options.catalogue + ": catalogue does not exist");
-    Catalogue catalogue(options.catalogue);
-    Statement s = catalogue.db().Prepare(
-        "SELECT xvc_resolve(c.path1), xvc_resolve(c.path2), d.name FROM crops c JOIN pairs p USING "
-        "(pair_id) JOIN scenes sc "
-        "ON "
-        "sc.scene_id = p.scene_id JOIN datasets d ON d.dataset_id = sc.dataset_id WHERE c.path1 IS "
-        "NOT "
-        "NULL AND c.path2 IS NOT NULL AND p.selected = 1 AND c.quality >= ?1 ORDER BY c.path1");
-    s.Bind(1, options.min_quality);
-    while (s.Step()) {
-      PairSample p{s.ColumnText(0), s.ColumnText(1), s.ColumnText(2)};
+    if (!options.catalogue_reader)
+      throw std::invalid_argument(options.catalogue + ": no catalogue reader given");
+    for (PairSample& p : options.catalogue_reader(options.catalogue, options.min_quality)) {
       if (!options.datasets.empty() && std::find(options.datasets.begin(), options.datasets.end(),
                                                  p.dataset) == options.datasets.end())
         continue;

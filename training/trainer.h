@@ -9,6 +9,7 @@
 // its own slice of k, train on exactly the samples one process would; the checkpoint still records
 // the data position (samples consumed) and the step.
 
+#include <functional>
 #include <map>
 #include <string>
 #include <vector>
@@ -23,8 +24,15 @@ struct PairSample {
   std::string dataset;
 };
 
+// Reads the crop pairs of a catalogue whose crops have both files extracted and quality >=
+// min_quality, in a stable order; throws naming the catalogue when it cannot. Training knows no
+// catalogue: xvc-train gives the catalogue library's query (Catalogue::ExtractedCropPairs).
+using CatalogueReader =
+    std::function<std::vector<PairSample>(const std::string& catalogue, double min_quality)>;
+
 struct DataOptions {
-  std::string catalogue;                  // read crops with both files extracted ...
+  std::string catalogue;  // read crops with both files extracted (catalogue_reader) ...
+  CatalogueReader catalogue_reader;
   std::vector<std::string> listings;      // ... and/or naver/croco folders holding listing.txt
   std::vector<std::string> datasets;      // catalogue filter (all when empty)
   double min_quality = 0;                 // catalogue filter on crops.quality

@@ -792,6 +792,18 @@ void Catalogue::SetCropPaths(const std::vector<CropRecord>& crops) {
   }
 }
 
+std::vector<ExtractedCropPair> Catalogue::ExtractedCropPairs(double min_quality) {
+  Statement s = db_.Prepare(
+      "SELECT xvc_resolve(c.path1), xvc_resolve(c.path2), d.name FROM crops c JOIN pairs p USING "
+      "(pair_id) JOIN scenes sc ON sc.scene_id = p.scene_id JOIN datasets d ON d.dataset_id = "
+      "sc.dataset_id WHERE c.path1 IS NOT NULL AND c.path2 IS NOT NULL AND p.selected = 1 AND "
+      "c.quality >= ?1 ORDER BY c.path1");
+  s.Bind(1, min_quality);
+  std::vector<ExtractedCropPair> pairs;
+  while (s.Step()) pairs.push_back({s.ColumnText(0), s.ColumnText(1), s.ColumnText(2)});
+  return pairs;
+}
+
 void Catalogue::RecordWrittenFiles(const std::string& dataset, const std::string& scene,
                                    const std::vector<std::string>& paths) {
   Statement insert = db_.Prepare(

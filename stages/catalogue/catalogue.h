@@ -23,6 +23,9 @@
 
 namespace xvc {
 
+// The dataset kind of crops imported from a crops_release.txt (xvc-import-crops).
+inline constexpr const char* kImportedCropsKind = "crops-release";
+
 struct DatasetRecord {
   int64_t dataset_id = 0;
   std::string name;  // unique within a catalogue, e.g. "arkitscenes-demo"
@@ -101,6 +104,12 @@ struct CropRecord {
   std::optional<double> angle_deg;  // fitted in-plane rotation before the quarter turn
 };
 
+// A crop pair with both files extracted, as xvc-train reads it.
+struct ExtractedCropPair {
+  std::string path1, path2;  // the extracted JPEGs (absolute)
+  std::string dataset;       // the dataset's name
+};
+
 struct StageRunRecord {
   int64_t run_id = 0;
   std::string stage;
@@ -176,6 +185,10 @@ class Catalogue {
   std::vector<CropPairRecord> CropPairs(int64_t scene_id);
   // Sets path1 and path2 of these crops.
   void SetCropPaths(const std::vector<CropRecord>& crops);
+
+  // The crops of selected pairs with both files extracted and quality >= min_quality, ordered by
+  // their image-1 file.
+  std::vector<ExtractedCropPair> ExtractedCropPairs(double min_quality);
 
   // Files xvc wrote (absolute paths in and out), recorded before they are written, so that cleaning
   // up may remove what xvc wrote and nothing else. `dataset`/`scene` name the unit that wrote them.

@@ -1,5 +1,5 @@
 #pragma once
-// The stage runtime: what every xvc-<stage> binary shares.
+// The stage framework: what every xvc-<stage> binary shares.
 //
 // A stage works per work unit (a scene, named "<dataset>/<scene>"). For each unit it computes
 // outside any transaction, then writes the unit's results and its `stage_runs` row in one
@@ -28,9 +28,6 @@ namespace xvc {
 constexpr int kExitOk = 0;
 constexpr int kExitCouldNotRun = 2;
 constexpr int kExitUnitsFailed = 3;
-
-// The dataset kind of crops imported from a crops_release.txt (xvc-import-crops).
-inline constexpr const char* kImportedCropsKind = "crops-release";
 
 struct ShardSpec {
   int index = 0;  // 0-based

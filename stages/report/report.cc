@@ -18,7 +18,6 @@
 #include "geometry/image_check.h"
 #include "stages/catalogue/json_text.h"
 #include "stages/catalogue/version.h"
-#include "stages/framework/stage.h"
 #include "stages/manifest/benchmark_scenes.h"
 
 namespace xvc {
