@@ -8,10 +8,16 @@ xvc_add_test(NAME geometry/visibility_test SRCS geometry/visibility_test.cc DEPS
 xvc_add_test(NAME pairing/overlap_test SRCS pairing/overlap_test.cc DEPS xvc::pairing)
 xvc_add_test(NAME pairing/select_test SRCS pairing/select_test.cc DEPS xvc::pairing)
 xvc_add_test(NAME pairing/view_tuples_test SRCS pairing/view_tuples_test.cc DEPS xvc::pairing)
+# Every library includes only the layers below it (docs/architecture.md); the checker catches an upward include.
+add_test(NAME layout/layers COMMAND ${PROJECT_SOURCE_DIR}/scripts/check-layers ${PROJECT_SOURCE_DIR})
+add_test(NAME layout/layers_self_test COMMAND ${PROJECT_SOURCE_DIR}/scripts/check-layers --self-test)
+
 # The libraries' own tests mirror stages/<library>/.
-xvc_add_test(NAME stages/catalogue/catalogue_test SRCS stages/catalogue/catalogue_test.cc DEPS xvc::catalogue xvc::report)
-xvc_add_test(NAME stages/framework/stage_test SRCS stages/framework/stage_test.cc DEPS xvc::framework xvc::workflow)
+xvc_add_test(NAME stages/catalogue/catalogue_test SRCS stages/catalogue/catalogue_test.cc DEPS xvc::catalogue)
 xvc_add_test(NAME stages/manifest/manifest_test SRCS stages/manifest/manifest_test.cc DEPS xvc::manifest)
+xvc_add_test(NAME stages/framework/stage_test SRCS stages/framework/stage_test.cc DEPS xvc::framework)
+xvc_add_test(NAME stages/workflow/workflow_test SRCS stages/workflow/workflow_test.cc DEPS xvc::workflow)
+xvc_add_test(NAME stages/report/report_html_test SRCS stages/report/report_html_test.cc DEPS xvc::report)
 
 # The end-to-end tests run the stage binaries as a user would (tests/stages/pipeline_util.h).
 add_library(xvc_test_pipeline STATIC stages/pipeline_util.cc)

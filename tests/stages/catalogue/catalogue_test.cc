@@ -6,7 +6,6 @@
 
 #include "geometry/error.h"
 #include "stages/catalogue/merge.h"
-#include "stages/report/report.h"
 #include "tests/test_util.h"
 
 namespace xvc {
@@ -258,23 +257,6 @@ TEST(Catalogue, EmptyVisibleSetIsStored) {
   ASSERT_EQ(sets.size(), 2u);
   EXPECT_TRUE(sets.at(ids[0]).empty());
   EXPECT_EQ(sets.at(ids[1]), (VisibleSet{3, 4}));
-}
-
-// Names end up in the report page: quotes of either kind, angle brackets and ampersands are
-// escaped, so a folder named to inject an attribute or a script stays text.
-TEST(Report, EscapesEveryNameInThePage) {
-  test::TempDir dir;
-  Catalogue catalogue(dir.File("c.sqlite"));
-  const int64_t dataset = catalogue.UpsertDataset("x' onload='alert(4)", "arkitscenes", "/data");
-  const int64_t scene = catalogue.UpsertScene(dataset, "<script>alert(5)</script>", "s", "m.ply");
-  catalogue.ReplaceImages(scene, {Image("a\" onerror=\"alert(6).png")});
-  ReportOptions options;
-  options.html_path = dir.File("report.html");
-  const std::string html = RenderReportHtml(BuildReport(&catalogue, options));
-  EXPECT_EQ(html.find("' onload='"), std::string::npos);
-  EXPECT_EQ(html.find("<script>alert"), std::string::npos);
-  EXPECT_EQ(html.find("\" onerror=\""), std::string::npos);
-  EXPECT_NE(html.find("x&#39; onload=&#39;alert(4)"), std::string::npos);
 }
 
 // The visibility blob coding is lossless, including large gaps and an empty set.
