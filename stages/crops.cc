@@ -62,7 +62,11 @@ int main(int argc, char** argv) {
                "Matching: add guided matches predicted by verified neighbours");
   app.add_flag("--ground-truth,!--no-ground-truth", options.ground_truth,
                "Record each crop's true share where the scene has a mesh");
-  return StageMain(&app, argc, argv, [&] {
+  const StageHelp help{
+      {"xvc-crops --catalogue out/catalogue.sqlite",
+       "xvc-crops --catalogue out/catalogue.sqlite --source matching --max-crops-per-pair 4"},
+      true};
+  return StageMain(&app, argc, argv, help, [&] {
     SetUpLogging(common.log_level);
     for (const std::string& problem : {common.Check(), options.Check()})
       if (!problem.empty()) throw std::invalid_argument(problem);

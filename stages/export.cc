@@ -39,7 +39,11 @@ int main(int argc, char** argv) {
   app.add_flag("--tuple-seeds-all", graph.tuple_seeds_all,
                "pair-graph: grow tuples from every candidate pair, not only the selected ones");
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");
-  return StageMain(&app, argc, argv, [&] {
+  const StageHelp help{{"xvc-export --catalogue out/catalogue.sqlite --out out/crops_release.txt",
+                        "xvc-export --catalogue out/catalogue.sqlite --format pair-graph --views 3 "
+                        "--out out/pairs.npz"},
+                       false};
+  return StageMain(&app, argc, argv, help, [&] {
     SetUpLogging(log_level);
     if (format != "dust3r" && (dust3r.all_candidates || !dust3r.split.empty()))
       throw std::invalid_argument("--all-candidates and --split apply to --format dust3r only");

@@ -29,7 +29,10 @@ int main(int argc, char** argv) {
                "any problem");
   app.add_flag("--prune", prune,
                "With --check: delete the orphaned files (only files xvc recorded as written)");
-  return StageMain(&app, argc, argv, [&] {
+  const StageHelp help{{"xvc-extract --catalogue out/catalogue.sqlite --out out/crops",
+                        "xvc-extract --catalogue out/catalogue.sqlite --out out/crops --check"},
+                       true};
+  return StageMain(&app, argc, argv, help, [&] {
     SetUpLogging(common.log_level);
     for (const std::string& problem : {common.Check(), options.Check()})
       if (!problem.empty()) throw std::invalid_argument(problem);

@@ -19,7 +19,10 @@ int main(int argc, char** argv) {
   app.add_option("--scene-depth", options.scene_depth,
                  "Scene = the first n folders of the first image's path (0: one scene)");
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");
-  return StageMain(&app, argc, argv, [&] {
+  const StageHelp help{{"xvc-import-crops --catalogue out/catalogue.sqlite --crops "
+                        "crops_release.txt --dataset arkitscenes-release --root /data/arkitscenes"},
+                       false};
+  return StageMain(&app, argc, argv, help, [&] {
     SetUpLogging(log_level);
     if (const std::string problem = options.Check(); !problem.empty())
       throw std::invalid_argument(problem);

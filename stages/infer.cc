@@ -25,7 +25,10 @@ int main(int argc, char** argv) {
   app.add_option("--out", options.out_dir, "Output folder: prediction.pt, completion.png")
       ->required();
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");
-  return StageMain(&app, argc, argv, [&] {
+  const StageHelp help{{"xvc-infer --weights out/train/croco-tiny-state_dict.pt --image1 a_1.jpg "
+                        "--image2 a_2.jpg --out out/completion"},
+                       false};
+  return StageMain(&app, argc, argv, help, [&] {
     SetUpLogging(log_level);
     const croco::InferResult r = croco::InferCompletion(options);
     SPDLOG_INFO("xvc-infer: {} tokens masked, masked loss {:.4f}; wrote {} and {}", r.masked,

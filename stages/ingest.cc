@@ -32,7 +32,11 @@ int main(int argc, char** argv) {
                  "3D Street View: horizontal field of view of the 640x640 crops (not in the data)");
   app.add_flag("!--no-check-images", options.arkitscenes.check_images,
                "Do not verify image files (structure, and size against the camera)");
-  return StageMain(&app, argc, argv, [&] {
+  const StageHelp help{
+      {"xvc-ingest --catalogue out/catalogue.sqlite --manifest data-manifests/megadepth.yaml",
+       "xvc-ingest --catalogue out/catalogue.sqlite --manifest mine.yaml --units 0001"},
+      true};
+  return StageMain(&app, argc, argv, help, [&] {
     SetUpLogging(common.log_level);
     const auto parsed = FrameSubsamplingFromString(subsampling);
     if (!parsed)

@@ -14,7 +14,9 @@ int main(int argc, char** argv) {
   app.add_option("--into", target, "Target catalogue (created when missing)")->required();
   app.add_option("inputs", inputs, "Input catalogues")->required();
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");
-  return StageMain(&app, argc, argv, [&] {
+  const StageHelp help{
+      {"xvc-merge --into all.sqlite shard-0/catalogue.sqlite shard-1/catalogue.sqlite"}, false};
+  return StageMain(&app, argc, argv, help, [&] {
     SetUpLogging(log_level);
     const MergeSummary s = MergeCatalogues(target, inputs);
     SPDLOG_INFO(

@@ -21,7 +21,8 @@ int main(int argc, char** argv) {
   app.add_option(
       "--same-session-factor", options.same_session_factor,
       "IoU factor for two images of one capture session (< 0 = auto: 0.8 for kapture, else 1)");
-  return StageMain(&app, argc, argv, [&] {
+  const StageHelp help{{"xvc-overlap --catalogue out/catalogue.sqlite --min-iou 0.05"}, true};
+  return StageMain(&app, argc, argv, help, [&] {
     SetUpLogging(common.log_level);
     for (const std::string& problem : {common.Check(), options.Check()})
       if (!problem.empty()) throw std::invalid_argument(problem);

@@ -33,7 +33,10 @@ int main(int argc, char** argv) {
   app.add_option("--threads", options.threads, "Worker threads (0 = all cores)");
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");
   app.add_flag("!--no-progress", options.progress, "No progress display");
-  return StageMain(&app, argc, argv, [&] {
+  const StageHelp help{
+      {"xvc-render --root out/arkitscenes/raw/Training --scenes 42000001 42000002 --frames 60"},
+      true};
+  return StageMain(&app, argc, argv, help, [&] {
     SetUpLogging(log_level);
     if (const std::string problem = options.Check(); !problem.empty())
       throw std::invalid_argument(problem);

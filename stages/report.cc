@@ -20,7 +20,10 @@ int main(int argc, char** argv) {
   app.add_option("--train-run", options.train_runs,
                  "xvc-train run folders to show (loss curve, completion figure); repeatable");
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");
-  return StageMain(&app, argc, argv, [&] {
+  const StageHelp help{
+      {"xvc-report --catalogue out/catalogue.sqlite --out out/report.html --train-run out/train"},
+      false};
+  return StageMain(&app, argc, argv, help, [&] {
     SetUpLogging(log_level);
     if (options.html_path.empty())
       options.html_path =

@@ -41,7 +41,11 @@ int main(int argc, char** argv) {
   app.add_flag("--plan-json", plan_json,
                "Print the validated plan as JSON (what workflows/Snakefile runs) and exit");
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");
-  return StageMain(&app, argc, argv, [&] {
+  const StageHelp help{{"xvc-run workflows/demo.yaml",
+                        "PHOTOS=~/photos XVC_WORK=~/xvc xvc-run workflows/photos.yaml --dry-run",
+                        "xvc-run workflows/megadepth.yaml --from crops --units 0001"},
+                       true};
+  return StageMain(&app, argc, argv, help, [&] {
     SetUpLogging(log_level);
     if (!options.from.empty() && !options.only.empty())
       throw std::invalid_argument("give --from or --only, not both");

@@ -23,7 +23,9 @@ int main(int argc, char** argv) {
                  "Never select a pair whose images share fewer SfM tracks (0 = off; scenes with an "
                  "SfM model only)")
       ->capture_default_str();
-  return StageMain(&app, argc, argv, [&] {
+  const StageHelp help{
+      {"xvc-select --catalogue out/catalogue.sqlite --min-score 0.1 --suppress-iou 0.75"}, true};
+  return StageMain(&app, argc, argv, help, [&] {
     SetUpLogging(common.log_level);
     for (const std::string& problem : {common.Check(), options.Check()})
       if (!problem.empty()) throw std::invalid_argument(problem);

@@ -2,6 +2,9 @@
 // the MegaDepth path mines pairs from any photo collection.
 #include <spdlog/spdlog.h>
 
+#include <algorithm>
+#include <string>
+
 #include "stages/framework/stage.h"
 #include "stages/mining/sfm_stage.h"
 
@@ -45,7 +48,11 @@ int main(int argc, char** argv) {
   app.add_option("--colmap", options.colmap,
                  "The colmap program (default: the one found at build time)");
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");
-  return StageMain(&app, argc, argv, [&] {
+  const StageHelp help{
+      {"xvc-sfm --images ~/photos --root out/dataset --scene 0001",
+       "xvc-sfm --images ~/video-frames --root out/dataset --scene 0002 --matcher sequential"},
+      false};
+  return StageMain(&app, argc, argv, help, [&] {
     SetUpLogging(log_level);
     const SfmStageSummary s = RunSfm(options);
     SPDLOG_INFO(
@@ -56,6 +63,16 @@ int main(int argc, char** argv) {
         s.mapper_attempts, s.matching_rounds, s.models_rejected, s.models_thin, s.models,
         s.registered, s.points,
         s.target_share_missed ? " (under the target share of the photos)" : "", s.seconds);
+    if (!s.unregistered.empty()) {
+      std::string names;
+      const size_t kShown = 20;
+      for (size_t i = 0; i < std::min(s.unregistered.size(), kShown); ++i)
+        names.append((i == 0 ? "" : ", ") + s.unregistered[i]);
+      if (s.unregistered.size() > kShown)
+        names.append(", ... (" + std::to_string(s.unregistered.size() - kShown) + " more above)");
+      SPDLOG_WARN("xvc-sfm: {} of {} photos not registered in any model, so not mined: {}",
+                  s.unregistered.size(), s.images, names);
+    }
     return kExitOk;
   });
 }

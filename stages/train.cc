@@ -90,7 +90,11 @@ int main(int argc, char** argv) {
   app.add_option("--bucket-mb", bucket_mb, "Gradients are all-reduced in buckets of this size")
       ->capture_default_str();
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");
-  return StageMain(&app, argc, argv, [&] {
+  const StageHelp help{
+      {"xvc-train --catalogue out/catalogue.sqlite --run-dir out/train --steps 1000",
+       "xvc-train --listing data/ARKitScenes_crops --run-dir out/train --preset vitb_base"},
+      false};
+  return StageMain(&app, argc, argv, help, [&] {
     SetUpLogging(log_level);
     for (const std::string& w : weights) {
       const auto at = w.find('=');

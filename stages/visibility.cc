@@ -43,7 +43,11 @@ int main(int argc, char** argv) {
                  "Frustum: cut the frustums at this distance");
   app.add_option("--frustum-samples", options.frustum.samples_per_frustum,
                  "Frustum: sample points in a frustum of the median volume (Monte Carlo density)");
-  return StageMain(&app, argc, argv, [&] {
+  const StageHelp help{
+      {"xvc-visibility --catalogue out/catalogue.sqlite",
+       "xvc-visibility --catalogue out/catalogue.sqlite --model balls --ball-radius-nn 3"},
+      true};
+  return StageMain(&app, argc, argv, help, [&] {
     SetUpLogging(common.log_level);
     for (const std::string& problem : {common.Check(), options.Check()})
       if (!problem.empty()) throw std::invalid_argument(problem);

@@ -66,7 +66,9 @@ void AddCommonOptions(CLI::App* app, CommonStageOptions* options, bool catalogue
   app->add_flag("--force", options->force,
                 "Redo units that are already done with the same configuration");
   app->add_option("--shard", options->shard, "Only the units of shard K of N (0-based), e.g. 0/4");
-  app->add_option("--units", options->units, "Only these units: <dataset>/<scene> or <scene>");
+  app->add_option(
+      "--units", options->units,
+      "Only these units: <dataset>/<scene>, <scene>, or a folder of either (0001: 0001/0, 0001/1)");
   app->add_option("--dataset", options->dataset, "Only the scenes of this dataset");
   app->add_option("--threads", options->threads, "Worker threads (0 = all cores)");
   app->add_option("--log-level", options->log_level, "trace, debug, info, warn, error or off");
@@ -89,13 +91,23 @@ std::string StageSummary::OneLine(const std::string& stage) const {
   return line;
 }
 
+bool UnitMatches(const std::string& wanted, const std::string& dataset, const std::string& scene) {
+  const std::string name = dataset + "/" + scene;
+  const auto within = [&](const std::string& full) {
+    return full == wanted ||
+           (full.size() > wanted.size() && full.compare(0, wanted.size(), wanted) == 0 &&
+            full[wanted.size()] == '/');
+  };
+  return !wanted.empty() && (within(name) || within(scene));
+}
+
 bool UnitSelected(const CommonStageOptions& common, const std::string& dataset,
                   const std::string& scene) {
   const std::string name = dataset + "/" + scene;
   if (!common.dataset.empty() && dataset != common.dataset) return false;
   if (!common.units.empty() &&
-      std::find(common.units.begin(), common.units.end(), name) == common.units.end() &&
-      std::find(common.units.begin(), common.units.end(), scene) == common.units.end())
+      std::none_of(common.units.begin(), common.units.end(),
+                   [&](const std::string& wanted) { return UnitMatches(wanted, dataset, scene); }))
     return false;
   return common.shard.empty() || ShardSpec::Parse(common.shard).Contains(name);
 }
@@ -126,11 +138,18 @@ std::vector<WorkUnit> SelectUnits(const StageContext& context,
                                 "' in " + context.common.catalogue);
   for (const std::string& wanted : context.common.units) {
     const bool found = std::any_of(scenes.begin(), scenes.end(), [&](const SceneRecord& s) {
-      return wanted == s.Unit() || wanted == s.name;
+      return UnitMatches(wanted, s.dataset, s.name);
     });
-    if (!found)
-      throw std::invalid_argument("--units: no scene '" + wanted + "' in " +
-                                  context.common.catalogue);
+    if (found) continue;
+    std::string known;
+    const size_t kShown = 10;
+    for (size_t i = 0; i < std::min(scenes.size(), kShown); ++i)
+      known.append((i == 0 ? "" : ", ") + scenes[i].Unit());
+    if (scenes.size() > kShown)
+      known.append(", ... (" + std::to_string(scenes.size()) + " in all; xvc-report lists them)");
+    throw std::invalid_argument(
+        "--units: no scene '" + wanted + "' in " + context.common.catalogue +
+        (scenes.empty() ? " (it has no scenes)" : "; its scenes: " + known));
   }
   return units;
 }
@@ -317,6 +336,10 @@ namespace {
 // CLI11's help, except that a flag prints as a flag: no "{false}" after a negatable name.
 class StageHelpFormatter : public CLI::Formatter {
  public:
+  // "Usage: xvc-run ...", the name a user types, not the app's short name.
+  std::string make_usage(const CLI::App* app, std::string name) const override {
+    return CLI::Formatter::make_usage(app, name.empty() ? name : "xvc-" + name);
+  }
   std::string make_option_name(const CLI::Option* option, bool positional) const override {
     static const std::regex braces(R"(\{[^}]*\})");
     return std::regex_replace(CLI::Formatter::make_option_name(option, positional), braces, "");
@@ -372,7 +395,38 @@ std::string InUsersWords(const CLI::App& app, std::string message) {
   return message;
 }
 
-int StageMain(CLI::App* app, int argc, char** argv, const std::function<int()>& run) {
+std::string HelpFooter(const StageHelp& help) {
+  std::string footer;
+  if (!help.examples.empty()) {
+    footer.append(help.examples.size() == 1 ? "Example:\n" : "Examples:\n");
+    for (const std::string& example : help.examples) footer.append("  " + example + "\n");
+    footer.push_back('\n');
+  }
+  footer.append(
+      "Exit codes: 0 done (or nothing left to do); 2 could not run (a bad option, or an input "
+      "missing or malformed: the message names it)");
+  footer.append(help.units_can_fail ? "; 3 ran, but some units failed (each recorded in the "
+                                      "catalogue with its reason; the others are done)."
+                                    : ".");
+  return footer;
+}
+
+namespace {
+
+// The first unknown option the user typed, as "unknown option X; did you mean Y?", or "".
+std::string UnknownOptionMessage(const CLI::App& app) {
+  for (const std::string& extra : app.remaining()) {
+    if (extra.rfind("-", 0) != 0) continue;
+    const std::string closest = ClosestOption(app, extra);
+    return "unknown option " + extra + (closest.empty() ? "" : "; did you mean " + closest + "?");
+  }
+  return "";
+}
+
+}  // namespace
+
+int StageMain(CLI::App* app, int argc, char** argv, const StageHelp& help,
+              const std::function<int()>& run) {
   bool describe = false;
   app->add_flag("--describe-options", describe,
                 "Print the options as JSON and exit (used by xvc-run)");
@@ -383,10 +437,7 @@ int StageMain(CLI::App* app, int argc, char** argv, const std::function<int()>& 
     if (option->get_expected_min() > 0 && !option->get_required()) option->capture_default_str();
   }
   app->formatter(std::make_shared<StageHelpFormatter>());
-  app->footer(
-      "Exit codes: 0 done (or nothing left to do); 2 could not run (a bad option, or an input "
-      "missing or malformed: the message names it); 3 ran, but some units failed (each recorded "
-      "in the catalogue with its reason; the others are done).");
+  app->footer(HelpFooter(help));
   try {
     app->parse(argc, argv);
   } catch (const CLI::CallForHelp& e) {
@@ -395,23 +446,20 @@ int StageMain(CLI::App* app, int argc, char** argv, const std::function<int()>& 
     return app->exit(e);
   } catch (const CLI::ExtrasError& e) {
     if (!describe) {
-      std::string message = e.what();
-      for (const std::string& extra : app->remaining()) {
-        if (extra.rfind("-", 0) != 0) continue;
-        const std::string closest = ClosestOption(*app, extra);
-        message =
-            "unknown option " + extra + (closest.empty() ? "" : "; did you mean " + closest + "?");
-        break;
-      }
+      const std::string unknown = UnknownOptionMessage(*app);
       std::fprintf(stderr, "xvc-%s: error: %s\nRun with --help for the options.\n",
-                   app->get_name().c_str(), message.c_str());
+                   app->get_name().c_str(), unknown.empty() ? e.what() : unknown.c_str());
       return kExitCouldNotRun;
     }
   } catch (const CLI::ParseError& e) {
     if (describe) { /* fall through to describe even with missing required options */
     } else {
+      // CLI11 checks required options before unknown ones: "--catalog x" would read "--catalogue
+      // is required", hiding the typo behind it.
+      const std::string unknown =
+          dynamic_cast<const CLI::RequiredError*>(&e) ? UnknownOptionMessage(*app) : "";
       std::fprintf(stderr, "xvc-%s: error: %s\nRun with --help for the options.\n",
-                   app->get_name().c_str(), e.what());
+                   app->get_name().c_str(), unknown.empty() ? e.what() : unknown.c_str());
       return kExitCouldNotRun;
     }
   }

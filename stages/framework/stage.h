@@ -96,6 +96,10 @@ struct StageContext {
   std::function<std::string(const WorkUnit&)> input_fingerprint;
 };
 
+// True when a --units entry names the unit "<dataset>/<scene>": the unit or the scene name, or a
+// folder of either ("0001" names the sub-models "0001/0" and "0001/1" of a MegaDepth scene).
+bool UnitMatches(const std::string& wanted, const std::string& dataset, const std::string& scene);
+
 // True when the dataset, unit-list and shard filters of `common` let the unit "<dataset>/<scene>"
 // through.
 bool UnitSelected(const CommonStageOptions& common, const std::string& dataset,
@@ -142,10 +146,22 @@ class Progress {
 // others.
 void SetUpLogging(const std::string& level);
 
-// The shared skeleton of a stage's main: parses (printing --help), handles --describe-options (a
-// JSON list of the options, used by xvc-run to validate workflow files), sets up logging, calls
-// `run`, and maps exceptions to kExitCouldNotRun with a clear message.
-int StageMain(CLI::App* app, int argc, char** argv, const std::function<int()>& run);
+// What a program's --help ends with: examples to start from, then its exit codes.
+struct StageHelp {
+  std::vector<std::string> examples;  // command lines, each starting with the program's name
+  bool units_can_fail = false;        // works per unit and exits kExitUnitsFailed when some failed
+};
+
+// The shared skeleton of a stage's main: parses (printing --help, whose usage line and footer name
+// the program xvc-<name>), handles --describe-options (a JSON list of the options, used by xvc-run
+// to validate workflow files), sets up logging, calls `run`, and maps exceptions to
+// kExitCouldNotRun with a clear message. A missing required option next to an unknown one is
+// reported as the unknown one, with the closest option suggested (--catalog: --catalogue).
+int StageMain(CLI::App* app, int argc, char** argv, const StageHelp& help,
+              const std::function<int()>& run);
+
+// The --help footer StageMain sets: the examples and the exit codes.
+std::string HelpFooter(const StageHelp& help);
 
 // The long option of `app` closest to what the user typed ("--min-scor" -> "--min-score"): a name
 // it begins (3 characters at least) or within a third of its length in edit distance; "" if none.

@@ -51,6 +51,35 @@ void ApplyExclusions(const std::string& path, const YAML::Node& root, DatasetMan
 
 }  // namespace
 
+namespace {
+
+// What a folder holds, for the message of a glob that matches none of it: "a/, b/, notes.txt"
+// (sorted, sub-folders marked, at most 10 names).
+std::string FolderListing(const std::string& folder) {
+  std::vector<std::string> names;
+  std::error_code error;
+  for (fs::directory_iterator it(folder, error), end; !error && it != end; it.increment(error))
+    names.push_back(it->path().filename().string() + (it->is_directory(error) ? "/" : ""));
+  std::sort(names.begin(), names.end());
+  if (names.empty()) return "it is empty";
+  std::string text = "it holds ";
+  const size_t kShown = 10;
+  for (size_t i = 0; i < std::min(names.size(), kShown); ++i)
+    text.append((i == 0 ? "" : ", ") + names[i]);
+  if (names.size() > kShown) text.append(", ... (" + std::to_string(names.size()) + " entries)");
+  return text;
+}
+
+}  // namespace
+
+std::string ManifestRoot(const std::string& path) {
+  const YAML::Node root = LoadYamlFile(path);
+  if (!root.IsMap()) throw DataError(path, "", "not a dataset manifest (a YAML mapping)");
+  const std::string base = fs::absolute(fs::path(path)).parent_path().string();
+  const std::string text = YamlString(path, root, "root", true);
+  return ResolvePath(path, YamlLine(root["root"]), text, base);
+}
+
 DatasetManifest ReadManifest(const std::string& path) {
   const YAML::Node root = LoadYamlFile(path);
   CheckYamlKeys(path, root,
@@ -141,7 +170,9 @@ DatasetManifest ReadManifest(const std::string& path) {
     std::sort(manifest.scenes.begin(), manifest.scenes.end());
     if (manifest.scenes.empty()) {
       throw DataError(path, LineLocation(YamlLine(root)),
-                      "scene_glob '" + glob + "' matches no folder in " + manifest.root);
+                      "scene_glob '" + glob + "' matches no folder in " + manifest.root + " (" +
+                          FolderListing(manifest.root) +
+                          "; the glob picks which of its sub-folders are scenes)");
     }
   }
   ApplyExclusions(path, root, &manifest);

@@ -40,4 +40,8 @@ struct DatasetManifest {
 // scene or root that leaves the root.
 DatasetManifest ReadManifest(const std::string& path);
 
+// The manifest's root, absolute, without checking anything else (it need not exist). Throws
+// DataError when the file or its `root` cannot be read.
+std::string ManifestRoot(const std::string& path);
+
 }  // namespace xvc

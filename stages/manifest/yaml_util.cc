@@ -100,6 +100,34 @@ std::string ExpandEnvironment(const std::string& path, int line, const std::stri
   return expanded;
 }
 
+std::vector<std::pair<std::string, std::string>> UnsetVariables(const std::string& path,
+                                                                const YAML::Node& node) {
+  std::vector<std::pair<std::string, std::string>> unset;
+  if (node.IsScalar()) {
+    const std::string& value = node.Scalar();
+    for (size_t at = value.find("${"); at != std::string::npos; at = value.find("${", at + 2)) {
+      const size_t end = value.find('}', at);
+      if (end == std::string::npos) break;  // ExpandEnvironment names it where it is read
+      const std::string name = value.substr(at + 2, end - at - 2);
+      if (!std::getenv(name.c_str()))
+        unset.push_back({name, path + ":line " + std::to_string(YamlLine(node))});
+    }
+  } else if (node.IsMap()) {
+    for (const auto& entry : node) {
+      for (const YAML::Node& part : {entry.first, entry.second}) {
+        auto more = UnsetVariables(path, part);
+        unset.insert(unset.end(), more.begin(), more.end());
+      }
+    }
+  } else if (node.IsSequence()) {
+    for (const YAML::Node& item : node) {
+      auto more = UnsetVariables(path, item);
+      unset.insert(unset.end(), more.begin(), more.end());
+    }
+  }
+  return unset;
+}
+
 std::string ResolvePath(const std::string& path, int line, const std::string& value,
                         const std::string& base_dir) {
   std::filesystem::path p(ExpandEnvironment(path, line, value));

@@ -6,6 +6,7 @@
 
 #include <set>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "geometry/error.h"
@@ -33,6 +34,12 @@ std::vector<std::string> YamlStringList(const std::string& path, const YAML::Nod
 // Expands ${NAME} from the environment in `value`; an unset variable is a DataError naming the file
 // (`path`) and line.
 std::string ExpandEnvironment(const std::string& path, int line, const std::string& value);
+
+// Every ${NAME} in the scalars of `node` (keys and values, at any depth) whose variable the
+// environment does not set, as {NAME, "<path>:line N"}, in file order: so that a user learns of all
+// of them at once, not one per attempt.
+std::vector<std::pair<std::string, std::string>> UnsetVariables(const std::string& path,
+                                                                const YAML::Node& node);
 
 // Expands ${NAME} from the environment (an unset variable is a DataError) and resolves a relative
 // path against `base_dir`.

@@ -133,11 +133,12 @@ std::string MapperHint(const std::string& log) {
 constexpr size_t kMinPointsPerImage = 10;
 
 struct MapperAttempt {
-  int models = 0;      // usable sub-models
-  int registered = 0;  // images of the largest usable sub-model
-  size_t points = 0;   // its 3D points
-  int rejected = 0;    // collapsed sub-models removed
-  int thin = 0;        // sub-models with too few points removed
+  int models = 0;                          // usable sub-models
+  int registered = 0;                      // images of the largest usable sub-model
+  size_t points = 0;                       // its 3D points
+  int rejected = 0;                        // collapsed sub-models removed
+  int thin = 0;                            // sub-models with too few points removed
+  std::set<std::string> registered_names;  // images of the usable sub-models
 };
 
 // Reads every sub-model the mapper wrote under `dir`, removes the collapsed ones and numbers the
@@ -174,6 +175,7 @@ MapperAttempt KeepUsableModels(const fs::path& dir, int attempt) {
       result.points = model.points.size();
     }
     ++result.models;
+    for (const auto& [id, image] : model.images) result.registered_names.insert(image.name);
     kept.push_back(folder);
   }
   for (size_t k = 0; k < kept.size(); ++k) fs::rename(kept[k], dir / ("kept-" + std::to_string(k)));
@@ -295,6 +297,7 @@ void RunMapperAttempts(const std::string& program, const std::vector<std::string
   summary->models = best.models;
   summary->registered = best.registered;
   summary->points = best.points;
+  summary->registered_names = best.registered_names;
   if (best.registered < options.good_model_share * photos) {
     summary->target_share_missed = true;
     SPDLOG_WARN(
@@ -536,6 +539,7 @@ SfmStageSummary RunSfm(const SfmStageOptions& options) {
     for (const std::string& name : ColmapModelSubfolders(models.string())) {
       const ColmapModel model = ReadColmapModel((models / name).string());
       ++summary.models;
+      for (const auto& [id, image] : model.images) summary.registered_names.insert(image.name);
       if (static_cast<int>(model.images.size()) > summary.registered) {
         summary.registered = static_cast<int>(model.images.size());
         summary.points = model.points.size();
@@ -549,6 +553,12 @@ SfmStageSummary RunSfm(const SfmStageOptions& options) {
                              " (too little overlap or texture?); log " + log + ":" +
                              LogTail(log, 6) + MapperHint(log));
   }
+  // The photos no sub-model registered: not mined, named so that a user sees which (an ingest of
+  // the scene lists the registered ones only).
+  for (const std::string& name : names)
+    if (!summary.registered_names.count(name)) summary.unregistered.push_back(name);
+  for (const std::string& name : summary.unregistered)
+    SPDLOG_WARN("photo not registered by COLMAP (not mined): {}", (images / name).string());
   summary.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return summary;
 }

@@ -12,6 +12,7 @@
 // or with one collapsed onto a camera centre. The mapper step therefore checks what COLMAP wrote
 // and, when it is poor, runs the mapper again with another seed (mapper_attempts).
 
+#include <set>
 #include <string>
 #include <vector>
 
@@ -63,6 +64,8 @@ struct SfmStageSummary {
   int matching_rounds = 0;           // matching rounds the mapper step used (0 when it was skipped)
   int models_rejected = 0;           // collapsed sub-models removed, over all attempts
   int models_thin = 0;  // sub-models with too few points per image removed, over all attempts
+  std::set<std::string> registered_names;  // photos registered in any kept sub-model
+  std::vector<std::string> unregistered;   // photos given to COLMAP that no kept sub-model holds
   std::vector<std::string> steps_run, steps_skipped;
   double seconds = 0;
 };

@@ -8,12 +8,16 @@
 #include <cctype>
 #include <chrono>
 #include <csignal>
+#include <cstdio>
 #include <cstring>
 #include <filesystem>
+#include <iomanip>
 #include <map>
+#include <sstream>
 
 #include "geometry/error.h"
 #include "geometry/file_util.h"
+#include "stages/catalogue/catalogue.h"
 #include "stages/framework/stage.h"
 #include "stages/manifest/manifest.h"
 #include "stages/manifest/yaml_util.h"
@@ -173,8 +177,46 @@ int RunProcessCapture(const std::string& program, const std::vector<std::string>
   return WaitFor(pid);
 }
 
+namespace {
+
+// Throws one DataError naming every environment variable the workflow and its manifests use but
+// the environment does not set, each with where it is used.
+void CheckVariablesSet(const std::string& path, const YAML::Node& root) {
+  std::vector<std::pair<std::string, std::string>> unset = UnsetVariables(path, root);
+  const std::string base = fs::absolute(fs::path(path)).parent_path().string();
+  if (root.IsMap() && root["datasets"] && root["datasets"].IsSequence()) {
+    for (const YAML::Node& item : root["datasets"]) {
+      if (!item.IsScalar() || !UnsetVariables(path, item).empty()) continue;
+      const std::string manifest = ResolvePath(path, YamlLine(item), item.Scalar(), base);
+      try {
+        const auto more = UnsetVariables(manifest, LoadYamlFile(manifest));
+        unset.insert(unset.end(), more.begin(), more.end());
+      } catch (const DataError&) {
+        // A missing or malformed manifest is named where it is read.
+      }
+    }
+  }
+  if (unset.empty()) return;
+  std::vector<std::string> names;
+  std::map<std::string, std::string> where;
+  for (const auto& [name, location] : unset) {
+    if (!where.count(name)) names.push_back(name);
+    where[name] += (where[name].empty() ? "" : ", ") + location;
+  }
+  std::string message = names.size() == 1 ? "environment variable " : "environment variables ";
+  for (size_t i = 0; i < names.size(); ++i)
+    message += (i == 0 ? "" : ", ") + names[i] + " (" + where[names[i]] + ")";
+  message += names.size() == 1 ? " is not set" : " are not set";
+  message += "; set " + std::string(names.size() == 1 ? "it" : "them") +
+             " on the command line, e.g. " + names.front() + "=/path/to/data xvc-run " + path;
+  throw DataError(path, "", message);
+}
+
+}  // namespace
+
 Workflow ReadWorkflow(const std::string& path, const std::string& bin_dir) {
   const YAML::Node root = LoadYamlFile(path);
+  CheckVariablesSet(path, root);
   CheckYamlKeys(
       path, root,
       {"workflow", "description", "workdir", "catalogue", "datasets", "on_unit_failure", "steps"},
@@ -302,6 +344,114 @@ nlohmann::json WorkflowPlan(const Workflow& workflow, const std::string& bin_dir
           {"steps", steps}};
 }
 
+namespace {
+
+// The value of a step's option (its first value; "" when absent), from its command-line words.
+std::string OptionValue(const std::vector<StepArgument>& options, const std::string& key) {
+  for (const StepArgument& a : options) {
+    if (a.key != key || a.words.empty()) continue;
+    const std::string bound = "--" + key + "=";
+    if (a.words[0].rfind(bound, 0) == 0) return a.words[0].substr(bound.size());
+    if (a.words.size() > 1) return a.words[1];
+  }
+  return "";
+}
+
+}  // namespace
+
+std::string WorkflowSummary(const Workflow& workflow, const std::vector<StepOutcome>& outcomes) {
+  int done = 0, units_failed = 0;
+  double seconds = 0;
+  for (const StepOutcome& o : outcomes) {
+    seconds += o.seconds;
+    if (o.exit_code == kExitOk) ++done;
+    if (o.exit_code == kExitUnitsFailed) ++units_failed;
+  }
+  std::ostringstream text;
+  text << "xvc-run " << workflow.name << ": " << outcomes.size() << " of " << workflow.steps.size()
+       << " steps run in " << std::fixed << std::setprecision(1) << seconds << " s (" << done
+       << " done";
+  if (units_failed > 0) text << ", " << units_failed << " with failed units";
+  if (outcomes.size() > static_cast<size_t>(done + units_failed)) text << ", 1 could not run";
+  text << ")";
+  if (outcomes.size() < workflow.steps.size())
+    text << "; " << workflow.steps.size() - outcomes.size() << " not run";
+  text << "\n";
+  // Failed scenes, from the catalogue (read-only: the summary never changes it).
+  if (fs::exists(workflow.catalogue)) {
+    try {
+      Catalogue catalogue(workflow.catalogue, Catalogue::OpenMode::kReadOnly);
+      const std::vector<SceneRecord> scenes = catalogue.Scenes();
+      std::vector<const SceneRecord*> failed;
+      for (const SceneRecord& s : scenes)
+        if (s.status != "ok") failed.push_back(&s);
+      if (!failed.empty()) {
+        text << "failed scenes: " << failed.size() << " of " << scenes.size()
+             << " (later steps went on without them; fix the input and rerun to retry them)\n";
+        const size_t kShown = 20;
+        for (size_t i = 0; i < std::min(failed.size(), kShown); ++i) {
+          std::string reason = failed[i]->failure_reason;
+          if (reason.size() > 240) reason = reason.substr(0, 240) + "...";
+          text << "  " << failed[i]->Unit() << " at " << failed[i]->failed_stage << ": " << reason
+               << "\n";
+        }
+        if (failed.size() > kShown)
+          text << "  ... and " << failed.size() - kShown << " more (xvc-report lists them all)\n";
+      }
+    } catch (const std::exception& e) {
+      text << "failed scenes: cannot read " << workflow.catalogue << ": " << e.what() << "\n";
+    }
+  }
+  // Where the results are: the catalogue and what each step that ran wrote.
+  std::vector<std::pair<std::string, std::string>> wrote;
+  if (fs::exists(workflow.catalogue)) wrote.push_back({"catalogue", workflow.catalogue});
+  for (const StepOutcome& o : outcomes) {
+    if (o.exit_code != kExitOk && o.exit_code != kExitUnitsFailed) continue;
+    for (const char* key : {"out", "run-dir", "into", "root"}) {
+      const std::string value = OptionValue(o.options, key);
+      if (value.empty()) continue;
+      wrote.push_back({o.step, (fs::path(workflow.workdir) / value).lexically_normal().string()});
+      break;
+    }
+  }
+  if (!wrote.empty()) {
+    size_t width = 0;
+    for (const auto& [label, path] : wrote) width = std::max(width, label.size());
+    text << "results:\n";
+    for (const auto& [label, path] : wrote)
+      text << "  " << label << std::string(width - label.size() + 2, ' ') << path << "\n";
+  }
+  return text.str();
+}
+
+std::vector<std::string> DryRunManifestProblems(const Workflow& workflow) {
+  std::vector<std::string> problems;
+  size_t ingest = workflow.steps.size();
+  for (size_t k = 0; k < workflow.steps.size() && ingest == workflow.steps.size(); ++k)
+    if (workflow.steps[k].stage == "ingest") ingest = k;
+  if (ingest == workflow.steps.size()) return problems;
+  for (const std::string& manifest : workflow.manifests) {
+    try {
+      const fs::path root = ManifestRoot(manifest);
+      bool written_before = false;  // by a step before ingest: xvc-render, xvc-sfm
+      for (size_t k = 0; k < ingest && !fs::exists(root); ++k) {
+        const std::string written = OptionValue(workflow.steps[k].options, "root");
+        if (written.empty()) continue;
+        const fs::path folder = (fs::path(workflow.workdir) / written).lexically_normal();
+        const auto inside = [](const fs::path& a, const fs::path& b) {
+          const fs::path relative = a.lexically_relative(b);
+          return !relative.empty() && *relative.begin() != "..";
+        };
+        written_before = written_before || inside(root, folder) || inside(folder, root);
+      }
+      if (!written_before) ReadManifest(manifest);
+    } catch (const std::exception& e) {
+      problems.push_back(e.what());
+    }
+  }
+  return problems;
+}
+
 int RunWorkflow(const Workflow& workflow, const RunWorkflowOptions& options) {
   size_t first = 0, last = workflow.steps.size();
   auto find = [&](const std::string& name) {
@@ -318,10 +468,22 @@ int RunWorkflow(const Workflow& workflow, const RunWorkflowOptions& options) {
     last = first + 1;
   }
   if (!options.dry_run) fs::create_directories(workflow.workdir);
+  const bool runs_ingest =
+      std::any_of(workflow.steps.begin() + first, workflow.steps.begin() + last,
+                  [](const WorkflowStep& s) { return s.stage == "ingest"; });
+  if (options.dry_run && runs_ingest) {
+    // What the real run's ingest would stop at: unset roots, roots that do not exist, globs that
+    // match nothing.
+    const std::vector<std::string> problems = DryRunManifestProblems(workflow);
+    for (const std::string& problem : problems)
+      std::fprintf(stderr, "xvc-run: the run would stop at ingest: %s\n", problem.c_str());
+    if (!problems.empty()) return kExitCouldNotRun;
+  }
   int result = kExitOk;
   std::string out_of_date_since;  // dry run: the first step found out of date
   int listed = 0;
   std::vector<std::string> untracked;  // dry run: steps without per-unit records, nothing before
+  std::vector<StepOutcome> outcomes;   // the steps run, for the summary at the end
   for (size_t k = first; k < last; ++k) {
     const WorkflowStep& step = workflow.steps[k];
     std::vector<StepArgument> step_options = step.options;
@@ -387,6 +549,7 @@ int RunWorkflow(const Workflow& workflow, const RunWorkflowOptions& options) {
     const int code = RunProcess(binary, arguments, workflow.workdir);
     const double seconds =
         std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    outcomes.push_back({step.name, code, seconds, step_options});
     if (code == kExitOk) {
       SPDLOG_INFO("step {} done in {:.1f} s", step.name, seconds);
     } else if (code == kExitUnitsFailed && !workflow.stop_on_unit_failure) {
@@ -394,10 +557,24 @@ int RunWorkflow(const Workflow& workflow, const RunWorkflowOptions& options) {
                   step.name);
       result = kExitUnitsFailed;
     } else {
-      SPDLOG_ERROR("step {} failed ({}) after {:.1f} s; stopping. Rerun to resume.", step.name,
-                   DescribeExitCode(code), seconds);
+      // Exit 2 is a bad option or input and exit 3 (on_unit_failure: stop) bad scenes, which a
+      // rerun alone repeats; a crash or a kill resumes.
+      std::string next = "Rerun to resume: finished steps and units are kept.";
+      if (code == kExitCouldNotRun)
+        next = "Fix what xvc-" + step.stage +
+               " names above, then rerun: finished steps and units are kept.";
+      if (code == kExitUnitsFailed)
+        next = "Fix the failed scenes' inputs (below), then rerun: the others are kept.";
+      SPDLOG_ERROR("step {} failed ({}) after {:.1f} s; stopping. {}", step.name,
+                   DescribeExitCode(code), seconds, next);
+      std::fputs(WorkflowSummary(workflow, outcomes).c_str(), stdout);
+      std::fflush(stdout);
       return kExitCouldNotRun;
     }
+  }
+  if (!options.dry_run) {
+    std::fputs(WorkflowSummary(workflow, outcomes).c_str(), stdout);
+    std::fflush(stdout);
   }
   if (options.dry_run) {
     std::string names;

@@ -79,6 +79,24 @@ struct RunWorkflowOptions {
 // whether it works on the catalogue and whether it takes --shard (work split by scene).
 nlohmann::json WorkflowPlan(const Workflow& workflow, const std::string& bin_dir);
 
+// A step xvc-run ran: its name, exit code, wall time and the options it ran with.
+struct StepOutcome {
+  std::string step;
+  int exit_code = 0;
+  double seconds = 0;
+  std::vector<StepArgument> options;
+};
+
+// What xvc-run prints at the end (also after a step stopped it): steps run, done and not run,
+// the catalogue's failed scenes with their stage and reason, and where the results are (the
+// catalogue, and each step's out, run-dir, into or root).
+std::string WorkflowSummary(const Workflow& workflow, const std::vector<StepOutcome>& outcomes);
+
+// The dry run's manifest checks: for each manifest of a workflow with an ingest step, what
+// ReadManifest finds wrong (a root that does not exist, a glob that matches nothing, ...), unless a
+// step before ingest (xvc-render, xvc-sfm) writes the root. Empty when all is well.
+std::vector<std::string> DryRunManifestProblems(const Workflow& workflow);
+
 // Runs the steps; returns 0 when every step succeeded, 3 when some units failed but the chain
 // completed, 2 when a step could not run or the workflow stopped. With dry_run, prints only the
 // steps that are out of date, as shell-quoted commands: a unit-based stage is asked which units are

@@ -411,17 +411,28 @@ TEST(FixtureWorkflows, EveryBinaryPrintsItsVersion) {
 namespace xvc {
 namespace {
 
-// Command-line conventions on every binary: --help shows each option's default and the exit codes,
-// flags print as flags; a mistyped option gets the closest one suggested; an error is printed once,
-// naming the option as the user typed it.
+// Command-line conventions on every binary: --help shows the program's name in its usage line,
+// each option's default, examples and the program's own exit codes (3 only where units can fail),
+// flags print as flags; a mistyped option gets the closest one suggested, also when a required
+// option is missing because of it; an error is printed once, naming the option as the user typed
+// it.
 TEST(CommandLine, HelpDefaultsExitCodesSuggestionsAndErrorsInTheUsersWords) {
+  const std::set<std::string> per_unit = {"xvc-crops",   "xvc-extract",   "xvc-ingest",
+                                          "xvc-overlap", "xvc-render",    "xvc-run",
+                                          "xvc-select",  "xvc-visibility"};
   int checked = 0;
   for (const auto& entry : fs::directory_iterator(test::BinDir())) {
     const std::string name = entry.path().filename().string();
     if (name.rfind("xvc-", 0) != 0) continue;
     const test::CommandResult r = test::RunCommand("'" + entry.path().string() + "' --help");
     EXPECT_EQ(r.exit_code, 0) << name << ": " << r.output;
+    EXPECT_NE(r.output.find("Usage: " + name + " "), std::string::npos) << name << ": " << r.output;
+    EXPECT_NE(r.output.find("Example"), std::string::npos) << name << ": " << r.output;
+    EXPECT_NE(r.output.find(":\n  " + name + " "), std::string::npos) << name << ": " << r.output;
     EXPECT_NE(r.output.find("Exit codes: 0 done"), std::string::npos) << name;
+    EXPECT_EQ(r.output.find("3 ran, but some units failed") != std::string::npos,
+              per_unit.count(name) == 1)
+        << name << ": " << r.output;
     EXPECT_EQ(r.output.find("{false}"), std::string::npos) << name << ": " << r.output;
     EXPECT_EQ(r.output.find("{true}"), std::string::npos) << name << ": " << r.output;
     ++checked;
@@ -440,6 +451,11 @@ TEST(CommandLine, HelpDefaultsExitCodesSuggestionsAndErrorsInTheUsersWords) {
       << r.output;
   r = test::RunStage("crops", {"--catalogue", dir.File("c.sqlite"), "--densfy"});
   EXPECT_NE(r.output.find("did you mean --densify?"), std::string::npos) << r.output;
+  // CLI11 finds the missing --catalogue first; the typo that caused it is what the user needs.
+  r = test::RunStage("overlap", {"--catalog", dir.File("c.sqlite")});
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("unknown option --catalog; did you mean --catalogue?"), std::string::npos)
+      << r.output;
 
   // A value an options struct refuses: named as the option, printed once.
   const std::string catalogue = dir.File("m.sqlite");

@@ -374,6 +374,15 @@ TEST(Workflow, ShippedWorkflowsValidate) {
   test::TempDir dir;
   setenv("XVC_WORK", dir.path().c_str(), 1);
   setenv("PHOTOS", dir.path().c_str(), 1);
+  // Each dataset's variable at a folder in its manifest's layout, with one scene.
+  for (const auto& [variable, scene] : std::vector<std::pair<std::string, std::string>>{
+           {"ARKITSCENES", "arkitscenes/raw/Training/41069021"},
+           {"MEGADEPTH", "megadepth/MegaDepth_v1_SfM/0001"},
+           {"STREETVIEW", "streetview/dataset_aligned/0001"},
+           {"INDOORVL", "indoorvl/1F"}}) {
+    fs::create_directories(dir.path() / scene);
+    setenv(variable.c_str(), (dir.path() / scene.substr(0, scene.find('/'))).c_str(), 1);
+  }
   int checked = 0;
   for (const auto& entry : fs::directory_iterator(fs::path(test::SourceDir()) / "workflows")) {
     if (entry.path().extension() != ".yaml") continue;
@@ -389,6 +398,61 @@ TEST(Workflow, ShippedWorkflowsValidate) {
     ++checked;
   }
   EXPECT_GE(checked, 4);
+}
+
+// The dry run checks what the real run's ingest would stop at: every unset variable at once (of the
+// workflow and of its manifests), a root that does not exist, a glob that matches nothing (with
+// what the folder holds); a root that a step before ingest writes (xvc-sfm here) is not checked.
+TEST(Workflow, DryRunChecksVariablesRootsAndGlobs) {
+  test::TempDir dir;
+  const std::string workflows = test::SourceDir() + "/workflows/";
+  for (const char* variable : {"XVC_WORK", "PHOTOS", "MEGADEPTH"}) unsetenv(variable);
+  test::CommandResult r = RunStage("run", {workflows + "photos.yaml", "--dry-run"});
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("environment variables XVC_WORK (" + workflows + "photos.yaml:line "),
+            std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("data-manifests/photos.yaml:line 6), PHOTOS (" + workflows +
+                          "photos.yaml:line "),
+            std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find(" are not set; set them on the command line"), std::string::npos)
+      << r.output;
+  setenv("XVC_WORK", dir.File("work").c_str(), 1);
+  setenv("PHOTOS", dir.File("photos").c_str(), 1);
+  r = RunStage("run", {workflows + "photos.yaml", "--dry-run"});
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+
+  r = RunStage("run", {workflows + "megadepth.yaml", "--dry-run"});
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("environment variable MEGADEPTH ("), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find(" is not set; set it on the command line, e.g. MEGADEPTH="),
+            std::string::npos)
+      << r.output;
+  setenv("MEGADEPTH", dir.File("nowhere").c_str(), 1);
+  r = RunStage("run", {workflows + "megadepth.yaml", "--dry-run"});
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("the run would stop at ingest: "), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("key 'root': folder '" + dir.File("nowhere/MegaDepth_v1_SfM") +
+                          "' does not exist"),
+            std::string::npos)
+      << r.output;
+  const std::string root = dir.File("md/MegaDepth_v1_SfM");
+  fs::create_directories(root + "/scene-a");
+  test::WriteText(root + "/notes.txt", "not a scene\n");
+  setenv("MEGADEPTH", dir.File("md").c_str(), 1);
+  r = RunStage("run", {workflows + "megadepth.yaml", "--dry-run"});
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("scene_glob '[0-9][0-9][0-9][0-9]' matches no folder in " + root +
+                          " (it holds notes.txt, scene-a/; the glob picks which of its sub-folders "
+                          "are scenes)"),
+            std::string::npos)
+      << r.output;
+  fs::create_directories(root + "/0001");
+  r = RunStage("run", {workflows + "megadepth.yaml", "--dry-run"});
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find(" ingest (no catalogue yet):"), std::string::npos) << r.output;
+  unsetenv("MEGADEPTH");
 }
 
 // Workflow files: unknown keys and wrong types name file, line and key before anything runs;
@@ -439,6 +503,14 @@ TEST(Workflow, ValidatesAndPlans) {
   r = RunStage("run", {wf});
   EXPECT_EQ(r.exit_code, 0) << r.output;
   EXPECT_TRUE(fs::exists(dir.File("work/r.html")));
+  // The run ends with a summary: steps, no failed scenes, where the results are.
+  EXPECT_NE(r.output.find("xvc-run test: 8 of 8 steps run in "), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find(" s (8 done)\nresults:\n"), std::string::npos) << r.output;
+  EXPECT_EQ(r.output.find("failed scenes"), std::string::npos) << r.output;
+  for (const std::string& result :
+       {"  catalogue  " + dir.File("work/c.sqlite"), "  render     " + dir.File("raw"),
+        "  extract    " + dir.File("work/crops"), "  report     " + dir.File("work/r.html")})
+    EXPECT_NE(r.output.find(result + "\n"), std::string::npos) << result << "\n" << r.output;
   // Done: the dry run lists no step tracked per unit, and names the others.
   r = RunStage("run", {wf, "--dry-run"});
   EXPECT_EQ(r.exit_code, 0) << r.output;
@@ -469,11 +541,26 @@ TEST(Workflow, ValidatesAndPlans) {
   r = RunStage("run", {wf, "--dry-run"});
   EXPECT_NE(r.output.find("every step tracked per unit is up to date"), std::string::npos)
       << r.output;
-  // A failing step stops the chain with exit 2.
+  // A scene that fails: the run goes on (exit 3) and its summary names the scene, the stage and
+  // the reason.
+  Manifest(dir, {"4001", "4999"});
+  r = RunStage("run", {wf});
+  EXPECT_EQ(r.exit_code, 3) << r.output;
+  EXPECT_NE(r.output.find("(7 done, 1 with failed units)"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("failed scenes: 1 of 2 "), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("\n  synth/4999 at ingest: "), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("scene folder does not exist"), std::string::npos) << r.output;
+  // A failing step stops the chain with exit 2, says to fix what it names (a rerun alone would
+  // fail the same way) and still summarises.
   wf = WriteWorkflow(dir, {"4001"}, "  - stage: report\n    args: {out: r.html, bins: 1}\n");
   r = RunStage("run", {wf});
   EXPECT_EQ(r.exit_code, 2) << r.output;
   EXPECT_NE(r.output.find("step report failed (exit code 2)"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("Fix what xvc-report names above, then rerun"), std::string::npos)
+      << r.output;
+  EXPECT_EQ(r.output.find("Rerun to resume"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("xvc-run test: 8 of 8 steps run in "), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("(7 done, 1 could not run)"), std::string::npos) << r.output;
 }
 
 // Hostile or careless workflow files: a step name that would run a command where an engine puts

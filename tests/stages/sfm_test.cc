@@ -397,12 +397,17 @@ TEST(Sfm, ImagesFollowThePhotoFolder) {
 }
 
 // A mapper attempt whose largest model is thin (4 images, 6 points) loses to a smaller one with
-// points (3 images, 169); the summary says the target share of the photos was missed.
+// points (3 images, 169); the summary says the target share of the photos was missed and names
+// the two photos no model registered.
 TEST(Sfm, ThinModelsAreRejectedAndAMissedTargetShareIsSaid) {
   test::TempDir dir;
   CopyPhotos(dir.File("photos"), 5);
   WriteColmapBinary(dir.File("models/thin"), test::RingModel(4, 6));
-  WriteColmapBinary(dir.File("models/three"), test::RingModel(3, 169));
+  ColmapModel three = test::RingModel(3, 169);
+  const std::vector<std::string> registered = {"02928139_3448003521.jpg", "03903474_1471484089.jpg",
+                                               "10265353_3838484249.jpg"};
+  for (auto& [id, image] : three.images) image.name = registered.at(id - 1);
+  WriteColmapBinary(dir.File("models/three"), three);
   WriteFakeDatabase(dir);
   const std::string colmap = FakeColmap(
       dir, "colmap", "case $seed in 0) cp -r $M/thin $out/0;; *) cp -r $M/three $out/0;; esac");
@@ -419,6 +424,14 @@ TEST(Sfm, ThinModelsAreRejectedAndAMissedTargetShareIsSaid) {
       << r.output;
   EXPECT_NE(r.output.find("0 collapsed sub-models rejected, 1 thin; 1 sub-models, largest 3 images "
                           "and 169 points (under the target share of the photos)"),
+            std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("photo not registered by COLMAP (not mined): " +
+                          dir.File("root/0001/images/17295357_9106075285.jpg")),
+            std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("xvc-sfm: 2 of 5 photos not registered in any model, so not mined: "
+                          "17295357_9106075285.jpg, 32809961_8274055477.jpg"),
             std::string::npos)
       << r.output;
 }

@@ -13,6 +13,47 @@
 namespace xvc {
 namespace {
 
+// A --units entry names a unit, its scene, or a folder of either: "0001" is every COLMAP model of a
+// photo folder ("0001/0", "0001/1"), never "00011" or another dataset's "0001x". An entry that
+// matches nothing lists the scenes there are.
+TEST(StageInputs, UnitsNameScenesOrTheirFolders) {
+  EXPECT_TRUE(UnitMatches("d/0001/0", "d", "0001/0"));
+  EXPECT_TRUE(UnitMatches("0001/0", "d", "0001/0"));
+  EXPECT_TRUE(UnitMatches("0001", "d", "0001/0"));
+  EXPECT_TRUE(UnitMatches("d/0001", "d", "0001/1"));
+  EXPECT_TRUE(UnitMatches("d", "d", "0001/1"));
+  EXPECT_FALSE(UnitMatches("0001", "d", "00011/0"));
+  EXPECT_FALSE(UnitMatches("0001", "d", "0001x"));
+  EXPECT_FALSE(UnitMatches("e/0001", "d", "0001/0"));
+  EXPECT_FALSE(UnitMatches("0001/", "d", "0001/0"));
+  EXPECT_FALSE(UnitMatches("", "d", "0001/0"));
+
+  test::TempDir dir;
+  Catalogue catalogue(dir.File("c.sqlite"));
+  const int64_t dataset = catalogue.UpsertDataset("d", "megadepth", "/data");
+  for (const char* scene : {"0001/0", "0001/1", "0002/0"})
+    catalogue.UpsertScene(dataset, scene, scene, "");
+  StageContext context{"visibility", "ingest", {}, {}, {}};
+  context.common.catalogue = dir.File("c.sqlite");
+  context.common.units = {"0001"};
+  int not_eligible = 0;
+  std::vector<std::string> selected;
+  for (const WorkUnit& unit : SelectUnits(context, catalogue.Scenes(), &not_eligible))
+    selected.push_back(unit.name);
+  EXPECT_EQ(selected, (std::vector<std::string>{"d/0001/0", "d/0001/1"}));
+  context.common.units = {"0003"};
+  try {
+    SelectUnits(context, catalogue.Scenes(), &not_eligible);
+    FAIL() << "--units 0003 selected nothing without a word";
+  } catch (const std::invalid_argument& error) {
+    EXPECT_NE(std::string(error.what())
+                  .find("--units: no scene '0003' in " + dir.File("c.sqlite") +
+                        "; its scenes: d/0001/0, d/0001/1, d/0002/0"),
+              std::string::npos)
+        << error.what();
+  }
+}
+
 // A mistyped --catalogue for a stage after ingest is an error naming the path (no empty file is
 // left behind), and a --units entry that matches no scene is an error, not an empty run.
 TEST(StageInputs, MissingCatalogueAndUnknownUnitsAreErrors) {
