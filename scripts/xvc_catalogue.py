@@ -6,7 +6,8 @@ Dataset over the extracted crop pairs.
     cat = xc.Catalogue("work/catalogue.sqlite")
     pairs = cat.pairs(selected=True)          # DataFrame: dataset, scene, image paths, iou, angle, score
     ids = cat.visible_ids(image_id=12)        # numpy uint64 array of the image's visible point ids
-    ds = xc.CropPairsDataset(cat)             # torch Dataset: (crop1, crop2) float tensors in [0, 1]
+    ds = xc.CropPairsDataset(cat)             # torch Dataset: (crop1, crop2, info), crops (3, 256, 256)
+                                              # float tensors in [0, 1], info a dict of the crop's row
 
 Needs numpy and pandas (Debian: python3-numpy python3-pandas); the Dataset needs torch and Pillow
 (python3-torch python3-pil). The catalogue is opened read-only; the schema is docs/catalogue.md.

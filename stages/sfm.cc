@@ -42,6 +42,8 @@ int main(int argc, char** argv) {
                  "COLMAP's Mapper.init_num_trials on the later mapper attempts")
       ->check(CLI::PositiveNumber);
   app.add_option("--threads", options.threads, "Threads (0 = all cores)");
+  app.add_option("--progress-seconds", options.progress_seconds,
+                 "Seconds between progress lines during each COLMAP step");
   app.add_option("--colmap-option", options.colmap_options,
                  "A COLMAP option for one step, STEP:--Name=value (STEP: feature_extractor, "
                  "matcher, mapper), e.g. mapper:--Mapper.init_min_tri_angle=4; repeatable");

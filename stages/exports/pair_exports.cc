@@ -239,6 +239,39 @@ ExportSummary ExportDust3rPairs(Catalogue* catalogue, const Dust3rExportOptions&
       summary.images += static_cast<int>(position.size());
       summary.pairs += pairs;
     }
+    // DUSt3R's preprocess_megadepth.py reads, under its --megadepth_dir, each image from
+    // <scene>/dense<k>/imgs/ and its depth map from <scene>/dense<k>/depths/<stem>.h5
+    // (MegaDepth_v1's dense reconstructions), the cameras from
+    // <scene>/sparse/manhattan/<k>/{cameras,images}.txt. Said here when the dataset's root lacks
+    // any of it (xvc-sfm makes no depth maps), so that the user does not learn it from a traceback.
+    std::vector<std::string> lacking;
+    for (const std::string& name : scene_names) {
+      const std::string scene = name.substr(0, name.find(' ')), k = name.substr(name.find(' ') + 1);
+      const fs::path folder = fs::path(dataset.root) / scene;
+      std::string missing;
+      for (const fs::path& needed :
+           {fs::path("dense" + k) / "imgs", fs::path("dense" + k) / "depths",
+            fs::path("sparse/manhattan") / k / "cameras.txt",
+            fs::path("sparse/manhattan") / k / "images.txt"}) {
+        std::error_code error;
+        if (!fs::exists(folder / needed, error))
+          missing.append((missing.empty() ? "" : ", ") + needed.string());
+      }
+      if (!missing.empty()) lacking.push_back(scene + "/" + k + " (" + missing + ")");
+    }
+    if (!lacking.empty()) {
+      std::string shown;
+      for (size_t i = 0; i < std::min<size_t>(lacking.size(), 3); ++i)
+        shown.append((i == 0 ? "" : "; ") + lacking[i]);
+      if (lacking.size() > 3) shown.append("; and " + std::to_string(lacking.size() - 3) + " more");
+      SPDLOG_WARN(
+          "DUSt3R's preprocess_megadepth.py reads each image, its depth map and the cameras under "
+          "its --megadepth_dir; {} of {} exported scenes lack some of it under {}: {}. Give DUSt3R "
+          "a folder that holds MegaDepth_v1's dense<k> folders beside the SfM models; photos of "
+          "your own (xvc-sfm) have no depth maps: export the pair graph (--format pair-graph) "
+          "instead, or add COLMAP's dense reconstruction",
+          lacking.size(), scene_names.size(), dataset.root, shown);
+    }
     NpzWriter npz;
     npz.AddStrings("scenes", scene_names);
     npz.AddStrings("images", image_names);

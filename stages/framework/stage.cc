@@ -6,10 +6,13 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <iostream>
 #include <numeric>
+#include <optional>
 #include <random>
 #include <regex>
 
@@ -226,6 +229,10 @@ StageSummary RunUnits(const StageContext& context, Catalogue* catalogue,
     std::fflush(stdout);
     std::_Exit(kExitOk);
   }
+  // The time the units computed so far took, for an estimate of what is left.
+  int computed = 0;
+  double computed_seconds = 0;
+  std::optional<std::chrono::steady_clock::time_point> unit_start;
   for (size_t k = 0; k < units.size(); ++k) {
     const WorkUnit& unit = units[k];
     const std::string hash = UnitConfigHash(context, catalogue, unit);
@@ -236,7 +243,21 @@ StageSummary RunUnits(const StageContext& context, Catalogue* catalogue,
       SPDLOG_DEBUG("{}: skipped (done with the same configuration)", unit.name);
       continue;
     }
-    SPDLOG_INFO("[{}/{}] {}", k + 1, units.size(), unit.name);
+    const auto now = std::chrono::steady_clock::now();
+    if (unit_start) {
+      computed_seconds += std::chrono::duration<double>(now - *unit_start).count();
+      ++computed;
+    }
+    unit_start = now;
+    if (computed == 0) {
+      SPDLOG_INFO("[{}/{}] {}", k + 1, units.size(), unit.name);
+    } else {
+      // An upper bound: some of the units left may be done already and skipped.
+      SPDLOG_INFO("[{}/{}] {} (ETA {} for the {} units left, at {} each so far)", k + 1,
+                  units.size(), unit.name,
+                  DurationText(computed_seconds / computed * static_cast<double>(units.size() - k)),
+                  units.size() - k, DurationText(computed_seconds / computed));
+    }
     StageRunRecord run;
     run.stage = context.stage;
     run.unit = unit.name;
@@ -275,6 +296,19 @@ StageSummary RunUnits(const StageContext& context, Catalogue* catalogue,
   return summary;
 }
 
+std::string DurationText(double seconds) {
+  if (!(seconds >= 0) || seconds > 1e9) return "?";
+  const long long s = std::llround(seconds);
+  char text[64];
+  if (s < 60)
+    std::snprintf(text, sizeof(text), "%lld s", s);
+  else if (s < 3600)
+    std::snprintf(text, sizeof(text), "%lld min %02lld s", s / 60, s % 60);
+  else
+    std::snprintf(text, sizeof(text), "%lld h %02lld min", s / 3600, (s % 3600) / 60);
+  return text;
+}
+
 Progress::Progress(std::string label, int64_t total, bool enabled)
     : label_(std::move(label)),
       total_(total),
@@ -309,15 +343,15 @@ void Progress::Print(bool final) {
   const double rate = elapsed > 0 ? done_ / elapsed : 0;
   const double eta = rate > 0 ? (total_ - done_) / rate : 0;
   char buffer[256];
-  std::snprintf(buffer, sizeof(buffer), "%s %lld/%lld (%.0f%%) %.1f/s ETA %.0f s", label_.c_str(),
+  std::snprintf(buffer, sizeof(buffer), "%s %lld/%lld (%.0f%%) %.1f/s ETA %s", label_.c_str(),
                 static_cast<long long>(done_), static_cast<long long>(total_),
-                total_ > 0 ? 100.0 * done_ / total_ : 100.0, rate, eta);
+                total_ > 0 ? 100.0 * done_ / total_ : 100.0, rate, DurationText(eta).c_str());
   if (is_tty_) {
     std::fprintf(stderr, "\r%s\033[K%s", buffer, final ? "\n" : "");
+    std::fflush(stderr);
   } else {
-    std::fprintf(stderr, "%s\n", buffer);
+    SPDLOG_INFO("{}", buffer);  // a log file's lines carry the time
   }
-  std::fflush(stderr);
 }
 
 void SetUpLogging(const std::string& level) {

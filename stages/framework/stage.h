@@ -123,6 +123,9 @@ std::string UnitConfigHash(const StageContext& context, Catalogue* catalogue, co
 // "size:mtime" of each path (or "missing"), for StageContext::input_fingerprint.
 std::string FilesFingerprint(const std::vector<std::string>& paths);
 
+// A duration for people: "42 s", "3 min 05 s", "2 h 07 min".
+std::string DurationText(double seconds);
+
 // A progress display on stderr: a rewritten line on a terminal, a log line every 10 s otherwise.
 class Progress {
  public:

@@ -114,10 +114,8 @@ std::vector<std::pair<std::string, std::string>> UnsetVariables(const std::strin
     }
   } else if (node.IsMap()) {
     for (const auto& entry : node) {
-      for (const YAML::Node& part : {entry.first, entry.second}) {
-        auto more = UnsetVariables(path, part);
-        unset.insert(unset.end(), more.begin(), more.end());
-      }
+      auto more = UnsetVariables(path, entry.second);
+      unset.insert(unset.end(), more.begin(), more.end());
     }
   } else if (node.IsSequence()) {
     for (const YAML::Node& item : node) {

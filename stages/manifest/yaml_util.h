@@ -35,7 +35,7 @@ std::vector<std::string> YamlStringList(const std::string& path, const YAML::Nod
 // (`path`) and line.
 std::string ExpandEnvironment(const std::string& path, int line, const std::string& value);
 
-// Every ${NAME} in the scalars of `node` (keys and values, at any depth) whose variable the
+// Every ${NAME} in the scalar values of `node` (at any depth; not in keys) whose variable the
 // environment does not set, as {NAME, "<path>:line N"}, in file order: so that a user learns of all
 // of them at once, not one per attempt.
 std::vector<std::pair<std::string, std::string>> UnsetVariables(const std::string& path,

@@ -11,6 +11,8 @@
 #include <chrono>
 #include <cstring>
 #include <filesystem>
+#include <fstream>
+#include <regex>
 #include <set>
 #include <sstream>
 #include <thread>
@@ -21,6 +23,7 @@
 #include "geometry/image_check.h"
 #include "geometry/model_check.h"
 #include "stages/catalogue/sqlite.h"
+#include "stages/framework/stage.h"
 
 #ifndef XVC_COLMAP_PROGRAM
 #define XVC_COLMAP_PROGRAM "colmap"
@@ -54,8 +57,43 @@ void StopLeftoverChild(const fs::path& pid_file) {
 
 // Runs the program with stdout and stderr into `log`, QT on the offscreen platform (no display).
 // The child dies with this process; while it runs its pid is in `pid_file`.
+// How far a COLMAP step is, from the end of its log: feature extraction and matching count
+// "[k/n]" (files, blocks), the mapper the images registered so far. "" when the log says nothing.
+std::string ColmapProgress(const std::string& log, double elapsed_seconds) {
+  std::ifstream in(log, std::ios::binary);
+  if (!in) return "";
+  in.seekg(0, std::ios::end);
+  const std::streamoff size = in.tellg();
+  const std::streamoff from = std::max<std::streamoff>(0, size - 16384);
+  in.seekg(from);
+  std::string tail(static_cast<size_t>(size - from), '\0');
+  in.read(tail.data(), static_cast<std::streamsize>(tail.size()));
+  static const std::regex counted(R"(\[(\d+)/(\d+))"),
+      registered(R"(Registering image #\d+ \((\d+)\))");
+  std::smatch match, last;
+  bool found = false;
+  for (auto it = tail.cbegin(); std::regex_search(it, tail.cend(), match, counted);
+       it = match.suffix().first) {
+    last = match;
+    found = true;
+  }
+  if (found) {
+    const double k = std::stod(last[1].str()), n = std::stod(last[2].str());
+    std::string text = ", " + last[1].str() + " of " + last[2].str();
+    if (k > 0 && n >= k) text += " (ETA " + DurationText(elapsed_seconds * (n - k) / k) + ")";
+    return text;
+  }
+  for (auto it = tail.cbegin(); std::regex_search(it, tail.cend(), match, registered);
+       it = match.suffix().first) {
+    last = match;
+    found = true;
+  }
+  return found ? ", " + last[1].str() + " images registered" : "";
+}
+
 int RunLogged(const std::string& program, const std::vector<std::string>& arguments,
-              const std::string& log, const fs::path& pid_file) {
+              const std::string& log, const fs::path& pid_file, const std::string& step,
+              double progress_seconds) {
   const pid_t parent = ::getpid();
   const pid_t pid = fork();
   if (pid < 0) throw std::runtime_error(std::string("fork failed: ") + std::strerror(errno));
@@ -85,8 +123,21 @@ int RunLogged(const std::string& program, const std::vector<std::string>& argume
   } catch (const std::exception&) {
     // Only the resume check needs it.
   }
+  // Waits, logging every progress_seconds how long the step has run and how far its log says it is
+  // (COLMAP's steps take hours on thousands of photos).
   int status = 0;
-  while (waitpid(pid, &status, 0) < 0 && errno == EINTR) {
+  const auto start = std::chrono::steady_clock::now();
+  auto next = start + std::chrono::duration<double>(progress_seconds);
+  for (;;) {
+    const pid_t waited = waitpid(pid, &status, WNOHANG);
+    if (waited == pid || (waited < 0 && errno != EINTR)) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    const auto now = std::chrono::steady_clock::now();
+    if (now < next) continue;
+    next += std::chrono::duration<double>(progress_seconds);
+    const double elapsed = std::chrono::duration<double>(now - start).count();
+    SPDLOG_INFO("colmap {}: {} so far{}; log {}", step, DurationText(elapsed),
+                ColmapProgress(log, elapsed), log);
   }
   fs::remove(pid_file);
   return WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
@@ -215,7 +266,8 @@ void RunMapperAttempts(const std::string& program, const std::vector<std::string
                   options.matching_rounds);
       fs::remove(matcher.marker);
       Database(database, false).Execute("DELETE FROM matches; DELETE FROM two_view_geometries;");
-      const int code = RunLogged(program, matcher.arguments, log, work / "colmap.pid");
+      const int code = RunLogged(program, matcher.arguments, log, work / "colmap.pid",
+                                 matcher.arguments[0], options.progress_seconds);
       if (code != 0)
         throw std::runtime_error("colmap " + matcher.arguments[0] + " failed (exit " +
                                  std::to_string(code) + ") for " + scene.string() + "; log " + log +
@@ -246,13 +298,15 @@ void RunMapperAttempts(const std::string& program, const std::vector<std::string
     last_log =
         (work / (k == 0 ? std::string("mapper.log") : "mapper-" + std::to_string(k + 1) + ".log"))
             .string();
-    SPDLOG_INFO("colmap mapper ({} photos{}) ...", photos,
+    SPDLOG_INFO("colmap mapper ({} photos{}) ...; log {}", photos,
                 k == 0 ? std::string()
                        : ", attempt " + std::to_string(k + 1) + ", --random_seed " +
                              std::to_string(k % options.mapper_attempts) + ", models of at least " +
-                             std::to_string(min_model_size) + " photos");
+                             std::to_string(min_model_size) + " photos",
+                last_log);
     const auto start = std::chrono::steady_clock::now();
-    const int code = RunLogged(program, args, last_log, work / "colmap.pid");
+    const int code =
+        RunLogged(program, args, last_log, work / "colmap.pid", "mapper", options.progress_seconds);
     // COLMAP's mapper exits 1 when it made no model at all: an attempt without a result.
     if (code != 0 &&
         !(ColmapModelSubfolders(dir.string()).empty() &&
@@ -323,6 +377,7 @@ std::string SfmStageOptions::Check() const {
   if (min_model_size < 2) problem << "min_model_size must be >= 2; ";
   if (mapper_attempts < 1) problem << "mapper_attempts must be >= 1; ";
   if (retry_init_trials < 1) problem << "retry_init_trials must be >= 1; ";
+  if (!(progress_seconds > 0)) problem << "progress_seconds must be > 0; ";
   if (matching_rounds < 1) problem << "matching_rounds must be >= 1; ";
   if (!(good_model_share > 0 && good_model_share <= 1))
     problem << "good_model_share must be in (0, 1]; ";
@@ -518,9 +573,10 @@ SfmStageSummary RunSfm(const SfmStageOptions& options) {
       continue;
     }
     const std::string log = (work / (step.name + ".log")).string();
-    SPDLOG_INFO("colmap {} ({} photos) ...", step.name, summary.images);
+    SPDLOG_INFO("colmap {} ({} photos) ...; log {}", step.name, summary.images, log);
     const auto step_start = std::chrono::steady_clock::now();
-    const int code = RunLogged(program, step.arguments, log, work / "colmap.pid");
+    const int code = RunLogged(program, step.arguments, log, work / "colmap.pid", step.name,
+                               options.progress_seconds);
     const double seconds =
         std::chrono::duration<double>(std::chrono::steady_clock::now() - step_start).count();
     if (code != 0) {

@@ -44,7 +44,9 @@ struct SfmStageOptions {
   // verification draws anew: on ten web photos, some runs' matches lead every seed to a collapsed
   // model) and the mapper attempts follow: at most this many rounds.
   int matching_rounds = 2;
-  int threads = 0;     // 0 = all cores
+  int threads = 0;  // 0 = all cores
+  // Seconds between the progress lines of a COLMAP step (time so far, how far its log says it is).
+  double progress_seconds = 30;
   std::string colmap;  // the program; empty = the one found at configure time
   // COLMAP options passed through, "STEP:--Name=value" with STEP feature_extractor, matcher or
   // mapper (e.g. "mapper:--Mapper.init_min_tri_angle=4"); given after xvc's own, so they win.

@@ -704,11 +704,15 @@ nlohmann::json BuildReport(Catalogue* catalogue, const ReportOptions& options) {
     step("candidate pairs", candidates_total,
          {{"IoU below the overlap stage's --min-iou, not stored", nullptr}});
     if (min_score)
-      step("above the score threshold (" + Number(*min_score) + ")", above_threshold,
-           nlohmann::json::object());
+      step(
+          "above the score threshold (" + Number(*min_score) + ")", above_threshold,
+          {{"score IoU · 4cos α (1 − cos α) at or below the select stage's --min-score: too little "
+            "overlap, or a viewpoint change too small or too large (the score peaks at α = 60°)",
+            candidates_total - above_threshold}});
     step("selected", selected_total,
-         {{"not chosen by the diverse selection (an image already used, or IoU above "
-           "--suppress-iou to one)",
+         {{"not chosen by the diverse selection: each selected pair takes its two images out, and "
+           "every image with IoU above --suppress-iou to either, so a scene keeps about one pair "
+           "per group of overlapping images",
            (min_score ? above_threshold : candidates_total) - selected_total}});
     if (!crop_stats.is_null()) {
       step("selected pairs with crops", crop_stats["pairs_with_crops"].get<int64_t>(),
@@ -837,7 +841,15 @@ std::string RenderReportHtml(const nlohmann::json& report) {
           "content='width=device-width, initial-scale=1'><title>xvc report</title><style>"
           "body{font-family:sans-serif;margin:1em auto;padding:0 1em;max-width:1200px;"
           "line-height:1.4}h2{border-bottom:1px solid #ccc;margin-top:1.6em}"
-          "table{border-collapse:collapse;margin:.6em 0}.scroll{overflow-x:auto;max-width:100%}"
+          "table{border-collapse:collapse;margin:.6em 0}.scroll{overflow-x:auto;max-width:100%;"
+          // A shadow at an edge beyond which the table goes on: the hint that it scrolls (the
+          // white covers ride with the content, the shadows stay with the box).
+          "background:linear-gradient(to right,#fff 30%,rgba(255,255,255,0)),"
+          "linear-gradient(to right,rgba(255,255,255,0),#fff 70%) 100% 0,"
+          "radial-gradient(farthest-side at 0 50%,rgba(0,0,0,.3),rgba(0,0,0,0)),"
+          "radial-gradient(farthest-side at 100% 50%,rgba(0,0,0,.3),rgba(0,0,0,0)) 100% 0;"
+          "background-repeat:no-repeat;background-size:40px 100%,40px 100%,14px 100%,14px 100%;"
+          "background-attachment:local,local,scroll,scroll}"
           "td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}th{background:#eee}"
           "td.l,th.l{text-align:left}tr.failed td{background:#fde}"
           ".plots{display:flex;flex-wrap:wrap;gap:1em}.plot{width:460px;max-width:100%;"

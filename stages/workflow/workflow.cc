@@ -180,17 +180,28 @@ int RunProcessCapture(const std::string& program, const std::vector<std::string>
 namespace {
 
 // Throws one DataError naming every environment variable the workflow and its manifests use but
-// the environment does not set, each with where it is used.
+// the environment does not set, each with where it is used: in the values xvc expands (workdir,
+// catalogue, datasets, the steps' args; a manifest's root).
 void CheckVariablesSet(const std::string& path, const YAML::Node& root) {
-  std::vector<std::pair<std::string, std::string>> unset = UnsetVariables(path, root);
+  std::vector<std::pair<std::string, std::string>> unset;
+  const auto add = [&](const std::string& file, const YAML::Node& node) {
+    if (!node) return;
+    const auto more = UnsetVariables(file, node);
+    unset.insert(unset.end(), more.begin(), more.end());
+  };
+  if (!root.IsMap()) return;  // named where it is read
+  for (const char* key : {"workdir", "catalogue", "datasets"}) add(path, root[key]);
+  if (root["steps"] && root["steps"].IsSequence())
+    for (const YAML::Node& step : root["steps"])
+      if (step.IsMap()) add(path, step["args"]);
   const std::string base = fs::absolute(fs::path(path)).parent_path().string();
-  if (root.IsMap() && root["datasets"] && root["datasets"].IsSequence()) {
+  if (root["datasets"] && root["datasets"].IsSequence()) {
     for (const YAML::Node& item : root["datasets"]) {
       if (!item.IsScalar() || !UnsetVariables(path, item).empty()) continue;
       const std::string manifest = ResolvePath(path, YamlLine(item), item.Scalar(), base);
       try {
-        const auto more = UnsetVariables(manifest, LoadYamlFile(manifest));
-        unset.insert(unset.end(), more.begin(), more.end());
+        const YAML::Node loaded = LoadYamlFile(manifest);
+        if (loaded.IsMap()) add(manifest, loaded["root"]);
       } catch (const DataError&) {
         // A missing or malformed manifest is named where it is read.
       }

@@ -5,10 +5,12 @@
 #include <gtest/gtest.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
 
+#include "geometry/file_util.h"
 #include "stages/catalogue/catalogue.h"
 #include "stages/exports/pair_exports.h"
 #include "tests/stages/pipeline_util.h"
@@ -189,6 +191,11 @@ TEST(Exports, SacreCoeurAsDust3rMegaDepthPairsAndAsAPairGraphWithTuples) {
   test::CommandResult r =
       RunStage("export", {"--catalogue", catalogue, "--format", "dust3r", "--out", dir.File("d")});
   ASSERT_EQ(r.exit_code, 0) << r.output;
+  // The fixture holds the SfM model and photos, not MegaDepth_v1's depth maps DUSt3R also reads.
+  EXPECT_NE(r.output.find("1 of 1 exported scenes lack some of it under " + root +
+                          ": 0001/0 (dense0/imgs, dense0/depths)"),
+            std::string::npos)
+      << r.output;
   r = RunPython(dir, "megadepth.py", kDust3rMegaDepthConsumer, {dir.File("d"), root});
   ASSERT_EQ(r.exit_code, 0) << r.output;
   std::printf("[figures] sacre-coeur as DUSt3R MegaDepth pairs: %s", r.output.c_str());
@@ -355,6 +362,42 @@ TEST(Exports, RenderedRoomsAsDust3rArkitScenesPairsAndCropsAsATorchDataset) {
   r = RunStage("extract", {"--catalogue", dir.File("moved/c.sqlite"), "--out",
                            dir.File("moved/crops"), "--check"});
   EXPECT_EQ(r.exit_code, 0) << r.output;
+
+  // Every python block of the docs runs as it stands, from a folder laid out as the docs assume:
+  // xvc/scripts, work/catalogue.sqlite (these rooms, crops extracted) and graph.npz.
+  const fs::path sandbox = dir.path() / "snippets";
+  fs::create_directories(sandbox / "xvc");
+  fs::create_directory_symlink(fs::path(test::SourceDir()) / "scripts", sandbox / "xvc/scripts");
+  fs::create_directory_symlink(dir.path() / "moved", sandbox / "work");
+  for (const char* suffix : {"", "-wal"})
+    if (fs::exists(dir.File("moved/c.sqlite") + suffix))
+      fs::copy_file(dir.File("moved/c.sqlite") + suffix,
+                    dir.File("moved/catalogue.sqlite") + suffix);
+  r = RunStage("export", {"--catalogue", dir.File("moved/c.sqlite"), "--format", "pair-graph",
+                          "--views", "3", "--out", (sandbox / "graph.npz").string()});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  std::vector<fs::path> docs = {fs::path(test::SourceDir()) / "README.md"};
+  for (const auto& entry : fs::directory_iterator(fs::path(test::SourceDir()) / "docs"))
+    if (entry.path().extension() == ".md") docs.push_back(entry.path());
+  std::sort(docs.begin(), docs.end());
+  int snippets = 0;
+  for (const fs::path& doc : docs) {
+    const std::string text = ReadFileToString(doc.string());
+    const std::string open = "```python\n";
+    for (size_t at = text.find(open); at != std::string::npos; at = text.find(open, at)) {
+      const size_t end = text.find("```", at + open.size());
+      ASSERT_NE(end, std::string::npos) << doc << ": a python block is not closed";
+      const std::string code = text.substr(at + open.size(), end - at - open.size());
+      at = end + 3;
+      const std::string name = "snippet" + std::to_string(++snippets) + ".py";
+      test::WriteText((sandbox / name).string(), code);
+      r = test::RunCommand("cd '" + sandbox.string() + "' && /usr/bin/python3 " + name + " 2>&1");
+      EXPECT_EQ(r.exit_code, 0) << doc << ", python block " << snippets << ":\n"
+                                << code << "\n"
+                                << r.output;
+    }
+  }
+  EXPECT_GE(snippets, 2);
 }
 
 // The Python reader on a catalogue without images, and on one in a folder its user cannot write

@@ -35,6 +35,12 @@ window.addEventListener('load', function () {
       return e.getBoundingClientRect().right > window.innerWidth + 1 && !e.closest('.scroll');
     }).slice(0, 5).map(function (e) { return e.tagName + '.' + e.className; }),
     sections: all('h2, h3').map(function (h) { return h.textContent; }),
+    // Tables wider than their box, and those of them without the edge shadows that say so.
+    cutTables: all('.scroll').filter(function (e) { return e.scrollWidth > e.clientWidth + 1; }).length,
+    cutTablesWithoutHint: all('.scroll').filter(function (e) {
+      return e.scrollWidth > e.clientWidth + 1 &&
+             getComputedStyle(e).backgroundAttachment.indexOf('local') < 0;
+    }).length,
     errors: window.__errors
   };
   window.parent.postMessage(JSON.stringify(result), '*');
@@ -166,6 +172,13 @@ TEST(ReportInABrowser, EverySectionAxesOnEveryPlotAndNoOverflowAt1400And420Pixel
   EXPECT_EQ(r.exit_code, 2);
   EXPECT_NE(r.output.find(dir.File("crops/losses.csv") + ": no losses.csv"), std::string::npos)
       << r.output;
+  // Every drop of the funnel has its reason, the score threshold's too.
+  const std::string page = ReadFileToString(dir.File("report.html"));
+  EXPECT_NE(page.find("too little overlap, or a viewpoint change too small or too large (the score "
+                      "peaks at α = 60°)"),
+            std::string::npos);
+  EXPECT_NE(page.find("so a scene keeps about one pair per group of overlapping images"),
+            std::string::npos);
   const fs::path artifacts = fs::path(test::BinDir()).parent_path() / "test-artifacts";
   fs::create_directories(artifacts);
   for (const int width : {1400, 420}) {
@@ -180,6 +193,11 @@ TEST(ReportInABrowser, EverySectionAxesOnEveryPlotAndNoOverflowAt1400And420Pixel
     EXPECT_TRUE(seen["errors"].empty()) << seen["errors"].dump();
     EXPECT_GE(seen["plots"].get<int>(), 7);
     EXPECT_EQ(seen["plotsWithoutAxes"], 0);
+    // At 420 px the wide tables scroll inside their box, with a shadow at the edge that goes on.
+    if (width == 420) {
+      EXPECT_GT(seen["cutTables"].get<int>(), 0) << seen.dump();
+    }
+    EXPECT_EQ(seen["cutTablesWithoutHint"], 0) << seen.dump();
     const std::vector<std::string> sections = seen["sections"];
     for (const char* wanted :
          {"Datasets", "Benchmark leakage", "rooms <&> \"quoted\"", "Funnel", "Pairs", "Crops",

@@ -11,6 +11,7 @@
 #include <chrono>
 #include <filesystem>
 #include <map>
+#include <regex>
 #include <thread>
 
 #include "geometry/colmap.h"
@@ -433,6 +434,39 @@ TEST(Sfm, ThinModelsAreRejectedAndAMissedTargetShareIsSaid) {
   EXPECT_NE(r.output.find("xvc-sfm: 2 of 5 photos not registered in any model, so not mined: "
                           "17295357_9106075285.jpg, 32809961_8274055477.jpg"),
             std::string::npos)
+      << r.output;
+}
+
+// Each COLMAP step names its log and says, while it runs, how long it has taken and how far its log
+// is: files counted with an estimate of what is left during feature extraction, images registered
+// during mapping.
+TEST(Sfm, ColmapStepsReportProgressAndTheirLogs) {
+  test::TempDir dir;
+  CopyPhotos(dir.File("photos"), 5);
+  WriteColmapBinary(dir.File("models/five"), test::RingModel(5, 100));
+  WriteFakeDatabase(dir);
+  const std::string colmap =
+      FakeColmap(dir, "colmap",
+                 "for i in 1 2 3; do echo \"Registering image #$i ($i)\"; sleep 0.5; done; cp -r "
+                 "$M/five $out/0",
+                 "for i in 1 2 3 4; do echo \"Processed file [$i/5]\"; sleep 0.5; done;");
+  const test::CommandResult r =
+      RunStage("sfm", {"--images", dir.File("photos"), "--root", dir.File("root"), "--scene",
+                       "0001", "--colmap", colmap, "--progress-seconds", "0.3"});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const std::string work = dir.File("root/0001/.xvc-sfm");
+  EXPECT_NE(r.output.find("colmap feature_extractor (5 photos) ...; log " + work +
+                          "/feature_extractor.log"),
+            std::string::npos)
+      << r.output;
+  EXPECT_TRUE(std::regex_search(
+      r.output,
+      std::regex("colmap feature_extractor: \\d+ s so far, [1-4] of 5 \\(ETA \\d+ s\\); log " +
+                 work + "/feature_extractor.log")))
+      << r.output;
+  EXPECT_TRUE(std::regex_search(
+      r.output, std::regex("colmap mapper: \\d+ s so far, [1-3] images registered; log " + work +
+                           "/mapper.log")))
       << r.output;
 }
 
