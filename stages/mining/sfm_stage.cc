@@ -68,8 +68,9 @@ std::string ColmapProgress(const std::string& log, double elapsed_seconds) {
   in.seekg(from);
   std::string tail(static_cast<size_t>(size - from), '\0');
   in.read(tail.data(), static_cast<std::streamsize>(tail.size()));
-  static const std::regex counted(R"(\[(\d+)/(\d+))"),
-      registered(R"(Registering image #\d+ \((\d+)\))");
+  // "Processed file [3/7]"; the exhaustive matcher's "Matching block [2/4, 3/4]" (row, column).
+  static const std::regex counted(R"(\[(\d+)/(\d+)(?:, (\d+)/(\d+))?\])");
+  static const std::regex registered(R"(Registering image #\d+ \((\d+)\))");
   std::smatch match, last;
   bool found = false;
   for (auto it = tail.cbegin(); std::regex_search(it, tail.cend(), match, counted);
@@ -78,8 +79,14 @@ std::string ColmapProgress(const std::string& log, double elapsed_seconds) {
     found = true;
   }
   if (found) {
-    const double k = std::stod(last[1].str()), n = std::stod(last[2].str());
-    std::string text = ", " + last[1].str() + " of " + last[2].str();
+    double k = std::stod(last[1].str()), n = std::stod(last[2].str());
+    if (last[3].matched) {
+      const double columns = std::stod(last[4].str());
+      k = (k - 1) * columns + std::stod(last[3].str());
+      n *= columns;
+    }
+    std::string text = ", " + std::to_string(static_cast<long long>(k)) + " of " +
+                       std::to_string(static_cast<long long>(n));
     if (k > 0 && n >= k) text += " (ETA " + DurationText(elapsed_seconds * (n - k) / k) + ")";
     return text;
   }

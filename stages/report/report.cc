@@ -158,7 +158,7 @@ struct Series {
 std::string BarChartSvg(const std::string& title, const std::string& x_title, double lo, double hi,
                         const std::vector<Series>& series, std::optional<double> threshold = {},
                         const std::string& threshold_label = "",
-                        const std::string& y_title = "pairs") {
+                        const std::string& y_title = "pairs", bool integer_bins = false) {
   const PlotFrame f(460, 230, 34);
   const double left = f.left, top = f.top, plot_w = f.plot_w, plot_h = f.plot_h;
   int64_t max_count = 0;
@@ -193,21 +193,40 @@ std::string BarChartSvg(const std::string& title, const std::string& x_title, do
     const double inset = k == 0 ? 0.04 : 0.28;  // later series drawn narrower, in front
     for (size_t b = 0; b < s.counts.size(); ++b) {
       if (s.counts[b] == 0) continue;
+      // A bin of whole numbers (bin b holds the value b) is named by its value, not a range.
+      // (Built by appending: `"[" + Number(...)` trips GCC 12's false -Wrestrict, PR 105651.)
+      std::string range;
+      if (integer_bins) {
+        range = std::to_string(static_cast<long long>(lo) + static_cast<long long>(b));
+      } else {
+        range.push_back('[');
+        range.append(Number(lo + (hi - lo) * b / bins));
+        range.append(", ");
+        range.append(Number(lo + (hi - lo) * (b + 1) / bins));
+        range.push_back(')');
+      }
       char rect[320];
       std::snprintf(rect, sizeof(rect),
                     "<rect x='%.1f' y='%.1f' width='%.1f' height='%.1f' fill='%s'><title>%s "
-                    "[%s, %s): %lld</title></rect>",
+                    "%s: %lld</title></rect>",
                     left + (b + inset) * bar, y_of(static_cast<double>(s.counts[b])),
                     bar * (1 - 2 * inset), plot_h * s.counts[b] / y_max, s.colour.c_str(),
-                    Escape(s.name).c_str(), Number(lo + (hi - lo) * b / bins).c_str(),
-                    Number(lo + (hi - lo) * (b + 1) / bins).c_str(),
+                    Escape(s.name).c_str(), Escape(range).c_str(),
                     static_cast<long long>(s.counts[b]));
       svg << rect;
     }
   }
   AxisTicks x_ticks;
-  for (int k = 0; k <= 4; ++k)
-    x_ticks.emplace_back(left + plot_w * k / 4, Tick(lo + (hi - lo) * k / 4, hi - lo));
+  if (integer_bins) {
+    // Whole values under their bars' centres, at most about six of them.
+    const size_t step = std::max<size_t>(1, (bins + 5) / 6);
+    for (size_t b = 0; b < std::max<size_t>(1, bins); b += step)
+      x_ticks.emplace_back(left + (b + 0.5) * bar,
+                           std::to_string(static_cast<long long>(lo) + static_cast<long long>(b)));
+  } else {
+    for (int k = 0; k <= 4; ++k)
+      x_ticks.emplace_back(left + plot_w * k / 4, Tick(lo + (hi - lo) * k / 4, hi - lo));
+  }
   svg << XAxisSvg(f, x_ticks, x_title);
   if (threshold && *threshold >= lo && *threshold <= hi) {
     const double x = left + plot_w * (*threshold - lo) / (hi - lo);
@@ -457,7 +476,9 @@ nlohmann::json CropStatistics(Catalogue* catalogue, const DatasetRecord& dataset
                      {"iou", sample.iou},
                      {"angle_deg", sample.angle_deg},
                      {"score", sample.score},
-                     {"score_rank", static_cast<double>(rank) / samples.size()},
+                     // The share of the crops that score at least as high (the best is in the
+                     // top 1/n, never the "top 0 %").
+                     {"score_rank", static_cast<double>(rank + 1) / samples.size()},
                      {"frame1", sample.frame1},
                      {"frame2", sample.frame2},
                      {"box1", sample.box1},
@@ -519,7 +540,7 @@ std::string GalleryHtml(const nlohmann::json& gallery) {
         caption, sizeof(caption),
         "score %.3f (top %.0f %%): IoU %.2f, angle %.1f&deg;; crop fit %.2f%s, "
         "rotation %d&deg;",
-        num(g, "score"), 100 * num(g, "score_rank") + 0.5, num(g, "iou"), num(g, "angle_deg"),
+        num(g, "score"), std::ceil(100 * num(g, "score_rank")), num(g, "iou"), num(g, "angle_deg"),
         num(g, "quality"),
         num(g, "true_share") >= 0
             ? (", true share " + std::to_string(num(g, "true_share")).substr(0, 4)).c_str()
@@ -1002,17 +1023,22 @@ std::string RenderReportHtml(const nlohmann::json& report) {
       }
       if (c.contains("shared_tracks")) {
         char line[512];
-        auto median = [&](const char* key) {
-          return c[key].is_null() ? 0.0 : c[key]["median"].get<double>();
+        // A median of no values is "none", not 0.
+        auto median = [&](const char* key, const char* format) {
+          if (c[key].is_null()) return std::string("none");
+          char text[32];
+          std::snprintf(text, sizeof(text), format, c[key]["median"].get<double>());
+          return std::string(text);
         };
-        std::snprintf(
-            line, sizeof(line),
-            "<p>SfM tracks shared by the pairs' images: median %.0f; %d pairs share fewer "
-            "than 30 (their median overlap IoU %.2f, against %.2f for the others). "
-            "<code>xvc-select --min-shared-tracks N</code> keeps such pairs out of the "
-            "selection.</p>",
-            median("shared_tracks"), c["pairs_under_30_tracks"].get<int>(),
-            median("iou_under_30_tracks"), median("iou_30_tracks_or_more"));
+        std::snprintf(line, sizeof(line),
+                      "<p>SfM tracks shared by the pairs' images: median %s; %d pairs share fewer "
+                      "than 30 (their median overlap IoU %s, against %s for the others). "
+                      "<code>xvc-select --min-shared-tracks N</code> keeps such pairs out of the "
+                      "selection.</p>",
+                      median("shared_tracks", "%.0f").c_str(),
+                      c["pairs_under_30_tracks"].get<int>(),
+                      median("iou_under_30_tracks", "%.2f").c_str(),
+                      median("iou_30_tracks_or_more", "%.2f").c_str());
         html << line;
       }
       auto one = [](const char* name, const nlohmann::json& counts) {
@@ -1022,7 +1048,8 @@ std::string RenderReportHtml(const nlohmann::json& report) {
       if (c["crops"].get<int64_t>() > 0) {
         html << "<div class='plots'>"
              << BarChartSvg("Crop pairs per pair cut", "crop pairs of the pair", 0,
-                            static_cast<double>(per_pair.size()), one("pairs", per_pair))
+                            static_cast<double>(per_pair.size()), one("pairs", per_pair),
+                            std::nullopt, "", "pairs", /*integer_bins=*/true)
              << BarChartSvg("Crop fit inlier share", "share of the pair's correspondences", 0, 1,
                             one("crop pairs", c["quality_histogram"]), std::nullopt, "",
                             "crop pairs")

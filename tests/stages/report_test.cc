@@ -6,6 +6,7 @@
 
 #include <filesystem>
 #include <nlohmann/json.hpp>
+#include <regex>
 
 #include "geometry/file_util.h"
 #include "stages/catalogue/sqlite.h"
@@ -179,6 +180,11 @@ TEST(ReportInABrowser, EverySectionAxesOnEveryPlotAndNoOverflowAt1400And420Pixel
             std::string::npos);
   EXPECT_NE(page.find("so a scene keeps about one pair per group of overlapping images"),
             std::string::npos);
+  // Whole-number histograms are labelled by value; the best gallery crop is in the top 1/n.
+  EXPECT_TRUE(std::regex_search(page, std::regex("<title>pairs \\d+: \\d+</title>")));
+  EXPECT_EQ(page.find("<title>pairs ["), std::string::npos);
+  EXPECT_NE(page.find(" %): IoU"), std::string::npos);
+  EXPECT_EQ(page.find("(top 0 %)"), std::string::npos);
   const fs::path artifacts = fs::path(test::BinDir()).parent_path() / "test-artifacts";
   fs::create_directories(artifacts);
   for (const int width : {1400, 420}) {

@@ -295,7 +295,7 @@ TEST(Sfm, MapperRejectsCollapsedModelsAndRetriesWithAnotherSeed) {
 // A stand-in colmap (bash) for the tests below: it logs its calls, copies the prepared database
 // on feature extraction (and the image list it was given), and runs `mapper` for the mapper.
 std::string FakeColmap(const test::TempDir& dir, const std::string& name, const std::string& mapper,
-                       const std::string& extractor_extra = "") {
+                       const std::string& extractor_extra = "", const std::string& matcher = "") {
   test::WriteText(dir.File(name),
                   "#!/bin/bash\n"
                   "echo \"$*\" >> '" +
@@ -312,7 +312,9 @@ std::string FakeColmap(const test::TempDir& dir, const std::string& name, const 
                       extractor_extra + " cp $M/features.db \"$db\"; cp \"$list\" '" +
                       dir.File(name + ".list") +
                       "';;\n"
-                      "  *_matcher) ;;\n"
+                      "  *_matcher) " +
+                      matcher +
+                      ";;\n"
                       "  mapper) " +
                       mapper + ";;\nesac\n");
   fs::permissions(dir.File(name), fs::perms::owner_all);
@@ -445,11 +447,13 @@ TEST(Sfm, ColmapStepsReportProgressAndTheirLogs) {
   CopyPhotos(dir.File("photos"), 5);
   WriteColmapBinary(dir.File("models/five"), test::RingModel(5, 100));
   WriteFakeDatabase(dir);
-  const std::string colmap =
-      FakeColmap(dir, "colmap",
-                 "for i in 1 2 3; do echo \"Registering image #$i ($i)\"; sleep 0.5; done; cp -r "
-                 "$M/five $out/0",
-                 "for i in 1 2 3 4; do echo \"Processed file [$i/5]\"; sleep 0.5; done;");
+  const std::string colmap = FakeColmap(
+      dir, "colmap",
+      "for i in 1 2 3; do echo \"Registering image #$i ($i)\"; sleep 0.5; done; cp -r "
+      "$M/five $out/0",
+      "for i in 1 2 3 4; do echo \"Processed file [$i/5]\"; sleep 0.5; done;",
+      "for j in 1 2; do echo \"Matching block [1/2, $j/2]\"; sleep 0.5; done; echo \"Matching "
+      "block [2/2, 1/2]\"; sleep 0.5");
   const test::CommandResult r =
       RunStage("sfm", {"--images", dir.File("photos"), "--root", dir.File("root"), "--scene",
                        "0001", "--colmap", colmap, "--progress-seconds", "0.3"});
@@ -463,6 +467,11 @@ TEST(Sfm, ColmapStepsReportProgressAndTheirLogs) {
       r.output,
       std::regex("colmap feature_extractor: \\d+ s so far, [1-4] of 5 \\(ETA \\d+ s\\); log " +
                  work + "/feature_extractor.log")))
+      << r.output;
+  // The exhaustive matcher's blocks, row by row: [2/2, 1/2] is the third of four.
+  EXPECT_TRUE(std::regex_search(
+      r.output,
+      std::regex("colmap exhaustive_matcher: \\d+ s so far, [1-3] of 4 \\(ETA \\d+ s\\)")))
       << r.output;
   EXPECT_TRUE(std::regex_search(
       r.output, std::regex("colmap mapper: \\d+ s so far, [1-3] images registered; log " + work +
