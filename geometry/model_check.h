@@ -22,4 +22,16 @@ double CollapsedPointShare(const ColmapModel& model, double max_depth_share = 1e
 // Above it, a model counts as collapsed.
 inline constexpr double kMaxCollapsedPointShare = 0.2;
 
+// The median depth of the model's 3D points (in the first camera of each track) as a share of the
+// largest distance between two camera centres (over at most 400 images, as above). A model can
+// collapse away from every camera centre too: seen on the same ten photos, four cameras within
+// 3e-3 units of each other, a fifth 10 units away, and all 82 points within 1e-4 of the four, at a
+// depth of 5e-4: 5e-5 of the camera extent (CollapsedPointShare, against the median spacing 3e-3,
+// says 0). Healthy models: 1.7 (the landmark), about 1 for the rings below. NaN as above.
+double PointDepthShareOfCameraExtent(const ColmapModel& model);
+
+// Below it, a model counts as collapsed: a scene a thousand times smaller than the distances its
+// cameras were taken from.
+inline constexpr double kMinPointDepthShareOfCameraExtent = 1e-3;
+
 }  // namespace xvc

@@ -262,6 +262,20 @@ IngestedScene ReadSfmUnit(const DatasetManifest& manifest, const SfmUnit& unit,
     scene.info = {{"images", scene.images.size()},
                   {"cameras", model.cameras.size()},
                   {"points3d", model.points.size()}};
+    // xvc-sfm's account of the photos it gave COLMAP, for the report's funnel. Read as untrusted:
+    // anything but a count and a list of names is ignored.
+    const fs::path sfm_summary = root / unit.scene_path / ".xvc-sfm" / "summary.json";
+    if (fs::is_regular_file(sfm_summary) && fs::file_size(sfm_summary) < (16u << 20)) {
+      const nlohmann::json s =
+          nlohmann::json::parse(ReadFileToString(sfm_summary.string()), nullptr, false);
+      if (s.is_object() && s.contains("photos") && s["photos"].is_number_unsigned() &&
+          s.contains("unregistered") && s["unregistered"].is_array()) {
+        nlohmann::json names = nlohmann::json::array();
+        for (const auto& name : s["unregistered"])
+          if (name.is_string()) names.push_back(name);
+        scene.info["sfm"] = {{"photos", s["photos"]}, {"unregistered", names}};
+      }
+    }
   }
   if (scene.images.empty())
     throw DataError((root / unit.model_path).string(), "", "no posed image in the model");

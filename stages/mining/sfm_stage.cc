@@ -22,6 +22,7 @@
 #include "geometry/file_util.h"
 #include "geometry/image_check.h"
 #include "geometry/model_check.h"
+#include "stages/catalogue/json_text.h"
 #include "stages/catalogue/sqlite.h"
 #include "stages/framework/stage.h"
 
@@ -224,6 +225,18 @@ MapperAttempt KeepUsableModels(const fs::path& dir, int attempt) {
           "points lie at a camera centre (a collapsed reconstruction)",
           attempt + 1, folder.filename().string(), model.images.size(), model.points.size(),
           100 * collapsed);
+      fs::remove_all(folder);
+      ++result.rejected;
+      continue;
+    }
+    if (const double depth_share = PointDepthShareOfCameraExtent(model);
+        depth_share < kMinPointDepthShareOfCameraExtent) {
+      SPDLOG_WARN(
+          "colmap mapper attempt {}: sub-model {} ({} images, {} points) rejected: its points lie "
+          "at a median depth of {:.1e} of the distance between its farthest cameras (a collapsed "
+          "reconstruction)",
+          attempt + 1, folder.filename().string(), model.images.size(), model.points.size(),
+          depth_share);
       fs::remove_all(folder);
       ++result.rejected;
       continue;
@@ -622,6 +635,13 @@ SfmStageSummary RunSfm(const SfmStageOptions& options) {
     if (!summary.registered_names.count(name)) summary.unregistered.push_back(name);
   for (const std::string& name : summary.unregistered)
     SPDLOG_WARN("photo not registered by COLMAP (not mined): {}", (images / name).string());
+  // For ingest and the report: which photos COLMAP was given and which it did not register.
+  WriteFileAtomically((work / "summary.json").string(),
+                      JsonText({{"photos", names.size()},
+                                {"unregistered", summary.unregistered},
+                                {"left_out", summary.images_skipped}},
+                               2) +
+                          "\n");
   summary.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return summary;
 }

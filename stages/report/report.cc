@@ -615,6 +615,8 @@ nlohmann::json BuildReport(Catalogue* catalogue, const ReportOptions& options) {
     std::map<std::string, int64_t> frames_dropped;
     int64_t frames_listed = 0;
     std::map<std::string, int64_t> failed_at;
+    // xvc-sfm's photos per scene folder (its sub-models share one account): given, unregistered.
+    std::map<std::string, std::pair<int64_t, std::vector<std::string>>> sfm_photos;
     for (const SceneRecord& scene : catalogue->Scenes(dataset.name)) {
       Statement count_images =
           catalogue->db().Prepare("SELECT COUNT(*) FROM images WHERE scene_id = ?1");
@@ -643,6 +645,15 @@ nlohmann::json BuildReport(Catalogue* catalogue, const ReportOptions& options) {
         num_selected += selected;
       }
       nlohmann::json info = nlohmann::json::parse(scene.info, nullptr, false);
+      if (!info.is_discarded() && info.contains("sfm") && info["sfm"].is_object() &&
+          info["sfm"].value("photos", nlohmann::json()).is_number_unsigned() &&
+          info["sfm"].value("unregistered", nlohmann::json()).is_array()) {
+        auto& [photos, unregistered] = sfm_photos[scene.name.substr(0, scene.name.find('/'))];
+        photos = info["sfm"]["photos"].get<int64_t>();
+        unregistered.clear();
+        for (const auto& name : info["sfm"]["unregistered"])
+          if (name.is_string()) unregistered.push_back(name.get<std::string>());
+      }
       if (!info.is_discarded() && info.contains("frames_listed")) {
         frames_listed += info.value("frames_listed", 0);
         for (const char* key :
@@ -652,6 +663,10 @@ nlohmann::json BuildReport(Catalogue* catalogue, const ReportOptions& options) {
         frames_listed += num_images;
       }
       if (scene.status != "ok") ++failed_at[scene.failed_stage];
+      Statement crops = catalogue->db().Prepare(
+          "SELECT COUNT(*) FROM crops c JOIN pairs p USING (pair_id) WHERE p.scene_id = ?1");
+      crops.Bind(1, scene.scene_id);
+      const int64_t num_crops = crops.Step() ? crops.ColumnInt(0) : 0;
       scenes.push_back({{"name", scene.name},
                         {"status", scene.status},
                         {"failed_stage", scene.failed_stage},
@@ -659,6 +674,7 @@ nlohmann::json BuildReport(Catalogue* catalogue, const ReportOptions& options) {
                         {"images", num_images},
                         {"candidate_pairs", num_candidates},
                         {"selected_pairs", num_selected},
+                        {"crop_pairs", num_crops},
                         {"ingest", info.is_discarded() ? nlohmann::json::object() : info}});
       images_total += num_images;
       candidates_total += num_candidates;
@@ -720,6 +736,21 @@ nlohmann::json BuildReport(Catalogue* catalogue, const ReportOptions& options) {
       if (n > 0) frame_drops[frame_words.count(why) ? frame_words.at(why) : why] = n;
     for (const auto& [stage, n] : failed_at)
       frame_drops["scenes failed at " + (stage.empty() ? std::string("?") : stage)] = n;
+    nlohmann::json unregistered_photos = nlohmann::json::array();
+    if (!sfm_photos.empty()) {
+      int64_t given = 0, unregistered = 0;
+      for (const auto& [folder, account] : sfm_photos) {
+        given += account.first;
+        unregistered += static_cast<int64_t>(account.second.size());
+        for (const std::string& name : account.second)
+          unregistered_photos.push_back(folder + "/images/" + name);
+      }
+      step("photos given to COLMAP (xvc-sfm)", given,
+           unregistered > 0 ? nlohmann::json{{"not registered in any COLMAP model, so not mined "
+                                              "(listed below the table)",
+                                              unregistered}}
+                            : nlohmann::json::object());
+    }
     step("images listed", frames_listed, nlohmann::json::object());
     step("images posed and kept", images_total, frame_drops);
     step("candidate pairs", candidates_total,
@@ -759,6 +790,7 @@ nlohmann::json BuildReport(Catalogue* catalogue, const ReportOptions& options) {
          {"manifest", manifest},
          {"kind", dataset.kind},
          {"funnel", funnel},
+         {"unregistered_photos", unregistered_photos},
          {"configuration", configuration},
          {"thresholds",
           {{"min_iou", setting("overlap", "min_iou")
@@ -934,6 +966,18 @@ std::string RenderReportHtml(const nlohmann::json& report) {
            << "</td><td class='l'>" << why << "</td></tr>\n";
     }
     html << "</table></div>\n";
+    if (d.contains("unregistered_photos") && !d["unregistered_photos"].empty()) {
+      html << "<p>Photos COLMAP did not register (relative to the dataset root): ";
+      size_t shown = 0;
+      for (const auto& name : d["unregistered_photos"]) {
+        if (shown == 50) {
+          html << ", and " << d["unregistered_photos"].size() - shown << " more";
+          break;
+        }
+        html << (shown++ == 0 ? "" : ", ") << "<code>" << Escape(name) << "</code>";
+      }
+      html << ".</p>\n";
+    }
     auto histogram = [&](const char* key) {
       const auto& h = d["histograms"][key];
       return std::vector<Series>{
@@ -1073,17 +1117,24 @@ std::string RenderReportHtml(const nlohmann::json& report) {
             << GalleryHtml(c["gallery"]);
       }
     }
+    // The frame columns only where the reader counts frames (ARKitScenes' trajectories).
+    bool frames = false;
+    for (const auto& s : d["scenes"]) frames = frames || s["ingest"].contains("frames_listed");
     html << "<h3>Scenes</h3><div class='scroll'><table><tr><th class='l'>scene</th><th "
-            "class='l'>status</th><th>images</th><th>candidates</th>"
-            "<th>selected</th><th>frames listed</th><th>without pose</th><th "
-            "class='l'>failure</th></tr>\n";
+            "class='l'>status</th><th>images</th><th>candidates</th><th>selected</th>"
+            "<th>crop pairs</th>"
+         << (frames ? "<th>frames listed</th><th>without pose</th>" : "")
+         << "<th class='l'>failure</th></tr>\n";
     for (const auto& s : d["scenes"]) {
       const bool failed = s["status"] != "ok";
       html << "<tr" << (failed ? " class='failed'" : "") << "><td class='l'>" << Escape(s["name"])
            << "</td><td class='l'>" << Escape(s["status"]) << "</td><td>" << s["images"]
            << "</td><td>" << s["candidate_pairs"] << "</td><td>" << s["selected_pairs"]
-           << "</td><td>" << s["ingest"].value("frames_listed", 0) << "</td><td>"
-           << s["ingest"].value("frames_without_pose", 0) << "</td><td class='l'>"
+           << "</td><td>" << s.value("crop_pairs", int64_t{0}) << "</td>";
+      if (frames)
+        html << "<td>" << s["ingest"].value("frames_listed", 0) << "</td><td>"
+             << s["ingest"].value("frames_without_pose", 0) << "</td>";
+      html << "<td class='l'>"
            << (failed ? Escape(s["failed_stage"].get<std::string>() + ": " +
                                s["failure_reason"].get<std::string>())
                       : "")

@@ -204,5 +204,40 @@ TEST(ModelCheck, CollapsedPointShareOfRingsAndRealModels) {
   EXPECT_LT(room, 0.01);
 }
 
+// A model collapsed away from every camera centre, as COLMAP gave one on the Sacre-Coeur photos:
+// four cameras within 1e-3 of each other, a fifth 10 units away, every point 5e-4 in front of the
+// four. CollapsedPointShare (against the median spacing) sees nothing; the points' depth against
+// the cameras' extent does. Rings and the fixtures' real models are far from the bound.
+TEST(ModelCheck, PointDepthShareOfCameraExtentFindsAModelCollapsedAwayFromTheCameras) {
+  ColmapModel collapsed = test::RingModel(5, 82);
+  const std::vector<Eigen::Vector3d> centres = {
+      {0, 0, 0}, {1e-3, 0, 0}, {0, 1e-3, 0}, {1e-3, 1e-3, 0}, {10, 0, 0}};
+  for (auto& [id, image] : collapsed.images)
+    image.cam_from_world = Rigid3d(Eigen::Quaterniond::Identity(), -centres.at(id - 1));
+  int k = 0;
+  for (auto& [id, point] : collapsed.points) {
+    point.xyz = Eigen::Vector3d(1e-6 * (k % 9), 1e-6 * (k % 7), 5e-4);
+    ++k;
+  }
+  EXPECT_EQ(CollapsedPointShare(collapsed), 0.0);
+  const double share = PointDepthShareOfCameraExtent(collapsed);
+  EXPECT_LT(share, kMinPointDepthShareOfCameraExtent);
+  EXPECT_NEAR(share, 5e-5, 1e-6);
+
+  const double ring = PointDepthShareOfCameraExtent(test::RingModel(6, 200));
+  const std::string real =
+      test::SourceDir() + "/tests/fixtures/real-photos/megadepth-layout/0001/sparse/manhattan/0";
+  const double landmark = PointDepthShareOfCameraExtent(ReadColmapModel(real));
+  const double room = PointDepthShareOfCameraExtent(ReadColmapModel(Maupertuis()));
+  std::printf(
+      "[figures] point depth / camera extent: ring %.3f, Sacre-Coeur model %.3f, maupertuis %.3f, "
+      "the collapsed model %.1e\n",
+      ring, landmark, room, share);
+  for (const double healthy : {ring, landmark, room})
+    EXPECT_GT(healthy, 100 * kMinPointDepthShareOfCameraExtent);
+  EXPECT_TRUE(std::isnan(PointDepthShareOfCameraExtent(test::RingModel(1, 20))));
+  EXPECT_TRUE(std::isnan(PointDepthShareOfCameraExtent(test::RingModel(4, 0))));
+}
+
 }  // namespace
 }  // namespace xvc

@@ -140,6 +140,11 @@ TEST(FixtureWorkflows, MaupertuisAsColmapAndAsKaptureGoFromIngestToCrops) {
   }
   EXPECT_TRUE(fs::exists(work + "/crops_release.txt"));
   EXPECT_TRUE(fs::exists(work + "/report.html"));
+  // The report's Scenes table: a crop count per scene, no ARKitScenes frame columns for SfM data.
+  const std::string page = ReadFileToString(work + "/report.html");
+  EXPECT_NE(page.find("<th>selected</th><th>crop pairs</th><th class='l'>failure</th>"),
+            std::string::npos);
+  EXPECT_EQ(page.find("<th>frames listed</th>"), std::string::npos);
 
   // A second run finds everything done and leaves the catalogue as it was.
   const std::string before = test::DumpCatalogue(work + "/catalogue.sqlite");

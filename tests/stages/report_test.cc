@@ -180,6 +180,9 @@ TEST(ReportInABrowser, EverySectionAxesOnEveryPlotAndNoOverflowAt1400And420Pixel
             std::string::npos);
   EXPECT_NE(page.find("so a scene keeps about one pair per group of overlapping images"),
             std::string::npos);
+  // Rendered ARKitScenes rooms: the Scenes table has their frame columns beside the crop count.
+  EXPECT_NE(page.find("<th>crop pairs</th><th>frames listed</th><th>without pose</th>"),
+            std::string::npos);
   // Whole-number histograms are labelled by value; the best gallery crop is in the top 1/n.
   EXPECT_TRUE(std::regex_search(page, std::regex("<title>pairs \\d+: \\d+</title>")));
   EXPECT_EQ(page.find("<title>pairs ["), std::string::npos);

@@ -11,6 +11,7 @@
 #include <chrono>
 #include <filesystem>
 #include <map>
+#include <nlohmann/json.hpp>
 #include <regex>
 #include <thread>
 
@@ -556,7 +557,17 @@ TEST(Sfm, OneCommandFromRealPhotosToCropsReportAndTraining) {
   EXPECT_GE(images, 3);
   EXPECT_GE(selected, 1);
   EXPECT_GE(crops, 1);
-  EXPECT_TRUE(fs::exists(work + "/report.html"));
+  // The report's funnel starts at the photos xvc-sfm gave COLMAP; those it did not register are
+  // the drop (COLMAP's sub-models hold disjoint images), named below the funnel.
+  const nlohmann::json report = nlohmann::json::parse(ReadFileToString(work + "/report.json"));
+  const nlohmann::json& funnel = report["datasets"][0]["funnel"];
+  ASSERT_TRUE(funnel.is_array() && !funnel.empty()) << report.dump();
+  EXPECT_EQ(funnel[0]["step"], "photos given to COLMAP (xvc-sfm)");
+  EXPECT_EQ(funnel[0]["count"], 10);
+  int64_t unregistered = 0;
+  for (const auto& [why, n] : funnel[0]["dropped"].items()) unregistered += n.get<int64_t>();
+  EXPECT_EQ(unregistered, 10 - images);
+  EXPECT_EQ(report["datasets"][0]["unregistered_photos"].size(), static_cast<size_t>(10 - images));
   EXPECT_TRUE(fs::exists(work + "/crops/listing.txt"));
   EXPECT_TRUE(fs::exists(work + "/train/losses.csv"));
 }
