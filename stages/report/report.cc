@@ -1026,7 +1026,22 @@ std::string RenderReportHtml(const nlohmann::json& report) {
                     c["crops_per_pair"].get<double>());
       html << "<h3>Crops</h3><p>" << c["crops"] << " crop pairs from " << c["pairs_with_crops"]
            << " of " << c["pairs_cut"] << " pairs" << yield << ", " << c["extracted"]
-           << " extracted.";
+           << " extracted";
+      // Where: xvc-extract's --out as its run recorded it (relative to the catalogue's folder).
+      const nlohmann::json extract = d["configuration"].value("extract", nlohmann::json::array());
+      if (extract.is_array() && !extract.empty() && extract[0].is_object()) {
+        const nlohmann::json config = extract[0].value("config", nlohmann::json());
+        if (config.is_object() && config.value("out", nlohmann::json()).is_string()) {
+          const std::filesystem::path out = config["out"].get<std::string>();
+          const std::filesystem::path folder =
+              std::filesystem::path(report["catalogue"].get<std::string>()).parent_path();
+          html << " to <code>"
+               << Escape(out.is_absolute() ? out.string()
+                                           : (folder / out).lexically_normal().string())
+               << "</code> (naver/croco's layout, with <code>listing.txt</code>)";
+        }
+      }
+      html << ".";
       if (!c["rotations"].empty()) {
         std::string rotations;
         for (const auto& [rotation, count] : c["rotations"].items())
@@ -1163,9 +1178,13 @@ std::string RenderReportHtml(const nlohmann::json& report) {
           bytes = ReadFileToString(t["completion"].get<std::string>());
         } catch (const std::exception&) {
         }
-        html << "<figure class='completion'><div class='scroll'><table><tr><th>image 2 "
-                "(reference)</th><th>image 1, 90 % masked</th><th>completion</th><th>image 1"
-                "</th></tr></table></div><img style='width:100%;max-width:896px' alt='completion' "
+        // The column names in a grid of the image's own four equal columns and width, so that
+        // each stands over its column at any page width.
+        html << "<figure class='completion'><div class='cols' style='display:grid;"
+                "grid-template-columns:repeat(4,1fr);max-width:896px;font-size:12px;"
+                "font-weight:bold;text-align:center'><div>image 2 (reference)</div><div>image 1, "
+                "90 % masked</div><div>completion</div><div>image 1</div></div>"
+                "<img style='width:100%;max-width:896px;display:block' alt='completion' "
                 "src='data:image/png;base64,"
              << Base64(bytes)
              << "'><figcaption>Two samples of the last batch, one per row, in the columns "

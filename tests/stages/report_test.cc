@@ -36,6 +36,17 @@ window.addEventListener('load', function () {
       return e.getBoundingClientRect().right > window.innerWidth + 1 && !e.closest('.scroll');
     }).slice(0, 5).map(function (e) { return e.tagName + '.' + e.className; }),
     sections: all('h2, h3').map(function (h) { return h.textContent; }),
+    // The completion figure's column names, each over its quarter of the image (2 px slack).
+    completions: all('figure.completion').length,
+    completionMisaligned: all('figure.completion').filter(function (f) {
+      var img = f.querySelector('img').getBoundingClientRect();
+      var cols = Array.prototype.slice.call(f.querySelectorAll('.cols > div'));
+      return cols.length != 4 || cols.some(function (c, i) {
+        var r = c.getBoundingClientRect();
+        return Math.abs(r.left - (img.left + i * img.width / 4)) > 2 ||
+               Math.abs(r.width - img.width / 4) > 2;
+      });
+    }).length,
     // Tables wider than their box, and those of them without the edge shadows that say so.
     cutTables: all('.scroll').filter(function (e) { return e.scrollWidth > e.clientWidth + 1; }).length,
     cutTablesWithoutHint: all('.scroll').filter(function (e) {
@@ -173,8 +184,9 @@ TEST(ReportInABrowser, EverySectionAxesOnEveryPlotAndNoOverflowAt1400And420Pixel
   EXPECT_EQ(r.exit_code, 2);
   EXPECT_NE(r.output.find(dir.File("crops/losses.csv") + ": no losses.csv"), std::string::npos)
       << r.output;
-  // Every drop of the funnel has its reason, the score threshold's too.
+  // Every drop of the funnel has its reason, the score threshold's too; the crops' folder is named.
   const std::string page = ReadFileToString(dir.File("report.html"));
+  EXPECT_NE(page.find(" extracted to <code>" + dir.File("crops") + "</code>"), std::string::npos);
   EXPECT_NE(page.find("too little overlap, or a viewpoint change too small or too large (the score "
                       "peaks at α = 60°)"),
             std::string::npos);
@@ -207,6 +219,8 @@ TEST(ReportInABrowser, EverySectionAxesOnEveryPlotAndNoOverflowAt1400And420Pixel
       EXPECT_GT(seen["cutTables"].get<int>(), 0) << seen.dump();
     }
     EXPECT_EQ(seen["cutTablesWithoutHint"], 0) << seen.dump();
+    EXPECT_EQ(seen["completions"], 1) << seen.dump();
+    EXPECT_EQ(seen["completionMisaligned"], 0) << seen.dump();
     const std::vector<std::string> sections = seen["sections"];
     for (const char* wanted :
          {"Datasets", "Benchmark leakage", "rooms <&> \"quoted\"", "Funnel", "Pairs", "Crops",
