@@ -429,6 +429,9 @@ std::string InUsersWords(const CLI::App& app, std::string message) {
   return message;
 }
 
+namespace {
+
+// The --help footer: the examples, then the exit codes.
 std::string HelpFooter(const StageHelp& help) {
   std::string footer;
   if (!help.examples.empty()) {
@@ -444,8 +447,6 @@ std::string HelpFooter(const StageHelp& help) {
                                     : ".");
   return footer;
 }
-
-namespace {
 
 // The first unknown option the user typed, as "unknown option X; did you mean Y?", or "".
 std::string UnknownOptionMessage(const CLI::App& app) {

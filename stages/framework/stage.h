@@ -163,9 +163,6 @@ struct StageHelp {
 int StageMain(CLI::App* app, int argc, char** argv, const StageHelp& help,
               const std::function<int()>& run);
 
-// The --help footer StageMain sets: the examples and the exit codes.
-std::string HelpFooter(const StageHelp& help);
-
 // The long option of `app` closest to what the user typed ("--min-scor" -> "--min-score"): a name
 // it begins (3 characters at least) or within a third of its length in edit distance; "" if none.
 std::string ClosestOption(const CLI::App& app, const std::string& typed);

@@ -6,22 +6,13 @@
 
 #include "geometry/error.h"
 #include "stages/catalogue/merge.h"
+#include "tests/stages/catalogue/records.h"
 #include "tests/test_util.h"
 
 namespace xvc {
 namespace {
 
-ImageRecord Image(const std::string& path) {
-  ImageRecord image;
-  image.path = path;
-  image.width = 640;
-  image.height = 480;
-  image.params = {500, 501, 320, 240};
-  image.cam_from_world = LookAt({1, 2, 3}, {0, 0, 0}, {0, 0, 1});
-  image.timestamp_s = 12.5;
-  image.session = "s";
-  return image;
-}
+using test::Image;
 
 // A new catalogue has the current schema, WAL journal and foreign keys on.
 TEST(Catalogue, CreatesSchemaWithWalAndForeignKeys) {

@@ -2,25 +2,15 @@
 
 #include <string>
 
-#include "geometry/pose.h"
 #include "stages/catalogue/catalogue.h"
 #include "stages/report/report.h"
+#include "tests/stages/catalogue/records.h"
 #include "tests/test_util.h"
 
 namespace xvc {
 namespace {
 
-ImageRecord Image(const std::string& path) {
-  ImageRecord image;
-  image.path = path;
-  image.width = 640;
-  image.height = 480;
-  image.params = {500, 501, 320, 240};
-  image.cam_from_world = LookAt({1, 2, 3}, {0, 0, 0}, {0, 0, 1});
-  image.timestamp_s = 12.5;
-  image.session.push_back('s');  // not = "s": GCC 12 warns falsely (-Wrestrict) once inlined
-  return image;
-}
+using test::Image;
 
 // Names end up in the report page: quotes of either kind, angle brackets and ampersands are
 // escaped, so a folder named to inject an attribute or a script stays text.
