@@ -8,6 +8,8 @@
 #include <cmath>
 #include <limits>
 
+#include "geometry/error.h"
+
 namespace xvc {
 
 SurfaceShader VertexColorShader(const TriangleMesh& mesh) {
@@ -125,6 +127,67 @@ double TrueOverlap(const cv::Mat& depth1_m, const PinholeCamera& camera1,
     }
   }
   return valid > 0 ? static_cast<double>(overlapping) / valid : 0.0;
+}
+
+CorrespondenceField TrueCorrespondences(const EmbreeScene& scene, const cv::Mat& depth1_m,
+                                        const PinholeCamera& camera1,
+                                        const Rigid3d& cam1_from_world,
+                                        const PinholeCamera& camera2,
+                                        const Rigid3d& cam2_from_world) {
+  XVC_CHECK(depth1_m.type() == CV_32FC1, "a float depth map");
+  const Rigid3d cam2_from_cam1 = cam2_from_world * cam1_from_world.Inverse();
+  const Eigen::Matrix3d rotation = cam2_from_cam1.RotationMatrix();
+  const Rigid3d world_from_cam1 = cam1_from_world.Inverse();
+  const Eigen::Vector3d center2 = CameraCenterInWorld(cam2_from_world);
+  CorrespondenceField field;
+  field.flow = cv::Mat(depth1_m.size(), CV_32FC2);
+  field.visible = cv::Mat::zeros(depth1_m.size(), CV_8UC1);
+  const float inf = std::numeric_limits<float>::infinity();
+  tbb::parallel_for(tbb::blocked_range<int>(0, depth1_m.rows),
+                    [&](const tbb::blocked_range<int>& rows) {
+                      for (int y = rows.begin(); y < rows.end(); ++y) {
+                        for (int x = 0; x < depth1_m.cols; ++x) {
+                          cv::Vec2f& flow = field.flow.at<cv::Vec2f>(y, x);
+                          const float d1 = depth1_m.at<float>(y, x);
+                          if (!(d1 > 0)) {
+                            flow = cv::Vec2f(inf, inf);
+                            continue;
+                          }
+                          const Eigen::Vector2d pixel1(x + 0.5, y + 0.5);
+                          const Eigen::Vector3d p1 = camera1.RayInCam(pixel1) * d1;
+                          const Eigen::Vector3d p2 = rotation * p1 + cam2_from_cam1.translation;
+                          if (!(p2.z() > 1e-6)) {
+                            flow = cv::Vec2f(inf, inf);  // behind camera 2: no image position
+                            continue;
+                          }
+                          const Eigen::Vector2d pixel2(camera2.fx * p2.x() / p2.z() + camera2.cx,
+                                                       camera2.fy * p2.y() / p2.z() + camera2.cy);
+                          flow = cv::Vec2f(static_cast<float>(pixel2.x() - pixel1.x()),
+                                           static_cast<float>(pixel2.y() - pixel1.y()));
+                          if (!camera2.Contains(pixel2)) continue;
+                          // Shadow ray from camera 2 to the point, stopped just short of the
+                          // surface.
+                          const Eigen::Vector3d point = world_from_cam1 * p1;
+                          const Eigen::Vector3d towards = point - center2;
+                          const double distance = towards.norm();
+                          RTCRay ray;
+                          ray.org_x = static_cast<float>(center2.x());
+                          ray.org_y = static_cast<float>(center2.y());
+                          ray.org_z = static_cast<float>(center2.z());
+                          ray.dir_x = static_cast<float>(towards.x() / distance);
+                          ray.dir_y = static_cast<float>(towards.y() / distance);
+                          ray.dir_z = static_cast<float>(towards.z() / distance);
+                          ray.tnear = 0.0f;
+                          ray.tfar = static_cast<float>(distance * (1.0 - 1e-3) - 1e-4);
+                          ray.time = 0.0f;
+                          ray.mask = 0xffffffffu;
+                          ray.id = 0;
+                          ray.flags = 0;
+                          if (!scene.Occluded1(&ray)) field.visible.at<uchar>(y, x) = 1;
+                        }
+                      }
+                    });
+  return field;
 }
 
 }  // namespace xvc

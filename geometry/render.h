@@ -47,4 +47,18 @@ double TrueOverlap(const cv::Mat& depth1_m, const PinholeCamera& camera1,
                    const PinholeCamera& camera2, const Rigid3d& cam2_from_world,
                    double relative_tolerance = 0.02, int stride = 1);
 
+// Exact dense correspondences of a rendered frame 1 in frame 2 (stereo disparity, optical flow):
+// for every pixel of frame 1 whose ray hit the scene, its surface point (from depth1_m at the
+// pixel centre) projected into camera 2.
+struct CorrespondenceField {
+  cv::Mat flow;     // CV_32FC2: (u2 - u1, v2 - v1) px; +inf where frame 1's ray hit nothing
+  cv::Mat visible;  // CV_8UC1: 1 where the point is in front of camera 2, inside its image and
+                    // not hidden from it (an Embree shadow ray from camera 2's centre)
+};
+CorrespondenceField TrueCorrespondences(const EmbreeScene& scene, const cv::Mat& depth1_m,
+                                        const PinholeCamera& camera1,
+                                        const Rigid3d& cam1_from_world,
+                                        const PinholeCamera& camera2,
+                                        const Rigid3d& cam2_from_world);
+
 }  // namespace xvc

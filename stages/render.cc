@@ -14,10 +14,19 @@ int main(int argc, char** argv) {
   std::string log_level = "info";
   app.add_option("--root", options.root, "Dataset root to write into (one folder per video id)")
       ->required();
+  app.add_option("--layout", options.layout,
+                 "arkitscenes (default), stereo (rectified pairs, exact disparity) or flow (two "
+                 "frames, exact optical flow)");
+  app.add_option("--baseline-m", options.baseline_m,
+                 "stereo: the right camera's offset (default 0.1 m)");
+  app.add_option(
+      "--flow-step-s", options.flow_step_s,
+      "flow: the second frame's time after the first on the camera path (default 0.1 s)");
   app.add_option("--scenes", options.scenes, "Video ids to render")->required();
   app.add_option("--mesh", options.mesh,
                  "Render this PLY mesh (with vertex colours) instead of a procedural room");
-  app.add_option("--frames", options.frames, "Frames per scene");
+  app.add_option("--frames", options.frames,
+                 "Frames per scene (pairs for --layout stereo or flow)");
   app.add_option("--fps", options.fps, "Frame rate");
   app.add_option("--width", options.width, "vga_wide width");
   app.add_option("--height", options.height, "vga_wide height");
@@ -34,7 +43,9 @@ int main(int argc, char** argv) {
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");
   app.add_flag("!--no-progress", options.progress, "No progress display");
   const StageHelp help{
-      {"xvc-render --root out/arkitscenes/raw/Training --scenes 42000001 42000002 --frames 60"},
+      {"xvc-render --root out/arkitscenes/raw/Training --scenes 42000001 42000002 --frames 60",
+       "xvc-render --layout stereo --root out/rendered-stereo --scenes 1 2 --frames 20 --width 448 "
+       "--height 320"},
       true};
   return StageMain(&app, argc, argv, help, [&] {
     SetUpLogging(log_level);

@@ -33,8 +33,13 @@ xvc_add_test(NAME stages/real_photos_test SRCS stages/real_photos_test.cc DEPS x
 xvc_add_test(NAME stages/exports_test SRCS stages/exports_test.cc DEPS xvc_test_pipeline xvc::exports TIMEOUT 600)
 xvc_add_test(NAME stages/report_test SRCS stages/report_test.cc DEPS xvc_test_pipeline TIMEOUT 600)
 xvc_add_test(NAME stages/scale_test SRCS stages/scale_test.cc DEPS xvc_test_pipeline xvc::workflow TIMEOUT 900)
+xvc_add_test(NAME stages/downstream_test SRCS stages/downstream_test.cc DEPS xvc_test_pipeline xvc::benchmarks opencv_imgproc TIMEOUT 900)
+add_dependencies(stages_downstream_test xvc-render xvc-finetune xvc-evaluate)
 # The end-to-end tests run the stage binaries: build them first.
 add_dependencies(stages_pipeline_test xvc-ingest xvc-merge xvc-overlap xvc-render xvc-report xvc-run xvc-select xvc-visibility)
+xvc_add_test(NAME training/benchmarks_test SRCS training/benchmarks_test.cc DEPS xvc::benchmarks xvc_test_pipeline nlohmann_json::nlohmann_json)
+xvc_add_test(NAME training/croco_downstream_test SRCS training/croco_downstream_test.cc DEPS xvc::training xvc_test_pipeline nlohmann_json::nlohmann_json TIMEOUT 900)
+add_dependencies(training_croco_downstream_test xvc-evaluate)
 xvc_add_test(NAME training/torch_runtime_test SRCS training/torch_runtime_test.cc DEPS xvc::training)
 xvc_add_test(NAME training/croco_model_test SRCS training/croco_model_test.cc DEPS xvc::training xvc_test_pipeline nlohmann_json::nlohmann_json)
 xvc_add_test(NAME geometry/camera_models_test SRCS geometry/camera_models_test.cc DEPS xvc::geometry opencv_calib3d)

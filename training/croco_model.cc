@@ -653,7 +653,29 @@ std::pair<torch::Tensor, torch::Tensor> CrocoNetImpl::Encode(
   EnsureRopeDevice(images.device());
   torch::Tensor x = patch_embed(images);  // B x N x C
   const auto b = x.size(0), n = x.size(1), c = x.size(2);
-  if (enc_pos_embed.defined()) x = x + enc_pos_embed.unsqueeze(0);
+  const int64_t rows = images.size(2) / config.patch_size,
+                cols = images.size(3) / config.patch_size;
+  const int64_t grid = config.GridSize();
+  if (rows > grid || cols > grid) {
+    throw std::invalid_argument("image of " + std::to_string(images.size(2)) + " x " +
+                                std::to_string(images.size(3)) + " px exceeds the model's " +
+                                std::to_string(config.img_size) + " px position grid");
+  }
+  // Patch indices y * grid + x on the model's square grid: a rectangular image (the stereo and
+  // flow tiles) uses the rows and columns it covers.
+  const torch::Tensor full_index =
+      rows == grid && cols == grid
+          ? torch::arange(n, torch::TensorOptions().dtype(torch::kLong).device(x.device()))
+          : (torch::arange(rows, torch::TensorOptions().dtype(torch::kLong).device(x.device()))
+                     .unsqueeze(1) *
+                 grid +
+             torch::arange(cols, torch::TensorOptions().dtype(torch::kLong).device(x.device())))
+                .flatten();
+  if (enc_pos_embed.defined()) {
+    x = x +
+        (rows == grid && cols == grid ? enc_pos_embed : enc_pos_embed.index_select(0, full_index))
+            .unsqueeze(0);
+  }
   torch::Tensor index;
   if (mask.defined()) {
     // Kept patches in increasing order, as CroCo's x[~mask].view(B, -1, C).
@@ -662,9 +684,7 @@ std::pair<torch::Tensor, torch::Tensor> CrocoNetImpl::Encode(
     index = kept.nonzero().select(1, 1).view({b, visible});
     x = torch::gather(x, 1, index.unsqueeze(-1).expand({b, visible, c}));
   } else {
-    index = torch::arange(n, torch::TensorOptions().dtype(torch::kLong).device(x.device()))
-                .unsqueeze(0)
-                .expand({b, n});
+    index = full_index.unsqueeze(0).expand({b, n});
   }
   RopeRows rope;
   if (config.UsesRope()) std::tie(rope.cos, rope.sin) = enc_rope_.Gather(index);
@@ -683,27 +703,30 @@ torch::Tensor CrocoNetImpl::Decode(const torch::Tensor& visible1, const torch::T
   const torch::Tensor v1 = ApplyLinear(decoder_embed, visible1);
   torch::Tensor f2 = ApplyLinear(decoder_embed, features2);
   const auto b = v1.size(0), c = v1.size(2);
-  const int64_t n = config.NumPatches();
-  torch::Tensor f1;
-  if (v1.size(1) == n) {
+  // Image 1 whole (the downstream tasks, any grid: index1 holds its patch indices), or its visible
+  // tokens of the square grid with mask tokens in the others (pre-training).
+  const bool whole = v1.size(1) == f2.size(1);
+  const int64_t n = f2.size(1);
+  torch::Tensor f1, index;
+  if (whole) {
     f1 = v1;
+    index = index1;
   } else {
+    XVC_CHECK(n == config.NumPatches(), "a masked image 1 needs the whole square grid for image 2");
     f1 = mask_token.to(v1.dtype())
              .expand({b, n, c})
              .scatter(1, index1.unsqueeze(-1).expand({b, v1.size(1), c}), v1);
+    index = torch::arange(n, torch::TensorOptions().dtype(torch::kLong).device(v1.device()))
+                .unsqueeze(0)
+                .expand({b, n});
   }
   if (dec_pos_embed.defined()) {
-    f1 = f1 + dec_pos_embed.unsqueeze(0);
-    f2 = f2 + dec_pos_embed.unsqueeze(0);
+    const torch::Tensor table = whole ? dec_pos_embed.index_select(0, index[0]) : dec_pos_embed;
+    f1 = f1 + table.unsqueeze(0);
+    f2 = f2 + table.unsqueeze(0);
   }
   RopeRows rope;
-  if (config.UsesRope()) {
-    const torch::Tensor all =
-        torch::arange(n, torch::TensorOptions().dtype(torch::kLong).device(v1.device()))
-            .unsqueeze(0)
-            .expand({b, n});
-    std::tie(rope.cos, rope.sin) = dec_rope_.Gather(all);
-  }
+  if (config.UsesRope()) std::tie(rope.cos, rope.sin) = dec_rope_.Gather(index);
   torch::Tensor x = f1;
   for (const auto& block : *dec_blocks) {
     x = block->as<DecoderBlock>()->forward(x, f2, rope, rope);
@@ -776,11 +799,15 @@ torch::Tensor MaskedMseLoss(const torch::Tensor& prediction, const torch::Tensor
 }
 
 void SaveStateDict(CrocoNet& net, const std::string& path) {
+  std::map<std::string, torch::Tensor> tensors;
+  for (const auto& item : net->named_parameters()) tensors[item.key()] = item.value();
+  for (const auto& item : net->named_buffers()) tensors[item.key()] = item.value();
+  WriteStateDict(tensors, path);
+}
+
+void WriteStateDict(const std::map<std::string, torch::Tensor>& tensors, const std::string& path) {
   c10::Dict<std::string, torch::Tensor> dict;
-  for (const auto& item : net->named_parameters())
-    dict.insert(item.key(), item.value().detach().cpu().contiguous());
-  for (const auto& item : net->named_buffers())
-    dict.insert(item.key(), item.value().detach().cpu().contiguous());
+  for (const auto& [key, tensor] : tensors) dict.insert(key, tensor.detach().cpu().contiguous());
   const std::vector<char> bytes = torch::pickle_save(c10::IValue(dict));
   const std::filesystem::path target(path);
   if (target.has_parent_path()) std::filesystem::create_directories(target.parent_path());
@@ -824,7 +851,7 @@ torch::Tensor ToTorch(const StoredTensor& stored, const std::string& path, const
 
 }  // namespace
 
-void LoadStateDict(CrocoNet& net, const std::string& path) {
+std::map<std::string, torch::Tensor> ReadStateDict(const std::string& path) {
   // Read without LibTorch's unpickler: it cannot read an OrderedDict or a checkpoint with an
   // argparse.Namespace, and it trusts storage offsets (a hostile file read out of bounds).
   std::string used;
@@ -833,6 +860,11 @@ void LoadStateDict(CrocoNet& net, const std::string& path) {
   std::map<std::string, torch::Tensor> loaded;
   for (const auto& [key, tensor] : stored) loaded[key] = ToTorch(tensor, path, key);
   SPDLOG_INFO("{}: {} tensors from {}", path, loaded.size(), used);
+  return loaded;
+}
+
+void LoadStateDict(CrocoNet& net, const std::string& path) {
+  const std::map<std::string, torch::Tensor> loaded = ReadStateDict(path);
   std::vector<std::string> problems;
   std::map<std::string, torch::Tensor> targets;
   for (const auto& item : net->named_parameters()) targets[item.key()] = item.value();

@@ -10,6 +10,7 @@
 
 #include <torch/torch.h>
 
+#include <map>
 #include <string>
 #include <vector>
 
@@ -208,6 +209,11 @@ void SaveStateDict(CrocoNet& net, const std::string& path);
 // every tensor's bounds checked. Throws std::runtime_error naming the file and the problem: every
 // missing key, unexpected key or shape mismatch, a non-float tensor, a damaged or hostile file.
 void LoadStateDict(CrocoNet& net, const std::string& path);
+// The state dict of a file LoadStateDict reads, every tensor converted to float32 (the reader
+// under LoadStateDict, for models other than CrocoNet: the stereo and flow networks).
+std::map<std::string, torch::Tensor> ReadStateDict(const std::string& path);
+// Writes name -> tensor as SaveStateDict does (a dict Python's torch.load reads), atomically.
+void WriteStateDict(const std::map<std::string, torch::Tensor>& tensors, const std::string& path);
 
 // Mean squared error over the masked patches; with `normalize_targets`, each target patch is
 // normalised by its mean and unbiased variance: (x - mean) / sqrt(var + 1e-6).

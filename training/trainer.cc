@@ -21,6 +21,7 @@
 
 #include "geometry/error.h"
 #include "geometry/file_util.h"
+#include "training/run_files.h"
 #include "training/torch_runtime.h"
 
 namespace xvc::croco {
@@ -219,96 +220,6 @@ class Loader {
   std::exception_ptr error_;
 };
 
-std::string CheckpointName(int64_t step) {
-  char name[64];
-  std::snprintf(name, sizeof(name), "checkpoint-%08lld.pt", static_cast<long long>(step));
-  return name;
-}
-
-std::vector<std::pair<int64_t, fs::path>> Checkpoints(const fs::path& dir) {
-  std::vector<std::pair<int64_t, fs::path>> result;
-  if (!fs::exists(dir)) return result;
-  for (const auto& entry : fs::directory_iterator(dir)) {
-    const std::string name = entry.path().filename().string();
-    if (name.rfind("checkpoint-", 0) == 0 && name.size() == 22 && name.substr(19) == ".pt")
-      result.emplace_back(std::stoll(name.substr(11, 8)), entry.path());
-  }
-  std::sort(result.begin(), result.end());
-  return result;
-}
-
-std::string ArchiveKey(const std::string& name) {
-  std::string key = name;
-  std::replace(key.begin(), key.end(), '.', '|');
-  return key;
-}
-
-void SaveCheckpoint(const fs::path& dir, int64_t step, int64_t samples, CrocoNet& net,
-                    torch::optim::AdamW& optimizer, int keep) {
-  torch::serialize::OutputArchive archive;
-  for (const auto& item : net->named_parameters())
-    archive.write("model_" + ArchiveKey(item.key()), item.value());
-  for (const auto& item : net->named_buffers())
-    archive.write("model_" + ArchiveKey(item.key()), item.value(), /*is_buffer=*/true);
-  torch::serialize::OutputArchive optimizer_archive;
-  optimizer.save(optimizer_archive);
-  archive.write("optimizer", optimizer_archive);
-  archive.write("step", torch::tensor(step));
-  archive.write("samples", torch::tensor(samples));
-  const fs::path target = dir / CheckpointName(step);
-  const std::string temporary = target.string() + ".tmp." + std::to_string(::getpid());
-  archive.save_to(temporary);
-  fs::rename(temporary, target);
-  const auto all = Checkpoints(dir);
-  for (size_t k = 0; k + keep < all.size(); ++k) fs::remove(all[k].second);
-}
-
-int64_t LoadCheckpoint(const fs::path& path, CrocoNet& net, torch::optim::AdamW& optimizer) {
-  torch::serialize::InputArchive archive;
-  try {
-    archive.load_from(path.string());
-  } catch (const std::exception& error) {
-    throw std::runtime_error(
-        path.string() + ": unreadable checkpoint: " + std::string(error.what()).substr(0, 300));
-  }
-  torch::NoGradGuard no_grad;
-  for (auto& item : net->named_parameters()) {
-    torch::Tensor value;
-    if (!archive.try_read("model_" + ArchiveKey(item.key()), value))
-      throw std::runtime_error(path.string() + ": checkpoint lacks " + item.key() +
-                               " (another preset?)");
-    if (value.sizes() != item.value().sizes())
-      throw std::runtime_error(path.string() + ": " + item.key() +
-                               " has another shape (another preset?)");
-    item.value().copy_(value);
-  }
-  torch::serialize::InputArchive optimizer_archive;
-  archive.read("optimizer", optimizer_archive);
-  optimizer.load(optimizer_archive);
-  torch::Tensor step;
-  archive.read("step", step);
-  return step.item<int64_t>();
-}
-
-// Removes "checkpoint-*.pt.tmp.<pid>" files that a run killed while saving left behind (their
-// process is gone).
-void RemoveStaleCheckpointTemporaries(const fs::path& dir) {
-  if (!fs::exists(dir)) return;
-  for (const auto& entry : fs::directory_iterator(dir)) {
-    const std::string name = entry.path().filename().string();
-    const size_t at = name.rfind(".pt.tmp.");
-    if (!entry.is_regular_file() || name.rfind("checkpoint-", 0) != 0 || at == std::string::npos)
-      continue;
-    const std::string digits = name.substr(at + 8);
-    if (digits.empty() || digits.find_first_not_of("0123456789") != std::string::npos) continue;
-    const long pid = std::strtol(digits.c_str(), nullptr, 10);
-    if (pid != ::getpid() && ::kill(static_cast<pid_t>(pid), 0) == 0) continue;  // still saving
-    SPDLOG_INFO("removing {}, left by a run killed while saving a checkpoint",
-                entry.path().string());
-    fs::remove(entry.path());
-  }
-}
-
 // What a run trains on: the number of pairs and a fingerprint of their files in order (and of the
 // filters that chose them), written to <run>/data.json.
 nlohmann::json DataRecord(const std::vector<PairSample>& pairs, const DataOptions& data) {
@@ -364,40 +275,6 @@ void WriteCompletionFigure(CrocoNet& net, const Batch& batch, bool normalize_tar
   cv::vconcat(lines, figure);
   std::vector<uchar> bytes;
   cv::imencode(".png", figure, bytes);
-  WriteFileAtomically(path, std::string(bytes.begin(), bytes.end()));
-}
-
-void WriteLossCurve(const std::vector<std::pair<int64_t, double>>& losses,
-                    const std::string& path) {
-  if (losses.size() < 2) return;
-  const int width = 640, height = 320, margin = 40;
-  cv::Mat plot(height, width, CV_8UC3, cv::Scalar(255, 255, 255));
-  double lo = losses[0].second, hi = lo;
-  for (const auto& [s, l] : losses) {
-    lo = std::min(lo, l);
-    hi = std::max(hi, l);
-  }
-  if (hi <= lo) hi = lo + 1;
-  const double s0 = static_cast<double>(losses.front().first),
-               s1 = static_cast<double>(losses.back().first);
-  auto point = [&](int64_t s, double l) {
-    return cv::Point(
-        margin + static_cast<int>((s - s0) / std::max(1.0, s1 - s0) * (width - 2 * margin)),
-        height - margin - static_cast<int>((l - lo) / (hi - lo) * (height - 2 * margin)));
-  };
-  cv::rectangle(plot, cv::Point(margin, margin), cv::Point(width - margin, height - margin),
-                cv::Scalar(0, 0, 0));
-  for (size_t k = 1; k < losses.size(); ++k)
-    cv::line(plot, point(losses[k - 1].first, losses[k - 1].second),
-             point(losses[k].first, losses[k].second), cv::Scalar(219, 111, 42), 1, cv::LINE_AA);
-  char text[128];
-  std::snprintf(text, sizeof(text), "masked loss: %.4f .. %.4f, steps %lld .. %lld", lo, hi,
-                static_cast<long long>(losses.front().first),
-                static_cast<long long>(losses.back().first));
-  cv::putText(plot, text, cv::Point(margin, margin - 12), cv::FONT_HERSHEY_SIMPLEX, 0.45,
-              cv::Scalar(0, 0, 0));
-  std::vector<uchar> bytes;
-  cv::imencode(".png", plot, bytes);
   WriteFileAtomically(path, std::string(bytes.begin(), bytes.end()));
 }
 
@@ -610,30 +487,8 @@ int64_t PrepareRunDirectory(const fs::path& run_dir, const std::vector<PairSampl
   }
   WriteFileAtomically(data_path.string(), data_record.dump(2) + "\n");
 
-  int64_t done_steps = 0;
-  const auto checkpoints = Checkpoints(run_dir);
-  if (!checkpoints.empty()) {
-    // The newest intact checkpoint: a damaged one (a disk error, a copy cut short) is set aside
-    // as <name>.damaged and the one before it is used.
-    std::vector<std::string> damaged;
-    bool resumed = false;
-    for (auto it = checkpoints.rbegin(); it != checkpoints.rend() && !resumed; ++it) {
-      try {
-        done_steps = LoadCheckpoint(it->second, net, optimizer);
-        resumed = true;
-        SPDLOG_INFO("resuming from {} (step {})", it->second.string(), done_steps);
-      } catch (const std::exception& error) {
-        SPDLOG_ERROR("{}; set aside as {}.damaged, trying the previous checkpoint", error.what(),
-                     it->second.filename().string());
-        fs::rename(it->second, it->second.string() + ".damaged");
-        damaged.push_back(it->second.string());
-      }
-    }
-    if (!resumed)
-      throw std::runtime_error(run_dir.string() + ": no intact checkpoint to resume from (" +
-                               std::to_string(damaged.size()) +
-                               " damaged, set aside as *.damaged); move them away to start anew");
-  } else if (!options.init_weights.empty()) {
+  const int64_t done_steps = ResumeFromNewestCheckpoint(run_dir, *net, optimizer);
+  if (done_steps == 0 && !options.init_weights.empty()) {
     LoadStateDict(net, options.init_weights);
     SPDLOG_INFO("initial weights from {}", options.init_weights);
   }
@@ -800,7 +655,7 @@ TrainSummary Train(const TrainOptions& options) {
     } else if (!lead) {
       {
         const fs::path checkpoint = run_dir / CheckpointName(done_steps);
-        if (LoadCheckpoint(checkpoint, net, optimizer) != done_steps)
+        if (LoadCheckpoint(checkpoint, *net, optimizer) != done_steps)
           throw std::runtime_error(checkpoint.string() + ": holds another step than its name");
       }
     }
@@ -933,14 +788,14 @@ TrainSummary Train(const TrainOptions& options) {
     if (step % options.checkpoint_every == 0 || step == options.steps) {
       if (group) group->CheckReplicasIdentical(parameters, "after step " + std::to_string(step));
       if (lead)
-        SaveCheckpoint(run_dir, step, step * per_step * options.batch_size, net, optimizer,
+        SaveCheckpoint(run_dir, step, step * per_step * options.batch_size, *net, optimizer,
                        options.keep_checkpoints);
     }
     if (lead &&
         ((options.figure_every > 0 && step % options.figure_every == 0) || step == options.steps)) {
       WriteCompletionFigure(net, last_batch, options.normalize_targets,
                             (run_dir / "completion.png").string());
-      WriteLossCurve(curve, (run_dir / "loss.png").string());
+      WriteLossCurve(curve, (run_dir / "loss.png").string(), "masked loss");
     }
   }
   summary.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();

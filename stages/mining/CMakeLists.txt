@@ -9,5 +9,5 @@ xvc_add_library(NAME mining
     sfm_ingest.cc
     sfm_stage.cc
     visibility_stage.cc
-  DEPS xvc::framework xvc::manifest xvc::geometry xvc::pairing xvc::cropping TBB::tbb)
+  DEPS xvc::framework xvc::manifest xvc::geometry xvc::pairing xvc::cropping xvc::benchmarks TBB::tbb)
 target_compile_definitions(xvc_mining PRIVATE XVC_COLMAP_PROGRAM="${XVC_COLMAP_EXECUTABLE}")

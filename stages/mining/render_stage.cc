@@ -5,6 +5,7 @@
 #include <chrono>
 #include <cmath>
 #include <filesystem>
+#include <limits>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
@@ -13,6 +14,7 @@
 #include "geometry/file_util.h"
 #include "geometry/render.h"
 #include "stages/catalogue/json_text.h"
+#include "training/benchmarks/formats.h"
 
 namespace xvc {
 namespace fs = std::filesystem;
@@ -34,9 +36,61 @@ cv::Mat DepthToMillimetres(const cv::Mat& depth_m) {
   return mm;
 }
 
+// Middlebury's calib.txt for a rendered rectified pair (baseline in mm, as Middlebury's).
+std::string StereoCalibText(const PinholeCamera& camera, double baseline_m, int ndisp) {
+  char text[512];
+  std::snprintf(text, sizeof(text),
+                "cam0=[%.6f 0 %.6f; 0 %.6f %.6f; 0 0 1]\ncam1=[%.6f 0 %.6f; 0 %.6f %.6f; 0 0 1]\n"
+                "doffs=0\nbaseline=%.6f\nwidth=%d\nheight=%d\nndisp=%d\n",
+                camera.fx, camera.cx, camera.fy, camera.cy, camera.fx, camera.cx, camera.fy,
+                camera.cy, baseline_m * 1000.0, camera.width, camera.height, ndisp);
+  return text;
+}
+
+// One stereo or flow pair: both frames, the ground truth from frame 1's depth, the mask.
+void RenderPair(const EmbreeScene& scene, const SurfaceShader& shader, const PinholeCamera& camera,
+                const Rigid3d& pose1, const Rigid3d& pose2, const RenderOptions& render_options,
+                const RenderStageOptions& options, const fs::path& dir) {
+  const RenderedFrame first = RenderFrame(scene, shader, camera, pose1, render_options);
+  const RenderedFrame second = RenderFrame(scene, shader, camera, pose2, render_options);
+  const CorrespondenceField field =
+      TrueCorrespondences(scene, first.depth_m, camera, pose1, camera, pose2);
+  cv::Mat mask(first.depth_m.size(), CV_8UC1);
+  for (int y = 0; y < mask.rows; ++y)
+    for (int x = 0; x < mask.cols; ++x)
+      mask.at<uchar>(y, x) = !std::isfinite(field.flow.at<cv::Vec2f>(y, x)[0]) ? 0
+                             : field.visible.at<uchar>(y, x)                   ? 255
+                                                                               : 128;
+  fs::create_directories(dir);
+  if (options.layout == "stereo") {
+    cv::Mat disparity(mask.size(), CV_32FC1);
+    float largest = 0;
+    for (int y = 0; y < mask.rows; ++y) {
+      for (int x = 0; x < mask.cols; ++x) {
+        const float u = field.flow.at<cv::Vec2f>(y, x)[0];
+        disparity.at<float>(y, x) = std::isfinite(u) ? -u : std::numeric_limits<float>::infinity();
+        if (std::isfinite(u)) largest = std::max(largest, -u);
+      }
+    }
+    benchmarks::WritePfm((dir / "disp0GT.pfm").string(), disparity);
+    WriteFileAtomically((dir / "calib.txt").string(),
+                        StereoCalibText(camera, options.baseline_m,
+                                        static_cast<int>(std::ceil(largest / 16.0)) * 16 + 16));
+  } else {
+    benchmarks::WriteFlo((dir / "flow.flo").string(), field.flow);
+  }
+  WriteImage(dir / "mask0nocc.png", mask);
+  WriteImage(dir / "im1.png", second.bgr);
+  WriteImage(dir / "im0.png", first.bgr);  // last: a pair with im0.png is complete
+}
+
 }  // namespace
 
 std::string RenderStageOptions::Check() const {
+  if (layout != "arkitscenes" && layout != "stereo" && layout != "flow")
+    return "--layout must be arkitscenes, stereo or flow, not '" + layout + "'";
+  if (!(baseline_m > 0 && baseline_m < 10)) return "--baseline-m must be in (0, 10) metres";
+  if (!(flow_step_s > 0 && flow_step_s < 10)) return "--flow-step-s must be in (0, 10) seconds";
   if (root.empty()) return "--root is required";
   if (scenes.empty()) return "--scenes needs at least one video id";
   for (const auto& s : scenes)
@@ -51,20 +105,27 @@ std::string RenderStageOptions::Check() const {
 }
 
 nlohmann::json RenderStageOptions::ToJson() const {
-  return {{"root", root},
-          {"scenes", scenes},
-          {"mesh", mesh},
-          {"frames", frames},
-          {"fps", fps},
-          {"width", width},
-          {"height", height},
-          {"focal_share", focal_share},
-          {"lowres", lowres},
-          {"cell_m", cell_m},
-          {"texture_scale", texture_scale},
-          {"boxes", boxes},
-          {"dividing_wall", dividing_wall},
-          {"seed", seed}};
+  nlohmann::json json = {{"root", root},
+                         {"scenes", scenes},
+                         {"mesh", mesh},
+                         {"frames", frames},
+                         {"fps", fps},
+                         {"width", width},
+                         {"height", height},
+                         {"focal_share", focal_share},
+                         {"lowres", lowres},
+                         {"cell_m", cell_m},
+                         {"texture_scale", texture_scale},
+                         {"boxes", boxes},
+                         {"dividing_wall", dividing_wall},
+                         {"seed", seed}};
+  // Added only off the default, so that the markers of earlier ARKitScenes renders stay valid.
+  if (layout != "arkitscenes") {
+    json["layout"] = layout;
+    json[layout == "stereo" ? "baseline_m" : "flow_step_s"] =
+        layout == "stereo" ? baseline_m : flow_step_s;
+  }
+  return json;
 }
 
 SyntheticRoomOptions RoomOptionsFor(const RenderStageOptions& options,
@@ -135,6 +196,55 @@ StageSummary RunRender(const RenderStageOptions& options) {
       render_options.num_threads = options.threads;
 
       fs::create_directories(dir);
+      if (options.layout != "arkitscenes") {
+        PinholeCamera camera;
+        camera.width = options.width;
+        camera.height = options.height;
+        camera.fx = camera.fy = options.focal_share * options.width;
+        camera.cx = options.width / 2.0;
+        camera.cy = options.height / 2.0;
+        Progress progress("render " + video_id + " " + options.layout + " pairs", options.frames,
+                          options.progress);
+        // A killed render resumes at the pair it stopped at: the pairs of a run with this
+        // configuration that have their im0.png (written last) are kept.
+        const fs::path partial = dir / ".xvc-render-partial.json";
+        bool resume = false;
+        try {
+          resume =
+              fs::exists(partial) &&
+              nlohmann::json::parse(ReadFileToString(partial.string())).value("config_hash", "") ==
+                  config_hash;
+        } catch (const std::exception&) {
+        }
+        WriteFileAtomically(partial.string(), JsonText({{"config_hash", config_hash}}, 2));
+        // The pairs spread over one loop of the default camera path (12 s), whatever their number:
+        // flow_step_s then means the same motion for any --frames.
+        CameraPathOptions loop = path;
+        loop.duration_s = CameraPathOptions().duration_s;
+        for (int i = 0; i < options.frames; ++i) {
+          const double t = i * loop.duration_s / options.frames;
+          const Rigid3d pose1 = CameraPoseAt(room, loop, t);
+          // The right camera: baseline_m along the left camera's x axis (p_right = p_left - b e_x).
+          const Rigid3d pose2 = options.layout == "stereo"
+                                    ? Rigid3d(Eigen::Quaterniond::Identity(),
+                                              Eigen::Vector3d(-options.baseline_m, 0, 0)) *
+                                          pose1
+                                    : CameraPoseAt(room, loop, t + options.flow_step_s);
+          char name[16];
+          std::snprintf(name, sizeof(name), "%03d", i);
+          if (!(resume && fs::exists(dir / name / "im0.png")))
+            RenderPair(scene, shader, camera, pose1, pose2, render_options, options, dir / name);
+          progress.Tick();
+        }
+        progress.Finish();
+        nlohmann::json done = options.ToJson();
+        done["config_hash"] = config_hash;
+        WriteFileAtomically(marker.string(), JsonText(done, 2));
+        fs::remove(partial);
+        SPDLOG_INFO("{}: {} {} pairs", video_id, options.frames, options.layout);
+        ++summary.done;
+        continue;
+      }
       WritePly((dir / (video_id + "_3dod_mesh.ply")).string(), room.mesh);
       // The traj at 3x the frame rate, from before the first to after the last frame: the reader
       // interpolates.

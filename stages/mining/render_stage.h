@@ -13,10 +13,19 @@
 namespace xvc {
 
 struct RenderStageOptions {
+  // "arkitscenes": the ARKitScenes raw layout above. "stereo": rectified pairs (the left camera on
+  // the path, the right one baseline_m to its right, same orientation) with exact disparity;
+  // "flow": two frames flow_step_s apart on the path with exact optical flow. Both write
+  // <root>/<video id>/<pair>/im0.png, im1.png, mask0nocc.png (255 visible in both, 128 occluded,
+  // 0 no ground truth) and disp0GT.pfm + calib.txt (stereo, Middlebury's formats) or flow.flo
+  // (flow, Sintel's): xvc-evaluate's "rendered" benchmark and xvc-finetune read them.
+  std::string layout = "arkitscenes";
+  double baseline_m = 0.1;
+  double flow_step_s = 0.1;
   std::string root;                 // dataset root to write into (one folder per video id)
   std::vector<std::string> scenes;  // video ids to render, e.g. 42000001
   std::string mesh;   // optional: render this PLY (with vertex colours) instead of a room
-  int frames = 120;   // frames per scene
+  int frames = 120;   // frames per scene (pairs per scene for the stereo and flow layouts)
   double fps = 10.0;  // frame rate (timestamps); the traj is written at 3x this rate
   int width = 640, height = 480;  // vga_wide size
   double focal_share = 0.92;      // fx = fy = focal_share * width (about 57 degrees horizontal FOV)

@@ -35,7 +35,8 @@ CommandResult RunStage(const std::string& stage, const std::vector<std::string>&
   command += stage;
   command += "'";
   if (!(stage == "run" || stage == "merge" || stage == "report" || stage == "export" ||
-        stage == "import-crops" || stage == "train" || stage == "infer" || stage == "sfm"))
+        stage == "import-crops" || stage == "train" || stage == "infer" || stage == "sfm" ||
+        stage == "finetune"))
     command += " --no-progress";
   for (const std::string& a : args) {
     command += " '";
