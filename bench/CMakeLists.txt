@@ -16,3 +16,6 @@ set_target_properties(bench_train PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_
 add_executable(bench_crops_real bench_crops_real.cc)
 target_link_libraries(bench_crops_real PRIVATE xvc::mining CLI11::CLI11 TBB::tbb)
 set_target_properties(bench_crops_real PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/bench)
+add_executable(bench_downstream bench_downstream.cc)
+target_link_libraries(bench_downstream PRIVATE xvc::training CLI11::CLI11)
+set_target_properties(bench_downstream PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/bench)

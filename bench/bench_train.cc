@@ -1,7 +1,7 @@
 // Training throughput of the CroCo v2 network against the machine's matrix-product rate measured in
 // the same run: images/s, achieved GFLOP/s (model FLOPs counted from the architecture, forward x 3
-// for forward + backward), the share of the large-torch::mm rate, the time RoPE takes per step,
-// and the data loader alone.
+// for forward + backward), the share of the machine's fastest large product (torch::mm or oneDNN's
+// sgemm), the time RoPE takes per step, and the data loader alone.
 //
 //   build/bench/bench_train [--preset vitb_small --batch 8 --batch 16] [--steps 3] [--profile P]
 //                           [--no-reference] [--catalogue demo-output/catalogue.sqlite]
@@ -57,11 +57,8 @@ struct Runtime {
   }
 };
 
-double PeakGflops() {
-  double peak = 0;
-  for (int n : {2048, 3072}) peak = std::max(peak, MeasureMatmulGflops(n, 8));
-  return peak;
-}
+// The faster of torch::mm and the oneDNN sgemm xvc's kernels use (torch_runtime.h).
+double PeakGflops() { return MeasurePeakGemmGflops(8); }
 
 // Nanoseconds per element of the GELU kernels on one thread (best of 5 over 1M elements in
 // [-4, 4]): about 1 ns forward when the loops are vectorised, several times that when a compiler
@@ -116,7 +113,7 @@ int main(int argc, char** argv) {
   UseCachingCpuAllocator(true);
   const double peak_before = PeakGflops();
   std::printf(
-      "machine: %d torch threads, %d BLAS threads (0 = all cores), %s BLAS, torch::mm peak "
+      "machine: %d torch threads, %d BLAS threads (0 = all cores), %s BLAS, GEMM peak "
       "%.1f GFLOP/s before the steps\n",
       torch::get_num_threads(), threads.blas_threads, BlasKind().c_str(), peak_before);
   const auto [gelu_forward_ns, gelu_backward_ns] = GeluKernelNanoseconds();
@@ -214,12 +211,16 @@ int main(int argc, char** argv) {
     }
   }
   const double peak = std::max(peak_before, PeakGflops());
-  std::printf("torch::mm peak %.1f GFLOP/s (the larger of before and after the steps)\n", peak);
+  std::printf(
+      "GEMM peak %.1f GFLOP/s (the faster of torch::mm and oneDNN's sgemm; the larger of before "
+      "and after "
+      "the steps)\n",
+      peak);
   for (size_t i = 0; i < results.size(); ++i) {
     const Result& r = results[i];
     std::printf(
         "%s: %.2f s/step, %.1f images/s (2 per pair), %.1f model GFLOP/step, %.1f GFLOP/s = "
-        "%.0f%% of torch::mm",
+        "%.0f%% of the GEMM peak",
         r.label.c_str(), r.seconds_per_step, 2.0 * r.batch / r.seconds_per_step, r.flops / 1e9,
         r.flops / r.seconds_per_step / 1e9, 100 * r.flops / r.seconds_per_step / 1e9 / peak);
     std::printf(" (fastest step %.2f s)", r.fastest_step);

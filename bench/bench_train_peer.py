@@ -70,8 +70,8 @@ print(json.dumps({"s_per_step": sum(times[1:]) / steps, "fastest": min(times[1:]
 """
 
 XVC_LINE = re.compile(r"^(\S+) batch (\d+) xvc: ([\d.]+) s/step, .*?, ([\d.]+) model GFLOP/step, ([\d.]+) GFLOP/s "
-                      r"= (\d+)% of torch::mm \(fastest step ([\d.]+) s\)")
-PEAK_LINE = re.compile(r"^torch::mm peak ([\d.]+) GFLOP/s \(the larger")
+                      r"= (\d+)% of the GEMM peak \(fastest step ([\d.]+) s\)")
+PEAK_LINE = re.compile(r"^GEMM peak ([\d.]+) GFLOP/s \(the faster")
 
 
 def main():
@@ -127,7 +127,7 @@ def main():
                                    ratio=peer_s / xvc_s))
                 print("%s batch %d round %d: naver/croco (torch %s, %d OpenMP + %d OpenBLAS threads) %.2f s/step "
                       "(fastest %.2f), %.0f %% of its torch.mm peak %.1f GFLOP/s; xvc %.2f s/step (fastest %.2f), "
-                      "%d %% of its torch::mm peak %.1f GFLOP/s; %.1f model GFLOP/step; xvc is %.2fx as fast"
+                      "%d %% of the GEMM peak %.1f GFLOP/s (torch::mm or oneDNN); %.1f model GFLOP/step; xvc is %.2fx as fast"
                       % (preset, batch, round_index + 1, theirs["torch"], args.omp_threads, args.blas_threads,
                          peer_s, theirs["fastest"], peer_share, theirs["peak"], xvc_s, float(ours.group(7)),
                          int(ours.group(6)), xvc_peak, gflop, peer_s / xvc_s), flush=True)
@@ -136,7 +136,7 @@ def main():
                          median([r["xvc_share"] for r in rounds]), median([r["ratio"] for r in rounds]),
                          min(r["ratio"] for r in rounds), max(r["ratio"] for r in rounds), len(rounds)))
     print("\n| preset | batch | rounds | naver/croco s/step | its share of mm peak | xvc s/step | "
-          "xvc share of mm peak | xvc / naver (median of rounds) | range |\n|---|---|---|---|---|---|---|---|---|")
+          "xvc share of the GEMM peak | xvc / naver (median of rounds) | range |\n|---|---|---|---|---|---|---|---|---|")
     for preset, batch, peer_s, peer_share, xvc_s, xvc_share, ratio, low, high, n in rows:
         print("| %s | %d | %d | %.2f | %.0f %% | %.2f | %.0f %% | %.2fx | %.2f-%.2fx |"
               % (preset, batch, n, peer_s, peer_share, xvc_s, xvc_share, ratio, low, high))

@@ -71,7 +71,11 @@ int main(int argc, char** argv) {
   app.add_option("--out", options.out_dir, "Output folder: predictions and metrics.json")
       ->required();
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");
-  bool progress = true;
+  bool progress = true, caching_allocator = true;
+  int threads = 0;
+  app.add_option("--threads", threads, "LibTorch threads (0 = all cores)");
+  app.add_flag("!--no-caching-allocator", caching_allocator,
+               "LibTorch's own CPU allocator instead of xvc's caching one (slower)");
   app.add_flag("!--no-progress", progress, "No line per pair (the summary only)");
   const StageHelp help{
       {"xvc-evaluate --benchmark middlebury --root MiddEval3 --weights out/finetune/stereo.pt "
@@ -81,6 +85,10 @@ int main(int argc, char** argv) {
       true};
   return StageMain(&app, argc, argv, help, [&] {
     SetUpLogging(log_level);
+    TorchThreadOptions thread_options;
+    thread_options.intra_op_threads = threads;
+    ConfigureTorchThreads(thread_options);
+    UseCachingCpuAllocator(caching_allocator);
     if (options.benchmark == "sintel" || options.benchmark == "flyingchairs") {
       if (app.count("--task") == 0) task_name = "flow";
     }

@@ -78,6 +78,18 @@ int main(int argc, char** argv) {
   app.add_option("--keep-checkpoints", o.keep_checkpoints, "Checkpoints kept (default 2)");
   app.add_option("--log-every", o.log_every, "Steps between log lines (default 10)");
   app.add_option("--threads", o.threads, "LibTorch threads (0 = all cores)");
+  app.add_flag("!--no-caching-allocator", o.caching_allocator,
+               "LibTorch's own CPU allocator instead of xvc's caching one (slower)");
+  std::string distributed = "auto";
+  double dist_timeout = 1800;
+  app.add_option(
+         "--distributed", distributed,
+         "auto: data-parallel when a launcher set RANK/WORLD_SIZE/MASTER_ADDR/MASTER_PORT "
+         "(torchrun) or runs this under srun; off: one process whatever the environment says")
+      ->check(CLI::IsMember({"auto", "off"}))
+      ->capture_default_str();
+  app.add_option("--dist-timeout", dist_timeout, "Seconds a rank waits for the others")
+      ->capture_default_str();
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");
   const StageHelp help{
       {"xvc-finetune --data rendered:out/rendered-stereo --init out/train/croco-tiny-state_dict.pt "
@@ -103,6 +115,7 @@ int main(int argc, char** argv) {
     options.keep_checkpoints = o.keep_checkpoints;
     options.log_every = o.log_every;
     options.threads = o.threads;
+    options.caching_allocator = o.caching_allocator;
     if (lr > 0) options.lr = lr;
     if (epochs > 0) options.epochs = epochs;
     if (batch > 0) options.batch_size = batch;
@@ -120,7 +133,10 @@ int main(int argc, char** argv) {
     }
     for (const std::string& text : data)
       options.datasets.push_back(croco::ParseFinetuneDataset(text));
+    if (distributed == "auto") options.distributed = croco::DistributedOptionsFromEnvironment();
+    options.distributed.timeout_seconds = dist_timeout;
     const croco::FinetuneSummary s = croco::Finetune(options);
+    if (options.distributed.rank != 0) return kExitOk;  // rank 0 reports
     SPDLOG_INFO(
         "xvc-finetune: steps {}-{} of {}, loss {:.4f} -> {:.4f}, {:.2f} pairs/s; wrote {} (and "
         ".json)",

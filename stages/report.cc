@@ -19,6 +19,11 @@ int main(int argc, char** argv) {
   app.add_option("--gallery", options.gallery, "Extracted crop pairs shown per dataset");
   app.add_option("--train-run", options.train_runs,
                  "xvc-train run folders to show (loss curve, completion figure); repeatable");
+  app.add_option(
+      "--evaluation", options.evaluations,
+      "xvc-evaluate output folders to show (figures, gallery of predictions); repeatable");
+  app.add_option("--evaluation-gallery", options.evaluation_gallery,
+                 "Pairs drawn per evaluation (default 4)");
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");
   const StageHelp help{
       {"xvc-report --catalogue out/catalogue.sqlite --out out/report.html --train-run out/train"},

@@ -78,3 +78,6 @@ if(XVC_FUZZ_ENABLED)
     set_tests_properties(fuzz/${target} PROPERTIES TIMEOUT 300)
   endforeach()
 endif()
+
+# The tests that start a single-node Slurm (scripts/slurm-single-node) bind its fixed ports: never two at once.
+set_tests_properties(stages/train_test stages/scale_test PROPERTIES RESOURCE_LOCK slurm)

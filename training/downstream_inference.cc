@@ -168,8 +168,10 @@ EvaluateSummary EvaluateBenchmark(CrocoDownstream& model, const EvaluateOptions&
   if (const std::string problem = options.Check(); !problem.empty())
     throw std::invalid_argument("evaluation options: " + problem);
   const Task task = model->config.task;
+  // Absolute paths in metrics.json: the report and a rerun from another folder find the files.
+  const std::string root = fs::absolute(options.root).lexically_normal().string();
   std::vector<benchmarks::BenchmarkPair> pairs =
-      benchmarks::ListBenchmark(options.benchmark, task, options.root, options.pass);
+      benchmarks::ListBenchmark(options.benchmark, task, root, options.pass);
   if (options.max_pairs > 0 && static_cast<int>(pairs.size()) > options.max_pairs)
     pairs.resize(options.max_pairs);
   const fs::path out(options.out_dir);
@@ -204,7 +206,7 @@ EvaluateSummary EvaluateBenchmark(CrocoDownstream& model, const EvaluateOptions&
     nlohmann::json document;
     document["benchmark"] = options.benchmark;
     document["task"] = benchmarks::TaskName(task);
-    document["root"] = options.root;
+    document["root"] = root;
     if (options.benchmark == "sceneflow" || options.benchmark == "sintel")
       document["pass"] = options.pass;
     document["model"] = model_identity;
@@ -226,7 +228,8 @@ EvaluateSummary EvaluateBenchmark(CrocoDownstream& model, const EvaluateOptions&
     nlohmann::json entry = {{"name", pair.name},
                             {"image1", pair.image1},
                             {"image2", pair.image2},
-                            {"ground_truth", pair.ground_truth}};
+                            {"ground_truth", pair.ground_truth},
+                            {"ground_truth_format", pair.ground_truth_format}};
     const std::string stem = (out / pair.name).string();
     const std::string prediction_path = stem + (task == Task::kStereo ? ".pfm" : ".flo");
     const std::string scale_path = stem + "_scale.pfm";

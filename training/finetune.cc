@@ -13,6 +13,7 @@
 #include <random>
 #include <set>
 #include <sstream>
+#include <thread>
 
 #include "geometry/error.h"
 #include "geometry/file_util.h"
@@ -231,6 +232,9 @@ std::string FinetuneOptions::Check() const {
   if (checkpoint_every < 1 || keep_checkpoints < 1 || log_every < 1)
     problems << "checkpoint_every, keep_checkpoints and log_every must be >= 1; ";
   if (threads < 0) problems << "threads must be >= 0; ";
+  if (distributed.world_size > 1 && batch_size % distributed.world_size != 0)
+    problems << "the batch size must be a multiple of the ranks (" << distributed.world_size
+             << "); ";
   return JoinedProblems(problems);
 }
 
@@ -276,9 +280,24 @@ DownstreamConfig ModelFromDescription(const nlohmann::json& d, const std::string
 FinetuneSummary Finetune(const FinetuneOptions& options) {
   if (const std::string problem = options.Check(); !problem.empty())
     throw std::invalid_argument("fine-tuning options: " + problem);
+  std::unique_ptr<ProcessGroup> group;
+  int ranks_here = 1;
+  if (options.distributed.enabled()) {
+    group = std::make_unique<ProcessGroup>(options.distributed);
+    ranks_here = group->RanksOnThisHost();
+    spdlog::set_pattern("%Y-%m-%d %H:%M:%S.%e [rank " + std::to_string(group->rank()) +
+                        "] %^%l%$ %v");
+  }
+  const int rank = group ? group->rank() : 0, world = group ? group->size() : 1;
+  const bool lead = rank == 0;
   TorchThreadOptions threads;
-  threads.intra_op_threads = options.threads;
+  threads.intra_op_threads =
+      group && options.threads == 0
+          ? std::max(
+                1, static_cast<int>(std::max(1u, std::thread::hardware_concurrency())) / ranks_here)
+          : options.threads;
   ConfigureTorchThreads(threads);
+  UseCachingCpuAllocator(options.caching_allocator);
   const Task task = options.model.task;
   const fs::path run_dir = fs::absolute(options.run_dir);
   fs::create_directories(run_dir);
@@ -287,19 +306,35 @@ FinetuneSummary Finetune(const FinetuneOptions& options) {
   std::vector<std::vector<benchmarks::BenchmarkPair>> datasets;
   std::vector<double> weights;
   int64_t total_pairs = 0;
-  for (const FinetuneDataset& dataset : options.datasets) {
-    std::vector<benchmarks::BenchmarkPair> pairs;
-    for (auto& pair :
-         benchmarks::ListBenchmark(dataset.benchmark, task, dataset.root, dataset.pass))
-      if (!pair.ground_truth.empty()) pairs.push_back(pair);
-    if (pairs.empty())
-      throw DataError(dataset.root, "",
-                      "no " + dataset.benchmark + " pair with ground truth to train on");
-    weights.push_back(dataset.weight > 0 ? dataset.weight : static_cast<double>(pairs.size()));
-    total_pairs += static_cast<int64_t>(pairs.size());
-    SPDLOG_INFO("{} ({}): {} pairs, weight {:.4g}", dataset.benchmark, dataset.root, pairs.size(),
-                weights.back());
-    datasets.push_back(std::move(pairs));
+  std::exception_ptr data_error;
+  try {
+    for (const FinetuneDataset& dataset : options.datasets) {
+      std::vector<benchmarks::BenchmarkPair> pairs;
+      for (auto& pair :
+           benchmarks::ListBenchmark(dataset.benchmark, task, dataset.root, dataset.pass))
+        if (!pair.ground_truth.empty()) pairs.push_back(pair);
+      if (pairs.empty())
+        throw DataError(dataset.root, "",
+                        "no " + dataset.benchmark + " pair with ground truth to train on");
+      weights.push_back(dataset.weight > 0 ? dataset.weight : static_cast<double>(pairs.size()));
+      total_pairs += static_cast<int64_t>(pairs.size());
+      SPDLOG_INFO("{} ({}): {} pairs, weight {:.4g}", dataset.benchmark, dataset.root, pairs.size(),
+                  weights.back());
+      datasets.push_back(std::move(pairs));
+    }
+  } catch (...) {
+    if (!group) throw;
+    data_error = std::current_exception();
+  }
+  // Every rank must read the same pairs (and fail together when one cannot).
+  if (group) {
+    const bool same = group->AllEqual(data_error ? 0 : Fnv1a64(FingerprintOf(datasets)) | 1);
+    if (data_error) std::rethrow_exception(data_error);
+    if (!same)
+      throw std::runtime_error(
+          "rank " + std::to_string(rank) +
+          ": the ranks do not all read the same pairs (another --data, or "
+          "files that differ between hosts); every rank must see the same data");
   }
   const double weight_sum = std::accumulate(weights.begin(), weights.end(), 0.0);
   const int64_t epoch_pairs = options.epoch_pairs > 0 ? options.epoch_pairs : total_pairs;
@@ -340,21 +375,61 @@ FinetuneSummary Finetune(const FinetuneOptions& options) {
                                  {"seed", options.seed},
                                  {"batch_size", options.batch_size}};
   const fs::path record_path = run_dir / "run.json";
-  RemoveStaleCheckpointTemporaries(run_dir);
-  if (!Checkpoints(run_dir).empty() && fs::exists(record_path)) {
-    const nlohmann::json previous = nlohmann::json::parse(ReadFileToString(record_path.string()));
-    if (previous != record) {
-      throw std::runtime_error(run_dir.string() + " holds a run of " + previous.dump() +
-                               "; this one is " + record.dump() +
-                               ": not resuming it. Use another --run-dir");
+  if (group) {
+    // The settings that decide what the ranks compute must agree.
+    const std::vector<std::string> all = group->AllGather("finetune-settings", record.dump());
+    for (size_t r = 1; r < all.size(); ++r)
+      if (all[r] != all[0])
+        throw std::runtime_error("the ranks' fine-tuning settings differ: rank 0 has " + all[0] +
+                                 ", rank " + std::to_string(r) + " " + all[r]);
+  }
+  // Rank 0 prepares the run folder and picks the checkpoint; the others load the same one.
+  int64_t done_steps = 0;
+  std::exception_ptr setup_error;
+  if (lead) {
+    try {
+      RemoveStaleCheckpointTemporaries(run_dir);
+      if (!Checkpoints(run_dir).empty() && fs::exists(record_path)) {
+        const nlohmann::json previous =
+            nlohmann::json::parse(ReadFileToString(record_path.string()));
+        if (previous != record) {
+          throw std::runtime_error(run_dir.string() + " holds a run of " + previous.dump() +
+                                   "; this one is " + record.dump() +
+                                   ": not resuming it. Use another --run-dir");
+        }
+      }
+      WriteFileAtomically(record_path.string(), record.dump(2) + "\n");
+      done_steps = ResumeFromNewestCheckpoint(run_dir, *model, optimizer);
+      if (done_steps == 0 && !options.init_weights.empty()) {
+        const LoadedWeights loaded = LoadDownstreamWeights(model, options.init_weights);
+        SPDLOG_INFO("initial weights from {} ({}, {} tensors)", options.init_weights, loaded.kind,
+                    loaded.tensors);
+      }
+    } catch (...) {
+      if (!group) throw;
+      setup_error = std::current_exception();
+      done_steps = -1;
     }
   }
-  WriteFileAtomically(record_path.string(), record.dump(2) + "\n");
-  const int64_t done_steps = ResumeFromNewestCheckpoint(run_dir, *model, optimizer);
-  if (done_steps == 0 && !options.init_weights.empty()) {
-    const LoadedWeights loaded = LoadDownstreamWeights(model, options.init_weights);
-    SPDLOG_INFO("initial weights from {} ({}, {} tensors)", options.init_weights, loaded.kind,
-                loaded.tensors);
+  const std::vector<torch::Tensor> parameters = model->parameters();
+  if (group) {
+    std::vector<torch::Tensor> step{torch::tensor({done_steps}, torch::kInt64)};
+    group->Broadcast(&step);
+    done_steps = step[0][0].item<int64_t>();
+    if (setup_error) std::rethrow_exception(setup_error);
+    if (done_steps < 0)
+      throw std::runtime_error("rank " + std::to_string(rank) +
+                               ": rank 0 could not set up the run (its log says why)");
+    if (done_steps == 0) {
+      std::vector<torch::Tensor> values;
+      for (const torch::Tensor& p : parameters) values.push_back(p.detach());
+      group->Broadcast(&values);  // rank 0's initial (or --init) weights everywhere
+    } else if (!lead) {
+      const fs::path checkpoint = run_dir / CheckpointName(done_steps);
+      if (LoadCheckpoint(checkpoint, *model, optimizer) != done_steps)
+        throw std::runtime_error(checkpoint.string() + ": holds another step than its name");
+    }
+    group->CheckReplicasIdentical(parameters, "at the start");
   }
 
   // Loss CSV: the rows the checkpoint covers are kept.
@@ -372,8 +447,11 @@ FinetuneSummary Finetune(const FinetuneOptions& options) {
       curve.emplace_back(step, std::stod(lines[k].substr(comma + 1)));
     }
   }
-  WriteFileAtomically(csv_path, kept);
-  std::ofstream csv(csv_path, std::ios::app);
+  std::ofstream csv;
+  if (lead) {
+    WriteFileAtomically(csv_path, kept);
+    csv.open(csv_path, std::ios::app);
+  }
 
   // Sample k of step s: a dataset by weight, a pair, the augmentation; a pair that fails to read
   // is named once and another one drawn.
@@ -381,7 +459,8 @@ FinetuneSummary Finetune(const FinetuneOptions& options) {
   std::set<std::string> failed;
   auto load_batch = [&](int64_t step) {
     std::vector<torch::Tensor> first, second, truth;
-    for (int k = 0; k < options.batch_size; ++k) {
+    const int local = options.batch_size / world;
+    for (int k = rank * local; k < (rank + 1) * local; ++k) {
       for (int attempt = 0;; ++attempt) {
         std::mt19937_64 rng(DrawSeed(options.seed, step, k, 1 + attempt));
         double pick = Uniform(&rng, 0.0, weight_sum);
@@ -429,7 +508,6 @@ FinetuneSummary Finetune(const FinetuneOptions& options) {
       summary.steps_per_epoch, epoch_pairs, warmup_steps, options.batch_size,
       options.model.tile_height, options.model.tile_width, options.lr, run_dir.string());
   summary.first_step = done_steps + 1;
-  const std::vector<torch::Tensor> parameters = model->parameters();
   const auto start = std::chrono::steady_clock::now();
   auto window_start = start;
   int64_t window_pairs = 0;
@@ -444,7 +522,15 @@ FinetuneSummary Finetune(const FinetuneOptions& options) {
     if (step < summary.total_steps) next = std::async(std::launch::async, load_batch, step + 1);
     const torch::Tensor output = model->forward(batch.img1, batch.img2);
     const torch::Tensor loss = DownstreamLossValue(options.model, output, batch.truth);
-    const double loss_value = loss.item<double>();
+    double loss_value = loss.item<double>();
+    loss.backward();
+    if (group) {
+      // Each rank's loss is the mean over its pixels; the gradients are averaged over the ranks
+      // (as DistributedDataParallel does), and so is the logged loss.
+      torch::Tensor extra = torch::tensor({loss_value}, torch::kFloat64);
+      group->AverageGradients(parameters, &extra);
+      loss_value = extra[0].item<double>() / world;
+    }
     if (!std::isfinite(loss_value)) {
       const auto saved = Checkpoints(run_dir);
       throw std::runtime_error(
@@ -452,7 +538,6 @@ FinetuneSummary Finetune(const FinetuneOptions& options) {
           "); the newest checkpoint is " +
           (saved.empty() ? std::string("none") : saved.back().second.string()));
     }
-    loss.backward();
     const double grad_norm = torch::nn::utils::clip_grad_norm_(parameters, 1e30, 2.0);
     optimizer.step();
     optimizer.zero_grad();
@@ -466,21 +551,27 @@ FinetuneSummary Finetune(const FinetuneOptions& options) {
     char row[200];
     std::snprintf(row, sizeof(row), "%lld,%.9g,%.6g,%.6g,%.4g\n", static_cast<long long>(step),
                   loss_value, lr, grad_norm, window > 0 ? window_pairs / window : 0.0);
-    csv << row;
-    csv.flush();
+    if (lead) {
+      csv << row;
+      csv.flush();
+    }
     if (step % options.log_every == 0 || step == summary.total_steps) {
       const double elapsed = std::chrono::duration<double>(now - start).count();
-      SPDLOG_INFO(
-          "step {}/{}: loss {:.4f}, lr {:.3g}, grad norm {:.3g}, {:.2f} pairs/s, ETA {:.0f} s",
-          step, summary.total_steps, loss_value, lr, grad_norm,
-          window > 0 ? window_pairs / window : 0.0,
-          elapsed / (step - done_steps) * (summary.total_steps - step));
+      if (lead)
+        SPDLOG_INFO(
+            "step {}/{}: loss {:.4f}, lr {:.3g}, grad norm {:.3g}, {:.2f} pairs/s, ETA {:.0f} s",
+            step, summary.total_steps, loss_value, lr, grad_norm,
+            window > 0 ? window_pairs / window : 0.0,
+            elapsed / (step - done_steps) * (summary.total_steps - step));
       window_start = now;
       window_pairs = 0;
     }
-    if (step % options.checkpoint_every == 0 || step == summary.total_steps)
-      SaveCheckpoint(run_dir, step, step * options.batch_size, *model, optimizer,
-                     options.keep_checkpoints);
+    if (step % options.checkpoint_every == 0 || step == summary.total_steps) {
+      if (group) group->CheckReplicasIdentical(parameters, "after step " + std::to_string(step));
+      if (lead)
+        SaveCheckpoint(run_dir, step, step * options.batch_size, *model, optimizer,
+                       options.keep_checkpoints);
+    }
   }
   if (done_steps >= summary.total_steps) {
     SPDLOG_INFO("run already complete at step {}", done_steps);
@@ -495,11 +586,17 @@ FinetuneSummary Finetune(const FinetuneOptions& options) {
   summary.export_path = (run_dir / ("croco-" + benchmarks::TaskName(task) + "-" +
                                     options.model.backbone.preset + "-state_dict.pt"))
                             .string();
+  if (!lead) {
+    group->Barrier();  // rank 0 writes the export
+    return summary;
+  }
   SaveDownstreamStateDict(model, summary.export_path);
   WriteFileAtomically(summary.export_path + ".json", DescribeModel(options.model).dump(2) + "\n");
   WriteLossCurve(
       curve, (run_dir / "loss.png").string(),
       DownstreamLossName(options.model.loss) + " loss (" + benchmarks::TaskName(task) + ")");
+  if (group)
+    group->Barrier();  // the others wait for the export: a launcher seeing all end finds it
   return summary;
 }
 

@@ -17,6 +17,7 @@
 
 #include "training/benchmarks/layouts.h"
 #include "training/croco_downstream.h"
+#include "training/distributed.h"
 
 namespace xvc::croco {
 
@@ -78,6 +79,14 @@ struct FinetuneOptions {
   int keep_checkpoints = 2;
   int64_t log_every = 10;
   int threads = 0;
+  // xvc's caching CPU allocator (training/torch_runtime.h): without it the head's full-resolution
+  // maps cost a page fault per page on every step (a stereo step of the tiny preset at 352 x 704
+  // took 1.7x as long on the dev VM).
+  bool caching_allocator = true;
+  // Data-parallel fine-tuning (training/distributed.h): each of N ranks draws batch_size / N of
+  // every step's samples (those one process would draw), gradients are averaged over Gloo, rank 0
+  // writes the run folder. One process when world_size is 1.
+  DistributedOptions distributed;
   std::string Check() const;
   // The defaults of a task: tile, batch, lr, epochs, augmentation.
   static FinetuneOptions ForTask(Task task, const std::string& preset);

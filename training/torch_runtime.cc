@@ -20,6 +20,8 @@
 #include <utility>
 #include <vector>
 
+#include "training/cpu_kernels.h"
+
 namespace xvc {
 
 namespace {
@@ -304,6 +306,28 @@ double MeasureMatmulGflops(int n, int repeats) {
         best, std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count());
   }
   return 2.0 * n * n * static_cast<double>(n) / best / 1e9;
+}
+
+double MeasurePeakGemmGflops(int repeats) {
+  double best = 0;
+  for (int n : {2048, 3072}) {
+    best = std::max(best, MeasureMatmulGflops(n, repeats));
+    if (!croco::kernels::HaveDnnlSgemm() && !croco::kernels::HaveSgemm()) continue;
+    const torch::Tensor a = torch::randn({n, n}), b = torch::randn({n, n});
+    torch::Tensor c = torch::empty({n, n});
+    double fastest = 1e30;
+    for (int r = 0; r <= repeats; ++r) {  // the first call warms up
+      const auto start = std::chrono::steady_clock::now();
+      croco::kernels::Gemm(false, false, n, n, n, 1.0f, a.data_ptr<float>(), n, b.data_ptr<float>(),
+                           n, 0.0f, c.data_ptr<float>(), n);
+      if (r > 0)
+        fastest = std::min(
+            fastest,
+            std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count());
+    }
+    best = std::max(best, 2.0 * n * n * static_cast<double>(n) / fastest / 1e9);
+  }
+  return best;
 }
 
 }  // namespace xvc

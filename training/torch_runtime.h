@@ -97,5 +97,10 @@ std::string BlasKind();
 
 // Measured rate of a square fp32 matrix product of size n (GFLOP/s, best of `repeats`).
 double MeasureMatmulGflops(int n, int repeats);
+// The machine's fastest fp32 product rate: the best of torch::mm (the loaded BLAS) and of the
+// oneDNN sgemm xvc's kernels call (kernels::Gemm), on 2048^2 and 3072^2 products. The reference
+// of the benchmarks' "share of the peak" (torch::mm alone is OpenBLAS's rate, which oneDNN beats on
+// AVX-512 machines: a share above 100 % otherwise).
+double MeasurePeakGemmGflops(int repeats);
 
 }  // namespace xvc

@@ -19,6 +19,8 @@
 #include "stages/catalogue/json_text.h"
 #include "stages/catalogue/version.h"
 #include "stages/manifest/benchmark_scenes.h"
+#include "stages/report/evaluation.h"
+#include "stages/report/html_util.h"
 
 namespace xvc {
 namespace {
@@ -47,31 +49,7 @@ struct Histogram {
   }
 };
 
-std::string Escape(const std::string& text) {
-  std::string out;
-  for (char c : text) {
-    switch (c) {
-      case '<':
-        out += "&lt;";
-        break;
-      case '>':
-        out += "&gt;";
-        break;
-      case '&':
-        out += "&amp;";
-        break;
-      case '"':
-        out += "&quot;";
-        break;
-      case '\'':
-        out += "&#39;";
-        break;
-      default:
-        out += c;
-    }
-  }
-  return out;
-}
+using html::Escape;
 
 // Seconds since the epoch of an ISO 8601 UTC time as xvc writes it (2026-12-17T10:08:18.314Z); 0
 // when it does not parse.
@@ -273,7 +251,8 @@ std::string ScatterSvg(const nlohmann::json& points) {
 }
 
 // The training loss against the step, with axes.
-std::string LossChartSvg(const std::vector<double>& steps, const std::vector<double>& losses) {
+std::string LossChartSvg(const std::vector<double>& steps, const std::vector<double>& losses,
+                         const std::string& title) {
   const PlotFrame f(460, 230, 24);
   double max_step = 1, max_loss = 1e-9;
   for (const double s : steps) max_step = std::max(max_step, s);
@@ -288,8 +267,7 @@ std::string LossChartSvg(const std::vector<double>& steps, const std::vector<dou
   std::ostringstream svg;
   svg << "<svg class='plot' viewBox='0 0 " << f.width << " " << f.height
       << "' xmlns='http://www.w3.org/2000/svg' role='img' aria-label='training loss'>"
-      << "<text x='4' y='15' font-size='13' font-weight='bold'>Training loss (masked patches, "
-         "normalised targets)</text>"
+      << "<text x='4' y='15' font-size='13' font-weight='bold'>" << Escape(title) << "</text>"
       << YAxisSvg(f, y_ticks, "loss") << "<polyline fill='none' stroke='#2a6fdb' "
       << "stroke-width='1.5' points='";
   for (size_t k = 0; k < steps.size() && k < losses.size(); ++k)
@@ -305,22 +283,7 @@ std::vector<int64_t> Bin(const std::vector<double>& values, double lo, double hi
   return counts;
 }
 
-std::string Base64(const std::string& bytes) {
-  static const char* kAlphabet = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
-  std::string out;
-  out.reserve((bytes.size() + 2) / 3 * 4);
-  for (size_t i = 0; i < bytes.size(); i += 3) {
-    const uint32_t b0 = static_cast<unsigned char>(bytes[i]);
-    const uint32_t b1 = i + 1 < bytes.size() ? static_cast<unsigned char>(bytes[i + 1]) : 0;
-    const uint32_t b2 = i + 2 < bytes.size() ? static_cast<unsigned char>(bytes[i + 2]) : 0;
-    const uint32_t n = (b0 << 16) | (b1 << 8) | b2;
-    out += kAlphabet[(n >> 18) & 63];
-    out += kAlphabet[(n >> 12) & 63];
-    out += i + 1 < bytes.size() ? kAlphabet[(n >> 6) & 63] : '=';
-    out += i + 2 < bytes.size() ? kAlphabet[n & 63] : '=';
-  }
-  return out;
-}
+using html::Base64;
 
 // Crop statistics of one dataset, and a gallery of up to `gallery` extracted crop pairs spread
 // evenly over the crops.
@@ -558,6 +521,8 @@ std::string ReportOptions::Check() const {
   if (html_path.empty()) return "--out is required";
   if (bins < 2 || bins > 200) return "--bins must be in [2, 200], got " + std::to_string(bins);
   if (gallery < 0) return "--gallery must be >= 0, got " + std::to_string(gallery);
+  if (evaluation_gallery < 0)
+    return "--evaluation-gallery must be >= 0, got " + std::to_string(evaluation_gallery);
   return "";
 }
 
@@ -836,14 +801,30 @@ nlohmann::json BuildReport(Catalogue* catalogue, const ReportOptions& options) {
       losses.push_back(loss);
     }
     const std::string figure = (std::filesystem::path(run) / "completion.png").string();
+    // xvc-finetune's runs describe their model in run.json; xvc-train's pre-train.
+    std::string loss_title = "Training loss (masked patches, normalised targets)";
+    const std::string record = (std::filesystem::path(run) / "run.json").string();
+    if (std::filesystem::is_regular_file(record)) {
+      try {
+        const nlohmann::json model = nlohmann::json::parse(ReadFileToString(record)).at("model");
+        loss_title = "Fine-tuning loss (" + model.value("loss", std::string("?")) + ", " +
+                     model.value("task", std::string("?")) + ")";
+      } catch (const std::exception&) {
+      }
+    }
     training.push_back(
         {{"run", run},
+         {"loss_title", loss_title},
          {"steps", steps},
          {"losses", losses},
          {"completion",
           std::filesystem::is_regular_file(figure) ? nlohmann::json(figure) : nlohmann::json()}});
   }
   report["training"] = training;
+  nlohmann::json evaluations = nlohmann::json::array();
+  for (const std::string& folder : options.evaluations)
+    evaluations.push_back(ReadEvaluation(folder, options.evaluation_gallery));
+  report["evaluations"] = evaluations;
   // Stage runs: every (stage, unit) row is its latest run; the time is the sum of the units' own
   // times (started to finished), so reruns of other units do not stretch it.
   nlohmann::json stages = nlohmann::json::array();
@@ -1171,7 +1152,9 @@ std::string RenderReportHtml(const nlohmann::json& report) {
                     "<p>%zu logged steps; loss %.4f at the first, %.4f "
                     "at the last.</p>",
                     losses.size(), losses.front(), losses.back());
-      html << summary << "<div class='plots'>" << LossChartSvg(t["steps"], losses) << "</div>";
+      html << summary << "<div class='plots'>"
+           << LossChartSvg(t["steps"], losses, t.value("loss_title", std::string("Training loss")))
+           << "</div>";
       if (!t["completion"].is_null()) {
         std::string bytes;
         try {
@@ -1191,6 +1174,10 @@ std::string RenderReportHtml(const nlohmann::json& report) {
                 "named above.</figcaption></figure>\n";
       }
     }
+  }
+  if (report.contains("evaluations") && !report["evaluations"].empty()) {
+    html << "<h2>Stereo and flow evaluation</h2>\n";
+    for (const auto& evaluation : report["evaluations"]) html << EvaluationHtml(evaluation);
   }
   html << "<h2>Stage runs</h2><p>The latest run of every unit; time is the sum of the units' own "
           "times (the machine has "

@@ -21,6 +21,9 @@ struct ReportOptions {
   int gallery = 12;       // extracted crop pairs shown per dataset (embedded in the page)
   // xvc-train run folders to show (loss curve from losses.csv, completion.png when present).
   std::vector<std::string> train_runs;
+  // xvc-evaluate output folders to show (figures per benchmark, a gallery of predictions).
+  std::vector<std::string> evaluations;
+  int evaluation_gallery = 4;  // pairs drawn per evaluation
 
   std::string Check() const;
 };

@@ -127,8 +127,6 @@ bool IsSafeStepName(const std::string& name) {
   });
 }
 
-bool StageUsesCatalogue(const std::string& stage) { return stage != "render" && stage != "sfm"; }
-
 std::string ShellQuoted(const std::string& word) {
   const bool plain = !word.empty() && std::all_of(word.begin(), word.end(), [](char c) {
     return std::isalnum(static_cast<unsigned char>(c)) || std::strchr("_./=:@%+,-", c) != nullptr;
@@ -312,7 +310,8 @@ Workflow ReadWorkflow(const std::string& path, const std::string& bin_dir) {
         AppendArgument(path, key, it->second, options[key], &step.options);
       }
     }
-    if (StageUsesCatalogue(step.stage)) {
+    step.uses_catalogue = options.contains("catalogue");
+    if (step.uses_catalogue) {
       step.options.insert(step.options.begin(), OptionWords("catalogue", {workflow.catalogue}));
       if (options.contains("manifest")) {
         for (const std::string& m : workflow.manifests)
@@ -342,8 +341,8 @@ nlohmann::json WorkflowPlan(const Workflow& workflow, const std::string& bin_dir
                      {"stage", step.stage},
                      {"binary", (fs::path(bin_dir) / ("xvc-" + step.stage)).string()},
                      {"arguments", step.arguments},
-                     {"uses_catalogue", StageUsesCatalogue(step.stage)},
-                     {"shardable", StageUsesCatalogue(step.stage) && accepts("shard")},
+                     {"uses_catalogue", step.uses_catalogue},
+                     {"shardable", step.uses_catalogue && accepts("shard")},
                      {"accepts_threads", accepts("threads")}});
   }
   return {{"workflow", workflow.name},

@@ -36,6 +36,9 @@ struct WorkflowStep {
   std::vector<StepArgument> options;      // built from args (validated), the catalogue's included
   std::vector<std::string> arguments;     // `options` as one list of command-line words
   std::vector<std::string> option_names;  // the options the stage accepts (--describe-options)
+  // The stage takes --catalogue (and --manifest) from the workflow: it accepts --catalogue (the
+  // mining, export and report stages; not render, sfm, finetune or evaluate).
+  bool uses_catalogue = false;
   int line = 0;
 };
 
@@ -49,8 +52,6 @@ struct Workflow {
   std::vector<WorkflowStep> steps;
 };
 
-// Stages that take --catalogue / --manifest from the workflow.
-bool StageUsesCatalogue(const std::string& stage);
 // Step and stage names: letters, digits, '_', '-', '.' (not first), at most 64 characters.
 bool IsSafeStepName(const std::string& name);
 // The words of option `key` with `values`: "--key v..." or, when a value starts with '-',

@@ -18,6 +18,7 @@
 #include <thread>
 
 #include "geometry/file_util.h"
+#include "stages/catalogue/catalogue.h"
 #include "tests/stages/pipeline_util.h"
 #include "tests/test_util.h"
 #include "training/benchmarks/formats.h"
@@ -196,6 +197,33 @@ TEST(Finetune, ShortStereoFinetuneOnRenderedPairsLowersTheErrorOnRealPairs) {
         benchmark.c_str(), untrained, finetuned, 100 * (1 - finetuned / untrained), constant);
     EXPECT_LT(finetuned, 0.8 * untrained) << benchmark;
   }
+  // The report shows both evaluations (figures and a gallery of five panels per pair) and the
+  // fine-tuning run's loss curve.
+  { Catalogue create(dir.File("catalogue.sqlite")); }
+  run = RunStage("report",
+                 {"--catalogue", dir.File("catalogue.sqlite"), "--out", dir.File("report.html"),
+                  "--train-run", dir.File("run"), "--evaluation", dir.File("middlebury-finetuned"),
+                  "--evaluation", dir.File("eth3d-finetuned")});
+  ASSERT_EQ(run.exit_code, 0) << run.output;
+  const std::string html = ReadFileToString(dir.File("report.html"));
+  EXPECT_NE(html.find("<h2>Stereo and flow evaluation</h2>"), std::string::npos);
+  EXPECT_NE(html.find("<h3>middlebury (stereo)</h3>"), std::string::npos);
+  EXPECT_NE(html.find("<h3>eth3d (stereo)</h3>"), std::string::npos);
+  size_t panels = 0;
+  for (const char* alt : {"image 1", "ground truth", "prediction", "error", "scale"})
+    for (size_t at = html.find(std::string("alt='") + alt + "'"); at != std::string::npos;
+         at = html.find(std::string("alt='") + alt + "'", at + 1))
+      ++panels;
+  EXPECT_EQ(panels, 5u * (3 + 4)) << "five panels for each of the 3 + 4 pairs";
+  const nlohmann::json report = nlohmann::json::parse(ReadFileToString(dir.File("report.json")));
+  ASSERT_EQ(report["evaluations"].size(), 2u);
+  EXPECT_DOUBLE_EQ(report["evaluations"][0]["overall"]["all"]["avgerr"].get<double>(),
+                   OverallAvgerr(dir.File("middlebury-finetuned/metrics.json")));
+  run = RunStage("report", {"--catalogue", dir.File("catalogue.sqlite"), "--out",
+                            dir.File("r2.html"), "--evaluation", dir.File("run")});
+  EXPECT_EQ(run.exit_code, 2) << run.output;
+  EXPECT_NE(run.output.find(dir.File("run/metrics.json") + ": no metrics.json"), std::string::npos)
+      << run.output;
 }
 
 std::vector<std::string> LossColumn(const std::string& run_dir) {
@@ -261,6 +289,51 @@ TEST(Finetune, KillNineThenRerunRepeatsTheUninterruptedLosses) {
   EXPECT_NE(r.output.find("not resuming it"), std::string::npos) << r.output;
 }
 
+// Two ranks over Gloo train the model one process trains: each draws half of every step's samples,
+// the gradients are averaged; every pixel of a rendered room has ground truth, so the mean of the
+// ranks' losses is the loss of the whole batch.
+TEST(Finetune, TwoRanksTrainWhatOneProcessTrains) {
+  test::TempDir dir;
+  const std::string rendered = dir.File("rendered");
+  ASSERT_EQ(RunStage("render", {"--layout", "stereo", "--root", rendered, "--scenes", "1",
+                                "--frames", "4", "--width", "320", "--height", "224"})
+                .exit_code,
+            0);
+  const std::vector<std::string> common =
+      Joined({"--data", "rendered:" + rendered, "--tile", "128x256", "--batch-size", "2", "--steps",
+              "6", "--checkpoint-every", "3", "--lr", "1e-4", "--threads", "1", "--seed", "3",
+              "--log-level", "warn"},
+             kSmallHead);
+  test::CommandResult r = RunStage("finetune", Joined(common, {"--run-dir", dir.File("one")}));
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  // Both ranks as torchrun would start them (its variables), from a script.
+  std::string script = "set -u\n";
+  const std::string port = std::to_string(test::FreePort());
+  for (int rank = 0; rank < 2; ++rank) {
+    script += "RANK=" + std::to_string(rank) +
+              " WORLD_SIZE=2 MASTER_ADDR=127.0.0.1 MASTER_PORT=" + port + " '" + test::BinDir() +
+              "/xvc-finetune'";
+    for (const std::string& a : Joined(common, {"--run-dir", dir.File("two")}))
+      script += " '" + a + "'";
+    script += " > '" + dir.File("rank" + std::to_string(rank) + ".log") + "' 2>&1 &\npid" +
+              std::to_string(rank) + "=$!\n";
+  }
+  script += "wait $pid0; a=$?\nwait $pid1; b=$?\nexit $((a + b))\n";
+  test::WriteText(dir.File("ranks.sh"), script);
+  r = test::RunCommand("bash '" + dir.File("ranks.sh") + "'");
+  EXPECT_EQ(r.exit_code, 0) << ReadFileToString(dir.File("rank0.log"))
+                            << ReadFileToString(dir.File("rank1.log"));
+  const auto one = LossColumn(dir.File("one")), two = LossColumn(dir.File("two"));
+  ASSERT_EQ(one.size(), 6u);
+  ASSERT_EQ(two.size(), 6u);
+  for (size_t k = 0; k < one.size(); ++k) {
+    const double a = std::stod(one[k].substr(one[k].find(',') + 1));
+    const double b = std::stod(two[k].substr(two[k].find(',') + 1));
+    EXPECT_NEAR(a, b, 1e-4 * std::abs(a)) << "step " << k + 1;
+  }
+  EXPECT_TRUE(fs::exists(dir.File("two/croco-stereo-tiny-state_dict.pt")));
+}
+
 TEST(Finetune, BadInputIsNamedAndADamagedPairIsSkipped) {
   test::TempDir dir;
   test::CommandResult r =
@@ -298,6 +371,20 @@ TEST(Finetune, BadInputIsNamedAndADamagedPairIsSkipped) {
   for (const char* key : {"EPE", "bad@1.0", "F1-all", "s0-10"})
     EXPECT_TRUE(metrics["overall"]["all"].contains(key)) << key;
   EXPECT_TRUE(fs::exists(dir.File("eval/3/000.flo")));
+  // The report draws the flow pairs it evaluated (colour wheel) and names the failed one.
+  { Catalogue create(dir.File("catalogue.sqlite")); }
+  r = RunStage("report", {"--catalogue", dir.File("catalogue.sqlite"), "--out",
+                          dir.File("report.html"), "--evaluation", dir.File("eval")});
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const std::string html = ReadFileToString(dir.File("report.html"));
+  EXPECT_NE(html.find("<h3>rendered (flow)</h3>"), std::string::npos);
+  size_t drawn = 0;
+  for (size_t at = html.find("alt='prediction'"); at != std::string::npos;
+       at = html.find("alt='prediction'", at + 1))
+    ++drawn;
+  EXPECT_EQ(drawn, 2u);
+  EXPECT_NE(html.find("3/001</td><td class='l' colspan="), std::string::npos)
+      << "the failed pair's row";
 }
 
 }  // namespace

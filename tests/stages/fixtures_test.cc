@@ -422,9 +422,9 @@ namespace {
 // option is missing because of it; an error is printed once, naming the option as the user typed
 // it.
 TEST(CommandLine, HelpDefaultsExitCodesSuggestionsAndErrorsInTheUsersWords) {
-  const std::set<std::string> per_unit = {"xvc-crops",   "xvc-extract",   "xvc-ingest",
-                                          "xvc-overlap", "xvc-render",    "xvc-run",
-                                          "xvc-select",  "xvc-visibility"};
+  const std::set<std::string> per_unit = {"xvc-crops",   "xvc-extract",    "xvc-ingest",
+                                          "xvc-overlap", "xvc-render",     "xvc-run",
+                                          "xvc-select",  "xvc-visibility", "xvc-evaluate"};
   int checked = 0;
   for (const auto& entry : fs::directory_iterator(test::BinDir())) {
     const std::string name = entry.path().filename().string();

@@ -17,6 +17,9 @@ struct CommandResult {
 // Runs a shell command line, capturing its output.
 CommandResult RunCommand(const std::string& command);
 
+// A TCP port nobody listens on now on the loopback (for the data-parallel tests' rendezvous).
+int FreePort();
+
 // `<bin>/xvc-<stage> args...` (arguments are shell-quoted).
 CommandResult RunStage(const std::string& stage, const std::vector<std::string>& args);
 

@@ -23,6 +23,7 @@
 namespace xvc {
 namespace {
 namespace fs = std::filesystem;
+using test::FreePort;
 using test::RunStage;
 
 class Train : public ::testing::Test {
@@ -294,20 +295,6 @@ TEST_F(Train, ResumesOnlyOnItsOwnDataAndFromAnIntactCheckpoint) {
 }
 
 // ---- Data-parallel training ----
-
-// A TCP port nobody listens on now.
-int FreePort() {
-  const int fd = socket(AF_INET, SOCK_STREAM, 0);
-  sockaddr_in address{};
-  address.sin_family = AF_INET;
-  address.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-  address.sin_port = 0;
-  bind(fd, reinterpret_cast<sockaddr*>(&address), sizeof(address));
-  socklen_t length = sizeof(address);
-  getsockname(fd, reinterpret_cast<sockaddr*>(&address), &length);
-  close(fd);
-  return ntohs(address.sin_port);
-}
 
 // Starts xvc-train as rank `rank` of `world` (torchrun's variables), output to `log`.
 pid_t SpawnRank(const std::vector<std::string>& args, int rank, int world, int port,
