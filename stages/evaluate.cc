@@ -13,25 +13,6 @@
 #include "training/finetune.h"
 #include "training/torch_runtime.h"
 
-namespace {
-
-// "352x704" (height x width).
-bool ParseTile(const std::string& text, int* height, int* width) {
-  const size_t x = text.find('x');
-  if (x == std::string::npos) return false;
-  try {
-    size_t used = 0;
-    *height = std::stoi(text.substr(0, x), &used);
-    if (used != x) return false;
-    *width = std::stoi(text.substr(x + 1), &used);
-    return used == text.size() - x - 1;
-  } catch (const std::exception&) {
-    return false;
-  }
-}
-
-}  // namespace
-
 int main(int argc, char** argv) {
   xvc::EnsureThreadWaitEnvironment(argv);  // first: it may re-execute the program
   using namespace xvc;
@@ -119,11 +100,7 @@ int main(int argc, char** argv) {
     if (!head_layers.empty())
       std::copy(head_layers.begin(), head_layers.end(), config.head.layer_dims.begin());
     if (!description.is_null()) config.head.last_dim = description.value("head_last", 32);
-    if (!tile.empty()) {
-      if (!ParseTile(tile, &config.tile_height, &config.tile_width))
-        throw std::invalid_argument("--tile must be HxW (e.g. 352x704), not '" + tile + "'");
-      config.backbone.img_size = std::max(config.tile_height, config.tile_width);
-    }
+    if (!tile.empty()) croco::SetTile(tile, &config);
     options.tiling.tile_height = config.tile_height;
     options.tiling.tile_width = config.tile_width;
     torch::manual_seed(0);  // an untrained model (and a pre-trained one's head) is reproducible

@@ -9,24 +9,6 @@
 #include "stages/framework/stage.h"
 #include "training/torch_runtime.h"
 
-namespace {
-
-bool ParseTile(const std::string& text, int* height, int* width) {
-  const size_t x = text.find('x');
-  if (x == std::string::npos) return false;
-  try {
-    size_t used = 0;
-    *height = std::stoi(text.substr(0, x), &used);
-    if (used != x) return false;
-    *width = std::stoi(text.substr(x + 1), &used);
-    return used == text.size() - x - 1;
-  } catch (const std::exception&) {
-    return false;
-  }
-}
-
-}  // namespace
-
 int main(int argc, char** argv) {
   xvc::EnsureThreadWaitEnvironment(argv);  // first: it may re-execute the program
   using namespace xvc;
@@ -82,14 +64,7 @@ int main(int argc, char** argv) {
                "LibTorch's own CPU allocator instead of xvc's caching one (slower)");
   std::string distributed = "auto";
   double dist_timeout = 1800;
-  app.add_option(
-         "--distributed", distributed,
-         "auto: data-parallel when a launcher set RANK/WORLD_SIZE/MASTER_ADDR/MASTER_PORT "
-         "(torchrun) or runs this under srun; off: one process whatever the environment says")
-      ->check(CLI::IsMember({"auto", "off"}))
-      ->capture_default_str();
-  app.add_option("--dist-timeout", dist_timeout, "Seconds a rank waits for the others")
-      ->capture_default_str();
+  AddDistributedOptions(&app, &distributed, &dist_timeout);
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");
   const StageHelp help{
       {"xvc-finetune --data rendered:out/rendered-stereo --init out/train/croco-tiny-state_dict.pt "
@@ -125,12 +100,7 @@ int main(int argc, char** argv) {
     options.model.head.feature_dim = head_features;
     if (!head_layers.empty())
       std::copy(head_layers.begin(), head_layers.end(), options.model.head.layer_dims.begin());
-    if (!tile.empty()) {
-      if (!ParseTile(tile, &options.model.tile_height, &options.model.tile_width))
-        throw std::invalid_argument("--tile must be HxW (e.g. 352x704), not '" + tile + "'");
-      options.model.backbone.img_size =
-          std::max(options.model.tile_height, options.model.tile_width);
-    }
+    if (!tile.empty()) croco::SetTile(tile, &options.model);
     for (const std::string& text : data)
       options.datasets.push_back(croco::ParseFinetuneDataset(text));
     if (distributed == "auto") options.distributed = croco::DistributedOptionsFromEnvironment();

@@ -77,16 +77,7 @@ int main(int argc, char** argv) {
       ->check(CLI::IsMember({"refuse", "restart"}));
   std::string distributed = "auto";
   double dist_timeout = 1800, bucket_mb = 25;
-  app.add_option("--distributed", distributed,
-                 "auto: data-parallel when a launcher set RANK/WORLD_SIZE/MASTER_ADDR/MASTER_PORT "
-                 "(torchrun) or runs this under srun (SLURM_PROCID, SLURM_STEP_NUM_TASKS); off: "
-                 "one process whatever the environment says")
-      ->check(CLI::IsMember({"auto", "off"}))
-      ->capture_default_str();
-  app.add_option("--dist-timeout", dist_timeout,
-                 "Seconds a rank waits for the others (rendezvous, each collective) before the "
-                 "run fails")
-      ->capture_default_str();
+  AddDistributedOptions(&app, &distributed, &dist_timeout);
   app.add_option("--bucket-mb", bucket_mb, "Gradients are all-reduced in buckets of this size")
       ->capture_default_str();
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off");

@@ -123,6 +123,23 @@ std::string DownstreamConfig::Check() const {
   return JoinedProblems(problems);
 }
 
+void SetTile(const std::string& text, DownstreamConfig* config) {
+  int height = 0, width = 0;
+  size_t used = 0;
+  const size_t x = text.find('x');
+  bool ok = x != std::string::npos && x > 0;
+  try {
+    ok = ok && (height = std::stoi(text.substr(0, x), &used)) > 0 && used == x;
+    ok = ok && (width = std::stoi(text.substr(x + 1), &used)) > 0 && used == text.size() - x - 1;
+  } catch (const std::exception&) {
+    ok = false;
+  }
+  if (!ok) throw std::invalid_argument("--tile must be HxW (e.g. 352x704), not '" + text + "'");
+  config->tile_height = height;
+  config->tile_width = width;
+  config->backbone.img_size = std::max(height, width);
+}
+
 ResidualConvUnitImpl::ResidualConvUnitImpl(int features) {
   conv1 = register_module("conv1", Conv(features, features, 3, 1, 1, true));
   conv2 = register_module("conv2", Conv(features, features, 3, 1, 1, true));

@@ -68,6 +68,10 @@ struct DownstreamConfig {
   std::string Check() const;  // "" when consistent
 };
 
+// Sets the tile from "HxW" (e.g. "352x704"), and the backbone's position grid to cover it. Throws
+// std::invalid_argument naming the text when it is not two positive whole numbers.
+void SetTile(const std::string& text, DownstreamConfig* config);
+
 struct ResidualConvUnitImpl : torch::nn::Module {
   explicit ResidualConvUnitImpl(int features);
   torch::Tensor forward(const torch::Tensor& x);

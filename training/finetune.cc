@@ -350,23 +350,9 @@ FinetuneSummary Finetune(const FinetuneOptions& options) {
   torch::manual_seed(options.seed);
   CrocoDownstream model(options.model);
   model->train();
-  std::vector<torch::Tensor> decay, no_decay;
-  for (const auto& item : model->named_parameters()) {
-    const std::string& key = item.key();
-    const bool is_bias = key.size() >= 5 && key.compare(key.size() - 5, 5, ".bias") == 0;
-    (item.value().dim() <= 1 || is_bias ? no_decay : decay).push_back(item.value());
-  }
-  std::vector<torch::optim::OptimizerParamGroup> groups;
-  groups.emplace_back(
-      decay, std::make_unique<torch::optim::AdamWOptions>(torch::optim::AdamWOptions(0)
-                                                              .betas({options.beta1, options.beta2})
-                                                              .weight_decay(options.weight_decay)));
-  groups.emplace_back(
-      no_decay,
-      std::make_unique<torch::optim::AdamWOptions>(
-          torch::optim::AdamWOptions(0).betas({options.beta1, options.beta2}).weight_decay(0)));
-  torch::optim::AdamW optimizer(
-      std::move(groups), torch::optim::AdamWOptions(0).betas({options.beta1, options.beta2}));
+  const std::unique_ptr<torch::optim::AdamW> adamw =
+      MakeAdamW(*model, options.beta1, options.beta2, options.weight_decay);
+  torch::optim::AdamW& optimizer = *adamw;
 
   // The run's record: a run started on other data or another model is not resumed.
   const nlohmann::json record = {{"model", DescribeModel(options.model)},
@@ -412,25 +398,8 @@ FinetuneSummary Finetune(const FinetuneOptions& options) {
     }
   }
   const std::vector<torch::Tensor> parameters = model->parameters();
-  if (group) {
-    std::vector<torch::Tensor> step{torch::tensor({done_steps}, torch::kInt64)};
-    group->Broadcast(&step);
-    done_steps = step[0][0].item<int64_t>();
-    if (setup_error) std::rethrow_exception(setup_error);
-    if (done_steps < 0)
-      throw std::runtime_error("rank " + std::to_string(rank) +
-                               ": rank 0 could not set up the run (its log says why)");
-    if (done_steps == 0) {
-      std::vector<torch::Tensor> values;
-      for (const torch::Tensor& p : parameters) values.push_back(p.detach());
-      group->Broadcast(&values);  // rank 0's initial (or --init) weights everywhere
-    } else if (!lead) {
-      const fs::path checkpoint = run_dir / CheckpointName(done_steps);
-      if (LoadCheckpoint(checkpoint, *model, optimizer) != done_steps)
-        throw std::runtime_error(checkpoint.string() + ": holds another step than its name");
-    }
-    group->CheckReplicasIdentical(parameters, "at the start");
-  }
+  if (group)
+    done_steps = StartRanksTogether(*group, done_steps, setup_error, run_dir, *model, optimizer);
 
   // Loss CSV: the rows the checkpoint covers are kept.
   const std::string csv_path = (run_dir / "losses.csv").string();

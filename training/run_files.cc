@@ -9,6 +9,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include "geometry/file_util.h"
+#include "training/distributed.h"
 
 namespace xvc::croco {
 namespace fs = std::filesystem;
@@ -21,6 +22,25 @@ std::string ArchiveKey(const std::string& name) {
 }
 
 }  // namespace
+
+std::unique_ptr<torch::optim::AdamW> MakeAdamW(torch::nn::Module& model, double beta1, double beta2,
+                                               double weight_decay) {
+  std::vector<torch::Tensor> decay, no_decay;
+  for (const auto& item : model.named_parameters()) {
+    const std::string& key = item.key();
+    const bool is_bias = key.size() >= 5 && key.compare(key.size() - 5, 5, ".bias") == 0;
+    (item.value().dim() <= 1 || is_bias ? no_decay : decay).push_back(item.value());
+  }
+  std::vector<torch::optim::OptimizerParamGroup> groups;
+  groups.emplace_back(
+      decay, std::make_unique<torch::optim::AdamWOptions>(
+                 torch::optim::AdamWOptions(0).betas({beta1, beta2}).weight_decay(weight_decay)));
+  groups.emplace_back(no_decay,
+                      std::make_unique<torch::optim::AdamWOptions>(
+                          torch::optim::AdamWOptions(0).betas({beta1, beta2}).weight_decay(0)));
+  return std::make_unique<torch::optim::AdamW>(std::move(groups),
+                                               torch::optim::AdamWOptions(0).betas({beta1, beta2}));
+}
 
 std::string CheckpointName(int64_t step) {
   char name[64];
@@ -114,6 +134,32 @@ int64_t ResumeFromNewestCheckpoint(const fs::path& dir, torch::nn::Module& model
 
 // Removes "checkpoint-*.pt.tmp.<pid>" files that a run killed while saving left behind (their
 // process is gone).
+int64_t StartRanksTogether(ProcessGroup& group, int64_t done_steps,
+                           const std::exception_ptr& setup_error, const fs::path& dir,
+                           torch::nn::Module& model, torch::optim::AdamW& optimizer) {
+  std::vector<torch::Tensor> step{torch::tensor({done_steps}, torch::kInt64)};
+  group.Broadcast(&step);
+  done_steps = step[0][0].item<int64_t>();
+  if (setup_error) std::rethrow_exception(setup_error);
+  if (done_steps < 0)
+    throw std::runtime_error("rank " + std::to_string(group.rank()) +
+                             ": rank 0 could not set up the run (its log says why)");
+  const std::vector<torch::Tensor> parameters = model.parameters();
+  if (done_steps == 0) {
+    // A fresh start: rank 0's initial weights everywhere (the same seed gives the same ones, this
+    // makes sure; initial weights from a file are read by rank 0 only).
+    std::vector<torch::Tensor> values;
+    for (const torch::Tensor& p : parameters) values.push_back(p.detach());
+    group.Broadcast(&values);
+  } else if (group.rank() != 0) {
+    const fs::path checkpoint = dir / CheckpointName(done_steps);
+    if (LoadCheckpoint(checkpoint, model, optimizer) != done_steps)
+      throw std::runtime_error(checkpoint.string() + ": holds another step than its name");
+  }
+  group.CheckReplicasIdentical(parameters, "at the start");
+  return done_steps;
+}
+
 void RemoveStaleCheckpointTemporaries(const fs::path& dir) {
   if (!fs::exists(dir)) return;
   for (const auto& entry : fs::directory_iterator(dir)) {

@@ -5,12 +5,22 @@
 
 #include <torch/torch.h>
 
+#include <exception>
 #include <filesystem>
+#include <memory>
 #include <string>
 #include <utility>
 #include <vector>
 
 namespace xvc::croco {
+
+class ProcessGroup;
+
+// AdamW over the model's parameters in two groups: weight decay on the matrices, none on biases
+// and one-dimensional parameters (norms), as CroCo's param_groups_weight_decay. The learning rate
+// is set per step by the caller.
+std::unique_ptr<torch::optim::AdamW> MakeAdamW(torch::nn::Module& model, double beta1, double beta2,
+                                               double weight_decay);
 
 // "checkpoint-00000123.pt".
 std::string CheckpointName(int64_t step);
@@ -30,6 +40,14 @@ int64_t LoadCheckpoint(const std::filesystem::path& path, torch::nn::Module& mod
 // damaged.
 int64_t ResumeFromNewestCheckpoint(const std::filesystem::path& dir, torch::nn::Module& model,
                                    torch::optim::AdamW& optimizer);
+// A data-parallel run's start, after rank 0 prepared the run folder: `done_steps` is rank 0's
+// resume step (or -1, with `setup_error` on rank 0, when it could not prepare it). Every rank gets
+// the step; a fresh run takes rank 0's initial weights, a resumed one loads the same checkpoint on
+// the other ranks; the replicas are then checked bit-identical. Returns the step; throws on every
+// rank when rank 0 failed.
+int64_t StartRanksTogether(ProcessGroup& group, int64_t done_steps,
+                           const std::exception_ptr& setup_error, const std::filesystem::path& dir,
+                           torch::nn::Module& model, torch::optim::AdamW& optimizer);
 // Removes "checkpoint-*.pt.tmp.<pid>" files that a run killed while saving left behind.
 void RemoveStaleCheckpointTemporaries(const std::filesystem::path& dir);
 

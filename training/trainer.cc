@@ -606,23 +606,9 @@ TrainSummary Train(const TrainOptions& options) {
   net->train();
 
   // AdamW; no weight decay on biases and one-dimensional parameters (norms); the mask token decays.
-  std::vector<torch::Tensor> decay, no_decay;
-  for (const auto& item : net->named_parameters()) {
-    const bool is_bias =
-        item.key().size() >= 5 && item.key().substr(item.key().size() - 5) == ".bias";
-    (item.value().dim() <= 1 || is_bias ? no_decay : decay).push_back(item.value());
-  }
-  std::vector<torch::optim::OptimizerParamGroup> groups;
-  groups.emplace_back(
-      decay, std::make_unique<torch::optim::AdamWOptions>(torch::optim::AdamWOptions(0)
-                                                              .betas({options.beta1, options.beta2})
-                                                              .weight_decay(options.weight_decay)));
-  groups.emplace_back(
-      no_decay,
-      std::make_unique<torch::optim::AdamWOptions>(
-          torch::optim::AdamWOptions(0).betas({options.beta1, options.beta2}).weight_decay(0)));
-  torch::optim::AdamW optimizer(
-      std::move(groups), torch::optim::AdamWOptions(0).betas({options.beta1, options.beta2}));
+  const std::unique_ptr<torch::optim::AdamW> adamw =
+      MakeAdamW(*net, options.beta1, options.beta2, options.weight_decay);
+  torch::optim::AdamW& optimizer = *adamw;
 
   // Rank 0 prepares the run directory and picks the checkpoint; the other ranks then load the
   // same one (the run directory is on a filesystem all ranks see).
@@ -638,29 +624,8 @@ TrainSummary Train(const TrainOptions& options) {
     }
   }
   const std::vector<torch::Tensor> parameters = net->parameters();
-  if (group) {
-    std::vector<torch::Tensor> step{torch::tensor({done_steps}, torch::kInt64)};
-    group->Broadcast(&step);
-    done_steps = step[0][0].item<int64_t>();
-    if (setup_error) std::rethrow_exception(setup_error);
-    if (done_steps < 0)
-      throw std::runtime_error("rank " + std::to_string(rank) +
-                               ": rank 0 could not set up the run (its log says why)");
-    if (done_steps == 0) {
-      // A fresh start: rank 0's initial weights everywhere (the same seed gives the same ones,
-      // this makes sure).
-      std::vector<torch::Tensor> values;
-      for (const torch::Tensor& p : parameters) values.push_back(p.detach());
-      group->Broadcast(&values);
-    } else if (!lead) {
-      {
-        const fs::path checkpoint = run_dir / CheckpointName(done_steps);
-        if (LoadCheckpoint(checkpoint, *net, optimizer) != done_steps)
-          throw std::runtime_error(checkpoint.string() + ": holds another step than its name");
-      }
-    }
-    group->CheckReplicasIdentical(parameters, "at the start");
-  }
+  if (group)
+    done_steps = StartRanksTogether(*group, done_steps, setup_error, run_dir, *net, optimizer);
 
   // The loss CSV keeps the rows of the steps the checkpoint covers.
   const std::string csv_path = (run_dir / "losses.csv").string();

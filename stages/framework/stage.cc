@@ -80,6 +80,19 @@ void AddCommonOptions(CLI::App* app, CommonStageOptions* options, bool catalogue
                 "List the units not done with this configuration and exit without computing");
 }
 
+void AddDistributedOptions(CLI::App* app, std::string* mode, double* timeout_seconds) {
+  app->add_option("--distributed", *mode,
+                  "auto: data-parallel when a launcher set RANK/WORLD_SIZE/MASTER_ADDR/MASTER_PORT "
+                  "(torchrun) or runs this under srun (SLURM_PROCID, SLURM_STEP_NUM_TASKS); off: "
+                  "one process whatever the environment says")
+      ->check(CLI::IsMember({"auto", "off"}))
+      ->capture_default_str();
+  app->add_option("--dist-timeout", *timeout_seconds,
+                  "Seconds a rank waits for the others (rendezvous, each collective) before the "
+                  "run fails")
+      ->capture_default_str();
+}
+
 std::string StageSummary::OneLine(const std::string& stage) const {
   char buffer[256];
   std::snprintf(buffer, sizeof(buffer),

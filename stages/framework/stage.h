@@ -160,6 +160,10 @@ struct StageHelp {
 // to validate workflow files), sets up logging, calls `run`, and maps exceptions to
 // kExitCouldNotRun with a clear message. A missing required option next to an unknown one is
 // reported as the unknown one, with the closest option suggested (--catalog: --catalogue).
+// --distributed (auto: data-parallel when a launcher's variables say so; off) and --dist-timeout,
+// as the LibTorch trainers (xvc-train, xvc-finetune) take them.
+void AddDistributedOptions(CLI::App* app, std::string* mode, double* timeout_seconds);
+
 int StageMain(CLI::App* app, int argc, char** argv, const StageHelp& help,
               const std::function<int()>& run);
 

@@ -17,6 +17,12 @@ struct CommandResult {
 // Runs a shell command line, capturing its output.
 CommandResult RunCommand(const std::string& command);
 
+// Starts `argv` (the program, then its arguments) and kills it with SIGKILL as soon as `path`
+// exists (polled every 2 ms, for at most `timeout_s`): true when the kill landed while it ran,
+// false when it ended first or the file never came.
+bool KillNineWhenFileAppears(const std::vector<std::string>& argv, const std::string& path,
+                             int timeout_s = 120);
+
 // A TCP port nobody listens on now on the loopback (for the data-parallel tests' rendezvous).
 int FreePort();
 

@@ -178,33 +178,10 @@ TEST_F(Train, KillNineThenRerunRepeatsTheUninterruptedLosses) {
   ASSERT_EQ(reference.size(), 24u);
 
   const std::string run = dir.File("killed");
-  const pid_t pid = fork();
-  ASSERT_GE(pid, 0);
-  if (pid == 0) {
-    std::vector<std::string> child = {test::BinDir() + "/xvc-train", "--run-dir", run};
-    child.insert(child.end(), common.begin(), common.end());
-    std::vector<char*> argv;
-    for (auto& a : child) argv.push_back(a.data());
-    argv.push_back(nullptr);
-    execv(argv[0], argv.data());
-    _exit(127);
-  }
-  int status = 0;
-  bool exited = false;
-  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(120);
-  while (!fs::exists(run + "/checkpoint-00000012.pt") &&
-         std::chrono::steady_clock::now() < deadline) {
-    if (waitpid(pid, &status, WNOHANG) == pid) {
-      exited = true;
-      break;
-    }
-    std::this_thread::sleep_for(std::chrono::milliseconds(2));
-  }
-  if (!exited) {
-    kill(pid, SIGKILL);
-    waitpid(pid, &status, 0);
-  }
-  EXPECT_TRUE(WIFSIGNALED(status)) << "the kill should land while training runs";
+  std::vector<std::string> child = {test::BinDir() + "/xvc-train", "--run-dir", run};
+  child.insert(child.end(), common.begin(), common.end());
+  EXPECT_TRUE(test::KillNineWhenFileAppears(child, run + "/checkpoint-00000012.pt"))
+      << "the kill should land while training runs";
   args = common;
   args.insert(args.end(), {"--run-dir", run});
   r = RunStage("train", args);

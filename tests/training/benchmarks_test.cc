@@ -293,6 +293,17 @@ TEST(Layouts, EachBenchmarkListsItsPairsFromItsOwnLayout) {
   ASSERT_EQ(chairs.size(), 1u);
   EXPECT_EQ(ReadImage(chairs[0].image1).size(), grey.size()) << "PPM decodes";
 
+  // Middlebury 2014's layout: <scene>-perfect/ with disp0.pfm (no mask).
+  image("mb2014/Adirondack-perfect/im0.png");
+  image("mb2014/Adirondack-perfect/im1.png");
+  WritePfm(dir.File("mb2014/Adirondack-perfect/disp0.pfm"), cv::Mat(4, 6, CV_32FC1, cv::Scalar(9)));
+  const auto mb2014 = ListBenchmark("middlebury", Task::kStereo, dir.File("mb2014"));
+  ASSERT_EQ(mb2014.size(), 1u);
+  EXPECT_EQ(mb2014[0].name, "Adirondack-perfect");
+  const GroundTruth mb2014_truth = LoadGroundTruth(mb2014[0], grey.size());
+  EXPECT_EQ(mb2014_truth.values.at<float>(0, 0), 9.0f);
+  EXPECT_TRUE(mb2014_truth.nonoccluded.empty());
+
   EXPECT_THROW(ListBenchmark("middlebury", Task::kFlow, dir.File("k15")), std::invalid_argument);
   EXPECT_THROW(ListBenchmark("kitti", Task::kStereo, dir.File("k15")), std::invalid_argument);
   EXPECT_NE(DataErrorOf([&] {

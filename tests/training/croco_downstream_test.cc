@@ -52,6 +52,12 @@ TEST(DownstreamConfig, HooksAreNaverCrocosForEveryPreset) {
   DownstreamConfig odd = SmallConfig(Task::kStereo);
   odd.tile_width = 120;
   EXPECT_NE(odd.Check().find("multiples of 32"), std::string::npos);
+  SetTile("224x448", &odd);
+  EXPECT_EQ(odd.tile_height, 224);
+  EXPECT_EQ(odd.tile_width, 448);
+  EXPECT_EQ(odd.backbone.img_size, 448) << "the position grid covers the tile";
+  for (const char* bad : {"224", "224x", "x448", "0x448", "224x448x", "axb", "-32x64"})
+    EXPECT_THROW(SetTile(bad, &odd), std::invalid_argument) << bad;
 }
 
 // Every pre-training preset gives a working model; with naver/croco's default head the head alone
