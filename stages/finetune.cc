@@ -18,9 +18,12 @@ int main(int argc, char** argv) {
   std::vector<int> head_layers;
   int head_features = 256;
   croco::FinetuneOptions o;
-  double lr = 0, epochs = 0;
-  int batch = 0;
-  int64_t epoch_pairs = -1;
+  // Shown with the stereo defaults; a flow run takes the flow ones for the options it is not given.
+  const croco::FinetuneOptions stereo_defaults =
+      croco::FinetuneOptions::ForTask(benchmarks::Task::kStereo, "tiny");
+  double lr = stereo_defaults.lr, epochs = stereo_defaults.epochs;
+  int batch = stereo_defaults.batch_size;
+  int64_t epoch_pairs = stereo_defaults.epoch_pairs;
   bool no_augment = false;
   app.add_option("--task", task_name, "stereo (default) or flow");
   app.add_option("--preset", preset,
@@ -44,13 +47,13 @@ int main(int argc, char** argv) {
                  "DPT layer widths, four numbers (default 96 192 384 768)")
       ->expected(4);
   app.add_option("--tile", tile, "Training crop HxW (default 352x704 stereo, 320x384 flow)");
-  app.add_option("--batch-size", batch, "Pairs per step (default 6 stereo, 8 flow)");
-  app.add_option("--lr", lr, "Learning rate (default 3e-5 stereo, 2e-5 flow)");
+  app.add_option("--batch-size", batch, "Pairs per step (flow: 8)");
+  app.add_option("--lr", lr, "Learning rate (flow: 2e-5)");
   app.add_option("--min-lr", o.min_lr, "Where the cosine ends (default 0)");
   app.add_option("--weight-decay", o.weight_decay, "AdamW weight decay (default 0.05)");
-  app.add_option("--epochs", epochs, "Epochs (default 32 stereo, 240 flow)");
+  app.add_option("--epochs", epochs, "Epochs (flow: 240)");
   app.add_option("--epoch-pairs", epoch_pairs,
-                 "Samples per epoch (default: the mix's pairs; flow 30000)");
+                 "Samples per epoch (0: the mix's pair count; flow: 30000)");
   app.add_option("--steps", o.steps, "Optimizer steps, replacing --epochs");
   app.add_option("--warmup-epochs", o.warmup_epochs, "Linear warm-up (default 1 epoch)");
   app.add_flag("--no-augment", no_augment, "No augmentation: random crops only");
@@ -91,10 +94,11 @@ int main(int argc, char** argv) {
     options.log_every = o.log_every;
     options.threads = o.threads;
     options.caching_allocator = o.caching_allocator;
-    if (lr > 0) options.lr = lr;
-    if (epochs > 0) options.epochs = epochs;
-    if (batch > 0) options.batch_size = batch;
-    if (epoch_pairs >= 0) options.epoch_pairs = epoch_pairs;
+    if (task == benchmarks::Task::kStereo || app.count("--lr")) options.lr = lr;
+    if (task == benchmarks::Task::kStereo || app.count("--epochs")) options.epochs = epochs;
+    if (task == benchmarks::Task::kStereo || app.count("--batch-size")) options.batch_size = batch;
+    if (task == benchmarks::Task::kStereo || app.count("--epoch-pairs"))
+      options.epoch_pairs = epoch_pairs;
     options.augment.enabled = !no_augment;
     options.model.loss = croco::ParseDownstreamLoss(loss);
     options.model.head.feature_dim = head_features;
