@@ -180,7 +180,6 @@ nlohmann::json ReadEvaluation(const std::string& folder, int gallery) {
   for (const char* key : {"benchmark", "task", "overall", "pairs", "counts"})
     if (!metrics.contains(key))
       throw DataError(path, "", std::string("no '") + key + "': not xvc-evaluate's metrics.json");
-  const bool stereo = metrics["task"] == "stereo";
   nlohmann::json section = {{"folder", folder},
                             {"benchmark", metrics["benchmark"]},
                             {"task", metrics["task"]},
@@ -190,16 +189,6 @@ nlohmann::json ReadEvaluation(const std::string& folder, int gallery) {
                             {"counts", metrics["counts"]},
                             {"overall", metrics["overall"]}};
   nlohmann::json pairs = nlohmann::json::array(), items = nlohmann::json::array();
-  // The ground truth's format, for drawing it: the benchmark's layout knows it.
-  std::map<std::string, std::string> formats;
-  try {
-    for (const auto& pair : benchmarks::ListBenchmark(
-             metrics["benchmark"], stereo ? benchmarks::Task::kStereo : benchmarks::Task::kFlow,
-             metrics.value("root", ""), metrics.value("pass", "final")))
-      formats[pair.name] = pair.ground_truth_format;
-  } catch (const std::exception&) {
-    // The benchmark folder moved: figures only, no gallery of the ground truth.
-  }
   for (const auto& pair : metrics["pairs"]) {
     nlohmann::json row = {{"name", pair.value("name", "")}, {"status", pair.value("status", "")}};
     if (pair.contains("metrics")) row["metrics"] = pair["metrics"];
@@ -208,9 +197,8 @@ nlohmann::json ReadEvaluation(const std::string& folder, int gallery) {
     pairs.push_back(row);
     if (static_cast<int>(items.size()) < gallery && pair.value("status", "") == "ok" &&
         pair.contains("prediction")) {
-      const auto listed = formats.find(pair.value("name", ""));
-      const std::string format =
-          pair.value("ground_truth_format", listed == formats.end() ? "" : listed->second);
+      // xvc-evaluate records each pair's ground-truth format (PFM, .flo, KITTI PNG).
+      const std::string format = pair.value("ground_truth_format", "");
       items.push_back(
           {{"name", pair["name"]},
            {"image1", pair.value("image1", "")},

@@ -192,8 +192,7 @@ std::vector<BenchmarkPair> Sintel(const fs::path& root, const std::string& pass)
 
 std::vector<BenchmarkPair> FlyingChairs(const fs::path& root) {
   std::vector<BenchmarkPair> pairs;
-  const fs::path data =
-      IsFile(root / "data") || fs::is_directory(root / "data") ? root / "data" : root;
+  const fs::path data = fs::is_directory(root / "data") ? root / "data" : root;
   for (const fs::path& file : FilesIn(data)) {
     const std::string name = file.filename().string();
     if (!EndsWith(name, "_img1.ppm")) continue;
