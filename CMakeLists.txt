@@ -69,6 +69,13 @@ find_package(GTest QUIET)
 xvc_require(GTest_FOUND "GoogleTest" libgtest-dev)
 find_program(XVC_COLMAP_EXECUTABLE colmap)
 xvc_require(XVC_COLMAP_EXECUTABLE "The colmap program" colmap)
+# Its version, for xvc-sfm's provenance record ("COLMAP 3.8" on bookworm).
+execute_process(COMMAND ${CMAKE_COMMAND} -E env QT_QPA_PLATFORM=offscreen ${XVC_COLMAP_EXECUTABLE} -h
+                OUTPUT_VARIABLE XVC_COLMAP_HELP ERROR_QUIET TIMEOUT 20)
+string(REGEX MATCH "COLMAP [0-9][0-9.]*" XVC_COLMAP_VERSION "${XVC_COLMAP_HELP}")
+if(NOT XVC_COLMAP_VERSION)
+  set(XVC_COLMAP_VERSION "unknown")
+endif()
 
 # ---- Libraries, in layer order: geometry -> pairing -> cropping -> stages/*; training beside ----
 add_subdirectory(geometry)

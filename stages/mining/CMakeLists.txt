@@ -10,4 +10,5 @@ xvc_add_library(NAME mining
     sfm_stage.cc
     visibility_stage.cc
   DEPS xvc::framework xvc::manifest xvc::geometry xvc::pairing xvc::cropping xvc::benchmarks TBB::tbb)
-target_compile_definitions(xvc_mining PRIVATE XVC_COLMAP_PROGRAM="${XVC_COLMAP_EXECUTABLE}")
+target_compile_definitions(xvc_mining PRIVATE XVC_COLMAP_PROGRAM="${XVC_COLMAP_EXECUTABLE}"
+                                              XVC_COLMAP_VERSION="${XVC_COLMAP_VERSION}")

@@ -68,6 +68,37 @@ UnitWriter ArkitScenesUnit(const DatasetManifest& manifest, const WorkUnit& unit
   };
 }
 
+// xvc-sfm ran before any catalogue existed: its run (from the scene's summary.json) becomes the
+// unit's "sfm" row of the stage-runs table, so that the report's table and provenance show the
+// COLMAP step and its configuration. A model xvc-sfm did not make has no such row (an earlier
+// one goes). Nothing downstream depends on the row (the hash of the model's files does that).
+void RecordSfmRun(Catalogue* catalogue, const std::string& unit, const nlohmann::json& sfm_run) {
+  if (!sfm_run.is_object()) {
+    catalogue->db()
+        .Prepare("DELETE FROM stage_runs WHERE stage = 'sfm' AND unit = ?1")
+        .Bind(1, unit)
+        .Run();
+    return;
+  }
+  StageRunRecord run;
+  run.stage = "sfm";
+  run.unit = unit;
+  run.config = JsonText(sfm_run["config"]);
+  run.config_hash = HashHex(run.config);
+  run.started = sfm_run["started"].get<std::string>();
+  run.finished = sfm_run["finished"].get<std::string>();
+  run.status = "done";
+  run.message = std::to_string(sfm_run["photos"].get<int64_t>()) + " photos given to COLMAP, " +
+                std::to_string(sfm_run["unregistered"].get<int64_t>()) + " not registered";
+  if (sfm_run.contains("models"))
+    run.message += "; " + std::to_string(sfm_run["models"].get<int64_t>()) + " sub-models";
+  if (sfm_run.contains("registered") && sfm_run.contains("points"))
+    run.message += ", largest " + std::to_string(sfm_run["registered"].get<int64_t>()) +
+                   " images and " + std::to_string(sfm_run["points"].get<int64_t>()) + " points";
+  run.run_token = NewRunToken();
+  catalogue->RecordStageRun(run);
+}
+
 UnitWriter SfmUnitWriter(const DatasetManifest& manifest, const WorkUnit& unit, const SfmUnit& sfm,
                          const SfmIngestOptions& options) {
   IngestedScene scene = ReadSfmUnit(manifest, sfm, options);
@@ -82,6 +113,7 @@ UnitWriter SfmUnitWriter(const DatasetManifest& manifest, const WorkUnit& unit, 
     c.UpsertScene(c.FindDataset(name)->dataset_id, unit.scene, sfm.scene_path, geometry);
     c.ReplaceImages(unit.scene_id, scene.images);
     c.SetSceneInfo(unit.scene_id, JsonText(scene.info));
+    RecordSfmRun(&c, unit.name, scene.sfm_run);
     return message;
   };
 }

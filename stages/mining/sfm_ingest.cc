@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <filesystem>
+#include <regex>
 
 #include "geometry/colmap.h"
 #include "geometry/error.h"
@@ -13,6 +14,12 @@
 namespace xvc {
 namespace fs = std::filesystem;
 namespace {
+
+// "2026-12-22T11:57:20.123Z", as NowIso8601 writes it.
+bool IsIsoTimestamp(const std::string& text) {
+  static const std::regex kIso(R"(\d{4}-\d{2}-\d{2}T\d{2}:\d{2}:\d{2}(\.\d{1,9})?Z)");
+  return std::regex_match(text, kIso);
+}
 
 void CheckImageFile(const fs::path& file, int width, int height, bool check) {
   if (!fs::exists(file)) throw DataError(file.string(), "", "image file is missing");
@@ -274,6 +281,30 @@ IngestedScene ReadSfmUnit(const DatasetManifest& manifest, const SfmUnit& unit,
         for (const auto& name : s["unregistered"])
           if (name.is_string()) names.push_back(name);
         scene.info["sfm"] = {{"photos", s["photos"]}, {"unregistered", names}};
+        // The run: its times must be ISO 8601 strings and its configuration an object.
+        auto time = [](const nlohmann::json& run, const char* key) {
+          const nlohmann::json value = run.value(key, nlohmann::json());
+          return value.is_string() && value.get<std::string>().size() <= 40 &&
+                         IsIsoTimestamp(value.get<std::string>())
+                     ? value.get<std::string>()
+                     : std::string();
+        };
+        if (s.contains("run") && s["run"].is_object() && s["run"].contains("config") &&
+            s["run"]["config"].is_object()) {
+          const nlohmann::json& run = s["run"];
+          const std::string started = time(run, "started"), finished = time(run, "finished");
+          if (!started.empty() && !finished.empty()) {
+            scene.sfm_run = {{"config", run["config"]},
+                             {"started", started},
+                             {"finished", finished},
+                             {"photos", s["photos"]},
+                             {"unregistered", names.size()}};
+            for (const char* key : {"models", "registered", "points"})
+              if (run.contains(key) && run[key].is_number_unsigned()) scene.sfm_run[key] = run[key];
+            if (run.contains("steps") && run["steps"].is_object())
+              scene.sfm_run["config"]["step_times"] = run["steps"];
+          }
+        }
       }
     }
   }

@@ -54,6 +54,10 @@ std::vector<SfmUnit> ExpandSfmScene(const DatasetManifest& manifest, const std::
 struct IngestedScene {
   std::vector<ImageRecord> images;
   nlohmann::json info;
+  // xvc-sfm's record of the COLMAP run that made the model (its configuration; when it started
+  // and finished, in all and per step; what it registered), from <scene>/.xvc-sfm/summary.json;
+  // null for a model xvc-sfm did not make. Ingest records it as the unit's "sfm" stage run.
+  nlohmann::json sfm_run;
 };
 
 // Reads one unit. Throws DataError for a missing or malformed model, an image missing on disk,

@@ -22,12 +22,17 @@
 #include "geometry/file_util.h"
 #include "geometry/image_check.h"
 #include "geometry/model_check.h"
+#include "stages/catalogue/catalogue.h"
 #include "stages/catalogue/json_text.h"
 #include "stages/catalogue/sqlite.h"
+#include "stages/catalogue/version.h"
 #include "stages/framework/stage.h"
 
 #ifndef XVC_COLMAP_PROGRAM
 #define XVC_COLMAP_PROGRAM "colmap"
+#endif
+#ifndef XVC_COLMAP_VERSION
+#define XVC_COLMAP_VERSION "unknown"
 #endif
 
 namespace xvc {
@@ -415,6 +420,27 @@ std::string SfmStageOptions::Check() const {
   return JoinedProblems(problem);
 }
 
+nlohmann::json SfmStageOptions::ToJson() const {
+  const std::string program = colmap.empty() ? XVC_COLMAP_PROGRAM : colmap;
+  return {{"images", fs::absolute(images).lexically_normal().string()},
+          {"root", fs::absolute(root).lexically_normal().string()},
+          {"scene", scene},
+          {"matcher", matcher},
+          {"camera_model", camera_model},
+          {"single_camera", single_camera},
+          {"max_image_size", max_image_size},
+          {"min_model_size", min_model_size},
+          {"mapper_attempts", mapper_attempts},
+          {"good_model_share", good_model_share},
+          {"retry_init_trials", retry_init_trials},
+          {"matching_rounds", matching_rounds},
+          {"threads", threads},
+          {"colmap_options", colmap_options},
+          {"colmap", program},
+          // The version of the colmap found at build time; another program's is not known.
+          {"colmap_version", program == XVC_COLMAP_PROGRAM ? XVC_COLMAP_VERSION : "unknown"}};
+}
+
 SfmStageSummary RunSfm(const SfmStageOptions& options) {
   if (const std::string problem = options.Check(); !problem.empty())
     throw std::invalid_argument(problem);
@@ -432,6 +458,16 @@ SfmStageSummary RunSfm(const SfmStageOptions& options) {
 
   SfmStageSummary summary;
   StopLeftoverChild(work / "colmap.pid");
+  // When each COLMAP step last ran (ISO 8601 UTC), for the catalogue's stage-runs table: a step
+  // skipped now keeps the times of the run that did it.
+  nlohmann::json step_times = nlohmann::json::object();
+  if (const fs::path previous = work / "summary.json"; fs::is_regular_file(previous)) {
+    const nlohmann::json old =
+        nlohmann::json::parse(ReadFileToString(previous.string()), nullptr, false);
+    if (old.is_object() && old.contains("run") && old["run"].is_object() &&
+        old["run"].contains("steps") && old["run"]["steps"].is_object())
+      step_times = old["run"]["steps"];
+  }
   // 1. The photos, checked and put into <scene>/images: hard links where the file system allows
   // (photos are not stored twice), else copies with the photo's modification time. The copy
   // follows the folder: a photo removed (or now unreadable) leaves it, a changed one (size or
@@ -586,8 +622,15 @@ SfmStageSummary RunSfm(const SfmStageOptions& options) {
     if (step.name == "mapper") {
       const MatcherRerun matcher = {steps[1].arguments, work / (steps[1].name + ".done"),
                                     matcher_chain};
+      const std::string mapper_started = NowIso8601();
+      const auto mapper_start = std::chrono::steady_clock::now();
       RunMapperAttempts(program, step.arguments, matcher, database, options, summary.images, scene,
                         models, work, &summary);
+      step_times[step.name] = {
+          {"started", mapper_started},
+          {"finished", NowIso8601()},
+          {"seconds",
+           std::chrono::duration<double>(std::chrono::steady_clock::now() - mapper_start).count()}};
       WriteFileAtomically(marker.string(), chain);
       summary.steps_run.push_back(step.name);
       continue;
@@ -595,6 +638,7 @@ SfmStageSummary RunSfm(const SfmStageOptions& options) {
     const std::string log = (work / (step.name + ".log")).string();
     SPDLOG_INFO("colmap {} ({} photos) ...; log {}", step.name, summary.images, log);
     const auto step_start = std::chrono::steady_clock::now();
+    const std::string step_started = NowIso8601();
     const int code = RunLogged(program, step.arguments, log, work / "colmap.pid", step.name,
                                options.progress_seconds);
     const double seconds =
@@ -605,6 +649,8 @@ SfmStageSummary RunSfm(const SfmStageOptions& options) {
                                MapperHint(log));
     }
     SPDLOG_INFO("colmap {} done in {:.1f} s", step.name, seconds);
+    step_times[step.name] = {
+        {"started", step_started}, {"finished", NowIso8601()}, {"seconds", seconds}};
     WriteFileAtomically(marker.string(), chain);
     summary.steps_run.push_back(step.name);
   }
@@ -635,11 +681,27 @@ SfmStageSummary RunSfm(const SfmStageOptions& options) {
     if (!summary.registered_names.count(name)) summary.unregistered.push_back(name);
   for (const std::string& name : summary.unregistered)
     SPDLOG_WARN("photo not registered by COLMAP (not mined): {}", (images / name).string());
-  // For ingest and the report: which photos COLMAP was given and which it did not register.
+  // For ingest and the report: which photos COLMAP was given and which it did not register, and
+  // the run itself (configuration, when each step ran) for the stage-runs table and provenance.
+  nlohmann::json run = {{"config", options.ToJson()}, {"steps", nlohmann::json::object()},
+                        {"models", summary.models},   {"registered", summary.registered},
+                        {"points", summary.points},   {"xvc_version", XvcVersion()}};
+  std::string started, finished;
+  for (const Step& step : steps) {
+    if (!step_times.contains(step.name) || !step_times[step.name].is_object()) continue;
+    const nlohmann::json& t = step_times[step.name];
+    run["steps"][step.name] = t;
+    const std::string a = t.value("started", ""), b = t.value("finished", "");
+    if (!a.empty() && (started.empty() || a < started)) started = a;
+    if (b > finished) finished = b;
+  }
+  run["started"] = started;
+  run["finished"] = finished;
   WriteFileAtomically((work / "summary.json").string(),
                       JsonText({{"photos", names.size()},
                                 {"unregistered", summary.unregistered},
-                                {"left_out", summary.images_skipped}},
+                                {"left_out", summary.images_skipped},
+                                {"run", run}},
                                2) +
                           "\n");
   summary.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();

@@ -12,6 +12,7 @@
 // or with one collapsed onto a camera centre. The mapper step therefore checks what COLMAP wrote
 // and, when it is poor, runs the mapper again with another seed (mapper_attempts).
 
+#include <nlohmann/json.hpp>
 #include <set>
 #include <string>
 #include <vector>
@@ -52,6 +53,9 @@ struct SfmStageOptions {
   // mapper (e.g. "mapper:--Mapper.init_min_tri_angle=4"); given after xvc's own, so they win.
   std::vector<std::string> colmap_options;
   std::string Check() const;
+  // The effective configuration, as the catalogue's stage-runs table records it (ingest copies it
+  // from <scene>/.xvc-sfm/summary.json).
+  nlohmann::json ToJson() const;
 };
 
 struct SfmStageSummary {

@@ -826,15 +826,17 @@ nlohmann::json BuildReport(Catalogue* catalogue, const ReportOptions& options) {
     evaluations.push_back(ReadEvaluation(folder, options.evaluation_gallery));
   report["evaluations"] = evaluations;
   // Stage runs: every (stage, unit) row is its latest run; the time is the sum of the units' own
-  // times (started to finished), so reruns of other units do not stretch it.
+  // times (started to finished), so reruns of other units do not stretch it. A span shared by
+  // several units (one COLMAP run for a scene's sub-models) counts once.
   nlohmann::json stages = nlohmann::json::array();
   Statement runs = catalogue->db().Prepare(
-      "SELECT stage, status, COUNT(*), MIN(started), MAX(finished), group_concat(started || ' ' "
-      "|| finished, ';') FROM stage_runs GROUP BY stage, status ORDER BY MIN(run_id), status");
+      "SELECT stage, status, COUNT(*), MIN(started), MAX(finished), group_concat(DISTINCT "
+      "started || ' ' || finished) FROM stage_runs GROUP BY stage, status ORDER BY MIN(run_id), "
+      "status");
   while (runs.Step()) {
     double unit_seconds = 0;
     std::istringstream spans(runs.ColumnText(5));
-    for (std::string span; std::getline(spans, span, ';');) {
+    for (std::string span; std::getline(spans, span, ',');) {
       const size_t space = span.find(' ');
       if (space == std::string::npos) continue;
       const double a = IsoSeconds(span.substr(0, space)), b = IsoSeconds(span.substr(space + 1));

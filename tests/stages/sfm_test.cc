@@ -48,8 +48,16 @@ TEST(Sfm, ColmapOnRenderedFramesMatchesGroundTruthAndFeedsTheMegaDepthPath) {
   ASSERT_EQ(r.exit_code, 0) << r.output;
   EXPECT_NE(r.output.find("3 steps run, 0 skipped"), std::string::npos) << r.output;
   ASSERT_TRUE(fs::exists(dir.File("mega/0001/sparse/manhattan/0")));
+  const nlohmann::json first_run =
+      nlohmann::json::parse(ReadFileToString(dir.File("mega/0001/.xvc-sfm/summary.json")))["run"];
   r = RunStage("sfm", sfm);
   EXPECT_NE(r.output.find("0 steps run, 3 skipped"), std::string::npos) << r.output;
+  // A rerun that skips every step keeps the times of the run that did them.
+  const nlohmann::json rerun =
+      nlohmann::json::parse(ReadFileToString(dir.File("mega/0001/.xvc-sfm/summary.json")))["run"];
+  EXPECT_EQ(rerun["steps"], first_run["steps"]);
+  EXPECT_EQ(rerun["steps"].size(), 3u) << rerun.dump();
+  EXPECT_EQ(rerun["started"], first_run["started"]);
 
   // Ground truth from the ARKitScenes ingest of the same frames; the model through the MegaDepth
   // path.
@@ -70,6 +78,25 @@ TEST(Sfm, ColmapOnRenderedFramesMatchesGroundTruthAndFeedsTheMegaDepthPath) {
     args.insert(args.end(), {"--catalogue", dir.File("mega.sqlite"), "--log-level", "warn"});
     r = RunStage(step[0], args);
     ASSERT_EQ(r.exit_code, 0) << step[0] << ": " << r.output;
+  }
+  // xvc-sfm ran before the catalogue existed; ingest records its run as each unit's "sfm" stage
+  // run, with its configuration and times (the report's stage-runs table and provenance).
+  {
+    Catalogue c(dir.File("mega.sqlite"));
+    for (const SceneRecord& s : c.Scenes()) {
+      const std::optional<StageRunRecord> run = c.FindStageRun("sfm", s.Unit());
+      ASSERT_TRUE(run.has_value()) << s.Unit();
+      EXPECT_EQ(run->status, "done");
+      EXPECT_EQ(run->started, first_run["started"].get<std::string>());
+      EXPECT_LE(run->started, run->finished);
+      const nlohmann::json config = nlohmann::json::parse(run->config);
+      EXPECT_EQ(config["matcher"], "sequential");
+      EXPECT_EQ(config["min_model_size"], 5);
+      EXPECT_EQ(config["colmap_version"].get<std::string>().rfind("COLMAP 3.", 0), 0u)
+          << config.dump();
+      EXPECT_EQ(config["step_times"].size(), 3u);
+      EXPECT_NE(run->message.find("14 photos given to COLMAP"), std::string::npos) << run->message;
+    }
   }
   std::map<std::string, Rigid3d> truth;
   {
@@ -568,6 +595,15 @@ TEST(Sfm, OneCommandFromRealPhotosToCropsReportAndTraining) {
   for (const auto& [why, n] : funnel[0]["dropped"].items()) unregistered += n.get<int64_t>();
   EXPECT_EQ(unregistered, 10 - images);
   EXPECT_EQ(report["datasets"][0]["unregistered_photos"].size(), static_cast<size_t>(10 - images));
+  // The SfM step is in the stage-runs table (first: it ran first) and in the provenance.
+  ASSERT_FALSE(report["stage_runs"].empty());
+  EXPECT_EQ(report["stage_runs"][0]["stage"], "sfm") << report["stage_runs"].dump();
+  EXPECT_GT(report["stage_runs"][0]["unit_seconds"].get<double>(), 0);
+  ASSERT_TRUE(report["datasets"][0]["configuration"].contains("sfm"));
+  EXPECT_EQ(report["datasets"][0]["configuration"]["sfm"][0]["config"]["matcher"], "exhaustive");
+  const std::string page = ReadFileToString(work + "/report.html");
+  EXPECT_NE(page.find("<tr><td class='l'>sfm</td>"), std::string::npos);
+  EXPECT_NE(page.find(": sfm ("), std::string::npos);
   EXPECT_TRUE(fs::exists(work + "/crops/listing.txt"));
   EXPECT_TRUE(fs::exists(work + "/train/losses.csv"));
 }
