@@ -2,12 +2,62 @@
 // folders); resumable, exports a state dict Python's torch.load reads.
 #include <spdlog/spdlog.h>
 
+#include <cstdio>
+#include <stdexcept>
+#include <string>
+
 #include "stages/catalogue/catalogue.h"
+#include "stages/catalogue/sqlite.h"
 #include "stages/framework/stage.h"
 #include "training/torch_runtime.h"
 #include "training/trainer.h"
 
 namespace {
+
+// Where the catalogue's funnel stops before extracted crop pairs, and what to change, for the error
+// of a training that has nothing to train on.
+std::string NoCropPairsReason(xvc::Catalogue* catalogue) {
+  auto count = [&](const char* sql) {
+    xvc::Statement s = catalogue->db().Prepare(sql);
+    return s.Step() ? s.ColumnInt(0) : 0;
+  };
+  const int64_t images = count("SELECT COUNT(*) FROM images");
+  const int64_t pairs = count("SELECT COUNT(*) FROM pairs");
+  const int64_t selected = count("SELECT COUNT(*) FROM pairs WHERE selected = 1");
+  const int64_t crops = count("SELECT COUNT(*) FROM crops");
+  std::string text = "no extracted crop pairs to train on; the catalogue has " +
+                     std::to_string(images) + " images, " + std::to_string(pairs) +
+                     " candidate pairs, " + std::to_string(selected) + " selected, " +
+                     std::to_string(crops) + " crop pairs: ";
+  if (images == 0) return text + "ingest found no images (run xvc-ingest; see its log)";
+  if (pairs == 0)
+    return text + "no two images see enough of the same scene (xvc-overlap --min-iou)";
+  if (selected == 0) {
+    xvc::Statement best = catalogue->db().Prepare(
+        "SELECT score, iou, angle_deg FROM pairs ORDER BY score DESC LIMIT 1");
+    best.Step();
+    char line[320];
+    std::snprintf(line, sizeof(line),
+                  "no candidate pair scores above xvc-select's --min-score (the best: %.3f, IoU "
+                  "%.2f at %.1f degrees between the viewing directions; the score IoU * "
+                  "4cos(a)(1 - cos(a)) peaks at 60 degrees, so photos from nearly the same "
+                  "viewpoint score low: add photos from further around the scene)",
+                  best.ColumnDouble(0), best.ColumnDouble(1), best.ColumnDouble(2));
+    return text + line;
+  }
+  if (crops == 0) {
+    std::string reasons;
+    xvc::Statement why = catalogue->db().Prepare(
+        "SELECT reason, COUNT(*) FROM crop_pairs WHERE status != 'ok' GROUP BY reason ORDER BY 2 "
+        "DESC LIMIT 3");
+    while (why.Step())
+      reasons.append((reasons.empty() ? "" : "; ") + why.ColumnText(0) + " (" +
+                     std::to_string(why.ColumnInt(1)) + " pairs)");
+    return text + "xvc-crops found no crop pair on the selected pairs" +
+           (reasons.empty() ? std::string(" (run xvc-crops)") : ": " + reasons);
+  }
+  return text + "none is extracted above --min-quality (run xvc-extract)";
+}
 
 // What the trainer reads of a catalogue: the extracted crops of its selected pairs.
 std::vector<xvc::croco::PairSample> CataloguePairs(const std::string& path, double min_quality) {
@@ -15,6 +65,7 @@ std::vector<xvc::croco::PairSample> CataloguePairs(const std::string& path, doub
   std::vector<xvc::croco::PairSample> pairs;
   for (xvc::ExtractedCropPair& p : catalogue.ExtractedCropPairs(min_quality))
     pairs.push_back({std::move(p.path1), std::move(p.path2), std::move(p.dataset)});
+  if (pairs.empty()) throw std::runtime_error(path + ": " + NoCropPairsReason(&catalogue));
   return pairs;
 }
 

@@ -17,6 +17,7 @@
 #include <thread>
 
 #include "geometry/file_util.h"
+#include "stages/catalogue/sqlite.h"
 #include "tests/stages/pipeline_util.h"
 #include "tests/test_util.h"
 
@@ -201,6 +202,25 @@ TEST_F(Train, BadInputFailsClearlyOrSkipsTheSample) {
                                              dir.File("a"), "--steps", "2"});
   EXPECT_EQ(r.exit_code, 2);
   EXPECT_NE(r.output.find(dir.File("none.sqlite") + ": catalogue does not exist"),
+            std::string::npos)
+      << r.output;
+  // A catalogue whose selection kept no pair: the error says where the funnel stopped and why.
+  {
+    Database db(catalogue_, false, true);
+    db.Execute("VACUUM INTO '" + dir.File("unselected.sqlite") + "'");
+  }
+  {
+    Database db(dir.File("unselected.sqlite"), false);
+    db.Execute("DELETE FROM crops; DELETE FROM crop_pairs; UPDATE pairs SET selected = 0;");
+  }
+  r = RunStage("train", {"--catalogue", dir.File("unselected.sqlite"), "--run-dir", dir.File("u"),
+                         "--steps", "2"});
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("no extracted crop pairs to train on; the catalogue has"),
+            std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find(" 0 selected, 0 crop pairs: no candidate pair scores above "
+                          "xvc-select's --min-score (the best: "),
             std::string::npos)
       << r.output;
   // A listing whose first pair has lost a file: that sample is replaced and counted, training goes
