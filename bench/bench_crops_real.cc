@@ -10,6 +10,7 @@
 #include <CLI/CLI.hpp>
 #include <algorithm>
 #include <cstdio>
+#include <map>
 
 #include "stages/catalogue/catalogue.h"
 #include "stages/mining/crops_stage.h"
@@ -47,10 +48,27 @@ int main(int argc, char** argv) {
   app.add_option("--guided-radius-share", options.matching.guided_radius_share)
       ->capture_default_str();
   app.add_option("--holdout-share", options.holdout_share)->capture_default_str();
+  app.add_option("--max-second-placement-share", options.crop.max_second_placement_share)
+      ->capture_default_str();
   app.add_option("--threads", threads, "Worker threads (0 = all cores)")->capture_default_str();
-  bool verbose = false;
+  bool verbose = false, no_veto = false;
+  std::string csv_path;
   app.add_flag("--verbose", verbose, "One line per pair");
+  app.add_flag("--no-veto", no_veto, "Keep crops the SfM-track and content vetoes would drop");
+  app.add_option("--csv", csv_path,
+                 "Write one row per kept crop (its scores and what the vetoes measured)");
   CLI11_PARSE(app, argc, argv);
+  if (no_veto) {
+    options.track_veto.enabled = false;
+    options.content.enabled = false;
+  }
+  FILE* csv = csv_path.empty() ? nullptr : std::fopen(csv_path.c_str(), "w");
+  if (csv)
+    std::fprintf(
+        csv,
+        "scene,pair_id,selected,score,side1,quality,support,precision,track_count,"
+        "covisible,flat_share,fit_in_crop1,fit_covisible,fit_inside_crop2,left1,top1,left2,top2,"
+        "side2\n");
   std::unique_ptr<tbb::global_control> limit;
   if (threads > 0)
     limit = std::make_unique<tbb::global_control>(tbb::global_control::max_allowed_parallelism,
@@ -58,6 +76,8 @@ int main(int argc, char** argv) {
   Catalogue catalogue(catalogue_path);
   for (const SceneRecord& scene : catalogue.Scenes()) {
     const SceneCropEvaluation e = EvaluateSceneCrops(&catalogue, scene, options, min_score);
+    std::map<int64_t, PairRecord> pair_of;
+    for (const PairRecord& p : catalogue.Pairs(scene.scene_id)) pair_of[p.pair_id] = p;
     const double cpu = e.decode_s + e.match_s + e.fit_s + e.score_s;
     std::printf(
         "%s/%s (%s): %d pairs, %d with crops, %d crops (%.2f per pair); precision median %.3f, "
@@ -79,11 +99,49 @@ int main(int argc, char** argv) {
         cpu);
     for (const auto& [reason, count] : e.skips)
       std::printf("  skipped x%d: %s\n", count, reason.c_str());
+    // What users get: the selected pairs alone (the score pushes them to wide baselines).
+    int selected = 0, selected_crops = 0;
+    std::vector<double> selected_precisions;
+    std::map<std::string, int> vetoed;
+    for (const PairCropOutcome& o : e.outcomes) {
+      for (const auto& [reason, count] : o.vetoed) vetoed[reason] += count;
+      const PairRecord& pair = pair_of.at(o.record.pair_id);
+      if (pair.selected) {
+        ++selected;
+        selected_crops += static_cast<int>(o.crops.size());
+        for (const CropRecord& crop : o.crops)
+          if (crop.track_precision) selected_precisions.push_back(*crop.track_precision);
+      }
+      for (size_t k = 0; csv && k < o.crops.size(); ++k) {
+        const CropRecord& c = o.crops[k];
+        const CropDiagnostics& d = o.diagnostics[k];
+        std::fprintf(
+            csv, "%s,%lld,%d,%.4f,%d,%.3f,%d,%s,%d,%s,%.3f,%d,%d,%d,%d,%d,%d,%d,%d\n",
+            scene.Unit().c_str(), static_cast<long long>(o.record.pair_id), pair.selected ? 1 : 0,
+            pair.score, c.rect1.width(), c.quality, c.support,
+            c.track_precision ? std::to_string(*c.track_precision).c_str() : "", c.track_count,
+            c.track_covisible ? std::to_string(*c.track_covisible).c_str() : "", d.flat_share,
+            d.fit_tracks.in_crop1, d.fit_tracks.covisible, d.fit_tracks.inside_crop2, c.rect1.left,
+            c.rect1.top, c.rect2.left, c.rect2.top, c.rect2.width());
+      }
+    }
+    std::printf(
+        "  selected pairs: %d, %d crops (%.2f per pair); precision median %.3f, min %.3f (%zu "
+        "scored)\n",
+        selected, selected_crops, selected ? static_cast<double>(selected_crops) / selected : 0.0,
+        Median(selected_precisions),
+        selected_precisions.empty()
+            ? 0.0
+            : *std::min_element(selected_precisions.begin(), selected_precisions.end()),
+        selected_precisions.size());
+    for (const auto& [reason, count] : vetoed)
+      std::printf("  crops vetoed x%d: %s\n", count, reason.c_str());
     if (verbose)
       for (const PairCropOutcome& o : e.outcomes)
         std::printf("  pair %lld: %s %s: %zu crops; %s\n", static_cast<long long>(o.record.pair_id),
                     o.record.status.c_str(), o.record.reason.c_str(), o.crops.size(),
                     o.detail.c_str());
   }
+  if (csv) std::fclose(csv);
   return 0;
 }

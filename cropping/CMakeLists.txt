@@ -1,5 +1,6 @@
 xvc_add_library(NAME cropping
   SRCS
+    content.cc
     correspondence.cc
     crops.cc
     extract.cc

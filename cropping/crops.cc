@@ -72,6 +72,8 @@ std::string CropOptions::Check() const {
   if (min_pair_correspondences < 3) problem << "min_pair_correspondences must be >= 3; ";
   if (max_crops_per_pair < 0) problem << "max_crops_per_pair must be >= 0; ";
   if (max_fit_correspondences < 10) problem << "max_fit_correspondences must be >= 10; ";
+  if (!(max_second_placement_share >= 0 && max_second_placement_share <= 1))
+    problem << "max_second_placement_share must be in [0, 1] (0 = no ambiguity test); ";
   return JoinedProblems(problem);
 }
 
@@ -205,10 +207,14 @@ bool FitMatchingCrop(const std::vector<Correspondence>& inside, const CropRect& 
   crop->rect2 = {left, top, left + side2, top + side2};
   int inliers = 0;
   const double threshold = options.inlier_threshold_share * side2;
+  std::vector<Correspondence> outliers;
   for (int i = 0; i < n; ++i) {
     const Eigen::Vector2d predicted =
         Eigen::Vector2d(centre2[0], centre2[1]) + mapped(offsets[i], scale, angle[0]);
-    if ((predicted - pixels2[i]).norm() < threshold) ++inliers;
+    if ((predicted - pixels2[i]).norm() < threshold)
+      ++inliers;
+    else
+      outliers.push_back(inside[i]);
   }
   crop->quality = static_cast<double>(inliers) / n;
   if (!crop->rect2.InsideImage(width2, height2)) {
@@ -219,20 +225,49 @@ bool FitMatchingCrop(const std::vector<Correspondence>& inside, const CropRect& 
     *reason = "inliers";
     return false;
   }
+  // Repeated structure: the correspondences the fit leaves out may place crop 2 elsewhere (the
+  // other dome, the next window). A second placement explaining at least
+  // `max_second_placement_share` of the first's inliers, centred at least half a crop side away,
+  // makes the crop ambiguous.
+  if (options.max_second_placement_share > 0 &&
+      static_cast<int>(outliers.size()) >= options.min_support &&
+      static_cast<double>(outliers.size()) >= options.max_second_placement_share * inliers) {
+    CropOptions second_options = options;
+    second_options.max_second_placement_share = 0;
+    second_options.min_inlier_share = 0;
+    CropPair second;
+    std::string second_reason;
+    FitMatchingCrop(outliers, rect1, rotation_prior_deg, width2, height2, second_options, &second,
+                    &second_reason);
+    const double second_inliers = second.quality * static_cast<double>(outliers.size());
+    const Eigen::Vector2d first_centre(0.5 * (crop->rect2.left + crop->rect2.right),
+                                       0.5 * (crop->rect2.top + crop->rect2.bottom));
+    const Eigen::Vector2d second_centre(0.5 * (second.rect2.left + second.rect2.right),
+                                        0.5 * (second.rect2.top + second.rect2.bottom));
+    if ((second_reason.empty() || second_reason == "outside") &&
+        second_inliers >= options.max_second_placement_share * inliers &&
+        (second_centre - first_centre).norm() >= 0.5 * side2) {
+      *reason = "ambiguous";
+      return false;
+    }
+  }
   return true;
 }
 
 std::string PairCrops::CandidateCounts() const {
   std::ostringstream text;
   text << candidates << " candidates: " << rejected_support << " short of support, "
-       << rejected_inliers << " inconsistent, " << rejected_scale
+       << rejected_inliers << " inconsistent, " << rejected_ambiguous
+       << " ambiguous (a second placement), " << rejected_scale
        << " with too large a scale change, " << rejected_outside << " leaving image 2, "
-       << overlapping << " overlapping a better crop, " << crops.size() << " kept";
+       << overlapping << " overlapping a better crop, ";
+  for (const auto& [reason, count] : vetoed) text << count << " vetoed (" << reason << "), ";
+  text << crops.size() << " kept";
   return text.str();
 }
 
 PairCrops GenerateCrops(const std::vector<Correspondence>& correspondences, int width1, int height1,
-                        int width2, int height2, const CropOptions& options) {
+                        int width2, int height2, const CropOptions& options, const CropVeto& veto) {
   PairCrops result;
   result.num_correspondences = static_cast<int>(correspondences.size());
   std::vector<Correspondence> verified;
@@ -288,6 +323,8 @@ PairCrops GenerateCrops(const std::vector<Correspondence>& correspondences, int 
           ++result.rejected_inliers;
         } else if (reason == "scale") {
           ++result.rejected_scale;
+        } else if (reason == "ambiguous") {
+          ++result.rejected_ambiguous;
         } else {
           ++result.rejected_outside;
         }
@@ -318,9 +355,16 @@ PairCrops GenerateCrops(const std::vector<Correspondence>& correspondences, int 
                     [&](const CropPair& kept) { return kept.rect1.Overlaps(crop.rect1); });
     if (overlaps) {
       ++result.overlapping;
-    } else {
-      result.crops.push_back(crop);
+      continue;
     }
+    if (veto) {
+      const std::string reason = veto(crop);
+      if (!reason.empty()) {
+        ++result.vetoed[reason];
+        continue;
+      }
+    }
+    result.crops.push_back(crop);
   }
   std::map<int, int> turns;
   for (const CropPair& crop : result.crops) ++turns[crop.rotation_deg];
@@ -331,7 +375,15 @@ PairCrops GenerateCrops(const std::vector<Correspondence>& correspondences, int 
       most = count;
       result.rotation_deg = turn;
     }
-  if (result.crops.empty()) result.skip_reason = "no consistent crop";
+  if (result.crops.empty()) {
+    result.skip_reason = "no consistent crop";
+    int most_vetoed = 0;
+    for (const auto& [reason, count] : result.vetoed)
+      if (count > most_vetoed) {
+        most_vetoed = count;
+        result.skip_reason = "every crop vetoed: " + reason;
+      }
+  }
   return result;
 }
 

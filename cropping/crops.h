@@ -13,6 +13,8 @@
 
 #include <Eigen/Core>
 #include <cstdint>
+#include <functional>
+#include <map>
 #include <string>
 #include <vector>
 
@@ -77,6 +79,10 @@ struct CropOptions {
   int max_crops_per_pair = 0;  // 0 = as many as fit without overlap
   // The robust fit uses at most this many of a crop's correspondences (evenly spread).
   int max_fit_correspondences = 400;
+  // Repeated structure: a crop is rejected as ambiguous when the correspondences its fit leaves
+  // out place crop 2 elsewhere (at least half a side away) with at least this share of the fit's
+  // inliers (0 = no such test).
+  double max_second_placement_share = 0.5;
 
   std::string Check() const;
 };
@@ -101,8 +107,11 @@ struct PairCrops {
       skip_reason;  // "" when the pair yielded crops; else why not (a short, countable text)
   // Candidate rejections by reason, over the grids of every size (for the statistics); the
   // accepted candidates that overlap a better one are `overlapping`.
-  int candidates = 0, rejected_support = 0, rejected_inliers = 0, rejected_scale = 0,
-      rejected_outside = 0, overlapping = 0;
+  int candidates = 0, rejected_support = 0, rejected_inliers = 0, rejected_ambiguous = 0,
+      rejected_scale = 0, rejected_outside = 0, overlapping = 0;
+  // Crops that fit and would have been kept but failed a CropVeto, by its reason; the next-best
+  // candidates take their place.
+  std::map<std::string, int> vetoed;
   // "N candidates: a short of support, b inconsistent, ..." (adds up to `candidates`).
   std::string CandidateCounts() const;
 };
@@ -127,13 +136,21 @@ std::vector<int> CropSidesPx(const CropOptions& options, int width1, int height1
 
 // Fits the square in image 2 that matches `rect1` given the correspondences inside it, starting
 // from the in-plane rotation `rotation_prior_deg` (the pair's estimate); returns false with
-// `reason` set when rejected ("support", "inliers", "scale", "outside").
+// `reason` set when rejected ("support", "inliers", "ambiguous", "scale", "outside").
 bool FitMatchingCrop(const std::vector<Correspondence>& inside, const CropRect& rect1,
                      double rotation_prior_deg, int width2, int height2, const CropOptions& options,
                      CropPair* crop, std::string* reason);
 
-// The whole per-pair procedure.
+// A check a fitted crop must pass besides its fit (the SfM model's tracks, the crop's content; see
+// tracks.h and content.h): "" keeps it, anything else is the reason it is dropped (short and
+// countable, e.g. "featureless").
+using CropVeto = std::function<std::string(const CropPair&)>;
+
+// The whole per-pair procedure. `veto` (may be empty) is asked about each crop in the order of
+// preference, before it is kept; a vetoed crop frees its place for the next candidate. A pair
+// whose every crop is vetoed is skipped with the most frequent veto reason.
 PairCrops GenerateCrops(const std::vector<Correspondence>& correspondences, int width1, int height1,
-                        int width2, int height2, const CropOptions& options);
+                        int width2, int height2, const CropOptions& options,
+                        const CropVeto& veto = nullptr);
 
 }  // namespace xvc

@@ -61,6 +61,25 @@ CropTrackScore ScoreCropWithTracks(const std::vector<Observation>& evaluation1,
   return score;
 }
 
+std::string TrackVetoOptions::Check() const {
+  if (min_observations < 1 || min_covisible < 1)
+    return "track veto: min_observations and min_covisible must be >= 1";
+  if (!(min_covisible_share >= 0 && min_covisible_share <= 1) ||
+      !(min_inside_share >= 0 && min_inside_share <= 1))
+    return "track veto: min_covisible_share and min_inside_share must be in [0, 1]";
+  return "";
+}
+
+std::string TrackVeto(const CropTrackScore& fit_score, const TrackVetoOptions& options) {
+  if (!options.enabled || fit_score.in_crop1 < options.min_observations) return "";
+  if (fit_score.covisible < options.min_covisible_share * fit_score.in_crop1)
+    return "tracks not seen in image 2";
+  if (fit_score.covisible >= options.min_covisible &&
+      fit_score.inside_crop2 < options.min_inside_share * fit_score.covisible)
+    return "tracks outside crop 2";
+  return "";
+}
+
 MatchAgreement AgreeWithTracks(const std::vector<Correspondence>& matches,
                                const std::vector<Correspondence>& tracks, double radius1_px,
                                double tolerance2_px) {

@@ -15,6 +15,7 @@
 #include <Eigen/Core>
 #include <cstdint>
 #include <optional>
+#include <string>
 #include <vector>
 
 #include "cropping/crops.h"
@@ -70,6 +71,27 @@ struct CropTrackScore {
 CropTrackScore ScoreCropWithTracks(const std::vector<Observation>& evaluation1,
                                    const std::vector<Correspondence>& evaluation_matches,
                                    const CropRect& rect1, const CropRect& rect2);
+
+// The SfM model as a veto on a crop (fit on image matches, which repeated domes and windows fool):
+// scored on the tracks the fit may use (never the held-out ones, which stay an honest measure),
+// a crop is rejected when crop 1 holds at least `min_observations` observations of image 1 and
+// - fewer than `min_covisible_share` of them are 3D points image 2 observes at all ("tracks not
+//   seen in image 2": crop 2 then shows something else than crop 1, e.g. another dome), or
+// - at least `min_covisible` are, and under `min_inside_share` of those lie inside crop 2
+//   ("tracks outside crop 2": crop 2 is misplaced).
+// A crop with fewer observations is not judged (a sparse model says too little there).
+struct TrackVetoOptions {
+  bool enabled = true;
+  int min_observations = 10;
+  double min_covisible_share = 0.05;
+  int min_covisible = 4;
+  double min_inside_share = 0.5;
+  std::string Check() const;
+};
+
+// "" to keep the crop, else the reason. `fit_score`: ScoreCropWithTracks over image 1's fit
+// observations and the fit tracks.
+std::string TrackVeto(const CropTrackScore& fit_score, const TrackVetoOptions& options);
 
 // How many image-matching correspondences the SfM tracks confirm: a match is checkable when an
 // image-1 observation of a 3D point that image 2 also observes lies within `radius1_px` of its

@@ -47,6 +47,10 @@ int main(int argc, char** argv) {
                  "Skip a pair with fewer verified correspondences (tracks, verified matches)");
   app.add_option("--max-crops-per-pair", options.crop.max_crops_per_pair,
                  "Keep at most this many crops per pair (0 = no limit)");
+  app.add_option("--max-second-placement-share", options.crop.max_second_placement_share,
+                 "Reject a crop as ambiguous (repeated structure) when the matches its fit leaves "
+                 "out place crop 2 elsewhere with this share of its inliers (0 = off)")
+      ->capture_default_str();
   app.add_option("--depth-stride-px", options.depth.stride_px,
                  "Geometry: sample every n-th pixel of image 1");
   app.add_option("--depth-tolerance", options.depth.relative_tolerance,
@@ -60,6 +64,29 @@ int main(int argc, char** argv) {
                  "Matching: larger images are matched at reduced size");
   app.add_flag("--densify,!--no-densify", options.matching.densify,
                "Matching: add guided matches predicted by verified neighbours");
+  app.add_flag("--track-veto,!--no-track-veto", options.track_veto.enabled,
+               "Drop a crop whose SfM tracks (those the fit may use) are not seen in image 2, or "
+               "seen outside crop 2")
+      ->capture_default_str();
+  app.add_option("--veto-min-observations", options.track_veto.min_observations,
+                 "Track veto: judge a crop with at least this many observations in crop 1")
+      ->capture_default_str();
+  app.add_option("--veto-min-covisible-share", options.track_veto.min_covisible_share,
+                 "Track veto: drop a crop with a smaller share of them observed by image 2")
+      ->capture_default_str();
+  app.add_option("--veto-min-inside-share", options.track_veto.min_inside_share,
+                 "Track veto: drop a crop with a smaller share of those inside crop 2")
+      ->capture_default_str();
+  app.add_flag("--content-veto,!--no-content-veto", options.content.enabled,
+               "Drop a crop that is mostly sky or another featureless region (matching sources)")
+      ->capture_default_str();
+  app.add_option("--max-flat-share", options.content.max_flat_share,
+                 "Content veto: drop a crop with more of its 8x8 cells flat")
+      ->capture_default_str();
+  app.add_option("--flat-std", options.content.flat_std,
+                 "Content veto: a cell is flat under this grey-level standard deviation (0-255, "
+                 "crop resized to 128 px)")
+      ->capture_default_str();
   app.add_flag("--ground-truth,!--no-ground-truth", options.ground_truth,
                "Record each crop's true share where the scene has a mesh");
   const StageHelp help{

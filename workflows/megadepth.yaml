@@ -11,7 +11,10 @@ steps:
   - stage: overlap
     args: {min-iou: 0.05}
   - stage: select
-    args: {min-score: 0.1, suppress-iou: 0.75}
+    # Not in the paper's rule: a pair whose photos share fewer than 30 SfM tracks is never picked (the ball
+    # IoU overstates sparse web-photo models; such pairs rarely pass the crop stage's own 30-verified gate).
+    # min-shared-tracks: 0 gives the paper's rule (docs/stages.md, xvc-select).
+    args: {min-score: 0.1, suppress-iou: 0.75, min-shared-tracks: 30}
   - stage: crops
   - stage: extract
     args: {out: MegaDepth_crops}

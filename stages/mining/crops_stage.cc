@@ -42,7 +42,8 @@ std::string CropsStageOptions::Check() const {
     problem << "source must be auto, geometry, tracks, matching or tracks+matching (got '" << source
             << "'); ";
   if (!(holdout_share >= 0 && holdout_share < 1)) problem << "holdout_share must be in [0, 1); ";
-  for (const std::string& p : {crop.Check(), depth.Check(), matching.Check()})
+  for (const std::string& p :
+       {crop.Check(), depth.Check(), matching.Check(), track_veto.Check(), content.Check()})
     if (!p.empty()) problem << p << "; ";
   if (ground_truth_stride < 1) problem << "ground_truth_stride must be >= 1; ";
   return JoinedProblems(problem);
@@ -65,7 +66,8 @@ nlohmann::json CropsStageOptions::ToJson() const {
         {"min_pair_correspondences", crop.min_pair_correspondences},
         {"min_verified_correspondences", crop.min_verified_correspondences},
         {"max_crops_per_pair", crop.max_crops_per_pair},
-        {"max_fit_correspondences", crop.max_fit_correspondences}}},
+        {"max_fit_correspondences", crop.max_fit_correspondences},
+        {"max_second_placement_share", crop.max_second_placement_share}}},
       {"depth", {{"stride_px", depth.stride_px}, {"relative_tolerance", depth.relative_tolerance}}},
       {"matching",
        {{"grid_cols", matching.grid_cols},
@@ -82,7 +84,19 @@ nlohmann::json CropsStageOptions::ToJson() const {
         {"guided_max_descriptor_distance", matching.guided_max_descriptor_distance},
         {"max_image_side_px", matching.max_image_side_px}}},
       {"ground_truth", ground_truth},
-      {"ground_truth_stride", ground_truth_stride}};
+      {"ground_truth_stride", ground_truth_stride},
+      {"track_veto",
+       {{"enabled", track_veto.enabled},
+        {"min_observations", track_veto.min_observations},
+        {"min_covisible_share", track_veto.min_covisible_share},
+        {"min_covisible", track_veto.min_covisible},
+        {"min_inside_share", track_veto.min_inside_share}}},
+      {"content",
+       {{"enabled", content.enabled},
+        {"measure_side_px", content.measure_side_px},
+        {"grid", content.grid},
+        {"flat_std", content.flat_std},
+        {"max_flat_share", content.max_flat_share}}}};
 }
 
 std::string ResolveCropSource(const std::string& requested, const std::string& dataset_kind,
@@ -185,8 +199,32 @@ PairCropOutcome CutPairCrops(const CropsStageOptions& options, const std::string
     outcome.match_s = seconds_since(start);
 
     start = Clock::now();
+    // The vetoes: the fit tracks of image 1 (observations of points not held out) against each
+    // crop, and crop 1's content where image 1 is decoded.
+    std::vector<Observation> fit1;
+    if (use_tracks && have_tracks) {
+      for (const Observation& o : *observations1)
+        if (!IsHeldOutTrack(o.point_id, options.holdout_share)) fit1.push_back(o);
+    }
+    auto diagnose = [&](const CropPair& c) {
+      CropDiagnostics d;
+      if (!grey1.empty()) d.flat_share = FlatCellShare(grey1, c.rect1, options.content);
+      if (!fit1.empty()) d.fit_tracks = ScoreCropWithTracks(fit1, shared.fit, c.rect1, c.rect2);
+      return d;
+    };
+    const CropVeto veto = [&](const CropPair& c) -> std::string {
+      const CropDiagnostics d = diagnose(c);
+      if (!fit1.empty()) {
+        if (std::string reason = TrackVeto(d.fit_tracks, options.track_veto); !reason.empty())
+          return reason;
+      }
+      if (options.content.enabled && d.flat_share > options.content.max_flat_share)
+        return "featureless";
+      return "";
+    };
     const PairCrops crops = GenerateCrops(correspondences, image1.width, image1.height,
-                                          image2.width, image2.height, options.crop);
+                                          image2.width, image2.height, options.crop, veto);
+    outcome.vetoed = crops.vetoed;
     outcome.fit_s = seconds_since(start);
     record.rotation_deg = crops.rotation_deg;
     record.rotation_estimate_deg = crops.rotation_estimate_deg;
@@ -232,6 +270,7 @@ PairCropOutcome CutPairCrops(const CropsStageOptions& options, const std::string
         crop.track_count = score.covisible;
       }
       outcome.crops.push_back(crop);
+      outcome.diagnostics.push_back(diagnose(c));
     }
     outcome.score_s = seconds_since(start);
   } catch (const DataError& error) {
@@ -354,9 +393,10 @@ StageSummary RunCrops(const CropsStageOptions& options, const CommonStageOptions
 
         std::vector<CropPairRecord> records;
         std::vector<CropRecord> crops;
-        std::map<std::string, int> unit_skips;
+        std::map<std::string, int> unit_skips, unit_vetoed;
         int pairs_ok = 0;
         for (PairCropOutcome& r : results) {
+          for (const auto& [reason, count] : r.vetoed) unit_vetoed[reason] += count;
           records.push_back(r.record);
           if (r.record.status == "ok")
             ++pairs_ok;
@@ -374,6 +414,7 @@ StageSummary RunCrops(const CropsStageOptions& options, const CommonStageOptions
           text += yield;
         }
         if (!unit_skips.empty()) text += "; skipped: " + CountsText(unit_skips);
+        if (!unit_vetoed.empty()) text += "; crops vetoed: " + CountsText(unit_vetoed);
         if (!pairs.empty() && crops.empty()) {
           ++units_without_crops;
           SPDLOG_WARN("{}: {} selected pairs but no crop was cut ({})", unit.name, pairs.size(),

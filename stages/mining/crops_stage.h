@@ -7,6 +7,7 @@
 #include <string>
 #include <vector>
 
+#include "cropping/content.h"
 #include "cropping/correspondence.h"
 #include "cropping/crops.h"
 #include "cropping/tracks.h"
@@ -38,6 +39,11 @@ struct CropsStageOptions {
   // pinhole cameras, on every `ground_truth_stride`-th pixel.
   bool ground_truth = true;
   int ground_truth_stride = 2;
+  // Checks a fitted crop must pass before it is kept (cropping/tracks.h, cropping/content.h): the
+  // SfM model's fit tracks (where tracks are a fit source), and the content of crop 1 (where the
+  // images are decoded, i.e. the matching sources).
+  TrackVetoOptions track_veto;
+  ContentOptions content;
 
   std::string Check() const;
   nlohmann::json ToJson() const;
@@ -50,9 +56,17 @@ std::string ResolveCropSource(const std::string& requested, const std::string& d
                               bool has_mesh, bool has_tracks);
 
 // Everything one pair's crop generation produced, with where its time went.
+// What the vetoes measured on a kept crop (for calibration and benchmarks; not catalogued).
+struct CropDiagnostics {
+  double flat_share = -1;     // < 0: not measured (images not decoded)
+  CropTrackScore fit_tracks;  // over the fit tracks (empty without tracks as a fit source)
+};
+
 struct PairCropOutcome {
   CropPairRecord record;
   std::vector<CropRecord> crops;
+  std::vector<CropDiagnostics> diagnostics;  // one per crop
+  std::map<std::string, int> vetoed;         // candidates vetoed, by reason
   std::string detail;  // the counts behind the outcome (correspondences, candidates by fate)
   double decode_s = 0, match_s = 0, fit_s = 0, score_s = 0;
 };

@@ -20,6 +20,7 @@
 #include <random>
 #include <set>
 
+#include "cropping/content.h"
 #include "cropping/correspondence.h"
 #include "cropping/extract.h"
 #include "cropping/image_codec.h"
@@ -124,6 +125,38 @@ TEST(FitMatchingCrop, RejectsWithReasons) {
       SimilarityMatches({50, 50}, {620, 240}, 1.0f, 0, 100, 100, 2000, 480, 0, 500, 5);
   EXPECT_FALSE(FitMatchingCrop(shifted, rect1, 0, 640, 480, options, &crop, &reason));
   EXPECT_EQ(reason, "outside");
+}
+
+// Repeated structure: crop 1's matches split between two placements 200 px apart in image 2 (a
+// dome and its twin), 62 % and 38 %. The fit takes the larger group and would pass the inlier
+// share; the second placement holds 0.6 of its inliers, so the crop is ambiguous. With a third
+// of that (a few stray matches) it is kept; with the test off it is kept too.
+TEST(FitMatchingCrop, TwoPlacementsMakeACropAmbiguous) {
+  const CropRect rect1{0, 0, 100, 100};
+  std::vector<Correspondence> split;
+  for (int k = 0; k < 80; ++k) {
+    const Eigen::Vector2f p1(5 + (k % 10) * 10.0f, 5 + (k / 10) * 12.0f);
+    const bool twin = k % 8 < 3;  // 30 of 80
+    split.push_back({p1, p1 + Eigen::Vector2f(twin ? 400.0f : 200.0f, 100.0f)});
+  }
+  CropOptions options;
+  CropPair crop;
+  std::string reason;
+  EXPECT_FALSE(FitMatchingCrop(split, rect1, 0, 640, 480, options, &crop, &reason));
+  EXPECT_EQ(reason, "ambiguous");
+  options.max_second_placement_share = 0;
+  reason.clear();
+  EXPECT_TRUE(FitMatchingCrop(split, rect1, 0, 640, 480, options, &crop, &reason)) << reason;
+  EXPECT_NEAR(crop.rect2.left, 200, 2);
+  // A few stray matches to the twin: not a second placement worth the name.
+  std::vector<Correspondence> stray;
+  for (int k = 0; k < 80; ++k) {
+    const Eigen::Vector2f p1(5 + (k % 10) * 10.0f, 5 + (k / 10) * 12.0f);
+    stray.push_back({p1, p1 + Eigen::Vector2f(k % 8 == 0 ? 400.0f : 200.0f, 100.0f)});
+  }
+  options = CropOptions();
+  reason.clear();
+  EXPECT_TRUE(FitMatchingCrop(stray, rect1, 0, 640, 480, options, &crop, &reason)) << reason;
 }
 
 // A pure translation by (-60, 40) between two 640x480 images, sampled every 4 px: every crop of
@@ -313,6 +346,73 @@ TEST(Tracks, HoldOutSplitAndCropScore) {
   const MatchAgreement agreement = AgreeWithTracks(matches, all.fit, 3, 5);
   EXPECT_EQ(agreement.checkable, 2);
   EXPECT_EQ(agreement.correct, 1);
+}
+
+// The SfM veto on the scores above: a right crop passes, a misplaced one and one whose tracks
+// image 2 never observes are dropped with their reasons, a crop with too few observations is not
+// judged.
+TEST(Tracks, VetoDropsCropsTheFitTracksContradict) {
+  TrackVetoOptions options;
+  ASSERT_EQ(options.Check(), "");
+  CropTrackScore right{100, 50, 50}, off{100, 50, 20}, unseen{56, 0, 0}, sparse{9, 0, 0},
+      few_covisible{100, 6, 0}, rare{100, 3, 0};
+  EXPECT_EQ(TrackVeto(right, options), "");
+  EXPECT_EQ(TrackVeto(off, options), "tracks outside crop 2");
+  EXPECT_EQ(TrackVeto(unseen, options), "tracks not seen in image 2");
+  EXPECT_EQ(TrackVeto(sparse, options), "");
+  EXPECT_EQ(TrackVeto(few_covisible, options), "tracks outside crop 2");
+  EXPECT_EQ(TrackVeto(rare, options), "tracks not seen in image 2");  // 3 % co-visible
+  options.enabled = false;
+  EXPECT_EQ(TrackVeto(unseen, options), "");
+  options.min_inside_share = 2;
+  EXPECT_NE(options.Check().find("min_inside_share"), std::string::npos);
+}
+
+// Flat cells: a sky-like smooth gradient is flat, sensor-like noise of a few grey levels on it is
+// still flat, texture is not; the share follows the part of the crop each covers.
+TEST(Content, FlatCellShareMeasuresSkyAgainstTexture) {
+  cv::Mat grey(600, 800, CV_8UC1);
+  std::mt19937 random(3);
+  std::uniform_int_distribution<int> noise(-2, 2), texture(0, 255);
+  for (int y = 0; y < grey.rows; ++y)
+    for (int x = 0; x < grey.cols; ++x)
+      grey.at<uint8_t>(y, x) = x < 400 ? static_cast<uint8_t>(150 + y / 20 + noise(random))
+                                       : static_cast<uint8_t>(texture(random));
+  ContentOptions options;
+  ASSERT_EQ(options.Check(), "");
+  EXPECT_DOUBLE_EQ(FlatCellShare(grey, CropRect{0, 0, 400, 400}, options), 1.0);
+  EXPECT_DOUBLE_EQ(FlatCellShare(grey, CropRect{400, 0, 800, 400}, options), 0.0);
+  EXPECT_DOUBLE_EQ(FlatCellShare(grey, CropRect{200, 100, 600, 500}, options), 0.5);
+  // Outside the image or an empty image: nothing measured.
+  EXPECT_DOUBLE_EQ(FlatCellShare(grey, CropRect{700, 0, 900, 200}, options), 0.0);
+  EXPECT_DOUBLE_EQ(FlatCellShare(cv::Mat(), CropRect{0, 0, 10, 10}, options), 0.0);
+  options.grid = 0;
+  EXPECT_NE(options.Check().find("grid"), std::string::npos);
+}
+
+// A veto is asked about each crop before it is kept; a vetoed crop is counted by reason and frees
+// its place; a pair whose every crop is vetoed is skipped with that reason.
+TEST(GenerateCrops, VetoedCropsAreCountedAndReplaced) {
+  const std::vector<Correspondence> matches = TranslatedMatches();
+  CropOptions options;
+  options.crop_shares = {0.5};
+  const PairCrops plain = GenerateCrops(matches, 640, 480, 640, 480, options);
+  ASSERT_GE(plain.crops.size(), 2u);
+  const int first_left = plain.crops[0].rect1.left;
+  const PairCrops vetoed =
+      GenerateCrops(matches, 640, 480, 640, 480, options, [&](const CropPair& c) {
+        return c.rect1.left == first_left ? std::string("left column") : std::string();
+      });
+  ASSERT_TRUE(vetoed.skip_reason.empty()) << vetoed.skip_reason;
+  ASSERT_TRUE(vetoed.vetoed.count("left column"));
+  EXPECT_GE(vetoed.vetoed.at("left column"), 1);
+  for (const CropPair& c : vetoed.crops) EXPECT_NE(c.rect1.left, first_left);
+  EXPECT_GE(vetoed.crops.size(), 1u);
+  EXPECT_NE(vetoed.CandidateCounts().find("vetoed (left column)"), std::string::npos);
+  const PairCrops none = GenerateCrops(matches, 640, 480, 640, 480, options,
+                                       [](const CropPair&) { return std::string("sky"); });
+  EXPECT_TRUE(none.crops.empty());
+  EXPECT_EQ(none.skip_reason, "every crop vetoed: sky");
 }
 
 TEST(PrepareCrop, SizeInterpolationAndCounterClockwiseTurn) {

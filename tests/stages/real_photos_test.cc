@@ -116,28 +116,92 @@ TEST(RealPhotos, SacreCoeurYieldsPreciseCropsOnEveryCandidatePair) {
   EXPECT_EQ(lines, static_cast<int>(catalogue.Crops(scene.scene_id).size()));
   EXPECT_GT(lines, 0);
 
+  // What users get: the selected pairs' crops. None may be wrong on the held-out tracks (no crop
+  // is better than a wrong one).
+  std::map<int64_t, PairRecord> selected_pairs;
+  for (const PairRecord& p : catalogue.Pairs(scene.scene_id))
+    if (p.selected) selected_pairs[p.pair_id] = p;
+  int selected_crops = 0;
+  for (const CropRecord& c : catalogue.Crops(scene.scene_id)) {
+    ASSERT_TRUE(selected_pairs.count(c.pair_id));
+    ++selected_crops;
+    std::printf(
+        "[figures] sacre-coeur selected pair %lld crop %dx%d: held-out precision %s on %d\n",
+        static_cast<long long>(c.pair_id), c.rect1.width(), c.rect1.height(),
+        c.track_precision ? std::to_string(*c.track_precision).c_str() : "none", c.track_count);
+    if (c.track_precision) EXPECT_GE(*c.track_precision, 0.5) << "pair " << c.pair_id;
+  }
+  // The two-dome crop: without the vetoes, the best-scoring selected pair keeps a crop whose
+  // image-1 region holds SfM observations none of which image 2 observes (it pairs one dome with
+  // another); the shipped crop stage drops it for that reason and keeps other crops in its place.
+  const auto best = std::max_element(
+      selected_pairs.begin(), selected_pairs.end(),
+      [](const auto& a, const auto& b) { return a.second.score < b.second.score; });
+  ASSERT_NE(best, selected_pairs.end());
   CropsStageOptions options;
+  CropsStageOptions no_veto = options;
+  no_veto.track_veto.enabled = false;
+  no_veto.content.enabled = false;
+  for (const CropsStageOptions* o : {&no_veto, &options}) {
+    const SceneCropEvaluation top =
+        EvaluateSceneCrops(&catalogue, scene, *o, best->second.score * (1 - 1e-9));
+    const auto outcome =
+        std::find_if(top.outcomes.begin(), top.outcomes.end(),
+                     [&](const PairCropOutcome& r) { return r.record.pair_id == best->first; });
+    ASSERT_NE(outcome, top.outcomes.end());
+    int unseen = 0;
+    for (const CropDiagnostics& d : outcome->diagnostics)
+      unseen += d.fit_tracks.in_crop1 >= 10 && d.fit_tracks.covisible == 0;
+    if (o == &no_veto) {
+      EXPECT_GE(unseen, 1) << "the two-dome crop is no longer cut without the veto";
+    } else {
+      EXPECT_EQ(unseen, 0);
+      EXPECT_GE(outcome->vetoed.count("tracks not seen in image 2"), 1u);
+      EXPECT_GE(outcome->crops.size(), 1u);
+      std::printf("[figures] sacre-coeur pair %lld with the vetoes: %zu crops kept; %s\n",
+                  static_cast<long long>(best->first), outcome->crops.size(),
+                  outcome->detail.c_str());
+    }
+  }
+
   const SceneCropEvaluation all = EvaluateSceneCrops(&catalogue, scene, options, 0.05);
   EXPECT_EQ(all.source, "tracks+matching");
-  CheckEvaluation("sacre-coeur", all, 3.0);
+  // 3.03 per pair before the vetoes; the 3 % they remove are crops of something image 2 does not
+  // show and mostly-sky crops.
+  CheckEvaluation("sacre-coeur", all, 2.8);
 
-  // The track gate: with --min-shared-tracks 30 no selected pair is one the ball model overrates,
-  // and every one yields crops.
+  // The shipped workflow's track gate (--min-shared-tracks 30): every selected pair shares at
+  // least 30 tracks and yields crops. The paper's rule (no gate) selects a pair the ball model
+  // overrates (about a dozen shared tracks), which yields none; the gate's crops are at least as
+  // many.
+  int gated_selected = 0;
+  for (const CropPairRecord& cp : catalogue.CropPairs(scene.scene_id)) {
+    ++gated_selected;
+    EXPECT_GE(cp.shared_tracks, 30);
+    EXPECT_EQ(cp.status, "ok") << cp.reason;
+  }
+  EXPECT_GE(gated_selected, 2);
   for (const auto& [stage, args] : std::vector<std::pair<std::string, std::vector<std::string>>>{
-           {"select", {"--min-score", "0.1", "--min-shared-tracks", "30"}}, {"crops", {}}}) {
+           {"select", {"--min-score", "0.1", "--min-shared-tracks", "0"}}, {"crops", {}}}) {
     std::vector<std::string> full = args;
     full.insert(full.begin(), {"--catalogue", work + "/catalogue.sqlite"});
     const test::CommandResult r = test::RunStage(stage, full);
     ASSERT_EQ(r.exit_code, 0) << r.output;
   }
-  Catalogue gated(work + "/catalogue.sqlite");
-  int selected = 0;
-  for (const CropPairRecord& cp : gated.CropPairs(scene.scene_id)) {
-    ++selected;
-    EXPECT_GE(cp.shared_tracks, 30);
-    EXPECT_EQ(cp.status, "ok") << cp.reason;
+  Catalogue ungated(work + "/catalogue.sqlite");
+  int thin = 0, thin_with_crops = 0;
+  for (const CropPairRecord& cp : ungated.CropPairs(scene.scene_id)) {
+    if (cp.shared_tracks >= 30) continue;
+    ++thin;
+    thin_with_crops += cp.status == "ok";
   }
-  EXPECT_GE(selected, 2);
+  const size_t ungated_crops = ungated.Crops(scene.scene_id).size();
+  std::printf(
+      "[figures] sacre-coeur selection: with the track gate %d pairs, %d crops; paper's rule %zu "
+      "crops, %d selected pairs under 30 shared tracks (%d with crops)\n",
+      gated_selected, selected_crops, ungated_crops, thin, thin_with_crops);
+  EXPECT_GE(thin, 1);
+  EXPECT_GE(static_cast<size_t>(selected_crops), ungated_crops);
 }
 
 // Densified matches must be about as right as the verified ones, judged on the SfM tracks.
