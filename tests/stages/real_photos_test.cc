@@ -129,7 +129,9 @@ TEST(RealPhotos, SacreCoeurYieldsPreciseCropsOnEveryCandidatePair) {
         "[figures] sacre-coeur selected pair %lld crop %dx%d: held-out precision %s on %d\n",
         static_cast<long long>(c.pair_id), c.rect1.width(), c.rect1.height(),
         c.track_precision ? std::to_string(*c.track_precision).c_str() : "none", c.track_count);
-    if (c.track_precision) EXPECT_GE(*c.track_precision, 0.5) << "pair " << c.pair_id;
+    if (c.track_precision) {
+      EXPECT_GE(*c.track_precision, 0.5) << "pair " << c.pair_id;
+    }
   }
   // The two-dome crop: without the vetoes, the best-scoring selected pair keeps a crop whose
   // image-1 region holds SfM observations none of which image 2 observes (it pairs one dome with
