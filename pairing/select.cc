@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <numeric>
+#include <random>
 
 #include "geometry/error.h"
 
@@ -126,6 +127,26 @@ std::vector<size_t> SelectDiversePairsBruteForce(uint32_t num_images,
     }
   }
   return selected;
+}
+
+std::vector<size_t> SelectRandomPairs(uint32_t num_images, const std::vector<PairCandidate>& pairs,
+                                      size_t count, uint64_t seed) {
+  std::vector<size_t> order;
+  for (size_t k = 0; k < pairs.size(); ++k)
+    if (pairs[k].score >= 0 && pairs[k].image1 < num_images && pairs[k].image2 < num_images)
+      order.push_back(k);
+  std::mt19937_64 random(seed);
+  for (size_t k = order.size(); k > 1; --k) std::swap(order[k - 1], order[random() % k]);
+  std::vector<char> used(num_images, 0);
+  std::vector<size_t> drawn;
+  for (size_t k : order) {
+    if (drawn.size() >= count) break;
+    const PairCandidate& p = pairs[k];
+    if (used[p.image1] || used[p.image2]) continue;
+    used[p.image1] = used[p.image2] = 1;
+    drawn.push_back(k);
+  }
+  return drawn;
 }
 
 }  // namespace xvc

@@ -29,6 +29,15 @@ struct SelectionOptions {
 std::vector<size_t> SelectDiversePairs(uint32_t num_images, const std::vector<PairCandidate>& pairs,
                                        const SelectionOptions& options);
 
+// The control for the paper's claim that the selection matters (its pre-training ablation):
+// `count` pairs drawn uniformly at random among the candidates whose score is not negative (any
+// overlap: no score threshold, no suppression), each image in at most one drawn pair as in the
+// greedy selection, so both see about as many distinct images. Deterministic for a seed (a
+// Fisher-Yates shuffle with std::mt19937_64, which the standard fixes); fewer than `count` when
+// the candidates run out. Indices into `pairs`, in draw order.
+std::vector<size_t> SelectRandomPairs(uint32_t num_images, const std::vector<PairCandidate>& pairs,
+                                      size_t count, uint64_t seed);
+
 // The definition, executed literally: rescans all pairs after every pick. O(P * picks); for tests.
 std::vector<size_t> SelectDiversePairsBruteForce(uint32_t num_images,
                                                  const std::vector<PairCandidate>& pairs,

@@ -23,6 +23,13 @@ int main(int argc, char** argv) {
                  "Never select a pair whose images share fewer SfM tracks (0 = off; scenes with an "
                  "SfM model only)")
       ->capture_default_str();
+  app.add_option("--strategy", options.strategy,
+                 "greedy (the paper's rule) or random: per scene as many pairs as greedy selects, "
+                 "drawn at random among the candidates (the pre-training ablation's control)")
+      ->check(CLI::IsMember({"greedy", "random"}))
+      ->capture_default_str();
+  app.add_option("--random-seed", options.random_seed, "Seed of --strategy random")
+      ->capture_default_str();
   const StageHelp help{
       {"xvc-select --catalogue out/catalogue.sqlite --min-score 0.1 --suppress-iou 0.75"}, true};
   return StageMain(&app, argc, argv, help, [&] {

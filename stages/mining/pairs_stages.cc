@@ -24,17 +24,31 @@ nlohmann::json OverlapStageOptions::ToJson() const {
           {"same_session_factor", same_session_factor}};
 }
 
+namespace {
+// FNV-1a, 64 bits: a hash of a scene's name that every platform computes alike (std::hash does
+// not promise that).
+uint64_t Fnv1a64(const std::string& text) {
+  uint64_t hash = 14695981039346656037ull;
+  for (const unsigned char c : text) hash = (hash ^ c) * 1099511628211ull;
+  return hash;
+}
+}  // namespace
+
 std::string SelectStageOptions::Check() const {
   if (const std::string problem = selection.Check(); !problem.empty()) return problem;
   if (min_shared_tracks < 0)
     return "--min-shared-tracks must be >= 0, got " + std::to_string(min_shared_tracks);
+  if (strategy != "greedy" && strategy != "random")
+    return "--strategy must be greedy or random, got '" + strategy + "'";
   return "";
 }
 
 nlohmann::json SelectStageOptions::ToJson() const {
   return {{"min_score", selection.min_score},
           {"suppress_iou", selection.suppress_iou},
-          {"min_shared_tracks", min_shared_tracks}};
+          {"min_shared_tracks", min_shared_tracks},
+          {"strategy", strategy},
+          {"random_seed", random_seed}};
 }
 
 StageSummary RunOverlap(const OverlapStageOptions& options, const CommonStageOptions& common) {
@@ -169,12 +183,20 @@ StageSummary RunSelect(const SelectStageOptions& options, const CommonStageOptio
                                 static_cast<float>(p.angle_deg),
                                 gated[k] ? -1.0f : static_cast<float>(p.score)});
         }
-        const std::vector<size_t> selected = SelectDiversePairs(
+        std::vector<size_t> selected = SelectDiversePairs(
             static_cast<uint32_t>(index_of_image.size()), candidates, options.selection);
+        if (options.strategy == "random") {
+          // As many as the greedy rule takes, drawn without the score or the suppression; the
+          // scene's name in the seed gives each scene its own draw, the same on every run.
+          const size_t count = selected.size();
+          selected = SelectRandomPairs(static_cast<uint32_t>(index_of_image.size()), candidates,
+                                       count, options.random_seed ^ Fnv1a64(unit.name));
+        }
         std::vector<int64_t> selected_ids;
         for (size_t k : selected) selected_ids.push_back(pairs[k].pair_id);
         std::string text = std::to_string(selected_ids.size()) + " pairs selected of " +
                            std::to_string(pairs.size());
+        if (options.strategy == "random") text += " (drawn at random, as many as the greedy rule)";
         if (options.min_shared_tracks > 0)
           text += " (" + std::to_string(num_gated) + " sharing fewer than " +
                   std::to_string(options.min_shared_tracks) + " SfM tracks not eligible)";

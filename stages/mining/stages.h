@@ -69,6 +69,11 @@ struct SelectStageOptions {
   // IoU overstates the overlap of sparse web-photo models: on the bundled Sacre-Coeur photos the
   // selected pairs had ball IoU 0.60 and 0.49 but shared 51 and 12 tracks.
   int min_shared_tracks = 0;
+  // greedy: the paper's rule (above). random: the pre-training ablation's control, per scene as
+  // many pairs as the greedy rule selects there, drawn at random among the eligible candidates
+  // (any overlap; SelectRandomPairs), seeded by `random_seed` and the scene's name.
+  std::string strategy = "greedy";
+  uint64_t random_seed = 0;
   std::string Check() const;
   nlohmann::json ToJson() const;
 };

@@ -60,6 +60,35 @@ TEST(GreedySelection, MatchesBruteForceOnRandomInstances) {
   }
 }
 
+// The ablation's control: as many pairs as asked, each image once, only candidates with a
+// non-negative score (gated ones are -1), the same draw for a seed and another for another seed;
+// fewer when the candidates run out.
+TEST(RandomSelection, DrawsDisjointEligiblePairsDeterministically) {
+  std::vector<PairCandidate> pairs;
+  for (uint32_t i = 0; i < 30; ++i)
+    for (uint32_t j = i + 1; j < 30; ++j)
+      pairs.push_back(P(i, j, 0.1f, (i + j) % 7 == 0 ? -1.0f : 0.01f * ((i * j) % 50)));
+  const std::vector<size_t> a = SelectRandomPairs(30, pairs, 10, 1);
+  ASSERT_EQ(a.size(), 10u);
+  std::set<uint32_t> images;
+  for (size_t k : a) {
+    EXPECT_GE(pairs[k].score, 0);
+    EXPECT_TRUE(images.insert(pairs[k].image1).second);
+    EXPECT_TRUE(images.insert(pairs[k].image2).second);
+  }
+  EXPECT_EQ(SelectRandomPairs(30, pairs, 10, 1), a);
+  EXPECT_NE(SelectRandomPairs(30, pairs, 10, 2), a);
+  // Not the greedy choice: the greedy rule takes the best-scoring pairs first.
+  SelectionOptions options;
+  options.min_score = 0;
+  const std::vector<size_t> greedy = SelectDiversePairs(30, pairs, options);
+  ASSERT_GE(greedy.size(), 2u);
+  EXPECT_NE(SelectRandomPairs(30, pairs, greedy.size(), 1), greedy);
+  // 30 images hold at most 15 disjoint pairs.
+  EXPECT_LE(SelectRandomPairs(30, pairs, 100, 3).size(), 15u);
+  EXPECT_TRUE(SelectRandomPairs(30, pairs, 0, 3).empty());
+}
+
 TEST(GreedySelection, OptionsAreChecked) {
   SelectionOptions options;
   EXPECT_EQ(options.Check(), "");

@@ -13,6 +13,7 @@
 #include <filesystem>
 #include <fstream>
 #include <opencv2/imgcodecs.hpp>
+#include <set>
 
 #include "cropping/correspondence.h"
 #include "cropping/extract.h"
@@ -204,6 +205,30 @@ TEST(RealPhotos, SacreCoeurYieldsPreciseCropsOnEveryCandidatePair) {
       gated_selected, selected_crops, ungated_crops, thin, thin_with_crops);
   EXPECT_GE(thin, 1);
   EXPECT_GE(static_cast<size_t>(selected_crops), ungated_crops);
+
+  // The pre-training ablation's control: as many pairs as the greedy rule, drawn at random among
+  // the candidates; the same draw on a rerun with the same seed.
+  auto selected_set = [&]() {
+    Catalogue c(work + "/catalogue.sqlite");
+    std::set<int64_t> ids;
+    for (const PairRecord& p : c.Pairs(scene.scene_id))
+      if (p.selected) ids.insert(p.pair_id);
+    return ids;
+  };
+  const std::set<int64_t> greedy = selected_set();
+  std::set<int64_t> drawn;
+  for (int run = 0; run < 2; ++run) {
+    const test::CommandResult r =
+        test::RunStage("select", {"--catalogue", work + "/catalogue.sqlite", "--min-score", "0.1",
+                                  "--strategy", "random", "--random-seed", "7", "--force"});
+    ASSERT_EQ(r.exit_code, 0) << r.output;
+    EXPECT_NE(r.output.find("drawn at random, as many as the greedy rule"), std::string::npos)
+        << r.output;
+    if (run == 0) drawn = selected_set();
+    EXPECT_EQ(selected_set(), drawn);
+  }
+  EXPECT_EQ(drawn.size(), greedy.size());
+  EXPECT_NE(drawn, greedy);
 }
 
 // Densified matches must be about as right as the verified ones, judged on the SfM tracks.
