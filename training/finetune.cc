@@ -280,23 +280,9 @@ DownstreamConfig ModelFromDescription(const nlohmann::json& d, const std::string
 FinetuneSummary Finetune(const FinetuneOptions& options) {
   if (const std::string problem = options.Check(); !problem.empty())
     throw std::invalid_argument("fine-tuning options: " + problem);
-  std::unique_ptr<ProcessGroup> group;
-  int ranks_here = 1;
-  if (options.distributed.enabled()) {
-    group = std::make_unique<ProcessGroup>(options.distributed);
-    ranks_here = group->RanksOnThisHost();
-    spdlog::set_pattern("%Y-%m-%d %H:%M:%S.%e [rank " + std::to_string(group->rank()) +
-                        "] %^%l%$ %v");
-  }
+  const std::unique_ptr<ProcessGroup> group = StartRunProcess(options.distributed, options.threads);
   const int rank = group ? group->rank() : 0, world = group ? group->size() : 1;
   const bool lead = rank == 0;
-  TorchThreadOptions threads;
-  threads.intra_op_threads =
-      group && options.threads == 0
-          ? std::max(
-                1, static_cast<int>(std::max(1u, std::thread::hardware_concurrency())) / ranks_here)
-          : options.threads;
-  ConfigureTorchThreads(threads);
   UseCachingCpuAllocator(options.caching_allocator);
   const Task task = options.model.task;
   const fs::path run_dir = fs::absolute(options.run_dir);

@@ -7,9 +7,11 @@
 #include <algorithm>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
+#include <thread>
 
 #include "geometry/file_util.h"
 #include "training/distributed.h"
+#include "training/torch_runtime.h"
 
 namespace xvc::croco {
 namespace fs = std::filesystem;
@@ -134,6 +136,24 @@ int64_t ResumeFromNewestCheckpoint(const fs::path& dir, torch::nn::Module& model
 
 // Removes "checkpoint-*.pt.tmp.<pid>" files that a run killed while saving left behind (their
 // process is gone).
+std::unique_ptr<ProcessGroup> StartRunProcess(const DistributedOptions& distributed, int threads) {
+  std::unique_ptr<ProcessGroup> group;
+  TorchThreadOptions torch_threads;
+  torch_threads.intra_op_threads = threads;
+  if (distributed.enabled()) {
+    group = std::make_unique<ProcessGroup>(distributed);
+    spdlog::set_pattern("%Y-%m-%d %H:%M:%S.%e [rank " + std::to_string(group->rank()) +
+                        "] %^%l%$ %v");
+    if (threads == 0) {
+      const int cores = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+      torch_threads.intra_op_threads = std::max(1, cores / std::max(1, group->RanksOnThisHost()));
+      torch_threads.blas_threads = torch_threads.intra_op_threads;
+    }
+  }
+  ConfigureTorchThreads(torch_threads);
+  return group;
+}
+
 int64_t StartRanksTogether(ProcessGroup& group, int64_t done_steps,
                            const std::exception_ptr& setup_error, const fs::path& dir,
                            torch::nn::Module& model, torch::optim::AdamW& optimizer) {

@@ -15,6 +15,12 @@
 namespace xvc::croco {
 
 class ProcessGroup;
+struct DistributedOptions;
+
+// The start of a training run's process: the process group when `distributed` is enabled (log
+// lines then name the rank; null otherwise), and LibTorch's threads: `threads`, or with 0 this
+// machine's cores shared among the ranks on it, OpenBLAS's pool then as many.
+std::unique_ptr<ProcessGroup> StartRunProcess(const DistributedOptions& distributed, int threads);
 
 // AdamW over the model's parameters in two groups: weight decay on the matrices, none on biases
 // and one-dimensional parameters (norms), as CroCo's param_groups_weight_decay. The learning rate

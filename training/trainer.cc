@@ -495,13 +495,6 @@ int64_t PrepareRunDirectory(const fs::path& run_dir, const std::vector<PairSampl
   return done_steps;
 }
 
-// The cores a rank's LibTorch threads may use: this machine's, shared among the ranks on it.
-int ThreadsPerRank(int requested, int ranks_here) {
-  if (requested > 0) return requested;
-  const int cores = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
-  return std::max(1, cores / std::max(1, ranks_here));
-}
-
 }  // namespace
 
 // The settings that decide what a data-parallel run computes, named as xvc-train's options. Left
@@ -535,20 +528,9 @@ TrainSummary Train(const TrainOptions& options) {
   if (const std::string problem = options.Check(); !problem.empty())
     throw std::invalid_argument(problem);
   // Data-parallel: the process group first (it tells how many ranks share this machine).
-  std::unique_ptr<ProcessGroup> group;
-  int ranks_here = 1;
-  if (options.distributed.enabled()) {
-    group = std::make_unique<ProcessGroup>(options.distributed);
-    ranks_here = group->RanksOnThisHost();
-    spdlog::set_pattern("%Y-%m-%d %H:%M:%S.%e [rank " + std::to_string(group->rank()) +
-                        "] %^%l%$ %v");
-  }
+  const std::unique_ptr<ProcessGroup> group = StartRunProcess(options.distributed, options.threads);
   const int rank = group ? group->rank() : 0, world = group ? group->size() : 1;
   const bool lead = rank == 0;
-  TorchThreadOptions threads;
-  threads.intra_op_threads = group ? ThreadsPerRank(options.threads, ranks_here) : options.threads;
-  if (group && options.threads == 0) threads.blas_threads = threads.intra_op_threads;
-  ConfigureTorchThreads(threads);
   UseCachingCpuAllocator(options.caching_allocator);
   UseFusedCpuKernels(options.fused_cpu_kernels);
   const fs::path run_dir = fs::absolute(options.run_dir);
@@ -669,7 +651,7 @@ TrainSummary Train(const TrainOptions& options) {
         options.preset, pairs.size(), options.steps, options.batch_size, options.accumulation,
         world > 1 ? " over " + std::to_string(world) + " ranks" : std::string(),
         LearningRate(options, std::min(options.steps, std::max<int64_t>(1, options.warmup_steps))),
-        threads.intra_op_threads, run_dir.string());
+        torch::get_num_threads(), run_dir.string());
   const auto start = std::chrono::steady_clock::now();
   double wait_seconds = 0, window_wait = 0, allreduce_seconds = 0;
   auto window_start = start;

@@ -4,6 +4,7 @@
 
 #include <unordered_map>
 
+#include "geometry/file_util.h"
 #include "stages/mining/scene_tracks.h"
 #include "stages/mining/stages.h"
 
@@ -23,16 +24,6 @@ nlohmann::json OverlapStageOptions::ToJson() const {
           {"max_camera_distance", overlap.max_camera_distance},
           {"same_session_factor", same_session_factor}};
 }
-
-namespace {
-// FNV-1a, 64 bits: a hash of a scene's name that every platform computes alike (std::hash does
-// not promise that).
-uint64_t Fnv1a64(const std::string& text) {
-  uint64_t hash = 14695981039346656037ull;
-  for (const unsigned char c : text) hash = (hash ^ c) * 1099511628211ull;
-  return hash;
-}
-}  // namespace
 
 std::string SelectStageOptions::Check() const {
   if (const std::string problem = selection.Check(); !problem.empty()) return problem;

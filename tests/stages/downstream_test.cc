@@ -234,13 +234,18 @@ std::vector<std::string> LossColumn(const std::string& run_dir) {
   return losses;
 }
 
+// One rendered stereo room of 4 frames at 320x224 (the fine-tuning runs below train on it); the
+// render stage's exit code.
+int RenderSmallStereoRoom(const std::string& root) {
+  return RunStage("render", {"--layout", "stereo", "--root", root, "--scenes", "1", "--frames", "4",
+                             "--width", "320", "--height", "224"})
+      .exit_code;
+}
+
 TEST(Finetune, KillNineThenRerunRepeatsTheUninterruptedLosses) {
   test::TempDir dir;
   const std::string rendered = dir.File("rendered");
-  ASSERT_EQ(RunStage("render", {"--layout", "stereo", "--root", rendered, "--scenes", "1",
-                                "--frames", "4", "--width", "320", "--height", "224"})
-                .exit_code,
-            0);
+  ASSERT_EQ(RenderSmallStereoRoom(rendered), 0);
   const std::vector<std::string> common =
       Joined({"--data", "rendered:" + rendered, "--tile", "128x256", "--batch-size", "2", "--steps",
               "24", "--checkpoint-every", "6", "--lr", "1e-4", "--threads", "2", "--seed", "5",
@@ -272,10 +277,7 @@ TEST(Finetune, KillNineThenRerunRepeatsTheUninterruptedLosses) {
 TEST(Finetune, TwoRanksTrainWhatOneProcessTrains) {
   test::TempDir dir;
   const std::string rendered = dir.File("rendered");
-  ASSERT_EQ(RunStage("render", {"--layout", "stereo", "--root", rendered, "--scenes", "1",
-                                "--frames", "4", "--width", "320", "--height", "224"})
-                .exit_code,
-            0);
+  ASSERT_EQ(RenderSmallStereoRoom(rendered), 0);
   const std::vector<std::string> common =
       Joined({"--data", "rendered:" + rendered, "--tile", "128x256", "--batch-size", "2", "--steps",
               "6", "--checkpoint-every", "3", "--lr", "1e-4", "--threads", "1", "--seed", "3",
