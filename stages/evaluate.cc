@@ -34,7 +34,7 @@ int main(int argc, char** argv) {
   app.add_option("--weights", weights,
                  "xvc-finetune's or naver/croco's stereoflow state dict, or a pre-training one "
                  "(head untrained); without it an untrained model of --preset");
-  app.add_option("--preset", preset, "tiny, vitb_small, vitb_base, vitl_base (default tiny)");
+  app.add_option("--preset", preset, "tiny, mini, vitb_small, vitb_base, vitl_base (default tiny)");
   app.add_option("--loss", loss,
                  "laplacian (default), laplacian_unbounded or l1: the model's scale channel");
   app.add_option("--head-features", head_features,

@@ -27,7 +27,7 @@ int main(int argc, char** argv) {
   bool no_augment = false;
   app.add_option("--task", task_name, "stereo (default) or flow");
   app.add_option("--preset", preset,
-                 "tiny (default), vitb_small, vitb_base or vitl_base (the paper's)");
+                 "tiny (default), mini, vitb_small, vitb_base or vitl_base (the paper's)");
   app.add_option(
          "--data", data,
          "benchmark:folder[:weight], repeatable: the mix (rendered, middlebury, eth3d, kitti2012, "

@@ -12,7 +12,8 @@ int main(int argc, char** argv) {
   CLI::App app("Completes image 1 (masked) from image 2 with a CroCo v2 model.", "infer");
   croco::InferOptions options;
   std::string log_level = "info";
-  app.add_option("--preset", options.preset, "tiny, vitb_small, vitb_base, vitl_base or croco_v1");
+  app.add_option("--preset", options.preset,
+                 "tiny, mini, vitb_small, vitb_base, vitl_base or croco_v1");
   app.add_option("--weights", options.weights,
                  "State dict (xvc-train's export or a re-saved CroCo checkpoint)")
       ->required();

@@ -94,7 +94,8 @@ int main(int argc, char** argv) {
   app.add_option("--jitter", options.data.jitter, "Colour jitter strength: factors in [1-j, 1+j]");
   app.add_option("--run-dir", options.run_dir, "Checkpoints, losses.csv, figures, export")
       ->required();
-  app.add_option("--preset", options.preset, "tiny, vitb_small, vitb_base, vitl_base or croco_v1");
+  app.add_option("--preset", options.preset,
+                 "tiny, mini, vitb_small, vitb_base, vitl_base or croco_v1");
   app.add_option("--steps", options.steps, "Optimizer steps");
   app.add_option("--batch-size", options.batch_size, "Pairs per forward");
   app.add_option("--accumulation", options.accumulation, "Forwards per optimizer step");

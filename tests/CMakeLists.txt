@@ -33,6 +33,7 @@ xvc_add_test(NAME stages/real_photos_test SRCS stages/real_photos_test.cc DEPS x
 xvc_add_test(NAME stages/exports_test SRCS stages/exports_test.cc DEPS xvc_test_pipeline xvc::exports TIMEOUT 600)
 xvc_add_test(NAME stages/report_test SRCS stages/report_test.cc DEPS xvc_test_pipeline TIMEOUT 600)
 xvc_add_test(NAME stages/scale_test SRCS stages/scale_test.cc DEPS xvc_test_pipeline xvc::workflow TIMEOUT 900)
+xvc_add_test(NAME stages/ablation_test SRCS stages/ablation_test.cc DEPS xvc_test_pipeline nlohmann_json::nlohmann_json TIMEOUT 900)
 xvc_add_test(NAME stages/downstream_test SRCS stages/downstream_test.cc DEPS xvc_test_pipeline xvc::benchmarks opencv_imgproc TIMEOUT 900)
 add_dependencies(stages_downstream_test xvc-render xvc-finetune xvc-evaluate)
 # The end-to-end tests run the stage binaries: build them first.

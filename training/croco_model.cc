@@ -376,6 +376,20 @@ CrocoConfig CrocoConfig::Preset(const std::string& name) {
     c.dec_heads = 12;
     return c;
   }
+  // Between tiny and vitb_small, for CPU experiments that must learn something in minutes (the
+  // pre-training ablation, bench/pretraining-ablation): a 256-wide, 6-block encoder (4 heads of 64)
+  // and a 192-wide, 6-block decoder (3 heads of 64), 4.9M + 3.6M parameters, about 1/14 of
+  // vitb_small's; with 6 decoder blocks the DPT head reads blocks 5, 7, 9 and 11: the last
+  // encoder block and decoder blocks 1, 3 and 5.
+  if (name == "mini") {
+    c.enc_dim = 256;
+    c.enc_depth = 6;
+    c.enc_heads = 4;
+    c.dec_dim = 192;
+    c.dec_depth = 6;
+    c.dec_heads = 3;
+    return c;
+  }
   if (name == "tiny") {
     c.enc_dim = 96;
     c.enc_depth = 2;
@@ -391,7 +405,7 @@ CrocoConfig CrocoConfig::Preset(const std::string& name) {
 }
 
 std::vector<std::string> CrocoConfig::PresetNames() {
-  return {"tiny", "vitb_small", "vitb_base", "vitl_base", "croco_v1"};
+  return {"tiny", "mini", "vitb_small", "vitb_base", "vitl_base", "croco_v1"};
 }
 
 double CrocoConfig::RopeBase() const {

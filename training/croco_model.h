@@ -26,7 +26,8 @@ struct CrocoConfig {
   double mask_ratio = 0.9;
   bool norm_im2_in_dec = true;  // LayerNorm on the second image's tokens in cross-attention
 
-  // tiny (tests), vitb_small, vitb_base, vitl_base, croco_v1 (vitb_small with cosine embeddings).
+  // tiny (tests), mini (CPU experiments), vitb_small, vitb_base, vitl_base, croco_v1 (vitb_small
+  // with cosine embeddings).
   static CrocoConfig Preset(const std::string& name);
   static std::vector<std::string> PresetNames();
   std::string Check() const;

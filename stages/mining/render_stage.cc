@@ -158,7 +158,11 @@ StageSummary RunRender(const RenderStageOptions& options) {
   StageSummary summary;
   summary.units = static_cast<int>(options.scenes.size());
   const auto start = std::chrono::steady_clock::now();
-  const std::string config_hash = HashHex(JsonText(options.ToJson()));
+  // A scene's render depends on its own id and the options, not on which other scenes the
+  // command lists: adding scenes to a list keeps the ones already rendered.
+  nlohmann::json per_scene = options.ToJson();
+  per_scene.erase("scenes");
+  const std::string config_hash = HashHex(JsonText(per_scene));
   for (const std::string& video_id : options.scenes) {
     const fs::path dir = fs::path(options.root) / video_id;
     const fs::path marker = dir / ".xvc-render.json";

@@ -374,6 +374,8 @@ TEST(Workflow, ShippedWorkflowsValidate) {
   test::TempDir dir;
   setenv("XVC_WORK", dir.path().c_str(), 1);
   setenv("PHOTOS", dir.path().c_str(), 1);
+  setenv("XVC_SELECTION", "greedy", 1);  // workflows/pretraining-ablation.yaml
+  setenv("XVC_ABLATION_FRAMES", "12", 1);
   // Each dataset's variable at a folder in its manifest's layout, with one scene.
   for (const auto& [variable, scene] : std::vector<std::pair<std::string, std::string>>{
            {"ARKITSCENES", "arkitscenes/raw/Training/41069021"},
@@ -647,6 +649,24 @@ TEST(Pipeline, RendersAGivenMesh) {
             0);
   Catalogue c(dir.File("c.sqlite"));
   EXPECT_EQ(c.Images(c.Scenes()[0].scene_id).size(), 6u);
+}
+
+// A scene already rendered with the same options is kept when the command lists more scenes
+// (found when the pre-training ablation's room list grew from 24 to 48 and every room was
+// rendered again); other options render it again.
+TEST(Pipeline, RenderKeepsScenesAlreadyRenderedWhenTheListGrows) {
+  test::TempDir dir;
+  test::RenderSmallScenes(dir.File("raw"), {"5101"}, 3);
+  const fs::path frame = *fs::directory_iterator(dir.File("raw/5101/vga_wide"));
+  const auto written = fs::last_write_time(frame);
+  const auto marker = fs::last_write_time(dir.File("raw/5101/.xvc-render.json"));
+  test::RenderSmallScenes(dir.File("raw"), {"5101", "5102"}, 3);
+  EXPECT_TRUE(fs::exists(dir.File("raw/5102/.xvc-render.json")));
+  EXPECT_EQ(fs::last_write_time(frame), written);
+  EXPECT_EQ(fs::last_write_time(dir.File("raw/5101/.xvc-render.json")), marker);
+  test::RenderSmallScenes(dir.File("raw"), {"5101"}, 4);
+  EXPECT_NE(fs::last_write_time(dir.File("raw/5101/.xvc-render.json")), marker)
+      << "4 frames instead of 3: rendered again";
 }
 
 }  // namespace

@@ -42,6 +42,8 @@ TEST(DownstreamConfig, HooksAreNaverCrocosForEveryPreset) {
             (std::array<int, 4>{11, 15, 19, 23}));
   EXPECT_EQ(DownstreamConfig::ForTask(Task::kStereo, "vitb_small").Hooks(),
             (std::array<int, 4>{10, 13, 16, 19}));
+  EXPECT_EQ(DownstreamConfig::ForTask(Task::kStereo, "mini").Hooks(),
+            (std::array<int, 4>{5, 7, 9, 11}));
   EXPECT_EQ(DownstreamConfig::ForTask(Task::kFlow, "tiny").Hooks(),
             (std::array<int, 4>{0, 1, 2, 3}));
   const DownstreamConfig flow = DownstreamConfig::ForTask(Task::kFlow, "vitb_small");
@@ -64,7 +66,7 @@ TEST(DownstreamConfig, HooksAreNaverCrocosForEveryPreset) {
 // has about 20M parameters whatever the backbone (its reference notes).
 TEST(CrocoDownstream, EveryPresetBuildsAndPredictsAtFullResolution) {
   torch::NoGradGuard no_grad;
-  for (const char* preset : {"tiny", "vitb_small", "vitb_base", "vitl_base"}) {
+  for (const char* preset : {"tiny", "mini", "vitb_small", "vitb_base", "vitl_base"}) {
     SCOPED_TRACE(preset);
     DownstreamConfig config = DownstreamConfig::ForTask(Task::kStereo, preset);
     CrocoDownstream model(config);

@@ -22,13 +22,14 @@ namespace {
 double Millions(int64_t count) { return std::round(count / 1e5) / 10.0; }
 
 // Paper, table of model sizes: encoder 85.6M (ViT-B) / 303.1M (ViT-L); decoder 34.0M (Small),
-// 114.0M (Base after ViT-B), 114.2M (Base after ViT-L).
+// 114.0M (Base after ViT-B), 114.2M (Base after ViT-L). mini is xvc's CPU-sized preset.
 TEST(CrocoNet, PresetsHaveThePapersParameterCounts) {
   torch::NoGradGuard no_grad;
   const std::map<std::string, std::pair<double, double>> expected = {{"vitb_small", {85.6, 34.0}},
                                                                      {"vitb_base", {85.6, 114.0}},
                                                                      {"vitl_base", {303.1, 114.2}},
-                                                                     {"croco_v1", {85.6, 34.0}}};
+                                                                     {"croco_v1", {85.6, 34.0}},
+                                                                     {"mini", {4.9, 3.6}}};
   for (const auto& [preset, counts] : expected) {
     CrocoNet net(CrocoConfig::Preset(preset));
     EXPECT_EQ(Millions(net->EncoderParameterCount()), counts.first) << preset;
