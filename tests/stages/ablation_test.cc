@@ -51,7 +51,9 @@ TEST(PretrainingAblation, SmokeScaleRunsEveryArmAndSeedAndRerunsToTheSameFigures
             ASSERT_TRUE(figures[subset][metric].is_number()) << subset << " " << metric;
             const double value = figures[subset][metric].get<double>();
             EXPECT_GT(value, 0) << subset << " " << metric;
-            if (metric[0] == 'b') EXPECT_LE(value, 100) << subset << " " << metric;
+            if (metric[0] == 'b') {
+              EXPECT_LE(value, 100) << subset << " " << metric;
+            }
           }
       }
       EXPECT_TRUE(fs::exists(doc["weights"][arm]["finetuned"][seed].get<std::string>()));
