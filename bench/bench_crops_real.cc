@@ -42,6 +42,11 @@ int main(int argc, char** argv) {
   app.add_option("--min-support", options.crop.min_support)->capture_default_str();
   app.add_option("--min-inlier-share", options.crop.min_inlier_share)->capture_default_str();
   app.add_option("--crop-shares", options.crop.crop_shares)->delimiter(',')->capture_default_str();
+  app.add_option("--smallest-crop-px", options.crop.smallest_crop_px)->capture_default_str();
+  app.add_option("--prefer", options.crop.size_preference,
+                 "smallest-unscaled or larger (as xvc-crops)")
+      ->check(CLI::IsMember({"smallest-unscaled", "larger"}))
+      ->capture_default_str();
   app.add_option("--keypoints-per-cell", options.matching.max_keypoints_per_cell)
       ->capture_default_str();
   app.add_option("--match-ratio", options.matching.ratio)->capture_default_str();

@@ -59,6 +59,10 @@ std::string CropOptions::Check() const {
     if (!(share > 0 && share <= 1)) problem << "crop_shares must be in (0, 1]; ";
   if (!(grid_stride_share > 0 && grid_stride_share <= 1))
     problem << "grid_stride_share must be in (0, 1]; ";
+  if (smallest_crop_px < 0) problem << "smallest_crop_px must be >= 0 (0 = the shares only); ";
+  if (size_preference != "larger" && size_preference != "smallest-unscaled")
+    problem << "size_preference must be smallest-unscaled or larger (got '" << size_preference
+            << "'); ";
   if (!(loss_scale_share > 0)) problem << "loss_scale_share must be > 0; ";
   if (!(inlier_threshold_share > 0 && inlier_threshold_share < 1))
     problem << "inlier_threshold_share must be in (0, 1); ";
@@ -107,7 +111,19 @@ std::vector<int> CropSidesPx(const CropOptions& options, int width1, int height1
   if (options.crop_size_px > 0) {
     add(options.crop_size_px);
   } else {
-    for (double share : options.crop_shares) add(share * short_side);
+    double smallest = short_side;
+    for (double share : options.crop_shares) {
+      add(share * short_side);
+      smallest = std::min(smallest, share * short_side);
+    }
+    // Down to smallest_crop_px in steps of at most 1/0.7 (log-spaced, the last one exactly it).
+    const double floor_px = options.smallest_crop_px;
+    if (floor_px > 0 && smallest > 1.2 * floor_px) {
+      const int steps =
+          static_cast<int>(std::ceil(std::log(smallest / floor_px) / std::log(1 / 0.7) - 1e-9));
+      const double ratio = std::pow(floor_px / smallest, 1.0 / steps);
+      for (int k = 1; k <= steps; ++k) add(smallest * std::pow(ratio, k));
+    }
   }
   std::sort(sides.begin(), sides.end(), std::greater<int>());
   sides.erase(std::unique(sides.begin(), sides.end()), sides.end());
@@ -332,13 +348,19 @@ PairCrops GenerateCrops(const std::vector<Correspondence>& correspondences, int 
     }
   }
   // Most consistent first, in bands of 0.1 of inlier share (small crops with a handful of
-  // matches would otherwise beat large ones on noise); then the larger crop, the better support,
-  // the grid position (deterministic).
-  std::sort(accepted.begin(), accepted.end(), [](const CropPair& a, const CropPair& b) {
+  // matches would otherwise beat large ones on noise); then the side by `size_preference`, the
+  // better support, the grid position (deterministic).
+  const bool unscaled_first = options.size_preference == "smallest-unscaled";
+  auto size_rank = [&](int side) {  // lower wins
+    if (!unscaled_first) return -side;
+    return side >= options.smallest_crop_px ? side : (1 << 20) - side;
+  };
+  std::sort(accepted.begin(), accepted.end(), [&](const CropPair& a, const CropPair& b) {
     const int band_a = static_cast<int>(std::floor(a.quality * 10 + 1e-9));
     const int band_b = static_cast<int>(std::floor(b.quality * 10 + 1e-9));
     if (band_a != band_b) return band_a > band_b;
-    if (a.rect1.width() != b.rect1.width()) return a.rect1.width() > b.rect1.width();
+    if (a.rect1.width() != b.rect1.width())
+      return size_rank(a.rect1.width()) < size_rank(b.rect1.width());
     if (a.quality != b.quality) return a.quality > b.quality;
     if (a.support != b.support) return a.support > b.support;
     if (a.rect1.top != b.rect1.top) return a.rect1.top < b.rect1.top;

@@ -55,10 +55,20 @@ struct CropRect {
 struct CropOptions {
   // Side of the crops in image 1, in source pixels: one size. 0 = the sizes in `crop_shares`.
   int crop_size_px = 0;
-  // Crop sides in image 1 as shares of the shorter image side; every size gets its own grid. The
-  // largest crops win ties in consistency, smaller ones fill what is left, so a pair yields more
-  // crops than one size's non-overlapping ceiling (4 on 4:3 images at 0.5).
+  // Crop sides in image 1 as shares of the shorter image side; every size gets its own grid. One
+  // size wins ties in consistency (`size_preference`), the others fill what is left, so a pair
+  // yields more crops than one size's non-overlapping ceiling (4 on 4:3 images at 0.5).
   std::vector<double> crop_shares = {0.5, 0.35, 0.25};
+  // Large photos: below the smallest share's side, further grids down to this side in source
+  // pixels (sides evenly spaced in log, each at least 0.7 of the one before), where the smallest
+  // share's side exceeds it by more than 20 % (0 = the shares only). 256 = the extracted size, so
+  // such crops are cut at the photo's own resolution, never upsampled.
+  int smallest_crop_px = 256;
+  // Which of two overlapping crops of one consistency band wins. "smallest-unscaled": the
+  // smallest side of at least smallest_crop_px (cut at the photo's resolution, the most crop pairs
+  // per image pair), then larger ones, then the sides under smallest_crop_px, largest first (so
+  // on images too small for it, the largest crops win, as with "larger"). "larger": the larger.
+  std::string size_preference = "smallest-unscaled";
   // Grid stride as a share of the crop side: 0.25 tries 4 positions per crop width.
   double grid_stride_share = 0.25;
   // Robust fit: Cauchy loss scale and inlier threshold, as shares of the crop-2 side.

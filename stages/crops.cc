@@ -29,6 +29,18 @@ int main(int argc, char** argv) {
                  "Crop sides as shares of the short side, one grid each (e.g. 0.5,0.35,0.25)")
       ->delimiter(',')
       ->capture_default_str();
+  app.add_option(
+         "--smallest-crop-px", options.crop.smallest_crop_px,
+         "Large photos: further grids below the smallest share, down to this side in source "
+         "pixels, where that share's side exceeds it by more than 20 % (0 = shares only)")
+      ->capture_default_str();
+  app.add_option(
+         "--prefer", options.crop.size_preference,
+         "Of two overlapping crops equally consistent: smallest-unscaled (the smallest side "
+         "of at least --smallest-crop-px, so the most crop pairs per pair; on smaller "
+         "images the largest) or larger (fewer, wider crops)")
+      ->check(CLI::IsMember({"smallest-unscaled", "larger"}))
+      ->capture_default_str();
   app.add_option("--grid-stride-share", options.crop.grid_stride_share,
                  "Grid stride as a share of the crop side");
   app.add_option("--min-support", options.crop.min_support,

@@ -56,6 +56,8 @@ nlohmann::json CropsStageOptions::ToJson() const {
       {"crop",
        {{"crop_size_px", crop.crop_size_px},
         {"crop_shares", crop.crop_shares},
+        {"smallest_crop_px", crop.smallest_crop_px},
+        {"size_preference", crop.size_preference},
         {"grid_stride_share", crop.grid_stride_share},
         {"loss_scale_share", crop.loss_scale_share},
         {"inlier_threshold_share", crop.inlier_threshold_share},

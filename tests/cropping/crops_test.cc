@@ -161,12 +161,12 @@ TEST(FitMatchingCrop, TwoPlacementsMakeACropAmbiguous) {
 
 // A pure translation by (-60, 40) between two 640x480 images, sampled every 4 px: every crop of
 // image 1 whose image lies inside image 2 matches.
-std::vector<Correspondence> TranslatedMatches() {
+std::vector<Correspondence> TranslatedMatches(int width = 640, int height = 480, int step = 4) {
   std::vector<Correspondence> matches;
-  for (int y = 2; y < 480; y += 4)
-    for (int x = 2; x < 640; x += 4) {
+  for (int y = 2; y < height; y += step)
+    for (int x = 2; x < width; x += step) {
       const Eigen::Vector2f p2(x - 60.0f, y + 40.0f);
-      if (p2.x() >= 0 && p2.y() >= 0 && p2.x() < 640 && p2.y() < 480)
+      if (p2.x() >= 0 && p2.y() >= 0 && p2.x() < width && p2.y() < height)
         matches.push_back({Eigen::Vector2f(x, y), p2});
     }
   return matches;
@@ -218,6 +218,53 @@ TEST(GenerateCrops, SeveralSizesRaiseTheYieldAndCountEveryCandidate) {
     for (size_t j = 0; j < i; ++j) EXPECT_FALSE(b.crops[i].rect1.Overlaps(b.crops[j].rect1));
   }
   EXPECT_EQ(b.crops[0].rect1.width(), 240) << "the largest crops come first";
+}
+
+// Large photos get grids below the smallest share, log-spaced down to smallest_crop_px, each side
+// at least 0.7 of the one before; photos whose smallest share is within 20 % of it keep the shares.
+TEST(CropSidesPx, LargePhotosGoDownToTheSmallestCropSide) {
+  CropOptions options;  // shares 0.5 0.35 0.25, smallest 256
+  EXPECT_EQ(CropSidesPx(options, 1920, 1440), (std::vector<int>{720, 504, 360, 256}));
+  EXPECT_EQ(CropSidesPx(options, 1919, 1079), (std::vector<int>{540, 378, 270}));
+  EXPECT_EQ(CropSidesPx(options, 640, 480), (std::vector<int>{240, 168, 120}));
+  const std::vector<int> big = CropSidesPx(options, 4000, 3000);  // 0.25: 750
+  ASSERT_GE(big.size(), 6u);
+  EXPECT_EQ(big.back(), 256);
+  for (size_t i = 1; i < big.size(); ++i) EXPECT_GE(big[i], 0.7 * big[i - 1] - 1) << i;
+  options.smallest_crop_px = 0;
+  EXPECT_EQ(CropSidesPx(options, 1920, 1440), (std::vector<int>{720, 504, 360}));
+  options.smallest_crop_px = -1;
+  EXPECT_NE(options.Check().find("smallest_crop_px"), std::string::npos);
+  options.smallest_crop_px = 256;
+  options.size_preference = "smallest";
+  EXPECT_NE(options.Check().find("size_preference"), std::string::npos);
+}
+
+// Which size wins: "smallest-unscaled" packs the 256 px crops of a large photo (more crop pairs,
+// each consistent and disjoint), "larger" the widest; on a photo too small for 256 px crops both
+// keep the same crops, the largest first.
+TEST(GenerateCrops, SmallestUnscaledCropsRaiseTheYieldOnLargePhotos) {
+  const std::vector<Correspondence> matches = TranslatedMatches(1920, 1440, 8);
+  CropOptions unscaled;  // the default
+  CropOptions larger;
+  larger.size_preference = "larger";
+  const PairCrops a = GenerateCrops(matches, 1920, 1440, 1920, 1440, unscaled);
+  const PairCrops b = GenerateCrops(matches, 1920, 1440, 1920, 1440, larger);
+  ASSERT_FALSE(b.crops.empty());
+  EXPECT_GE(a.crops.size(), 2 * b.crops.size());
+  EXPECT_EQ(b.crops[0].rect1.width(), 720);
+  for (size_t i = 0; i < a.crops.size(); ++i) {
+    EXPECT_EQ(a.crops[i].rect1.width(), 256);
+    EXPECT_NEAR(a.crops[i].rect2.left, a.crops[i].rect1.left - 60, 1);
+    EXPECT_NEAR(a.crops[i].rect2.top, a.crops[i].rect1.top + 40, 1);
+    for (size_t j = 0; j < i; ++j) EXPECT_FALSE(a.crops[i].rect1.Overlaps(a.crops[j].rect1));
+  }
+  const std::vector<Correspondence> small = TranslatedMatches();
+  const PairCrops c = GenerateCrops(small, 640, 480, 640, 480, unscaled);
+  const PairCrops d = GenerateCrops(small, 640, 480, 640, 480, larger);
+  ASSERT_EQ(c.crops.size(), d.crops.size());
+  for (size_t i = 0; i < c.crops.size(); ++i) EXPECT_EQ(c.crops[i].rect1, d.crops[i].rect1);
+  EXPECT_EQ(c.crops[0].rect1.width(), 240);
 }
 
 // The fit recovers any in-plane rotation (not only quarter turns) and reports the nearest quarter
