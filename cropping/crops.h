@@ -62,7 +62,7 @@ struct CropOptions {
   // Large photos: below the smallest share's side, further grids down to this side in source
   // pixels (sides evenly spaced in log, each at least 0.7 of the one before), where the smallest
   // share's side exceeds it by more than 20 % (0 = the shares only). 256 = the extracted size, so
-  // such crops are cut at the photo's own resolution, never upsampled.
+  // such a crop 1 is cut at the photo's own resolution, not upsampled (crop 2 follows the fit).
   int smallest_crop_px = 256;
   // Which of two overlapping crops of one consistency band wins. "smallest-unscaled": the
   // smallest side of at least smallest_crop_px (cut at the photo's resolution, the most crop pairs
