@@ -52,6 +52,9 @@ int main(int argc, char** argv) {
   app.add_option("--match-ratio", options.matching.ratio)->capture_default_str();
   app.add_option("--guided-radius-share", options.matching.guided_radius_share)
       ->capture_default_str();
+  app.add_option("--twin-ratio", options.matching.twin_ratio,
+                 "Repeated patterns: twins weigh a match down (0 = off; as xvc-crops)")
+      ->capture_default_str();
   app.add_option("--holdout-share", options.holdout_share)->capture_default_str();
   app.add_option("--max-second-placement-share", options.crop.max_second_placement_share)
       ->capture_default_str();

@@ -76,6 +76,31 @@ bool FitSimilarity(const std::vector<Eigen::Vector2d>& from, const std::vector<E
   return similarity->scaled_rotation.allFinite();
 }
 
+// Which keypoints a match joins and how far apart their descriptors are (for its twins).
+struct MatchIndex {
+  int i = -1, j = -1;
+  float distance = 0;
+};
+
+// The image-2 keypoints among `neighbours` (the nearest descriptors of a match's image-1 keypoint)
+// that lie farther than `window_px` from its image-2 keypoint j with a descriptor distance below
+// distance / twin_ratio: where they are, the same pattern repeats (at most `max_twins`).
+int CountTwins(const std::vector<cv::DMatch>& neighbours, const MatchIndex& match,
+               const std::vector<cv::KeyPoint>& keypoints2, double window_px, double twin_ratio,
+               int max_twins) {
+  const cv::Point2f at = keypoints2[match.j].pt;
+  int twins = 0;
+  for (const cv::DMatch& m : neighbours) {
+    if (m.trainIdx == match.j) continue;
+    // As close as the match or closer is a twin; farther, only within the ratio.
+    if (m.distance > match.distance && m.distance * twin_ratio >= match.distance) continue;
+    const cv::Point2f p = keypoints2[m.trainIdx].pt;
+    if (std::hypot(p.x - at.x, p.y - at.y) <= window_px) continue;
+    ++twins;
+  }
+  return std::min(twins, max_twins);
+}
+
 // Guided densification (matched-image pixels, OpenCV convention): each unmatched keypoint of image
 // 1 is predicted in image 2 by a similarity fitted to its nearest verified neighbours (verified
 // matches and SfM tracks), and matched only among the unused keypoints of image 2 that lie both
@@ -87,7 +112,8 @@ void Densify(const std::vector<cv::KeyPoint>& keypoints1, const cv::Mat& descrip
              const Eigen::Matrix3d& fundamental, const std::vector<Correspondence>* anchors,
              double scale1, double scale2, int max_side2, const ImageMatchingOptions& options,
              std::vector<int>* match_of1, std::vector<char>* used2,
-             std::vector<Correspondence>* result, ImageMatchingStats* stats) {
+             std::vector<Correspondence>* result, std::vector<MatchIndex>* indices,
+             ImageMatchingStats* stats) {
   std::vector<Eigen::Vector2d> anchor1, anchor2;
   for (const Correspondence& c : *result) {
     anchor1.push_back(c.pixel1.cast<double>());
@@ -172,6 +198,7 @@ void Densify(const std::vector<cv::KeyPoint>& keypoints1, const cv::Mat& descrip
     result->push_back({Eigen::Vector2f(keypoints1[i].pt.x, keypoints1[i].pt.y),
                        Eigen::Vector2f(keypoints2[best_j].pt.x, keypoints2[best_j].pt.y),
                        MatchKind::kDensified});
+    indices->push_back({static_cast<int>(i), best_j, best});
     ++stats->densified;
   }
 }
@@ -270,6 +297,8 @@ std::string ImageMatchingOptions::Check() const {
     problem << "guided_radius_share must be in (0, 1); ";
   if (!(guided_max_descriptor_distance > 0))
     problem << "guided_max_descriptor_distance must be > 0; ";
+  if (!(twin_ratio >= 0 && twin_ratio <= 1)) problem << "twin_ratio must be in [0, 1] (0 = off); ";
+  if (twin_neighbours < 0) problem << "twin_neighbours must be >= 0; ";
   return JoinedProblems(problem);
 }
 
@@ -311,7 +340,10 @@ std::vector<Correspondence> MatchImages(const cv::Mat& image1, const cv::Mat& im
 
   cv::BFMatcher matcher(cv::NORM_L2);
   std::vector<std::vector<cv::DMatch>> forward, backward;
-  matcher.knnMatch(v1.descriptors, v2.descriptors, forward, 2);
+  // The nearest two for Lowe's ratio, as many as the twin count needs besides the match itself.
+  const bool weigh_twins = options.twin_ratio > 0 && options.twin_neighbours > 0;
+  matcher.knnMatch(v1.descriptors, v2.descriptors, forward,
+                   std::max(2, weigh_twins ? options.twin_neighbours + 1 : 2));
   matcher.knnMatch(v2.descriptors, v1.descriptors, backward, 1);
   std::vector<int> match_of1(v1.keypoints.size(), -1);
   std::vector<cv::Point2f> pts1, pts2;
@@ -339,6 +371,7 @@ std::vector<Correspondence> MatchImages(const cv::Mat& image1, const cv::Mat& im
   }();
 
   std::vector<Correspondence> result;
+  std::vector<MatchIndex> indices;
   std::vector<char> used2(v2.keypoints.size(), 0);
   for (size_t k = 0; k < pts1.size(); ++k) {
     if (!inlier_mask[k]) continue;
@@ -346,12 +379,23 @@ std::vector<Correspondence> MatchImages(const cv::Mat& image1, const cv::Mat& im
     used2[idx2[k]] = 1;
     result.push_back({Eigen::Vector2f(pts1[k].x, pts1[k].y), Eigen::Vector2f(pts2[k].x, pts2[k].y),
                       MatchKind::kVerified});
+    indices.push_back({idx1[k], idx2[k], forward[idx1[k]][0].distance});
   }
   stats->verified = static_cast<int>(result.size());
+  const int max_side2 = std::max(v2.grey.cols, v2.grey.rows);
   if (options.densify)
     Densify(v1.keypoints, v1.descriptors, v2.keypoints, v2.descriptors, fundamental, anchors,
-            v1.scale, v2.scale, std::max(v2.grey.cols, v2.grey.rows), options, &match_of1, &used2,
-            &result, stats);
+            v1.scale, v2.scale, max_side2, options, &match_of1, &used2, &result, &indices, stats);
+  if (weigh_twins) {
+    // Twins outside the window the densification searched (those inside it it has ranked).
+    const double window_px = std::max(4.0, options.guided_radius_share * max_side2);
+    for (size_t k = 0; k < result.size(); ++k) {
+      const int twins = CountTwins(forward[indices[k].i], indices[k], v2.keypoints, window_px,
+                                   options.twin_ratio, options.twin_neighbours);
+      result[k].weight = 1.0f / static_cast<float>(1 + twins);
+      stats->with_twins += twins > 0;
+    }
+  }
   // Back to original pixels (OpenCV keypoint coordinates put pixel centres at integers: +0.5).
   for (Correspondence& c : result) {
     c.pixel1 = (c.pixel1.array() + 0.5f) * static_cast<float>(v1.scale);

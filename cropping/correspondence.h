@@ -9,6 +9,8 @@
 //   its nearest verified neighbours (verified matches and, when given, SfM tracks) and matched
 //   only among keypoints near that prediction and near its epipolar line. (Epipolar guidance alone
 //   let repeated structure through: against SfM tracks about half of such matches were wrong.)
+//   A densified match whose keypoint has near twins elsewhere in image 2 (a repeated window or
+//   dome) counts less in the crop fit: weight 1 / (1 + twins).
 
 #include <opencv2/core.hpp>
 #include <string>
@@ -60,12 +62,21 @@ struct ImageMatchingOptions {
   double local_radius_share = 0.15;
   double guided_radius_share = 0.02;
   double guided_max_descriptor_distance = 250;
+  // Repeated patterns: a match's twins are the image-2 keypoints among the `twin_neighbours`
+  // nearest descriptors of its image-1 keypoint that lie outside the densification's search window
+  // around its image-2 keypoint and whose descriptor distance is below the match's / twin_ratio;
+  // the match's weight is 1 / (1 + twins). Lowe's ratio test leaves verified matches none (with
+  // twin_ratio >= ratio), so this concerns densified ones, matched among local candidates only.
+  // 0 = every weight 1.
+  double twin_ratio = 0.8;
+  int twin_neighbours = 4;
   int max_image_side_px = 1600;  // larger images are matched at reduced size
   std::string Check() const;
 };
 
 struct ImageMatchingStats {
   int keypoints1 = 0, keypoints2 = 0, ratio_matches = 0, verified = 0, densified = 0;
+  int with_twins = 0;  // matches weighted down for twins (ImageMatchingOptions::twin_ratio)
 };
 
 // Correspondences between two images (8-bit, grey or BGR) by image matching; `anchors` (original

@@ -21,6 +21,22 @@ double Median(std::vector<double> values) {
   return values[mid];
 }
 
+// The value where the cumulative weight in sorted order first exceeds half the total: Median's
+// element when every weight is 1.
+double WeightedMedian(const std::vector<double>& values, const std::vector<double>& weights) {
+  if (values.empty()) return 0;
+  std::vector<size_t> order(values.size());
+  std::iota(order.begin(), order.end(), size_t{0});
+  std::sort(order.begin(), order.end(), [&](size_t a, size_t b) { return values[a] < values[b]; });
+  const double half = 0.5 * std::accumulate(weights.begin(), weights.end(), 0.0);
+  double cumulative = 0;
+  for (size_t k : order) {
+    cumulative += weights[k];
+    if (cumulative > half) return values[k];
+  }
+  return values[order.back()];
+}
+
 // Wraps an angle to (-180, 180] degrees.
 double WrapDeg(double angle_deg) {
   double a = std::fmod(angle_deg, 360.0);
@@ -136,7 +152,20 @@ bool FitMatchingCrop(const std::vector<Correspondence>& inside, const CropRect& 
   const int n = static_cast<int>(inside.size());
   crop->rect1 = rect1;
   crop->support = n;
-  if (n < options.min_support) {
+  // Repeated-pattern matches count less (Correspondence::weight) in the support, the fit, the
+  // inlier share and the second placement.
+  double weight_sum = 0;
+  bool weighted = false;
+  for (const Correspondence& c : inside) {
+    weight_sum += c.weight;
+    weighted |= c.weight != 1.0f;
+  }
+  // Medians of the robust start, weighted where some weights are not 1.
+  auto median = [&](const std::vector<double>& values, const std::vector<double>& weights) {
+    return weighted ? WeightedMedian(values, weights) : Median(values);
+  };
+  crop->weighted_support = weight_sum;
+  if (weight_sum < options.min_support) {
     *reason = "support";
     return false;
   }
@@ -151,7 +180,7 @@ bool FitMatchingCrop(const std::vector<Correspondence>& inside, const CropRect& 
   // correspondences (angles taken relative to the pair's rotation, so a wrap never splits them),
   // then the median centre.
   const double prior = WrapDeg(std::isfinite(rotation_prior_deg) ? rotation_prior_deg : 0.0);
-  std::vector<double> ratios, turns;
+  std::vector<double> ratios, turns, pair_weights;
   const int step = std::max(1, n / 2);
   for (int i = 0; i < n; ++i) {
     const int j = (i + step) % n;
@@ -160,21 +189,23 @@ bool FitMatchingCrop(const std::vector<Correspondence>& inside, const CropRect& 
     ratios.push_back(d2.norm() / d1.norm());
     const double turn = (std::atan2(d2.y(), d2.x()) - std::atan2(d1.y(), d1.x())) * 180.0 / M_PI;
     turns.push_back(WrapDeg(turn - prior));
+    pair_weights.push_back(static_cast<double>(inside[i].weight) * inside[j].weight);
   }
-  double scale = ratios.empty() ? 1.0 : std::clamp(Median(ratios), 1e-3, 1e3);
-  double angle[1] = {(prior + (turns.empty() ? 0.0 : Median(turns))) * M_PI / 180.0};
+  double scale = ratios.empty() ? 1.0 : std::clamp(median(ratios, pair_weights), 1e-3, 1e3);
+  double angle[1] = {(prior + (turns.empty() ? 0.0 : median(turns, pair_weights))) * M_PI / 180.0};
   auto mapped = [&](const Eigen::Vector2d& offset, double s, double a) {
     const double c = std::cos(a), si = std::sin(a);
     return Eigen::Vector2d(s * (c * offset.x() - si * offset.y()),
                            s * (si * offset.x() + c * offset.y()));
   };
-  std::vector<double> cx, cy;
+  std::vector<double> cx, cy, weights;
   for (int i = 0; i < n; ++i) {
     const Eigen::Vector2d m = mapped(offsets[i], scale, angle[0]);
     cx.push_back(pixels2[i].x() - m.x());
     cy.push_back(pixels2[i].y() - m.y());
+    weights.push_back(inside[i].weight);
   }
-  double centre2[2] = {Median(cx), Median(cy)};
+  double centre2[2] = {median(cx, weights), median(cy, weights)};
   const double log_bound = std::log(2.0 * options.max_scale_change);
   double log_scale[1] = {std::clamp(std::log(scale), -0.95 * log_bound, 0.95 * log_bound)};
 
@@ -184,10 +215,12 @@ bool FitMatchingCrop(const std::vector<Correspondence>& inside, const CropRect& 
       std::max(1, (n + options.max_fit_correspondences - 1) / options.max_fit_correspondences);
   ceres::Problem problem;
   for (int i = 0; i < n; i += fit_step) {
+    ceres::LossFunction* loss = new ceres::CauchyLoss(options.loss_scale_share * side1 * scale);
+    if (inside[i].weight != 1.0f)
+      loss = new ceres::ScaledLoss(loss, inside[i].weight, ceres::TAKE_OWNERSHIP);
     problem.AddResidualBlock(new ceres::AutoDiffCostFunction<CropModelResidual, 2, 2, 1, 1>(
                                  new CropModelResidual(offsets[i], pixels2[i])),
-                             new ceres::CauchyLoss(options.loss_scale_share * side1 * scale),
-                             centre2, log_scale, angle);
+                             loss, centre2, log_scale, angle);
   }
   // The size change is bounded a little beyond what is accepted, which also keeps exp() finite.
   problem.SetParameterLowerBound(log_scale, 0, -log_bound);
@@ -221,18 +254,20 @@ bool FitMatchingCrop(const std::vector<Correspondence>& inside, const CropRect& 
   shift_into(&left, width2);
   shift_into(&top, height2);
   crop->rect2 = {left, top, left + side2, top + side2};
-  int inliers = 0;
+  double inliers = 0, outlier_weight = 0;  // weighted
   const double threshold = options.inlier_threshold_share * side2;
   std::vector<Correspondence> outliers;
   for (int i = 0; i < n; ++i) {
     const Eigen::Vector2d predicted =
         Eigen::Vector2d(centre2[0], centre2[1]) + mapped(offsets[i], scale, angle[0]);
-    if ((predicted - pixels2[i]).norm() < threshold)
-      ++inliers;
-    else
+    if ((predicted - pixels2[i]).norm() < threshold) {
+      inliers += inside[i].weight;
+    } else {
       outliers.push_back(inside[i]);
+      outlier_weight += inside[i].weight;
+    }
   }
-  crop->quality = static_cast<double>(inliers) / n;
+  crop->quality = inliers / weight_sum;
   if (!crop->rect2.InsideImage(width2, height2)) {
     *reason = "outside";
     return false;
@@ -245,9 +280,8 @@ bool FitMatchingCrop(const std::vector<Correspondence>& inside, const CropRect& 
   // other dome, the next window). A second placement explaining at least
   // `max_second_placement_share` of the first's inliers, centred at least half a crop side away,
   // makes the crop ambiguous.
-  if (options.max_second_placement_share > 0 &&
-      static_cast<int>(outliers.size()) >= options.min_support &&
-      static_cast<double>(outliers.size()) >= options.max_second_placement_share * inliers) {
+  if (options.max_second_placement_share > 0 && outlier_weight >= options.min_support &&
+      outlier_weight >= options.max_second_placement_share * inliers) {
     CropOptions second_options = options;
     second_options.max_second_placement_share = 0;
     second_options.min_inlier_share = 0;
@@ -255,7 +289,7 @@ bool FitMatchingCrop(const std::vector<Correspondence>& inside, const CropRect& 
     std::string second_reason;
     FitMatchingCrop(outliers, rect1, rotation_prior_deg, width2, height2, second_options, &second,
                     &second_reason);
-    const double second_inliers = second.quality * static_cast<double>(outliers.size());
+    const double second_inliers = second.quality * outlier_weight;
     const Eigen::Vector2d first_centre(0.5 * (crop->rect2.left + crop->rect2.right),
                                        0.5 * (crop->rect2.top + crop->rect2.bottom));
     const Eigen::Vector2d second_centre(0.5 * (second.rect2.left + second.rect2.right),
@@ -362,6 +396,7 @@ PairCrops GenerateCrops(const std::vector<Correspondence>& correspondences, int 
     if (a.rect1.width() != b.rect1.width())
       return size_rank(a.rect1.width()) < size_rank(b.rect1.width());
     if (a.quality != b.quality) return a.quality > b.quality;
+    if (a.weighted_support != b.weighted_support) return a.weighted_support > b.weighted_support;
     if (a.support != b.support) return a.support > b.support;
     if (a.rect1.top != b.rect1.top) return a.rect1.top < b.rect1.top;
     return a.rect1.left < b.rect1.left;

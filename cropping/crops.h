@@ -28,10 +28,13 @@ enum class MatchKind : uint8_t {
   kDepth,      // reprojected through depth from a mesh (occlusion-checked)
 };
 
-// A correspondence between two images, pixel positions in each.
+// A correspondence between two images, pixel positions in each. `weight` (0, 1] is how much it
+// counts in a crop's fit, its inlier share, support and second placement: 1 but for image matches
+// from a repeated pattern (see ImageMatchingOptions::twin_ratio).
 struct Correspondence {
   Eigen::Vector2f pixel1, pixel2;
   MatchKind kind = MatchKind::kVerified;
+  float weight = 1.0f;
 };
 
 struct CropRect {
@@ -105,6 +108,8 @@ struct CropPair {
   int support = 0;         // correspondences inside crop 1
   double scale = 1;        // side 2 / side 1 as fitted (before rounding)
   double true_share = -1;  // ground truth (see ground_truth.h), < 0 when unknown
+  // The sum of the weights of the correspondences inside crop 1 (what min_support applies to).
+  double weighted_support = 0;
 };
 
 struct PairCrops {

@@ -44,7 +44,7 @@ int main(int argc, char** argv) {
   app.add_option("--grid-stride-share", options.crop.grid_stride_share,
                  "Grid stride as a share of the crop side");
   app.add_option("--min-support", options.crop.min_support,
-                 "Reject a crop with fewer correspondences inside");
+                 "Reject a crop with fewer correspondences inside (weighted: see --twin-ratio)");
   app.add_option("--min-inlier-share", options.crop.min_inlier_share,
                  "Reject a crop whose fit explains a smaller share of its correspondences");
   app.add_option("--inlier-threshold-share", options.crop.inlier_threshold_share,
@@ -76,6 +76,14 @@ int main(int argc, char** argv) {
                  "Matching: larger images are matched at reduced size");
   app.add_flag("--densify,!--no-densify", options.matching.densify,
                "Matching: add guided matches predicted by verified neighbours");
+  app.add_option("--twin-ratio", options.matching.twin_ratio,
+                 "Matching, repeated patterns: a match counts 1 / (1 + twins) in a crop's fit, "
+                 "twins being image-2 keypoints away from its own (outside the densification's "
+                 "window) with a descriptor closer than its distance / this ratio (0 = off)")
+      ->capture_default_str();
+  app.add_option("--twin-neighbours", options.matching.twin_neighbours,
+                 "Matching, repeated patterns: look for twins among this many nearest descriptors")
+      ->capture_default_str();
   app.add_flag("--track-veto,!--no-track-veto", options.track_veto.enabled,
                "Drop a crop whose SfM tracks (those the fit may use) are not seen in image 2, or "
                "seen outside crop 2")

@@ -84,6 +84,8 @@ nlohmann::json CropsStageOptions::ToJson() const {
         {"local_radius_share", matching.local_radius_share},
         {"guided_radius_share", matching.guided_radius_share},
         {"guided_max_descriptor_distance", matching.guided_max_descriptor_distance},
+        {"twin_ratio", matching.twin_ratio},
+        {"twin_neighbours", matching.twin_neighbours},
         {"max_image_side_px", matching.max_image_side_px}}},
       {"ground_truth", ground_truth},
       {"ground_truth_stride", ground_truth_stride},

@@ -159,6 +159,106 @@ TEST(FitMatchingCrop, TwoPlacementsMakeACropAmbiguous) {
   EXPECT_TRUE(FitMatchingCrop(stray, rect1, 0, 640, 480, options, &crop, &reason)) << reason;
 }
 
+// Repeated patterns count less: crop 1's matches split 50/50 between the right placement and a
+// twin's, but the twin's are weighted down (as MatchImages weighs a match with twins): the fit
+// follows the unique matches, the inlier share is weighted (40 / (40 + 8) > 0.6) and the twin's
+// weight (8) is short of a second placement, so the crop is kept where the unique matches put
+// it. Unweighted, the same matches are ambiguous. Weights also count in the support.
+TEST(FitMatchingCrop, RepeatedPatternMatchesCountLess) {
+  const CropRect rect1{0, 0, 100, 100};
+  std::vector<Correspondence> split;
+  for (int k = 0; k < 80; ++k) {
+    const Eigen::Vector2f p1(5 + (k % 10) * 10.0f, 5 + (k / 10) * 12.0f);
+    const bool twin = k % 2 == 1;
+    split.push_back({p1, p1 + Eigen::Vector2f(twin ? 400.0f : 200.0f, 100.0f),
+                     MatchKind::kDensified, twin ? 0.2f : 1.0f});
+  }
+  CropOptions options;
+  CropPair crop;
+  std::string reason;
+  ASSERT_TRUE(FitMatchingCrop(split, rect1, 0, 640, 480, options, &crop, &reason)) << reason;
+  EXPECT_NEAR(crop.rect2.left, 200, 2);
+  EXPECT_NEAR(crop.rect2.top, 100, 2);
+  EXPECT_NEAR(crop.quality, 40.0 / 48.0, 1e-6);
+  EXPECT_EQ(crop.support, 80);
+  EXPECT_NEAR(crop.weighted_support, 48.0, 1e-4);
+  std::vector<Correspondence> unweighted = split;
+  for (Correspondence& c : unweighted) c.weight = 1.0f;
+  reason.clear();
+  EXPECT_FALSE(FitMatchingCrop(unweighted, rect1, 0, 640, 480, options, &crop, &reason));
+  EXPECT_TRUE(reason == "ambiguous" || reason == "inliers") << reason;
+  // 20 matches that each have a twin (weight 1/2) are 10 of support: short of the 12 needed.
+  std::vector<Correspondence> few;
+  for (int k = 0; k < 20; ++k) {
+    const Eigen::Vector2f p1(5 + (k % 5) * 20.0f, 5 + (k / 5) * 24.0f);
+    few.push_back({p1, p1 + Eigen::Vector2f(200.0f, 100.0f), MatchKind::kDensified, 0.5f});
+  }
+  reason.clear();
+  EXPECT_FALSE(FitMatchingCrop(few, rect1, 0, 640, 480, options, &crop, &reason));
+  EXPECT_EQ(reason, "support");
+  for (Correspondence& c : few) c.weight = 1.0f;
+  reason.clear();
+  EXPECT_TRUE(FitMatchingCrop(few, rect1, 0, 640, 480, options, &crop, &reason)) << reason;
+}
+
+// A textured scene seen twice (image 2 shifted by (-40, 30)) where image 2 also shows a second
+// copy of one patch far away (a repeated window): image-1 keypoints in that patch whose twin is
+// among image 2's keypoints fail Lowe's ratio test, densification matches them to the right copy
+// and they are weighted down; the patch's verified matches (their twin was not kept, or differs at
+// the keypoint's scale, which sees past the patch) and the matches elsewhere keep weight 1.
+TEST(MatchImages, MatchesWithATwinElsewhereInImage2AreWeightedDown) {
+  cv::Mat scene(420, 560, CV_8UC3);
+  cv::RNG rng(11);
+  scene.setTo(cv::Scalar(100, 120, 140));
+  for (int i = 0; i < 700; ++i) {
+    const cv::Point centre(rng.uniform(0, scene.cols), rng.uniform(0, scene.rows));
+    cv::circle(scene, centre, rng.uniform(2, 12),
+               cv::Scalar(rng.uniform(0, 255), rng.uniform(0, 255), rng.uniform(0, 255)),
+               cv::FILLED);
+  }
+  cv::GaussianBlur(scene, scene, cv::Size(3, 3), 0);
+  const cv::Rect patch1(120, 120, 90, 90);  // in image 1
+  const cv::Point shift(-40, 30);           // image 2 = image 1 moved by this
+  cv::Mat image1 = scene.clone();
+  cv::Mat image2(scene.size(), scene.type(), cv::Scalar(100, 120, 140));
+  const cv::Rect source(40, 0, scene.cols - 40, scene.rows - 30);
+  scene(source).copyTo(image2(cv::Rect(0, 30, source.width, source.height)));
+  // The twin: the patch's content once more, far from where it appears in image 2.
+  image1(patch1).copyTo(image2(cv::Rect(400, 40, patch1.width, patch1.height)));
+  ImageMatchingStats stats;
+  const auto matches = MatchImages(image1, image2, ImageMatchingOptions(), &stats);
+  ASSERT_GT(stats.verified, 100) << stats.keypoints1 << " keypoints";
+  int in_patch = 0, in_patch_densified = 0, in_patch_weighted = 0, elsewhere = 0,
+      elsewhere_weighted = 0, right = 0;
+  for (const Correspondence& c : matches) {
+    if (c.kind == MatchKind::kVerified) {
+      EXPECT_EQ(c.weight, 1.0f);
+    }
+    const cv::Point2f p1(c.pixel1.x(), c.pixel1.y());
+    // Inner part of the patch (its border's keypoints see the surroundings too).
+    const bool inside =
+        cv::Rect(patch1.x + 12, patch1.y + 12, patch1.width - 24, patch1.height - 24)
+            .contains(cv::Point(static_cast<int>(p1.x), static_cast<int>(p1.y)));
+    (inside ? in_patch : elsewhere) += 1;
+    in_patch_densified += inside && c.kind == MatchKind::kDensified;
+    (inside ? in_patch_weighted : elsewhere_weighted) += c.weight < 1.0f;
+    right += (c.pixel2 - c.pixel1 - Eigen::Vector2f(shift.x, shift.y)).norm() < 2.0f;
+  }
+  std::printf(
+      "[figures] twin patch: %d matches inside it, %d densified, %d weighted down; %d "
+      "elsewhere, %d weighted down; %d of %zu right\n",
+      in_patch, in_patch_densified, in_patch_weighted, elsewhere, elsewhere_weighted, right,
+      matches.size());
+  ASSERT_GT(in_patch_densified, 10);
+  EXPECT_GE(in_patch_weighted, 0.9 * in_patch_densified);
+  EXPECT_LE(elsewhere_weighted, 0.05 * elsewhere);
+  EXPECT_EQ(stats.with_twins, in_patch_weighted + elsewhere_weighted);
+  // Off: every weight is 1.
+  ImageMatchingOptions off;
+  off.twin_ratio = 0;
+  for (const Correspondence& c : MatchImages(image1, image2, off)) EXPECT_EQ(c.weight, 1.0f);
+}
+
 // A pure translation by (-60, 40) between two 640x480 images, sampled every 4 px: every crop of
 // image 1 whose image lies inside image 2 matches.
 std::vector<Correspondence> TranslatedMatches(int width = 640, int height = 480, int step = 4) {

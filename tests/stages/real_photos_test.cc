@@ -134,18 +134,30 @@ TEST(RealPhotos, SacreCoeurYieldsPreciseCropsOnEveryCandidatePair) {
       EXPECT_GE(*c.track_precision, 0.5) << "pair " << c.pair_id;
     }
   }
-  // The two-dome crop: without the vetoes, the best-scoring selected pair keeps a crop whose
-  // image-1 region holds SfM observations none of which image 2 observes (it pairs one dome with
-  // another); the shipped crop stage drops it for that reason and keeps other crops in its place.
+  // The two-dome crop: with neither the vetoes nor the twin weights, the best-scoring selected
+  // pair keeps a crop whose image-1 region holds SfM observations none of which image 2 observes
+  // (it pairs one dome with another). With the twin weights alone it is no longer kept (more
+  // candidates fall short of the weighted support); the SfM veto drops it too (and other crops for
+  // the same reason); the shipped crop stage has both and keeps other crops.
   const auto best = std::max_element(
       selected_pairs.begin(), selected_pairs.end(),
       [](const auto& a, const auto& b) { return a.second.score < b.second.score; });
   ASSERT_NE(best, selected_pairs.end());
   CropsStageOptions options;
-  CropsStageOptions no_veto = options;
-  no_veto.track_veto.enabled = false;
-  no_veto.content.enabled = false;
-  for (const CropsStageOptions* o : {&no_veto, &options}) {
+  CropsStageOptions unguarded = options;
+  unguarded.track_veto.enabled = false;
+  unguarded.content.enabled = false;
+  unguarded.matching.twin_ratio = 0;
+  CropsStageOptions twins_only = unguarded;
+  twins_only.matching.twin_ratio = options.matching.twin_ratio;
+  CropsStageOptions veto_only = options;
+  veto_only.matching.twin_ratio = 0;
+  for (const CropsStageOptions* o : {&unguarded, &twins_only, &veto_only, &options}) {
+    const char* label = o == &unguarded    ? "neither vetoes nor twin weights"
+                        : o == &twins_only ? "twin weights only"
+                        : o == &veto_only  ? "vetoes only"
+                                           : "shipped (both)";
+    SCOPED_TRACE(label);
     const SceneCropEvaluation top =
         EvaluateSceneCrops(&catalogue, scene, *o, best->second.score * (1 - 1e-9));
     const auto outcome =
@@ -155,22 +167,29 @@ TEST(RealPhotos, SacreCoeurYieldsPreciseCropsOnEveryCandidatePair) {
     int unseen = 0;
     for (const CropDiagnostics& d : outcome->diagnostics)
       unseen += d.fit_tracks.in_crop1 >= 10 && d.fit_tracks.covisible == 0;
-    if (o == &no_veto) {
-      EXPECT_GE(unseen, 1) << "the two-dome crop is no longer cut without the veto";
+    std::printf(
+        "[figures] sacre-coeur pair %lld, %s: %zu crops kept, %d of them unseen by image 2 "
+        "(the two-dome crop); %s\n",
+        static_cast<long long>(best->first), label, outcome->crops.size(), unseen,
+        outcome->detail.c_str());
+    if (o == &unguarded) {
+      EXPECT_GE(unseen, 1) << "the two-dome crop is no longer cut without the guards";
     } else {
       EXPECT_EQ(unseen, 0);
+    }
+    if (o == &veto_only || o == &options) {
       EXPECT_GE(outcome->vetoed.count("tracks not seen in image 2"), 1u);
+    }
+    if (o == &options) {
       EXPECT_GE(outcome->crops.size(), 1u);
-      std::printf("[figures] sacre-coeur pair %lld with the vetoes: %zu crops kept; %s\n",
-                  static_cast<long long>(best->first), outcome->crops.size(),
-                  outcome->detail.c_str());
     }
   }
 
   const SceneCropEvaluation all = EvaluateSceneCrops(&catalogue, scene, options, 0.05);
   EXPECT_EQ(all.source, "tracks+matching");
   // 3.03 per pair before the vetoes; the 3 % they remove are crops of something image 2 does not
-  // show and mostly-sky crops.
+  // show and mostly-sky crops (2.97); the twin weights take 3 more, the one under 0.5 among them
+  // (2.87).
   CheckEvaluation("sacre-coeur", all, 2.8);
 
   // The shipped workflow's track gate (--min-shared-tracks 30): every selected pair shares at
@@ -244,7 +263,7 @@ TEST(RealPhotos, DensifiedMatchesAgreeWithSfmTracks) {
   std::map<int64_t, ImageRecord> image_of;
   for (const ImageRecord& image : images) image_of[image.image_id] = image;
   const SceneTracks tracks = LoadSceneTracks(dataset, scene, images);
-  MatchAgreement verified, densified;
+  MatchAgreement verified, densified, unique, twinned;
   int pairs = 0;
   for (const PairRecord& p : catalogue.Pairs(scene.scene_id)) {
     if (p.score < 0.05) continue;
@@ -256,8 +275,15 @@ TEST(RealPhotos, DensifiedMatchesAgreeWithSfmTracks) {
     const std::vector<Correspondence> matches = MatchImages(grey1, grey2, {}, &stats);
     const SharedTracks shared =
         ShareTracks(tracks.observations.at(a.image_id), tracks.observations.at(b.image_id), 0);
-    std::vector<Correspondence> v, d;
-    for (const Correspondence& c : matches) (c.kind == MatchKind::kDensified ? d : v).push_back(c);
+    std::vector<Correspondence> v, d, d_unique, d_twinned;
+    for (const Correspondence& c : matches) {
+      (c.kind == MatchKind::kDensified ? d : v).push_back(c);
+      if (c.kind == MatchKind::kDensified) (c.weight < 1 ? d_twinned : d_unique).push_back(c);
+      // Lowe's ratio test leaves a verified match no twin.
+      if (c.kind == MatchKind::kVerified) {
+        EXPECT_EQ(c.weight, 1.0f);
+      }
+    }
     // A match is checked where an SfM observation lies within 3 px; right within 1 % of the side.
     const double tolerance = 0.01 * std::max(b.width, b.height);
     const MatchAgreement av = AgreeWithTracks(v, shared.fit, 3.0, tolerance);
@@ -266,12 +292,20 @@ TEST(RealPhotos, DensifiedMatchesAgreeWithSfmTracks) {
     verified.correct += av.correct;
     densified.checkable += ad.checkable;
     densified.correct += ad.correct;
+    for (auto [group, agreement] :
+         {std::pair{&d_unique, &unique}, std::pair{&d_twinned, &twinned}}) {
+      const MatchAgreement a = AgreeWithTracks(*group, shared.fit, 3.0, tolerance);
+      agreement->checkable += a.checkable;
+      agreement->correct += a.correct;
+    }
     ++pairs;
   }
   std::printf(
       "[figures] sacre-coeur, %d pairs: verified matches %d checkable, %.3f right; "
-      "densified %d checkable, %.3f right\n",
-      pairs, verified.checkable, verified.share(), densified.checkable, densified.share());
+      "densified %d checkable, %.3f right (without twins in image 2 %d, %.3f right; with twins, "
+      "weighted down, %d, %.3f right)\n",
+      pairs, verified.checkable, verified.share(), densified.checkable, densified.share(),
+      unique.checkable, unique.share(), twinned.checkable, twinned.share());
   ASSERT_GT(pairs, 10);
   EXPECT_GT(verified.checkable, 100);
   EXPECT_GT(densified.checkable, 20);
