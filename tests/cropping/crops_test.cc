@@ -159,6 +159,23 @@ TEST(FitMatchingCrop, TwoPlacementsMakeACropAmbiguous) {
   EXPECT_TRUE(FitMatchingCrop(stray, rect1, 0, 640, 480, options, &crop, &reason)) << reason;
 }
 
+// A texture SIFT matches well: `count` discs of random colour and radius on a plain background,
+// lightly blurred (the same image for the same arguments).
+cv::Mat RandomDiscs(int rows, int cols, const cv::Scalar& background, int count, int min_radius,
+                    int max_radius, uint64_t seed) {
+  cv::Mat image(rows, cols, CV_8UC3);
+  cv::RNG rng(seed);
+  image.setTo(background);
+  for (int i = 0; i < count; ++i) {
+    const cv::Point centre(rng.uniform(0, image.cols), rng.uniform(0, image.rows));
+    cv::circle(image, centre, rng.uniform(min_radius, max_radius),
+               cv::Scalar(rng.uniform(0, 255), rng.uniform(0, 255), rng.uniform(0, 255)),
+               cv::FILLED);
+  }
+  cv::GaussianBlur(image, image, cv::Size(3, 3), 0);
+  return image;
+}
+
 // Repeated patterns count less: crop 1's matches split 50/50 between the right placement and a
 // twin's, but the twin's are weighted down (as MatchImages weighs a match with twins): the fit
 // follows the unique matches, the inlier share is weighted (40 / (40 + 8) > 0.6) and the twin's
@@ -207,16 +224,7 @@ TEST(FitMatchingCrop, RepeatedPatternMatchesCountLess) {
 // and they are weighted down; the patch's verified matches (their twin was not kept, or differs at
 // the keypoint's scale, which sees past the patch) and the matches elsewhere keep weight 1.
 TEST(MatchImages, MatchesWithATwinElsewhereInImage2AreWeightedDown) {
-  cv::Mat scene(420, 560, CV_8UC3);
-  cv::RNG rng(11);
-  scene.setTo(cv::Scalar(100, 120, 140));
-  for (int i = 0; i < 700; ++i) {
-    const cv::Point centre(rng.uniform(0, scene.cols), rng.uniform(0, scene.rows));
-    cv::circle(scene, centre, rng.uniform(2, 12),
-               cv::Scalar(rng.uniform(0, 255), rng.uniform(0, 255), rng.uniform(0, 255)),
-               cv::FILLED);
-  }
-  cv::GaussianBlur(scene, scene, cv::Size(3, 3), 0);
+  const cv::Mat scene = RandomDiscs(420, 560, cv::Scalar(100, 120, 140), 700, 2, 12, 11);
   const cv::Rect patch1(120, 120, 90, 90);  // in image 1
   const cv::Point shift(-40, 30);           // image 2 = image 1 moved by this
   cv::Mat image1 = scene.clone();
@@ -415,16 +423,7 @@ TEST(CropOptions, CheckNamesTheField) {
 // A textured image and a copy turned clockwise by 90 degrees: matching finds the quarter turn, and
 // the extracted crop 2, turned back as CroCo does, shows what crop 1 shows.
 TEST(MatchImagesAndExtract, QuarterTurnIsFoundAndUndone) {
-  cv::Mat image1(360, 480, CV_8UC3);
-  cv::RNG rng(5);
-  image1.setTo(cv::Scalar(90, 110, 130));
-  for (int i = 0; i < 400; ++i) {
-    const cv::Point centre(rng.uniform(0, image1.cols), rng.uniform(0, image1.rows));
-    cv::circle(image1, centre, rng.uniform(3, 18),
-               cv::Scalar(rng.uniform(0, 255), rng.uniform(0, 255), rng.uniform(0, 255)),
-               cv::FILLED);
-  }
-  cv::GaussianBlur(image1, image1, cv::Size(3, 3), 0);
+  const cv::Mat image1 = RandomDiscs(360, 480, cv::Scalar(90, 110, 130), 400, 3, 18, 5);
   cv::Mat image2;
   cv::rotate(image1, image2, cv::ROTATE_90_CLOCKWISE);
   ImageMatchingStats stats;
