@@ -218,6 +218,56 @@ TEST(RealFixtures, MiddleburyAndEth3dGroundTruthMatchTheirImagesAndMasks) {
   }
 }
 
+// The same real pairs as flow pairs: u = -disparity, v = 0 wherever the disparity is known, the
+// same masks; a flow prediction of (-d', 0) scores exactly the stereo prediction d' (EPE = avgerr).
+TEST(RealFixtures, MiddleburyAndEth3dPairsServeAsFlowGroundTruth) {
+  for (const char* name : {"middlebury", "eth3d"}) {
+    const std::string root =
+        StereoFixtures() + (std::string(name) == "middlebury" ? "/Middlebury" : "/ETH3D");
+    const auto stereo = ListBenchmark(name, Task::kStereo, root);
+    const auto flow = ListBenchmark(name, Task::kFlow, root);
+    ASSERT_EQ(flow.size(), stereo.size());
+    for (size_t k = 0; k < flow.size(); ++k) {
+      SCOPED_TRACE(flow[k].name);
+      EXPECT_EQ(flow[k].name, stereo[k].name);
+      EXPECT_EQ(flow[k].image1, stereo[k].image1);
+      EXPECT_EQ(flow[k].image2, stereo[k].image2);
+      EXPECT_EQ(flow[k].ground_truth_format, "pfm_disparity_as_flow");
+      const cv::Size size = ReadImage(flow[k].image1).size();
+      const GroundTruth d = LoadGroundTruth(stereo[k], size);
+      const GroundTruth uv = LoadGroundTruth(flow[k], size);
+      ASSERT_EQ(uv.values.type(), CV_32FC2);
+      EXPECT_EQ(cv::countNonZero(uv.nonoccluded != d.nonoccluded), 0);
+      int64_t known = 0, mismatched = 0;
+      cv::Mat stereo_prediction(size, CV_32FC1), flow_prediction(size, CV_32FC2);
+      for (int r = 0; r < size.height; ++r) {
+        for (int c = 0; c < size.width; ++c) {
+          const float disparity = d.values.at<float>(r, c);
+          const cv::Vec2f f = uv.values.at<cv::Vec2f>(r, c);
+          if (std::isfinite(disparity)) {
+            ++known;
+            mismatched += !(f[0] == -disparity && f[1] == 0.0f);
+          } else {
+            mismatched += std::isfinite(f[0]) || std::isfinite(f[1]);
+          }
+          const float guess = 20.0f + 0.01f * static_cast<float>(c);  // any prediction
+          stereo_prediction.at<float>(r, c) = guess;
+          flow_prediction.at<cv::Vec2f>(r, c) = cv::Vec2f(-guess, 0.0f);
+        }
+      }
+      EXPECT_GT(known, 0);
+      EXPECT_EQ(mismatched, 0);
+      const nlohmann::json s = EvaluateStereo(stereo_prediction, d.values, d.nonoccluded).Json();
+      const nlohmann::json f = EvaluateFlow(flow_prediction, uv.values, uv.nonoccluded).Json();
+      for (const char* subset : {"all", "noc"}) {
+        EXPECT_EQ(f[subset]["pixels"], s[subset]["pixels"]);
+        EXPECT_NEAR(f[subset]["EPE"].get<double>(), s[subset]["avgerr"].get<double>(), 1e-4);
+        EXPECT_NEAR(f[subset]["bad@1.0"].get<double>(), s[subset]["bad@1.0"].get<double>(), 1e-9);
+      }
+    }
+  }
+}
+
 // A KITTI 2015, KITTI 2012, SceneFlow, Sintel and FlyingChairs folder in their download layouts.
 TEST(Layouts, EachBenchmarkListsItsPairsFromItsOwnLayout) {
   test::TempDir dir;
@@ -304,7 +354,12 @@ TEST(Layouts, EachBenchmarkListsItsPairsFromItsOwnLayout) {
   EXPECT_EQ(mb2014_truth.values.at<float>(0, 0), 9.0f);
   EXPECT_TRUE(mb2014_truth.nonoccluded.empty());
 
-  EXPECT_THROW(ListBenchmark("middlebury", Task::kFlow, dir.File("k15")), std::invalid_argument);
+  EXPECT_THROW(ListBenchmark("sceneflow", Task::kFlow, dir.File("sf")), std::invalid_argument);
+  EXPECT_THROW(ListBenchmark("sintel", Task::kStereo, dir.File("sintel")), std::invalid_argument);
+  const auto mb2014_flow = ListBenchmark("middlebury", Task::kFlow, dir.File("mb2014"));
+  ASSERT_EQ(mb2014_flow.size(), 1u);
+  EXPECT_EQ(LoadGroundTruth(mb2014_flow[0], grey.size()).values.at<cv::Vec2f>(0, 0),
+            cv::Vec2f(-9.0f, 0.0f));
   EXPECT_THROW(ListBenchmark("kitti", Task::kStereo, dir.File("k15")), std::invalid_argument);
   EXPECT_NE(DataErrorOf([&] {
               ListBenchmark("eth3d", Task::kStereo, dir.File("chairs"));

@@ -240,6 +240,19 @@ cv::Mat ReadTruth(const std::string& path, const std::string& format) {
     });
     return values;
   }
+  if (format == "pfm_disparity_as_flow") {
+    // A rectified pair read as two frames: the left pixel x is at x - d in the right image.
+    const cv::Mat disparity = ReadTruth(path, "pfm");
+    cv::Mat flow(disparity.size(), CV_32FC2);
+    constexpr float kUnknown = std::numeric_limits<float>::infinity();
+    for (int row = 0; row < disparity.rows; ++row) {
+      const float* d = disparity.ptr<float>(row);
+      cv::Vec2f* uv = flow.ptr<cv::Vec2f>(row);
+      for (int col = 0; col < disparity.cols; ++col)
+        uv[col] = std::isfinite(d[col]) ? cv::Vec2f(-d[col], 0.0f) : cv::Vec2f(kUnknown, kUnknown);
+    }
+    return flow;
+  }
   if (format == "flo") return ReadFlo(path);
   if (format == "kitti_disparity") return ReadKittiDisparity(path);
   if (format == "kitti_flow") return ReadKittiFlow(path);
@@ -257,8 +270,10 @@ std::vector<std::string> BenchmarkNames() {
 
 std::vector<BenchmarkPair> ListBenchmark(const std::string& benchmark, Task task,
                                          const std::string& root_text, const std::string& pass) {
-  const bool stereo_only =
-      benchmark == "middlebury" || benchmark == "eth3d" || benchmark == "sceneflow";
+  // Middlebury's and ETH3D's rectified pairs double as flow pairs (u = -disparity, v = 0).
+  const bool stereo_as_flow =
+      task == Task::kFlow && (benchmark == "middlebury" || benchmark == "eth3d");
+  const bool stereo_only = benchmark == "sceneflow";
   const bool flow_only = benchmark == "sintel" || benchmark == "flyingchairs";
   const std::vector<std::string> names = BenchmarkNames();
   if (std::find(names.begin(), names.end(), benchmark) == names.end())
@@ -310,6 +325,10 @@ std::vector<BenchmarkPair> ListBenchmark(const std::string& benchmark, Task task
   }
   if (pairs.empty()) {
     throw DataError(root_text, "", "no " + benchmark + " pair found: looked for " + looked_for);
+  }
+  if (stereo_as_flow) {
+    for (BenchmarkPair& pair : pairs)
+      if (pair.ground_truth_format == "pfm") pair.ground_truth_format = "pfm_disparity_as_flow";
   }
   std::sort(pairs.begin(), pairs.end(),
             [](const BenchmarkPair& a, const BenchmarkPair& b) { return a.name < b.name; });

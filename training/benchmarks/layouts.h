@@ -8,6 +8,8 @@
 //                disp0.pfm calib.txt); the root may be any folder above the scenes.
 //   eth3d        <root>/two_view_training/<scene>/im0.png im1.png and
 //                <root>/two_view_training_gt/<scene>/disp0GT.pfm mask0nocc.png.
+//                Middlebury and ETH3D also serve the flow task: im0 -> im1 with u = -disparity,
+//                v = 0 (ground-truth format "pfm_disparity_as_flow").
 //   kitti2012    <root>/training/colored_0/<id>_10.png colored_1/ disp_occ/ disp_noc/ (stereo);
 //                colored_0/<id>_10.png, <id>_11.png, flow_occ/, flow_noc/ (flow).
 //   kitti2015    <root>/training/image_2/<id>_10.png image_3/ disp_occ_0/ disp_noc_0/ (stereo);
@@ -34,7 +36,8 @@ struct BenchmarkPair {
   std::string image1;  // left / first frame
   std::string image2;  // right / second frame
   std::string ground_truth;         // empty when the benchmark has none for this pair (test splits)
-  std::string ground_truth_format;  // "pfm", "flo", "kitti_disparity", "kitti_flow"
+  std::string ground_truth_format;  // "pfm", "pfm_disparity_as_flow", "flo", "kitti_disparity",
+                                    // "kitti_flow"
   // Non-occluded pixels: a mask file (nonoccluded_value marks them), or for KITTI the
   // ground truth of the non-occluded pixels (nonoccluded_format then says its format). Empty
   // when the benchmark gives none (SceneFlow, FlyingChairs).
