@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 
 #include <filesystem>
+#include <map>
 #include <nlohmann/json.hpp>
 #include <string>
 
@@ -19,8 +20,8 @@ namespace fs = std::filesystem;
 // both corpora from the shipped workflow (rendered rooms and the bundled photos), both
 // pre-trainings, three arms x two fine-tuning seeds, each evaluated on the real Middlebury and
 // ETH3D pairs and on rendered validation pairs; the JSON holds every arm x seed x benchmark x
-// metric, the table and the plot exist, and a rerun resumes to the same figures. (The figures at
-// this scale mean nothing; docs/benchmarks.md has the full run.)
+// metric, the table and the plot exist, and a rerun resumes to the same figures; then the same
+// arms for flow. (The figures at this scale mean nothing; docs/benchmarks.md has the full run.)
 TEST(PretrainingAblation, SmokeScaleRunsEveryArmAndSeedAndRerunsToTheSameFigures) {
   test::TempDir dir;
   const std::string command = "/usr/bin/env python3 '" + test::SourceDir() +
@@ -86,6 +87,56 @@ TEST(PretrainingAblation, SmokeScaleRunsEveryArmAndSeedAndRerunsToTheSameFigures
       nlohmann::json::parse(ReadFileToString(dir.File("out/pretraining-ablation.json")));
   EXPECT_EQ(again["results"], doc["results"]);
   EXPECT_EQ(again["corpus"], doc["corpus"]);
+
+  // --task flow: the same corpora and pre-trained weights, fine-tuned for flow on rendered
+  // two-frame pairs and evaluated on the real pairs read as flow (u = -disparity) and on rendered
+  // flow pairs; its own files, the stereo ones untouched.
+  // (xvc-train on a finished run re-exports its state dict; its checkpoints stay as they were.)
+  const fs::path pretrain_dir =
+      fs::path(doc["weights"]["selected"]["pretrained"].get<std::string>()).parent_path();
+  auto checkpoints = [&] {
+    std::map<std::string, fs::file_time_type> written;
+    for (const auto& entry : fs::directory_iterator(pretrain_dir))
+      if (entry.path().filename().string().rfind("checkpoint-", 0) == 0)
+        written[entry.path().filename().string()] = entry.last_write_time();
+    return written;
+  };
+  const auto checkpoints_before = checkpoints();
+  ASSERT_FALSE(checkpoints_before.empty());
+  r = test::RunCommand(command + " --task flow");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_TRUE(checkpoints() == checkpoints_before) << "the pre-training is reused, not rerun";
+  const nlohmann::json flow =
+      nlohmann::json::parse(ReadFileToString(dir.File("out/pretraining-ablation-flow.json")));
+  EXPECT_EQ(flow["task"], "flow");
+  EXPECT_EQ(flow["corpus"], doc["corpus"]);
+  EXPECT_EQ(flow["weights"]["selected"]["pretrained"], doc["weights"]["selected"]["pretrained"]);
+  for (const char* arm : {"selected", "scratch", "random"}) {
+    for (const char* seed : {"1", "2"}) {
+      SCOPED_TRACE(std::string(arm) + " " + seed);
+      const std::string weights = flow["weights"][arm]["finetuned"][seed].get<std::string>();
+      EXPECT_TRUE(fs::exists(weights));
+      EXPECT_NE(weights.find("croco-flow-"), std::string::npos);
+      EXPECT_NE(weights, doc["weights"][arm]["finetuned"][seed].get<std::string>());
+      for (const char* bench : {"middlebury", "eth3d", "rendered-val"})
+        for (const char* metric : {"bad@1.0", "bad@3.0", "EPE"}) {
+          const nlohmann::json& value = flow["results"][arm][seed][bench]["all"][metric];
+          ASSERT_TRUE(value.is_number()) << bench << " " << metric;
+          EXPECT_GT(value.get<double>(), 0) << bench << " " << metric;
+        }
+    }
+  }
+  // The constant reference of a stereo pair read as flow is the stereo one (EPE = avgerr).
+  EXPECT_NEAR(
+      flow["constant_disparity_all"]["middlebury"]["benchmark_median"]["EPE"].get<double>(),
+      doc["constant_disparity_all"]["middlebury"]["benchmark_median"]["avgerr"].get<double>(),
+      1e-9);
+  EXPECT_NE(ReadFileToString(dir.File("out/pretraining-ablation-flow.md")).find("EPE"),
+            std::string::npos);
+  EXPECT_TRUE(fs::exists(dir.File("out/pretraining-ablation-flow.svg")));
+  const nlohmann::json stereo_after =
+      nlohmann::json::parse(ReadFileToString(dir.File("out/pretraining-ablation.json")));
+  EXPECT_EQ(stereo_after["results"], doc["results"]);
 }
 
 }  // namespace
