@@ -2,7 +2,11 @@
 
 #include <algorithm>
 #include <cmath>
+#include <filesystem>
+#include <opencv2/imgcodecs.hpp>
 #include <random>
+
+#include "geometry/error.h"
 
 namespace xvc {
 namespace {
@@ -71,6 +75,14 @@ void AddQuad(const Eigen::Vector3d& origin, const Eigen::Vector3d& a, const Eige
              double cell_m, uint16_t material, SyntheticScene* scene) {
   const int na = std::max(1, static_cast<int>(std::ceil(a.norm() / cell_m - 1e-9)));
   const int nb = std::max(1, static_cast<int>(std::ceil(b.norm() / cell_m - 1e-9)));
+  const uint32_t quad = static_cast<uint32_t>(scene->quads.size());
+  RoomQuad record;
+  record.origin = origin.cast<float>();
+  record.a_unit = a.normalized().cast<float>();
+  record.b_unit = b.normalized().cast<float>();
+  record.a_m = static_cast<float>(a.norm());
+  record.b_m = static_cast<float>(b.norm());
+  scene->quads.push_back(record);
   TriangleMesh& mesh = scene->mesh;
   const int base = static_cast<int>(mesh.vertices_in_world.size());
   for (int j = 0; j <= nb; ++j) {
@@ -86,6 +98,8 @@ void AddQuad(const Eigen::Vector3d& origin, const Eigen::Vector3d& a, const Eige
       mesh.faces.emplace_back(v00, v11, v01);
       scene->face_material.push_back(material);
       scene->face_material.push_back(material);
+      scene->face_quad.push_back(quad);
+      scene->face_quad.push_back(quad);
     }
   }
 }
@@ -102,6 +116,85 @@ void AddBox(const Eigen::AlignedBox3d& box, double cell_m, uint16_t material, bo
   if (with_bottom) AddQuad(lo, ex, ey, cell_m, material, scene);
 }
 
+PhotoTexture ReadPhotoTexture(const std::string& path) {
+  std::error_code error;
+  if (!std::filesystem::is_regular_file(path, error))
+    throw DataError(path, "", "photo texture not found");
+  const cv::Mat bgr = cv::imread(path, cv::IMREAD_COLOR);
+  if (bgr.empty()) throw DataError(path, "", "photo texture cannot be read as an image");
+  if (bgr.cols < 16 || bgr.rows < 16)
+    throw DataError(path, "", "photo texture is smaller than 16 x 16 pixels");
+  PhotoTexture photo;
+  photo.path = path;
+  photo.width = bgr.cols;
+  photo.height = bgr.rows;
+  photo.rgb.resize(static_cast<size_t>(bgr.cols) * bgr.rows * 3);
+  for (int row = 0; row < bgr.rows; ++row) {
+    const cv::Vec3b* in = bgr.ptr<cv::Vec3b>(row);
+    uint8_t* out = photo.rgb.data() + static_cast<size_t>(row) * bgr.cols * 3;
+    for (int col = 0; col < bgr.cols; ++col) {
+      out[3 * col] = in[col][2];
+      out[3 * col + 1] = in[col][1];
+      out[3 * col + 2] = in[col][0];
+    }
+  }
+  return photo;
+}
+
+// Bilinear RGB in [0, 1] at pixel position (x, y) (pixel centres at +0.5), clamped to the image.
+Eigen::Vector3f SamplePhoto(const PhotoTexture& photo, float x, float y) {
+  x = std::clamp(x - 0.5f, 0.0f, static_cast<float>(photo.width - 1));
+  y = std::clamp(y - 0.5f, 0.0f, static_cast<float>(photo.height - 1));
+  const int x0 = std::min(static_cast<int>(x), photo.width - 2);
+  const int y0 = std::min(static_cast<int>(y), photo.height - 2);
+  const float fx = x - x0, fy = y - y0;
+  auto at = [&](int xx, int yy) {
+    const uint8_t* p = photo.rgb.data() + (static_cast<size_t>(yy) * photo.width + xx) * 3;
+    return Eigen::Vector3f(p[0], p[1], p[2]);
+  };
+  const Eigen::Vector3f top = (1 - fx) * at(x0, y0) + fx * at(x0 + 1, y0);
+  const Eigen::Vector3f bottom = (1 - fx) * at(x0, y0 + 1) + fx * at(x0 + 1, y0 + 1);
+  return ((1 - fy) * top + fy * bottom) / 255.0f;
+}
+
+// Numbers the quads' panels, cuts the photos into the largest square tiles of which there are at
+// least as many as panels (no smaller than 16 px), and deals them to the panels in a shuffled
+// order; only when the panels outnumber even the 16-px tiles do tiles repeat.
+void DealPhotoTiles(SyntheticScene* scene, std::mt19937_64* rng) {
+  const float panel_m = scene->photo_panel_m;
+  int panels = 0;
+  for (RoomQuad& quad : scene->quads) {
+    quad.panels_a = std::max(1, static_cast<int>(std::ceil(quad.a_m / panel_m - 1e-4f)));
+    quad.panels_b = std::max(1, static_cast<int>(std::ceil(quad.b_m / panel_m - 1e-4f)));
+    quad.first_panel = panels;
+    panels += quad.panels_a * quad.panels_b;
+  }
+  auto tiles_of_side = [&](int side) {
+    int64_t count = 0;
+    for (const PhotoTexture& photo : scene->photos)
+      count += static_cast<int64_t>(photo.width / side) * (photo.height / side);
+    return count;
+  };
+  int side = 0;
+  for (const PhotoTexture& photo : scene->photos)
+    side = std::max(side, std::min(photo.width, photo.height));
+  while (side > 16 && tiles_of_side(side) < panels) --side;
+  std::vector<PhotoTile> tiles;
+  for (int p = 0; p < static_cast<int>(scene->photos.size()); ++p) {
+    const PhotoTexture& photo = scene->photos[p];
+    // Centred in the photo: the margins left over are split on both sides.
+    const int nx = photo.width / side, ny = photo.height / side;
+    const int mx = (photo.width - nx * side) / 2, my = (photo.height - ny * side) / 2;
+    for (int ty = 0; ty < ny; ++ty)
+      for (int tx = 0; tx < nx; ++tx) tiles.push_back({p, mx + tx * side, my + ty * side});
+  }
+  std::shuffle(tiles.begin(), tiles.end(), *rng);
+  scene->photo_tile_px = side;
+  scene->panel_tiles.resize(panels);
+  for (int k = 0; k < panels; ++k) scene->panel_tiles[k] = tiles[k % tiles.size()];
+  scene->distinct_tiles = static_cast<int>(std::min<size_t>(panels, tiles.size()));
+}
+
 }  // namespace
 
 std::string SyntheticRoomOptions::Check() const {
@@ -114,6 +207,8 @@ std::string SyntheticRoomOptions::Check() const {
     return "num_boxes must be in [0, 64], got " + std::to_string(num_boxes);
   if (!(texture_scale >= 0.01 && texture_scale <= 100))
     return "texture_scale must be in [0.01, 100], got " + std::to_string(texture_scale);
+  if (!(photo_panel_m >= 0.05 && photo_panel_m <= 10))
+    return "photo_panel_m must be in [0.05, 10], got " + std::to_string(photo_panel_m);
   if (!(wall_thickness_m > 0.01))
     return "wall_thickness_m must exceed 0.01, got " + std::to_string(wall_thickness_m);
   return "";
@@ -121,7 +216,18 @@ std::string SyntheticRoomOptions::Check() const {
 
 Eigen::Vector3f SyntheticScene::Albedo(uint32_t face_id,
                                        const Eigen::Vector3f& point_in_world) const {
-  return MaterialAlbedo(materials[face_material[face_id]], point_in_world);
+  if (photos.empty()) return MaterialAlbedo(materials[face_material[face_id]], point_in_world);
+  // The panel of the face's quad holding the point, and the photo tile it shows.
+  const RoomQuad& quad = quads[face_quad[face_id]];
+  const Eigen::Vector3f offset = point_in_world - quad.origin;
+  const float s = offset.dot(quad.a_unit) / photo_panel_m,
+              t = offset.dot(quad.b_unit) / photo_panel_m;
+  const int i = std::clamp(static_cast<int>(std::floor(s)), 0, quad.panels_a - 1);
+  const int j = std::clamp(static_cast<int>(std::floor(t)), 0, quad.panels_b - 1);
+  const PhotoTile& tile = panel_tiles[quad.first_panel + j * quad.panels_a + i];
+  const float side = static_cast<float>(photo_tile_px);
+  // t runs up the panel (walls: b is +z), image rows down.
+  return SamplePhoto(photos[tile.photo], tile.x + (s - i) * side, tile.y + (1.0f - (t - j)) * side);
 }
 
 SurfaceShader SyntheticScene::Shader() const {
@@ -138,6 +244,9 @@ SyntheticScene MakeSyntheticRoom(const SyntheticRoomOptions& options) {
     return Eigen::Vector3f(0.15 + 0.8 * uniform(rng), 0.15 + 0.8 * uniform(rng),
                            0.15 + 0.8 * uniform(rng));
   };
+  for (const std::string& path : options.photo_textures)
+    scene.photos.push_back(ReadPhotoTexture(path));
+  scene.photo_panel_m = static_cast<float>(options.photo_panel_m);
   auto add_material = [&](float checker, float stripe, float noise_m) {
     ProceduralMaterial m;
     m.color_a = random_color();
@@ -201,6 +310,8 @@ SyntheticScene MakeSyntheticRoom(const SyntheticRoomOptions& options) {
       break;
     }
   }
+
+  if (!scene.photos.empty()) DealPhotoTiles(&scene, &rng);
 
   // Vertex colours = albedo at the vertex (the first face using it decides the material).
   TriangleMesh& mesh = scene.mesh;

@@ -2,7 +2,8 @@
 // A procedural room with ground truth: a box-shaped room (world Z up, metres, floor at z = 0) with
 // furniture-like boxes along the walls, optionally split in two by a full wall, every face
 // tessellated into square cells of `cell_m` and given a procedural solid texture (checkers, stripes
-// and multi-octave value noise with per-material colours), plus a smooth camera path through it.
+// and multi-octave value noise with per-material colours) or real photographs as panels, plus a
+// smooth camera path through it.
 // This is the test backbone: render it, and the true overlap of any two frames is known.
 
 #include <Eigen/Core>
@@ -28,9 +29,40 @@ struct SyntheticRoomOptions {
   // Scales the procedural textures' checker, stripe and noise wavelengths: below 1 gives finer
   // detail (more keypoints for image matching and SfM), at the cost of aliasing at low resolution.
   double texture_scale = 1.0;
+  // Real photographs instead of the procedural textures: every face is tiled with square panels of
+  // photo_panel_m, each showing its own square tile of these images. The photos are cut into the
+  // largest tiles of which there are as many as panels, and the tiles are dealt to the panels in an
+  // order drawn from the room's seed, so no content appears twice in a room (a repeat would be a
+  // true duplicate, not a wrong match) unless the panels outnumber the photos' 16-px tiles. Frames
+  // get real photos' texture statistics with an exact mesh; the texel density is
+  // `photo_tile_px / photo_panel_m` per metre (SyntheticScene), set by the photos' total area.
+  std::vector<std::string> photo_textures;
+  double photo_panel_m = 0.6;
   uint64_t seed = 1;
 
   std::string Check() const;
+};
+
+// An 8-bit RGB image held for texturing.
+struct PhotoTexture {
+  std::string path;
+  int width = 0, height = 0;
+  std::vector<uint8_t> rgb;  // row-major, 3 bytes per pixel
+};
+
+// One planar rectangle of the room (origin + s a + t b, s in [0, a_m], t in [0, b_m]), the frame
+// its photo panels are laid out in: panels_a x panels_b panels, numbered from first_panel.
+struct RoomQuad {
+  Eigen::Vector3f origin, a_unit, b_unit;
+  float a_m = 0, b_m = 0;
+  int panels_a = 0, panels_b = 0;
+  int first_panel = 0;
+};
+
+// A square tile of a photo: its upper-left corner in the photo's pixels.
+struct PhotoTile {
+  int photo = 0;
+  int x = 0, y = 0;
 };
 
 struct ProceduralMaterial {
@@ -49,12 +81,22 @@ struct SyntheticScene {
   Eigen::AlignedBox3d room;                // interior of the room
   std::vector<Eigen::AlignedBox3d> boxes;  // furniture and the dividing wall
   Eigen::Vector3f light_in_world;
+  // Photo panels (photos empty: procedural materials): the quad of each face, the photos, the
+  // tile of each panel (panel k shows panel_tiles[k]), the tile side and the panel side.
+  std::vector<uint32_t> face_quad;
+  std::vector<RoomQuad> quads;
+  std::vector<PhotoTexture> photos;
+  std::vector<PhotoTile> panel_tiles;
+  int photo_tile_px = 0;
+  int distinct_tiles = 0;  // tiles in use: the panel count unless tiles repeat
+  float photo_panel_m = 0.6f;
 
   Eigen::Vector3f Albedo(uint32_t face_id, const Eigen::Vector3f& point_in_world) const;
   // A shader over this scene's procedural materials (the scene must outlive it).
   SurfaceShader Shader() const;
 };
 
+// Throws DataError naming the file when a photo texture cannot be read.
 SyntheticScene MakeSyntheticRoom(const SyntheticRoomOptions& options);
 
 struct CameraPathOptions {

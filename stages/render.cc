@@ -35,6 +35,12 @@ int main(int argc, char** argv) {
   app.add_option("--cell-m", options.cell_m, "Room tessellation cell (metres)");
   app.add_option("--texture-scale", options.texture_scale,
                  "Procedural texture wavelengths x this (below 1: finer detail)");
+  app.add_option(
+      "--photo-textures", options.photo_textures,
+      "Tile the rooms with distinct tiles of these photos (files or folders of .jpg/.png; "
+      "panels of --photo-panel-m) instead of the procedural textures");
+  app.add_option("--photo-panel-m", options.photo_panel_m,
+                 "Side of the photo panels in metres (default 0.6)");
   app.add_option("--boxes", options.boxes, "Furniture boxes per room");
   app.add_flag("--dividing-wall", options.dividing_wall, "Split each room by a full wall");
   app.add_option("--seed", options.seed, "Random seed (mixed with each video id)");

@@ -2,6 +2,8 @@
 
 #include <spdlog/spdlog.h>
 
+#include <algorithm>
+#include <cctype>
 #include <chrono>
 #include <cmath>
 #include <filesystem>
@@ -11,6 +13,7 @@
 
 #include "geometry/arkitscenes.h"
 #include "geometry/embree_scene.h"
+#include "geometry/error.h"
 #include "geometry/file_util.h"
 #include "geometry/render.h"
 #include "stages/catalogue/json_text.h"
@@ -86,6 +89,32 @@ void RenderPair(const EmbreeScene& scene, const SurfaceShader& shader, const Pin
 
 }  // namespace
 
+std::vector<std::string> ExpandPhotoTextures(const std::vector<std::string>& entries) {
+  std::vector<std::string> files;
+  for (const std::string& entry : entries) {
+    std::error_code error;
+    if (fs::is_directory(entry, error)) {
+      std::vector<std::string> found;
+      for (const auto& item : fs::directory_iterator(entry, error)) {
+        std::string extension = item.path().extension().string();
+        std::transform(extension.begin(), extension.end(), extension.begin(),
+                       [](unsigned char c) { return std::tolower(c); });
+        if (item.is_regular_file(error) &&
+            (extension == ".jpg" || extension == ".jpeg" || extension == ".png"))
+          found.push_back(item.path().string());
+      }
+      if (found.empty()) throw DataError(entry, "", "folder holds no .jpg, .jpeg or .png image");
+      std::sort(found.begin(), found.end());
+      files.insert(files.end(), found.begin(), found.end());
+    } else if (fs::is_regular_file(entry, error)) {
+      files.push_back(entry);
+    } else {
+      throw DataError(entry, "", "no such file or folder");
+    }
+  }
+  return files;
+}
+
 std::string RenderStageOptions::Check() const {
   if (layout != "arkitscenes" && layout != "stereo" && layout != "flow")
     return "--layout must be arkitscenes, stereo or flow, not '" + layout + "'";
@@ -101,6 +130,13 @@ std::string RenderStageOptions::Check() const {
   if (width < 16 || height < 16) return "--width and --height must be >= 16";
   if (!(focal_share > 0.1 && focal_share < 10)) return "--focal-share must be in (0.1, 10)";
   if (threads < 0) return "--threads must be >= 0";
+  if (!photo_textures.empty() && !mesh.empty())
+    return "--photo-textures texture the procedural rooms; a --mesh brings its own colours";
+  try {
+    ExpandPhotoTextures(photo_textures);
+  } catch (const DataError& error) {
+    return std::string("--photo-textures: ") + error.what();
+  }
   return RoomOptionsFor(*this, scenes.front()).Check();
 }
 
@@ -120,6 +156,10 @@ nlohmann::json RenderStageOptions::ToJson() const {
                          {"dividing_wall", dividing_wall},
                          {"seed", seed}};
   // Added only off the default, so that the markers of earlier ARKitScenes renders stay valid.
+  if (!photo_textures.empty()) {
+    json["photo_textures"] = photo_textures;
+    json["photo_panel_m"] = photo_panel_m;
+  }
   if (layout != "arkitscenes") {
     json["layout"] = layout;
     json[layout == "stereo" ? "baseline_m" : "flow_step_s"] =
@@ -138,6 +178,8 @@ SyntheticRoomOptions RoomOptionsFor(const RenderStageOptions& options,
   room.num_boxes = options.boxes;
   room.cell_m = options.cell_m;
   room.texture_scale = options.texture_scale;
+  room.photo_textures = ExpandPhotoTextures(options.photo_textures);
+  room.photo_panel_m = options.photo_panel_m;
   room.dividing_wall = options.dividing_wall;
   room.seed = h;
   return room;
@@ -182,6 +224,16 @@ StageSummary RunRender(const RenderStageOptions& options) {
       std::unique_ptr<TriangleMesh> loaded;
       if (options.mesh.empty()) {
         room = MakeSyntheticRoom(RoomOptionsFor(options, video_id));
+        if (!room.photos.empty()) {
+          SPDLOG_INFO(
+              "{}: {} photo panels of {} m from {} photos, tiles of {} px ({:.0f} texels per "
+              "metre), {} distinct{}",
+              video_id, room.panel_tiles.size(), room.photo_panel_m, room.photos.size(),
+              room.photo_tile_px, room.photo_tile_px / room.photo_panel_m, room.distinct_tiles,
+              room.distinct_tiles < static_cast<int>(room.panel_tiles.size())
+                  ? " (tiles repeat: more photos would avoid it)"
+                  : "");
+        }
       } else {
         room.mesh = ReadPly(options.mesh);
         Eigen::AlignedBox3d box;

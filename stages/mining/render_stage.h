@@ -32,6 +32,11 @@ struct RenderStageOptions {
   bool lowres = true;             // also write lowres_wide (256x192) and lowres_depth
   double cell_m = 0.1;            // room tessellation
   double texture_scale = 1.0;     // procedural texture wavelengths x this (finer below 1)
+  // Real photos tiled on the rooms' faces instead of the procedural textures
+  // (SyntheticRoomOptions): image files, or folders (their .jpg, .jpeg and .png files, sorted by
+  // name).
+  std::vector<std::string> photo_textures;
+  double photo_panel_m = 0.6;
   int boxes = 6;
   bool dividing_wall = false;
   uint64_t seed = 1;
@@ -43,6 +48,9 @@ struct RenderStageOptions {
   nlohmann::json ToJson() const;
 };
 
+// The image files of --photo-textures, folders expanded; throws DataError naming a missing entry
+// or a folder without images.
+std::vector<std::string> ExpandPhotoTextures(const std::vector<std::string>& entries);
 // The room of one video id (its seed mixes the id and options.seed) and its camera path.
 SyntheticRoomOptions RoomOptionsFor(const RenderStageOptions& options, const std::string& video_id);
 CameraPathOptions PathOptionsFor(const RenderStageOptions& options, const std::string& video_id);

@@ -3,11 +3,17 @@
 #include <gtest/gtest.h>
 
 #include <limits>
+#include <map>
+#include <opencv2/imgcodecs.hpp>
 #include <random>
+#include <set>
+#include <tuple>
 
+#include "geometry/error.h"
 #include "geometry/render.h"
 #include "geometry/synthetic_room.h"
 #include "pairing/overlap.h"
+#include "tests/test_util.h"
 
 namespace xvc {
 namespace {
@@ -20,6 +26,79 @@ PinholeCamera SmallCamera() {
   camera.cx = 80;
   camera.cy = 60;
   return camera;
+}
+
+// Photo panels, with ground truth: two coded 256 x 256 "photos" (red = column, green = row, blue =
+// which photo) on the room's faces. Within a panel the albedo decodes to the panel's tile: the
+// column grows along the quad's first axis and the row falls along its second, at tile side /
+// panel side pixels per metre both ways; no two panels show the same tile (the photos hold more
+// tiles than the room has panels), and both photos are used. A missing photo is a DataError
+// naming it.
+TEST(SyntheticRoom, PhotoPanelsShowDistinctTilesOfThePhotos) {
+  test::TempDir dir;
+  std::vector<std::string> photos;
+  for (int id = 0; id < 2; ++id) {
+    cv::Mat coded(256, 256, CV_8UC3);
+    for (int row = 0; row < 256; ++row)
+      for (int col = 0; col < 256; ++col)
+        coded.at<cv::Vec3b>(row, col) = cv::Vec3b(static_cast<uchar>(200 * id), row, col);  // BGR
+    photos.push_back(dir.File("photo" + std::to_string(id) + ".png"));
+    ASSERT_TRUE(cv::imwrite(photos.back(), coded));
+  }
+  SyntheticRoomOptions options;
+  options.photo_textures = photos;
+  const float panel_m = 0.7f;
+  options.photo_panel_m = panel_m;
+  const SyntheticScene scene = MakeSyntheticRoom(options);
+  ASSERT_EQ(scene.photos.size(), 2u);
+  ASSERT_EQ(scene.face_quad.size(), scene.mesh.faces.size());
+  const int panels = static_cast<int>(scene.panel_tiles.size());
+  const int side = scene.photo_tile_px;
+  EXPECT_GE(2 * (256 / side) * (256 / side), panels) << "enough tiles for every panel";
+  EXPECT_LT(2 * (256 / (side + 1)) * (256 / (side + 1)), panels) << "and the largest such tiles";
+  EXPECT_EQ(scene.distinct_tiles, panels);
+  std::set<std::tuple<int, int, int>> dealt;
+  for (const PhotoTile& tile : scene.panel_tiles) dealt.insert({tile.photo, tile.x, tile.y});
+  EXPECT_EQ(static_cast<int>(dealt.size()), panels) << "no tile on two panels";
+
+  // The floor (the first quad: origin (0, 0, 0), axes +x and +y), decoded panel by panel.
+  const RoomQuad& floor = scene.quads[scene.face_quad[0]];
+  ASSERT_TRUE(floor.a_unit.isApprox(Eigen::Vector3f::UnitX()));
+  auto decode = [&](float s_m, float t_m) {
+    const Eigen::Vector3f albedo =
+        scene.Albedo(0, floor.origin + s_m * floor.a_unit + t_m * floor.b_unit) * 255.0f;
+    return Eigen::Vector3f(albedo.x(), albedo.y(), albedo.z() > 100 ? 1.0f : 0.0f);
+  };
+  std::set<int> used;
+  const double pixels_per_m = side / panel_m;
+  for (int i = 0; i < floor.panels_a - 1; ++i) {
+    for (int j = 0; j < floor.panels_b - 1; ++j) {
+      SCOPED_TRACE(std::to_string(i) + " " + std::to_string(j));
+      const PhotoTile& tile = scene.panel_tiles[floor.first_panel + j * floor.panels_a + i];
+      const float s0 = panel_m * i + 0.1f, t0 = panel_m * j + 0.1f, step = 0.4f;
+      const Eigen::Vector3f a = decode(s0, t0), b = decode(s0 + step, t0),
+                            c = decode(s0, t0 + step);
+      EXPECT_EQ(a.z(), tile.photo);
+      EXPECT_EQ(b.z(), tile.photo);
+      used.insert(static_cast<int>(a.z()));
+      // Column tile.x + 0.1 m * density (pixel centres at +0.5), row counted from the tile's top.
+      EXPECT_NEAR(a.x(), tile.x + 0.1 * pixels_per_m - 0.5, 1.0);
+      EXPECT_NEAR(a.y(), tile.y + (1 - 0.1 / panel_m) * side - 0.5, 1.0);
+      EXPECT_NEAR(b.x() - a.x(), step * pixels_per_m, 1.0);
+      EXPECT_NEAR(a.y() - c.y(), step * pixels_per_m, 1.0);
+      EXPECT_NEAR(b.y(), a.y(), 1.0) << "moving along a keeps the row";
+      EXPECT_NEAR(c.x(), a.x(), 1.0) << "moving along b keeps the column";
+    }
+  }
+  EXPECT_EQ(used.size(), 2u);
+
+  options.photo_textures.push_back(dir.File("missing.jpg"));
+  try {
+    MakeSyntheticRoom(options);
+    ADD_FAILURE() << "no error for a missing photo";
+  } catch (const DataError& error) {
+    EXPECT_NE(std::string(error.what()).find("missing.jpg"), std::string::npos) << error.what();
+  }
 }
 
 // A vertex behind an occluding quad is hidden; the same vertex with the occluder gone is visible.

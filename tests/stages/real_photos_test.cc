@@ -251,6 +251,46 @@ TEST(RealPhotos, SacreCoeurYieldsPreciseCropsOnEveryCandidatePair) {
 }
 
 // Densified matches must be about as right as the verified ones, judged on the SfM tracks.
+// Large frames of real photo texture with exact ground truth (bench/photo-rooms.yaml as shipped):
+// two rooms tiled with distinct tiles of the 17 bundled real photos, rendered at 1920x1440, their
+// selected pairs cut from SIFT matches alone and scored on the mesh. The figures asked of web
+// photos at MegaDepth's sizes: at least 8 crop pairs per selected pair, median true share >= 0.9,
+// at most 2 % below 0.5. (2026-12-24: 13.1 per pair, median 0.944, 1.2 % below 0.5.)
+TEST(RealPhotos, PhotoTexturedRoomsAtLargeSize) {
+  test::TempDir dir;
+  const test::CommandResult run = test::RunCommand(
+      "XVC_WORK='" + dir.path().string() + "' XVC_SOURCE_DIR='" + test::SourceDir() + "' '" +
+      test::BinDir() + "/xvc-run' '" + test::SourceDir() + "/bench/photo-rooms.yaml' 2>&1");
+  ASSERT_EQ(run.exit_code, 0) << run.output;
+  Catalogue catalogue(dir.path().string() + "/photo-rooms/catalogue.sqlite");
+  const std::vector<SceneRecord> scenes = catalogue.Scenes("photo-rooms");
+  ASSERT_EQ(scenes.size(), 2u);
+  int selected = 0, crops = 0;
+  std::vector<double> shares;
+  for (const SceneRecord& scene : scenes) {
+    std::set<int64_t> selected_ids;
+    for (const PairRecord& p : catalogue.Pairs(scene.scene_id))
+      if (p.selected) selected_ids.insert(p.pair_id);
+    selected += static_cast<int>(selected_ids.size());
+    for (const CropRecord& c : catalogue.Crops(scene.scene_id)) {
+      ASSERT_TRUE(selected_ids.count(c.pair_id));
+      ASSERT_TRUE(c.true_share.has_value()) << "the rooms have a mesh: every crop has its truth";
+      EXPECT_GE(c.rect1.width(), 256);
+      ++crops;
+      shares.push_back(*c.true_share);
+    }
+  }
+  ASSERT_GT(selected, 10);
+  const double per_pair = static_cast<double>(crops) / selected;
+  std::printf(
+      "[figures] photo-textured rooms 1920x1440, matching: %d selected pairs, %d crop pairs (%.2f "
+      "per selected pair), true share median %.3f, below 0.5 %.2f %%\n",
+      selected, crops, per_pair, Median(shares), 100 * ShareBelow(shares, 0.5));
+  EXPECT_GE(per_pair, 8.0);
+  EXPECT_GE(Median(shares), 0.9);
+  EXPECT_LE(ShareBelow(shares, 0.5), 0.02);
+}
+
 TEST(RealPhotos, DensifiedMatchesAgreeWithSfmTracks) {
   test::TempDir dir;
   const test::CommandResult run =
