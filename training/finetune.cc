@@ -146,7 +146,7 @@ FinetuneDataset ParseFinetuneDataset(const std::string& text) {
 AugmentOptions AugmentOptions::ForTask(Task task) {
   AugmentOptions options;
   if (task == Task::kFlow) {
-    options.vertical_flip_prob = 0;
+    options.horizontal_flip_prob = 0.5;
     options.right_jitter_prob = 0;
     options.max_log2_scale = 0.5;
   }
@@ -183,10 +183,27 @@ FinetuneSample AugmentAndCrop(const cv::Mat& image1, const cv::Mat& image2, cons
     sample.truth = ResizeTruth(sample.truth, size, static_cast<double>(size.width) / width,
                                static_cast<double>(size.height) / height);
   }
-  if (task == Task::kStereo && options.enabled && Chance(&rng, options.vertical_flip_prob)) {
-    cv::flip(sample.image1, sample.image1, 0);
-    cv::flip(sample.image2, sample.image2, 0);
-    cv::flip(sample.truth, sample.truth, 0);
+  // Flips write new buffers: the sample may still share the caller's (const) images.
+  auto flip_sample = [&sample](int axis) {
+    cv::Mat image1_flipped, image2_flipped, truth_flipped;
+    cv::flip(sample.image1, image1_flipped, axis);
+    cv::flip(sample.image2, image2_flipped, axis);
+    cv::flip(sample.truth, truth_flipped, axis);
+    sample = {image1_flipped, image2_flipped, truth_flipped};
+  };
+  if (task == Task::kStereo && options.enabled && Chance(&rng, options.vertical_flip_prob))
+    flip_sample(0);
+  if (task == Task::kFlow && options.enabled) {
+    // A flipped pair is a pair of the flipped scene: the flow flips with it and its component
+    // along the flip changes sign (unknown stays non-finite).
+    if (Chance(&rng, options.horizontal_flip_prob)) {
+      flip_sample(1);
+      sample.truth.forEach<cv::Vec2f>([](cv::Vec2f& uv, const int*) { uv[0] = -uv[0]; });
+    }
+    if (Chance(&rng, options.vertical_flip_prob)) {
+      flip_sample(0);
+      sample.truth.forEach<cv::Vec2f>([](cv::Vec2f& uv, const int*) { uv[1] = -uv[1]; });
+    }
   }
   if (task == Task::kStereo && options.enabled && Chance(&rng, options.right_jitter_prob)) {
     // An imperfect rectification: image 2 turned by up to 0.1 degree and moved by up to 2 px in y.

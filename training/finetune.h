@@ -37,9 +37,14 @@ FinetuneDataset ParseFinetuneDataset(const std::string& text);
 // (ForTask).
 struct AugmentOptions {
   bool enabled = true;
-  double colour_prob = 1.0;         // colour jitter (brightness, contrast, saturation 0.4, hue 0.1)
-  double asymmetric_prob = 0.2;     // ... drawn separately for each image
-  double vertical_flip_prob = 0.1;  // stereo only (both images and the disparity)
+  double colour_prob = 1.0;      // colour jitter (brightness, contrast, saturation 0.4, hue 0.1)
+  double asymmetric_prob = 0.2;  // ... drawn separately for each image
+  // Up-down flip of both images and the truth (flow: v negated); naver/croco's stereo augmentor and
+  // its flow one (unimatch's, RAFT's) both flip 10 %.
+  double vertical_flip_prob = 0.1;
+  // Flow only: left-right flip of both images and the flow (u negated), as unimatch's and RAFT's
+  // flow augmentation (naver/croco's follows it); stereo cannot (left and right would swap).
+  double horizontal_flip_prob = 0.0;  // flow: 0.5
   double scale_prob = 0.8;
   double min_log2_scale = -0.2, max_log2_scale = 0.4;  // flow: 0.5
   double stretch_prob = 0.8;

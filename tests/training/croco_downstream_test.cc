@@ -1,8 +1,8 @@
 // CroCo-Stereo / CroCo-Flow: the DPT head's hooks and names, the losses and tile weights against
 // their formulas, tiling against naver/croco's window rule, state dicts both ways with Python, the
 // xvc-evaluate program on the real Middlebury and ETH3D pairs (its metrics recomputed by numpy from
-// the predictions it wrote), and, when CROCO_SRC names a naver/croco checkout, parity with naver's
-// own model, loss and tiled prediction.
+// the predictions it wrote), the flow augmentation's flips against a known warp, and, when
+// CROCO_SRC names a naver/croco checkout, parity with naver's own model, loss and tiled prediction.
 
 #include "training/croco_downstream.h"
 
@@ -17,6 +17,7 @@
 #include "tests/stages/pipeline_util.h"
 #include "tests/test_util.h"
 #include "training/downstream_inference.h"
+#include "training/finetune.h"
 
 namespace xvc::croco {
 namespace {
@@ -33,6 +34,53 @@ DownstreamConfig SmallConfig(Task task) {
   config.tile_width = 128;
   config.backbone.img_size = 128;
   return config;
+}
+
+// The flow augmentation's flips (unimatch's and RAFT's: left-right 50 %, up-down 10 %), with ground
+// truth: image 2 is image 1 moved by (5, 2) px, so after any flip image 2 at p + flow(p) must still
+// be image 1 at p, with the flow's component along the flip negated. The caller's images and flow
+// are left as they were. Stereo never flips left-right.
+TEST(Augment, FlowFlipsKeepImage2AtPixelPlusFlowEqualToImage1) {
+  cv::Mat image1(64, 96, CV_8UC3), image2(64, 96, CV_8UC3, cv::Scalar::all(0));
+  cv::RNG rng(7);
+  rng.fill(image1, cv::RNG::UNIFORM, 0, 256);
+  const int du = 5, dv = 2;
+  cv::Mat flow(64, 96, CV_32FC2, cv::Scalar::all(std::numeric_limits<float>::infinity()));
+  for (int y = 0; y + dv < 64; ++y)
+    for (int x = 0; x + du < 96; ++x) {
+      image2.at<cv::Vec3b>(y + dv, x + du) = image1.at<cv::Vec3b>(y, x);
+      flow.at<cv::Vec2f>(y, x) = cv::Vec2f(du, dv);
+    }
+  const cv::Mat image1_before = image1.clone(), flow_before = flow.clone();
+  EXPECT_EQ(AugmentOptions::ForTask(Task::kFlow).horizontal_flip_prob, 0.5);
+  EXPECT_EQ(AugmentOptions::ForTask(Task::kFlow).vertical_flip_prob, 0.1);
+  EXPECT_EQ(AugmentOptions::ForTask(Task::kStereo).horizontal_flip_prob, 0.0);
+  for (const auto& [h, v] : {std::pair{1.0, 0.0}, {0.0, 1.0}, {1.0, 1.0}, {0.0, 0.0}}) {
+    SCOPED_TRACE(std::to_string(h) + " " + std::to_string(v));
+    AugmentOptions options = AugmentOptions::ForTask(Task::kFlow);
+    options.colour_prob = options.scale_prob = options.stretch_prob = 0;
+    options.horizontal_flip_prob = h;
+    options.vertical_flip_prob = v;
+    const FinetuneSample sample =
+        AugmentAndCrop(image1, image2, flow, Task::kFlow, 48, 80, options, 3);
+    ASSERT_EQ(sample.truth.size(), cv::Size(80, 48));
+    const cv::Vec2f expected(h > 0 ? -du : du, v > 0 ? -dv : dv);
+    int checked = 0, wrong = 0;
+    for (int y = 0; y < 48; ++y)
+      for (int x = 0; x < 80; ++x) {
+        const cv::Vec2f f = sample.truth.at<cv::Vec2f>(y, x);
+        if (!std::isfinite(f[0])) continue;
+        wrong += f != expected;
+        const int x2 = x + static_cast<int>(f[0]), y2 = y + static_cast<int>(f[1]);
+        if (x2 < 0 || y2 < 0 || x2 >= 80 || y2 >= 48) continue;
+        ++checked;
+        wrong += sample.image2.at<cv::Vec3b>(y2, x2) != sample.image1.at<cv::Vec3b>(y, x);
+      }
+    EXPECT_GT(checked, 2000);
+    EXPECT_EQ(wrong, 0);
+  }
+  EXPECT_EQ(cv::norm(image1, image1_before, cv::NORM_INF), 0);
+  EXPECT_EQ(cv::countNonZero(flow.reshape(1) != flow_before.reshape(1)), 0);
 }
 
 TEST(DownstreamConfig, HooksAreNaverCrocosForEveryPreset) {
