@@ -125,7 +125,6 @@ PhotoTexture ReadPhotoTexture(const std::string& path) {
   if (bgr.cols < 16 || bgr.rows < 16)
     throw DataError(path, "", "photo texture is smaller than 16 x 16 pixels");
   PhotoTexture photo;
-  photo.path = path;
   photo.width = bgr.cols;
   photo.height = bgr.rows;
   photo.rgb.resize(static_cast<size_t>(bgr.cols) * bgr.rows * 3);

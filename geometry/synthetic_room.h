@@ -45,7 +45,6 @@ struct SyntheticRoomOptions {
 
 // An 8-bit RGB image held for texturing.
 struct PhotoTexture {
-  std::string path;
   int width = 0, height = 0;
   std::vector<uint8_t> rgb;  // row-major, 3 bytes per pixel
 };
