@@ -255,7 +255,7 @@ TEST(RealPhotos, SacreCoeurYieldsPreciseCropsOnEveryCandidatePair) {
 // two rooms tiled with distinct tiles of the 17 bundled real photos, rendered at 1920x1440, their
 // selected pairs cut from SIFT matches alone and scored on the mesh. The figures asked of web
 // photos at MegaDepth's sizes: at least 8 crop pairs per selected pair, median true share >= 0.9,
-// at most 2 % below 0.5. (2026-12-24: 13.1 per pair, median 0.944, 1.2 % below 0.5.)
+// at most 2 % below 0.5. (2026-12-24: 13.3 per pair, median 0.945, 0.9 % below 0.5.)
 TEST(RealPhotos, PhotoTexturedRoomsAtLargeSize) {
   test::TempDir dir;
   const test::CommandResult run = test::RunCommand(
