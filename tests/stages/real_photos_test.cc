@@ -5,16 +5,21 @@
 // kapture) go through the workflows as a user runs them; then every candidate pair scoring at
 // least 0.05, selected or not, is cut in-process (EvaluateSceneCrops) and its crops scored on the
 // held-out tracks: precision = share of crop 1's co-visible observations whose image-2 observation
-// lies in crop 2. The figures print, so a regression shows its size.
+// lies in crop 2. The figures print, so a regression shows its size. The bundled Middlebury and
+// ETH3D stereo pairs, real photos with a dense ground truth, judge the crop correspondence pixel by
+// pixel.
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
 #include <set>
 
+#include "cropping/content.h"
 #include "cropping/correspondence.h"
 #include "cropping/extract.h"
 #include "cropping/tracks.h"
@@ -23,6 +28,8 @@
 #include "stages/mining/scene_tracks.h"
 #include "tests/stages/pipeline_util.h"
 #include "tests/test_util.h"
+#include "training/benchmarks/formats.h"
+#include "training/benchmarks/layouts.h"
 
 namespace xvc {
 namespace {
@@ -38,6 +45,10 @@ double Median(std::vector<double> v) {
   if (v.empty()) return 0;
   std::sort(v.begin(), v.end());
   return v[v.size() / 2];
+}
+
+double Min(const std::vector<double>& v) {
+  return v.empty() ? 0 : *std::min_element(v.begin(), v.end());
 }
 
 double ShareBelow(const std::vector<double>& v, double limit) {
@@ -289,6 +300,109 @@ TEST(RealPhotos, PhotoTexturedRoomsAtLargeSize) {
   EXPECT_GE(per_pair, 8.0);
   EXPECT_GE(Median(shares), 0.9);
   EXPECT_LE(ShareBelow(shares, 0.5), 0.02);
+}
+
+// The true share of a crop pair on a rectified stereo pair with dense ground truth: of crop 1's
+// pixels with a known disparity (every 2nd in each direction), the share whose match (x - d, y)
+// is non-occluded and lies inside crop 2 (as TrueCropShare counts occluded pixels unmatched).
+double StereoTrueCropShare(const benchmarks::GroundTruth& truth, const CropRect& rect1,
+                           const CropRect& rect2) {
+  int known = 0, inside = 0;
+  for (int y = rect1.top; y < rect1.bottom; y += 2) {
+    for (int x = rect1.left; x < rect1.right; x += 2) {
+      const float d = truth.values.at<float>(y, x);
+      if (!std::isfinite(d)) continue;
+      ++known;
+      const Eigen::Vector2f pixel2(x + 0.5f - d, y + 0.5f);
+      inside += truth.nonoccluded.at<uchar>(y, x) && rect2.Contains(pixel2);
+    }
+  }
+  return known ? static_cast<double>(inside) / known : -1;
+}
+
+// The best share any crop 2 of the same size could reach (shifted over image 2 in whole pixels):
+// parallax inside crop 1 bounds what one square can hold, so this is the share to compare with.
+double BestStereoCropShare(const benchmarks::GroundTruth& truth, const CropRect& rect1,
+                           const CropRect& rect2, int width2, int height2) {
+  double best = 0;
+  for (int dy = -8; dy <= 8; dy += 2) {
+    for (int left = 0; left + rect2.width() <= width2; ++left) {
+      CropRect moved{left, rect1.top + dy, left + rect2.width(), rect1.top + dy + rect2.height()};
+      if (!moved.InsideImage(width2, height2)) continue;
+      best = std::max(best, StereoTrueCropShare(truth, rect1, moved));
+    }
+  }
+  return best;
+}
+
+// Real photographs with a dense truth: the seven bundled Middlebury v3 (quarter size) and ETH3D
+// (low resolution) rectified pairs, cut as the crops stage cuts a web-photo pair (SIFT matching,
+// densification, twin weights, the crop fit with its ambiguity test and the content veto, every
+// option at its default) and every crop pair scored on the benchmark's disparity. The pairs are
+// near-parallel views (the score would not select them); what they test is the crop
+// correspondence on real image content. Parallax inside crop 1 bounds the share one square crop 2
+// can hold, so each share is also compared with the best placement of a crop 2 of its size.
+// (2026-12-24: 7 pairs, 38 crop pairs, median share 0.941, none below 0.5; of the best placement's
+// median 0.998, min 0.948.)
+TEST(RealPhotos, MatchedCropsAgreeWithStereoGroundTruth) {
+  std::vector<benchmarks::BenchmarkPair> pairs = benchmarks::ListBenchmark(
+      "middlebury", benchmarks::Task::kStereo, test::FixturesDir() + "/stereo/Middlebury");
+  const auto eth3d = benchmarks::ListBenchmark("eth3d", benchmarks::Task::kStereo,
+                                               test::FixturesDir() + "/stereo/ETH3D");
+  pairs.insert(pairs.end(), eth3d.begin(), eth3d.end());
+  ASSERT_EQ(pairs.size(), 7u);
+  const ImageMatchingOptions matching;
+  const CropOptions crop_options;
+  const ContentOptions content;
+  std::vector<double> shares, efficiencies;
+  int with_crops = 0;
+  for (const benchmarks::BenchmarkPair& pair : pairs) {
+    SCOPED_TRACE(pair.name);
+    cv::Mat grey1, grey2;
+    cv::cvtColor(benchmarks::ReadImage(pair.image1), grey1, cv::COLOR_BGR2GRAY);
+    cv::cvtColor(benchmarks::ReadImage(pair.image2), grey2, cv::COLOR_BGR2GRAY);
+    const benchmarks::GroundTruth truth = benchmarks::LoadGroundTruth(pair, grey1.size());
+    ASSERT_FALSE(truth.nonoccluded.empty());
+    ImageMatchingStats stats;
+    const std::vector<Correspondence> matches = MatchImages(grey1, grey2, matching, &stats);
+    const PairCrops result = GenerateCrops(
+        matches, grey1.cols, grey1.rows, grey2.cols, grey2.rows, crop_options,
+        [&](const CropPair& c) -> std::string {
+          return FlatCellShare(grey1, c.rect1, content) > content.max_flat_share ? "featureless"
+                                                                                 : "";
+        });
+    std::vector<double> pair_shares, pair_efficiencies;
+    for (const CropPair& c : result.crops) {
+      EXPECT_EQ(c.rotation_deg, 0);
+      pair_shares.push_back(StereoTrueCropShare(truth, c.rect1, c.rect2));
+      EXPECT_GE(pair_shares.back(), 0.0) << "every crop 1 holds pixels with a known disparity";
+      // Placement: the share against the best any crop 2 of that size reaches.
+      const double best = BestStereoCropShare(truth, c.rect1, c.rect2, grey2.cols, grey2.rows);
+      ASSERT_GT(best, 0.0);
+      pair_efficiencies.push_back(pair_shares.back() / best);
+    }
+    std::printf(
+        "[figures] %s %dx%d: %d verified + %d densified matches, %zu crop pairs, true share "
+        "median %.3f min %.3f, of the best placement's median %.3f min %.3f; %s\n",
+        pair.name.c_str(), grey1.cols, grey1.rows, stats.verified, stats.densified,
+        pair_shares.size(), Median(pair_shares), Min(pair_shares), Median(pair_efficiencies),
+        Min(pair_efficiencies), result.CandidateCounts().c_str());
+    efficiencies.insert(efficiencies.end(), pair_efficiencies.begin(), pair_efficiencies.end());
+    with_crops += !pair_shares.empty();
+    shares.insert(shares.end(), pair_shares.begin(), pair_shares.end());
+  }
+  std::printf(
+      "[figures] real stereo pairs: %d of %zu pairs with crops, %zu crop pairs (%.2f per "
+      "pair), true share median %.3f, below 0.5 %.1f %%; of the best placement's median "
+      "%.3f, min %.3f\n",
+      with_crops, pairs.size(), shares.size(), static_cast<double>(shares.size()) / pairs.size(),
+      Median(shares), 100 * ShareBelow(shares, 0.5), Median(efficiencies), Min(efficiencies));
+  EXPECT_EQ(with_crops, 7);
+  EXPECT_GE(Median(shares), 0.9);
+  EXPECT_LE(ShareBelow(shares, 0.5), 0.02);
+  // What a share lacks is parallax inside crop 1, not a misplaced crop 2.
+  EXPECT_GE(Median(efficiencies), 0.97);
+  EXPECT_GE(Min(efficiencies), 0.9);
 }
 
 TEST(RealPhotos, DensifiedMatchesAgreeWithSfmTracks) {
