@@ -23,6 +23,12 @@ double Median(std::vector<double> v) {
   std::sort(v.begin(), v.end());
   return v[v.size() / 2];
 }
+double ShareBelow(const std::vector<double>& v, double limit) {
+  if (v.empty()) return 0;
+  return static_cast<double>(
+             std::count_if(v.begin(), v.end(), [&](double x) { return x < limit; })) /
+         v.size();
+}
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -76,7 +82,7 @@ int main(int argc, char** argv) {
         csv,
         "scene,pair_id,selected,score,side1,quality,support,precision,track_count,"
         "covisible,flat_share,fit_in_crop1,fit_covisible,fit_inside_crop2,left1,top1,left2,top2,"
-        "side2\n");
+        "side2,projected_precision,projected_count\n");
   std::unique_ptr<tbb::global_control> limit;
   if (threads > 0)
     limit = std::make_unique<tbb::global_control>(tbb::global_control::max_allowed_parallelism,
@@ -98,6 +104,9 @@ int main(int argc, char** argv) {
                                                  [](double p) { return p < 0.5; }) /
                                    e.precisions.size(),
         e.precisions.size(), Median(e.covisible));
+    if (!e.projected.empty())
+      std::printf("  projected judge: median %.3f, %.1f %% below 0.5 (%zu scored)\n",
+                  Median(e.projected), 100 * ShareBelow(e.projected, 0.5), e.projected.size());
     std::printf(
         "  wall %.2f s on %d thread(s): %.2f crop pairs/s, %.2f pairs/s; per core: %.2f crop "
         "pairs/s; time: decode %.0f %%, match %.0f %%, fit %.0f %%, score %.0f %% (%.2f s of "
@@ -109,7 +118,7 @@ int main(int argc, char** argv) {
       std::printf("  skipped x%d: %s\n", count, reason.c_str());
     // What users get: the selected pairs alone (the score pushes them to wide baselines).
     int selected = 0, selected_crops = 0;
-    std::vector<double> selected_precisions;
+    std::vector<double> selected_precisions, selected_projected;
     std::map<std::string, int> vetoed;
     for (const PairCropOutcome& o : e.outcomes) {
       for (const auto& [reason, count] : o.vetoed) vetoed[reason] += count;
@@ -117,20 +126,24 @@ int main(int argc, char** argv) {
       if (pair.selected) {
         ++selected;
         selected_crops += static_cast<int>(o.crops.size());
-        for (const CropRecord& crop : o.crops)
+        for (const CropRecord& crop : o.crops) {
           if (crop.track_precision) selected_precisions.push_back(*crop.track_precision);
+          if (crop.projected_precision) selected_projected.push_back(*crop.projected_precision);
+        }
       }
       for (size_t k = 0; csv && k < o.crops.size(); ++k) {
         const CropRecord& c = o.crops[k];
         const CropDiagnostics& d = o.diagnostics[k];
         std::fprintf(
-            csv, "%s,%lld,%d,%.4f,%d,%.3f,%d,%s,%d,%s,%.3f,%d,%d,%d,%d,%d,%d,%d,%d\n",
+            csv, "%s,%lld,%d,%.4f,%d,%.3f,%d,%s,%d,%s,%.3f,%d,%d,%d,%d,%d,%d,%d,%d,%s,%d\n",
             scene.Unit().c_str(), static_cast<long long>(o.record.pair_id), pair.selected ? 1 : 0,
             pair.score, c.rect1.width(), c.quality, c.support,
             c.track_precision ? std::to_string(*c.track_precision).c_str() : "", c.track_count,
             c.track_covisible ? std::to_string(*c.track_covisible).c_str() : "", d.flat_share,
             d.fit_tracks.in_crop1, d.fit_tracks.covisible, d.fit_tracks.inside_crop2, c.rect1.left,
-            c.rect1.top, c.rect2.left, c.rect2.top, c.rect2.width());
+            c.rect1.top, c.rect2.left, c.rect2.top, c.rect2.width(),
+            c.projected_precision ? std::to_string(*c.projected_precision).c_str() : "",
+            c.projected_count);
       }
     }
     std::printf(
@@ -142,6 +155,13 @@ int main(int argc, char** argv) {
             ? 0.0
             : *std::min_element(selected_precisions.begin(), selected_precisions.end()),
         selected_precisions.size());
+    if (!selected_projected.empty())
+      std::printf(
+          "  selected pairs, projected judge: median %.3f, min %.3f, %.1f %% below 0.5 (%zu "
+          "scored)\n",
+          Median(selected_projected),
+          *std::min_element(selected_projected.begin(), selected_projected.end()),
+          100 * ShareBelow(selected_projected, 0.5), selected_projected.size());
     for (const auto& [reason, count] : vetoed)
       std::printf("  crops vetoed x%d: %s\n", count, reason.c_str());
     if (verbose)

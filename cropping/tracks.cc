@@ -65,18 +65,26 @@ std::string TrackVetoOptions::Check() const {
   if (min_observations < 1 || min_covisible < 1)
     return "track veto: min_observations and min_covisible must be >= 1";
   if (!(min_covisible_share >= 0 && min_covisible_share <= 1) ||
-      !(min_inside_share >= 0 && min_inside_share <= 1))
-    return "track veto: min_covisible_share and min_inside_share must be in [0, 1]";
+      !(min_inside_share >= 0 && min_inside_share <= 1) ||
+      !(min_projected_inside_share >= 0 && min_projected_inside_share <= 1))
+    return "track veto: min_covisible_share, min_inside_share and min_projected_inside_share "
+           "must be in [0, 1]";
   return "";
 }
 
-std::string TrackVeto(const CropTrackScore& fit_score, const TrackVetoOptions& options) {
+std::string TrackVeto(const CropTrackScore& fit_score, const TrackVetoOptions& options,
+                      const CropTrackScore* projected_fit_score) {
   if (!options.enabled || fit_score.in_crop1 < options.min_observations) return "";
   if (fit_score.covisible < options.min_covisible_share * fit_score.in_crop1)
     return "tracks not seen in image 2";
   if (fit_score.covisible >= options.min_covisible &&
       fit_score.inside_crop2 < options.min_inside_share * fit_score.covisible)
     return "tracks outside crop 2";
+  if (options.projected && projected_fit_score &&
+      projected_fit_score->covisible >= options.min_covisible &&
+      projected_fit_score->inside_crop2 <
+          options.min_projected_inside_share * projected_fit_score->covisible)
+    return "points project outside crop 2";
   return "";
 }
 

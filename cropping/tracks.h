@@ -80,18 +80,27 @@ CropTrackScore ScoreCropWithTracks(const std::vector<Observation>& evaluation1,
 // - at least `min_covisible` are, and under `min_inside_share` of those lie inside crop 2
 //   ("tracks outside crop 2": crop 2 is misplaced).
 // A crop with fewer observations is not judged (a sparse model says too little there).
+// With `projected` (where the model's 3D points and image 2's pose are known), the same fit
+// observations, co-visible or not, are also judged by their points projected into image 2: when
+// at least `min_covisible` of them are in view of image 2 and under `min_projected_inside_share`
+// of those project inside crop 2, the crop is rejected ("points project outside crop 2"). Many more
+// points than the co-visible tracks on large photos, where a crop holds a handful of those.
 struct TrackVetoOptions {
   bool enabled = true;
   int min_observations = 10;
   double min_covisible_share = 0.05;
   int min_covisible = 4;
   double min_inside_share = 0.5;
+  bool projected = true;
+  double min_projected_inside_share = 0.5;
   std::string Check() const;
 };
 
 // "" to keep the crop, else the reason. `fit_score`: ScoreCropWithTracks over image 1's fit
-// observations and the fit tracks.
-std::string TrackVeto(const CropTrackScore& fit_score, const TrackVetoOptions& options);
+// observations and the fit tracks; `projected_fit_score` (may be null): over the same
+// observations and their points' projections into image 2.
+std::string TrackVeto(const CropTrackScore& fit_score, const TrackVetoOptions& options,
+                      const CropTrackScore* projected_fit_score = nullptr);
 
 // How many image-matching correspondences the SfM tracks confirm: a match is checkable when an
 // image-1 observation of a 3D point that image 2 also observes lies within `radius1_px` of its

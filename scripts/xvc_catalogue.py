@@ -19,7 +19,7 @@ import urllib.parse
 
 import numpy as np
 
-SCHEMA_VERSIONS = (4, 5)  # the catalogue versions this reader knows (5: crop paths relative)
+SCHEMA_VERSIONS = (4, 5, 6)  # versions this reader knows (5: crop paths relative; 6: projected judge)
 
 
 def decode_ids(blob):

@@ -97,6 +97,14 @@ int main(int argc, char** argv) {
   app.add_option("--veto-min-inside-share", options.track_veto.min_inside_share,
                  "Track veto: drop a crop with a smaller share of those inside crop 2")
       ->capture_default_str();
+  app.add_flag("--projected-veto,!--no-projected-veto", options.track_veto.projected,
+               "Track veto: also drop a crop whose fit observations' 3D points, projected into "
+               "image 2 by the model's poses, fall mostly outside crop 2")
+      ->capture_default_str();
+  app.add_option("--veto-min-projected-share", options.track_veto.min_projected_inside_share,
+                 "Track veto: drop a crop with a smaller share of its fit observations' points "
+                 "projecting inside crop 2 (of those in view of image 2)")
+      ->capture_default_str();
   app.add_flag("--content-veto,!--no-content-veto", options.content.enabled,
                "Drop a crop that is mostly sky or another featureless region (matching sources)")
       ->capture_default_str();

@@ -27,7 +27,7 @@ xvc_add_test(NAME stages/pipeline_test SRCS stages/pipeline_test.cc DEPS xvc_tes
 xvc_add_test(NAME stages/train_test SRCS stages/train_test.cc DEPS xvc_test_pipeline TIMEOUT 900)
 xvc_add_test(NAME stages/streetview_test SRCS stages/streetview_test.cc DEPS xvc_test_pipeline)
 xvc_add_test(NAME stages/sfm_test SRCS stages/sfm_test.cc DEPS xvc_test_pipeline TIMEOUT 600)
-xvc_add_test(NAME stages/crops_test SRCS stages/crops_test.cc DEPS xvc_test_pipeline TIMEOUT 600)
+xvc_add_test(NAME stages/crops_test SRCS stages/crops_test.cc DEPS xvc_test_pipeline xvc::mining TIMEOUT 600)
 xvc_add_test(NAME stages/fixtures_test SRCS stages/fixtures_test.cc DEPS xvc_test_pipeline xvc::mining TIMEOUT 600)
 xvc_add_test(NAME stages/real_photos_test SRCS stages/real_photos_test.cc DEPS xvc_test_pipeline xvc::mining xvc::benchmarks TIMEOUT 900)
 xvc_add_test(NAME stages/exports_test SRCS stages/exports_test.cc DEPS xvc_test_pipeline xvc::exports TIMEOUT 600)

@@ -149,6 +149,13 @@ UPDATE crops SET path1 = xvc_store(path1), path2 = xvc_store(path2) WHERE path1 
 UPDATE written_files SET path = xvc_store(path);
 )sql";
 
+// v6: crops judged by the SfM model's geometry as well (crop 1's evaluation points projected
+// into image 2; see ProjectIntoImage in stages/mining/scene_tracks.h).
+const char* kMigrationV6 = R"sql(
+ALTER TABLE crops ADD COLUMN projected_precision REAL;
+ALTER TABLE crops ADD COLUMN projected_count INTEGER NOT NULL DEFAULT 0;
+)sql";
+
 // The path itself, after checking that a catalogue that must exist does (or creating the folder
 // of one that is created).
 const std::string& CheckedCataloguePath(const std::string& path, bool must_exist) {
@@ -383,7 +390,8 @@ void Catalogue::Migrate() {
     throw std::runtime_error(path() + ": catalogue schema version " + std::to_string(version) +
                              " is newer than this build's " + std::to_string(kSchemaVersion));
   }
-  const char* migrations[] = {kMigrationV1, kMigrationV2, kMigrationV3, kMigrationV4, kMigrationV5};
+  const char* migrations[] = {kMigrationV1, kMigrationV2, kMigrationV3,
+                              kMigrationV4, kMigrationV5, kMigrationV6};
   for (; version < kSchemaVersion; ++version) {
     db_.Execute(migrations[version]);
     db_.Execute("UPDATE meta SET value = '" + std::to_string(version + 1) +
@@ -699,8 +707,9 @@ void Catalogue::ReplaceCrops(int64_t scene_id, const std::vector<CropPairRecord>
   }
   Statement insert = db_.Prepare(
       "INSERT INTO crops(pair_id, l1, t1, r1, b1, l2, t2, r2, b2, rotation, quality, support, "
-      "true_share, path1, path2, track_precision, track_covisible, track_count, angle) VALUES (?1, "
-      "?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17, ?18, ?19)");
+      "true_share, path1, path2, track_precision, track_covisible, track_count, angle, "
+      "projected_precision, projected_count) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, "
+      "?12, ?13, ?14, ?15, ?16, ?17, ?18, ?19, ?20, ?21)");
   for (const CropRecord& c : crops) {
     insert.Bind(1, c.pair_id)
         .Bind(2, c.rect1.left)
@@ -732,6 +741,8 @@ void Catalogue::ReplaceCrops(int64_t scene_id, const std::vector<CropPairRecord>
     bind_optional(17, c.track_covisible);
     insert.Bind(18, c.track_count);
     bind_optional(19, c.angle_deg);
+    bind_optional(20, c.projected_precision);
+    insert.Bind(21, c.projected_count);
     insert.Run();
   }
 }
@@ -739,8 +750,9 @@ void Catalogue::ReplaceCrops(int64_t scene_id, const std::vector<CropPairRecord>
 std::vector<CropRecord> Catalogue::Crops(int64_t scene_id) {
   Statement s = db_.Prepare(
       "SELECT c.crop_id, c.pair_id, l1, t1, r1, b1, l2, t2, r2, b2, rotation, quality, support, "
-      "true_share, path1, path2, track_precision, track_covisible, track_count, angle FROM crops c "
-      "JOIN pairs p USING (pair_id) WHERE p.scene_id = ?1 ORDER BY c.crop_id");
+      "true_share, path1, path2, track_precision, track_covisible, track_count, angle, "
+      "projected_precision, projected_count FROM crops c JOIN pairs p USING (pair_id) WHERE "
+      "p.scene_id = ?1 ORDER BY c.crop_id");
   s.Bind(1, scene_id);
   std::vector<CropRecord> result;
   while (s.Step()) {
@@ -761,6 +773,8 @@ std::vector<CropRecord> Catalogue::Crops(int64_t scene_id) {
     if (!s.ColumnIsNull(17)) c.track_covisible = s.ColumnDouble(17);
     c.track_count = static_cast<int>(s.ColumnInt(18));
     if (!s.ColumnIsNull(19)) c.angle_deg = s.ColumnDouble(19);
+    if (!s.ColumnIsNull(20)) c.projected_precision = s.ColumnDouble(20);
+    c.projected_count = static_cast<int>(s.ColumnInt(21));
     result.push_back(c);
   }
   return result;

@@ -102,6 +102,11 @@ struct CropRecord {
   std::optional<double> track_precision, track_covisible;
   int track_count = 0;
   std::optional<double> angle_deg;  // fitted in-plane rotation before the quarter turn
+  // The same held-out observations of image 1 (all of them, co-visible or not) with their 3D
+  // points projected into image 2 by the model's pose and camera: precision = share of those in
+  // view of image 2 that land in crop 2; count = those in view.
+  std::optional<double> projected_precision;
+  int projected_count = 0;
 };
 
 // A crop pair with both files extracted, as xvc-train reads it.
@@ -124,7 +129,7 @@ struct StageRunRecord {
 
 class Catalogue {
  public:
-  static constexpr int kSchemaVersion = 5;
+  static constexpr int kSchemaVersion = 6;
 
   // kCreate: ingest and import start catalogues; kExisting: every later stage, so that a mistyped
   // --catalogue is an error naming the path instead of an empty new file and "0 units".

@@ -186,10 +186,11 @@ MergeSummary MergeCatalogues(const std::string& target, const std::vector<std::s
       db.Prepare(
             "INSERT INTO main.crops(pair_id, l1, t1, r1, b1, l2, t2, r2, b2, rotation, quality, "
             "support, true_share, path1, path2, track_precision, track_covisible, track_count, "
-            "angle) "
+            "angle, projected_precision, projected_count) "
             "SELECT pm.dst_id, l1, t1, r1, b1, l2, t2, r2, b2, rotation, quality, support, "
             "true_share, xvc_rebase(path1, ?1), xvc_rebase(path2, ?1), track_precision, "
-            "track_covisible, track_count, angle FROM src.crops c JOIN pair_map pm "
+            "track_covisible, track_count, angle, projected_precision, projected_count FROM "
+            "src.crops c JOIN pair_map pm "
             "ON pm.src_id = c.pair_id ORDER BY c.crop_id")
           .Bind(1, input_folder)
           .Run();

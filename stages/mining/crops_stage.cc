@@ -94,7 +94,9 @@ nlohmann::json CropsStageOptions::ToJson() const {
         {"min_observations", track_veto.min_observations},
         {"min_covisible_share", track_veto.min_covisible_share},
         {"min_covisible", track_veto.min_covisible},
-        {"min_inside_share", track_veto.min_inside_share}}},
+        {"min_inside_share", track_veto.min_inside_share},
+        {"projected", track_veto.projected},
+        {"min_projected_inside_share", track_veto.min_projected_inside_share}}},
       {"content",
        {{"enabled", content.enabled},
         {"measure_side_px", content.measure_side_px},
@@ -115,8 +117,8 @@ PairCropOutcome CutPairCrops(const CropsStageOptions& options, const std::string
                              const std::string& dataset_root, const ImageRecord& image1,
                              const ImageRecord& image2,
                              const std::vector<Observation>* observations1,
-                             const std::vector<Observation>* observations2,
-                             const EmbreeScene* mesh) {
+                             const std::vector<Observation>* observations2, const EmbreeScene* mesh,
+                             const std::unordered_map<int64_t, Eigen::Vector3d>* points_world) {
   using Clock = std::chrono::steady_clock;
   auto seconds_since = [](Clock::time_point start) {
     return std::chrono::duration<double>(Clock::now() - start).count();
@@ -210,16 +212,24 @@ PairCropOutcome CutPairCrops(const CropsStageOptions& options, const std::string
       for (const Observation& o : *observations1)
         if (!IsHeldOutTrack(o.point_id, options.holdout_share)) fit1.push_back(o);
     }
+    // Their 3D points projected into image 2 (the model's geometry, co-visible or not).
+    const std::vector<Correspondence> fit_projected =
+        !fit1.empty() && points_world ? ProjectIntoImage(fit1, *points_world, image2)
+                                      : std::vector<Correspondence>();
     auto diagnose = [&](const CropPair& c) {
       CropDiagnostics d;
       if (!grey1.empty()) d.flat_share = FlatCellShare(grey1, c.rect1, options.content);
       if (!fit1.empty()) d.fit_tracks = ScoreCropWithTracks(fit1, shared.fit, c.rect1, c.rect2);
+      if (points_world && !fit1.empty())
+        d.fit_projected = ScoreCropWithTracks(fit1, fit_projected, c.rect1, c.rect2);
       return d;
     };
     const CropVeto veto = [&](const CropPair& c) -> std::string {
       const CropDiagnostics d = diagnose(c);
       if (!fit1.empty()) {
-        if (std::string reason = TrackVeto(d.fit_tracks, options.track_veto); !reason.empty())
+        if (std::string reason = TrackVeto(d.fit_tracks, options.track_veto,
+                                           points_world ? &d.fit_projected : nullptr);
+            !reason.empty())
           return reason;
       }
       if (options.content.enabled && d.flat_share > options.content.max_flat_share)
@@ -251,6 +261,10 @@ PairCropOutcome CutPairCrops(const CropsStageOptions& options, const std::string
     std::vector<Correspondence> evaluation_matches = shared.held_out;
     if (!use_tracks)
       evaluation_matches.insert(evaluation_matches.end(), shared.fit.begin(), shared.fit.end());
+    // The same observations with their points projected into image 2 (co-visible or not).
+    const std::vector<Correspondence> projected_matches =
+        have_tracks && points_world ? ProjectIntoImage(evaluation1, *points_world, image2)
+                                    : std::vector<Correspondence>();
     record.status = "ok";
     for (const CropPair& c : crops.crops) {
       CropRecord crop;
@@ -272,6 +286,12 @@ PairCropOutcome CutPairCrops(const CropsStageOptions& options, const std::string
         crop.track_precision = score.precision();
         crop.track_covisible = score.covisible_share();
         crop.track_count = score.covisible;
+        if (points_world) {
+          const CropTrackScore projected =
+              ScoreCropWithTracks(evaluation1, projected_matches, c.rect1, c.rect2);
+          crop.projected_precision = projected.precision();
+          crop.projected_count = projected.covisible;
+        }
       }
       outcome.crops.push_back(crop);
       outcome.diagnostics.push_back(diagnose(c));
@@ -301,7 +321,8 @@ struct PreparedScene {
                       const PairRecord& pair) const {
     PairCropOutcome outcome = CutPairCrops(
         options, source, dataset_root, images.at(pair.image1_id), images.at(pair.image2_id),
-        ObservationsOf(pair.image1_id), ObservationsOf(pair.image2_id), mesh.get());
+        ObservationsOf(pair.image1_id), ObservationsOf(pair.image2_id), mesh.get(),
+        tracks.points_world.empty() ? nullptr : &tracks.points_world);
     outcome.record.pair_id = pair.pair_id;
     for (CropRecord& crop : outcome.crops) crop.pair_id = pair.pair_id;
     return outcome;
@@ -469,6 +490,7 @@ SceneCropEvaluation EvaluateSceneCrops(Catalogue* catalogue, const SceneRecord& 
     evaluation.crops += static_cast<int>(outcome.crops.size());
     for (const CropRecord& crop : outcome.crops) {
       if (crop.track_precision) evaluation.precisions.push_back(*crop.track_precision);
+      if (crop.projected_precision) evaluation.projected.push_back(*crop.projected_precision);
       if (crop.track_covisible) evaluation.covisible.push_back(*crop.track_covisible);
       if (crop.true_share) evaluation.true_shares.push_back(*crop.true_share);
     }

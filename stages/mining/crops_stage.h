@@ -2,9 +2,12 @@
 // xvc-crops: crop generation per selected pair (grid of crops in image 1, the matching crop in
 // image 2 from mesh depth, SfM tracks or verified matches), and its evaluation on candidate pairs.
 
+#include <Eigen/Core>
+#include <cstdint>
 #include <map>
 #include <nlohmann/json.hpp>
 #include <string>
+#include <unordered_map>
 #include <vector>
 
 #include "cropping/content.h"
@@ -58,8 +61,9 @@ std::string ResolveCropSource(const std::string& requested, const std::string& d
 // Everything one pair's crop generation produced, with where its time went.
 // What the vetoes measured on a kept crop (for calibration and benchmarks; not catalogued).
 struct CropDiagnostics {
-  double flat_share = -1;     // < 0: not measured (images not decoded)
-  CropTrackScore fit_tracks;  // over the fit tracks (empty without tracks as a fit source)
+  double flat_share = -1;        // < 0: not measured (images not decoded)
+  CropTrackScore fit_tracks;     // over the fit tracks (empty without tracks as a fit source)
+  CropTrackScore fit_projected;  // the fit observations' points projected into image 2
 };
 
 struct PairCropOutcome {
@@ -73,15 +77,16 @@ struct PairCropOutcome {
 
 // The crops of one pair (the stage's per-pair work, exposed for evaluation and benchmarks).
 // `observations1/2` are the images' SfM observations (normalised; null or empty without a model);
-// `mesh` the scene mesh for geometry and ground truth (may be null). Unreadable images and images
-// whose size disagrees with the catalogue give a skipped record with the reason; other problems
-// throw.
-PairCropOutcome CutPairCrops(const CropsStageOptions& options, const std::string& source,
-                             const std::string& dataset_root, const ImageRecord& image1,
-                             const ImageRecord& image2,
-                             const std::vector<Observation>* observations1,
-                             const std::vector<Observation>* observations2,
-                             const EmbreeScene* mesh);
+// `mesh` the scene mesh for geometry and ground truth (may be null); `points_world` the model's 3D
+// points (may be null) for the projected judge (crops.projected_precision). Unreadable images and
+// images whose size disagrees with the catalogue give a skipped record with the reason; other
+// problems throw.
+PairCropOutcome CutPairCrops(
+    const CropsStageOptions& options, const std::string& source, const std::string& dataset_root,
+    const ImageRecord& image1, const ImageRecord& image2,
+    const std::vector<Observation>* observations1, const std::vector<Observation>* observations2,
+    const EmbreeScene* mesh,
+    const std::unordered_map<int64_t, Eigen::Vector3d>* points_world = nullptr);
 
 // Crop generation over every candidate pair of a scene scoring at least `min_score` (selected or
 // not), without writing the catalogue: the evaluation the crop stage's figures come from.
@@ -89,6 +94,7 @@ struct SceneCropEvaluation {
   std::string source;
   int pairs = 0, pairs_with_crops = 0, crops = 0;
   std::vector<double> precisions;         // track precision of every crop that has one
+  std::vector<double> projected;          // projected precision of every crop that has one
   std::vector<double> covisible;          // co-visible share of every crop that has one
   std::vector<double> true_shares;        // ground truth of every crop that has one
   std::map<std::string, int> skips;       // skipped pairs by reason

@@ -65,6 +65,7 @@ SceneTracks LoadSceneTracks(const DatasetRecord& dataset, const SceneRecord& sce
                             " is not a row of points3d.txt (" +
                             std::to_string(kapture.points3d.size()) + " rows)");
       ++tracks.num_points;
+      tracks.points_world[track.point3d_id] = kapture.points3d[track.point3d_id];
       for (const auto& view : track.views) {
         const int64_t image_id = FindImage(by_suffix, view.image_path);
         if (image_id < 0) continue;
@@ -106,6 +107,8 @@ SceneTracks LoadSceneTracks(const DatasetRecord& dataset, const SceneRecord& sce
   } else {
     const ColmapModel model = ReadColmapModel(path);
     tracks.num_points = static_cast<int64_t>(model.points.size());
+    for (const auto& [id, point] : model.points)
+      tracks.points_world[static_cast<int64_t>(id)] = point.xyz;
     for (const auto& [id, colmap_image] : model.images) {
       const int64_t image_id = FindImage(by_suffix, colmap_image.name);
       if (image_id < 0) continue;
@@ -122,6 +125,24 @@ SceneTracks LoadSceneTracks(const DatasetRecord& dataset, const SceneRecord& sce
   for (const ImageRecord& image : images)
     if (!tracks.observations.count(image.image_id)) ++tracks.images_without_observations;
   return tracks;
+}
+
+std::vector<Correspondence> ProjectIntoImage(
+    const std::vector<Observation>& evaluation1,
+    const std::unordered_map<int64_t, Eigen::Vector3d>& points_world, const ImageRecord& image2) {
+  std::vector<Correspondence> projected;
+  const CameraIntrinsics intrinsics = image2.Intrinsics();
+  const double max_radius = intrinsics.MaxNormalizedRadius();
+  for (const Observation& o : evaluation1) {
+    const auto point = points_world.find(o.point_id);
+    if (point == points_world.end()) continue;
+    const auto pixel2 = intrinsics.Project(image2.cam_from_world * point->second, max_radius);
+    if (!pixel2 || !(pixel2->x() >= 0 && pixel2->y() >= 0 && pixel2->x() < image2.width &&
+                     pixel2->y() < image2.height))
+      continue;
+    projected.push_back({o.pixel, pixel2->cast<float>(), MatchKind::kTrack});
+  }
+  return projected;
 }
 
 }  // namespace xvc

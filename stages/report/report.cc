@@ -303,7 +303,7 @@ nlohmann::json CropStatistics(Catalogue* catalogue, const DatasetRecord& dataset
     else
       skipped[pairs.ColumnText(1)] = pairs.ColumnInt(2);
   }
-  std::vector<double> quality, true_share, side1, precision, covisible;
+  std::vector<double> quality, true_share, side1, precision, covisible, projected;
   std::map<int, int64_t> rotations;
   int64_t extracted = 0;
   struct Sample {
@@ -320,7 +320,8 @@ nlohmann::json CropStatistics(Catalogue* catalogue, const DatasetRecord& dataset
       "SELECT s.name, c.quality, c.true_share, c.rotation, c.r1 - c.l1, xvc_resolve(c.path1), "
       "xvc_resolve(c.path2), c.track_precision, c.track_covisible, p.iou, p.angle_deg, p.score, "
       "c.pair_id, i1.path, i2.path, COALESCE(cp.reversed, 0), c.l1, c.t1, c.r1, c.b1, c.l2, c.t2, "
-      "c.r2, c.b2 FROM crops c JOIN pairs p USING (pair_id) JOIN scenes s ON s.scene_id = "
+      "c.r2, c.b2, c.projected_precision FROM crops c JOIN pairs p USING (pair_id) JOIN scenes s "
+      "ON s.scene_id = "
       "p.scene_id JOIN images i1 ON i1.image_id = p.image1_id JOIN images i2 ON i2.image_id = "
       "p.image2_id LEFT JOIN crop_pairs cp ON cp.pair_id = c.pair_id WHERE s.dataset_id = ?1 "
       "ORDER BY c.crop_id");
@@ -330,6 +331,7 @@ nlohmann::json CropStatistics(Catalogue* catalogue, const DatasetRecord& dataset
     if (!rows.ColumnIsNull(2)) true_share.push_back(rows.ColumnDouble(2));
     if (!rows.ColumnIsNull(7)) precision.push_back(rows.ColumnDouble(7));
     if (!rows.ColumnIsNull(8)) covisible.push_back(rows.ColumnDouble(8));
+    if (!rows.ColumnIsNull(24)) projected.push_back(rows.ColumnDouble(24));
     ++rotations[static_cast<int>(rows.ColumnInt(3))];
     ++crops_of_pair[rows.ColumnInt(12)];
     side1.push_back(static_cast<double>(rows.ColumnInt(4)));
@@ -389,6 +391,12 @@ nlohmann::json CropStatistics(Catalogue* catalogue, const DatasetRecord& dataset
                                                             [](double x) { return x < 0.5; })) /
                               precision.size();
   crops["track_covisible"] = quantiles(covisible);
+  crops["projected_precision"] = quantiles(projected);
+  crops["projected_precision_below_half"] =
+      projected.empty() ? 0.0
+                        : static_cast<double>(std::count_if(projected.begin(), projected.end(),
+                                                            [](double x) { return x < 0.5; })) /
+                              projected.size();
   // How the overlap model's IoU of the pairs that went through the crop stage relates to the SfM
   // tracks their images share (ball IoU overstates the overlap of sparse web-photo models).
   {
@@ -1061,6 +1069,19 @@ std::string RenderReportHtml(const nlohmann::json& report) {
             c["track_precision"]["mean"].get<double>(),
             100 * c["track_precision_below_half"].get<double>(),
             c["track_covisible"].is_null() ? 0.0 : c["track_covisible"]["median"].get<double>());
+        html << line;
+      }
+      if (!c["projected_precision"].is_null()) {
+        char line[512];
+        std::snprintf(
+            line, sizeof(line),
+            "<p>The same held-out points projected into image 2 by the model (co-visible or not: "
+            "a denser judge on large photos, where a crop holds few co-visible tracks): min %.3f, "
+            "10th percentile %.3f, median %.3f; %.1f %% of crops below 0.5.</p>",
+            c["projected_precision"]["min"].get<double>(),
+            c["projected_precision"]["p10"].get<double>(),
+            c["projected_precision"]["median"].get<double>(),
+            100 * c["projected_precision_below_half"].get<double>());
         html << line;
       }
       if (c.contains("shared_tracks")) {

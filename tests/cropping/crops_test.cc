@@ -508,10 +508,32 @@ TEST(Tracks, VetoDropsCropsTheFitTracksContradict) {
   EXPECT_EQ(TrackVeto(sparse, options), "");
   EXPECT_EQ(TrackVeto(few_covisible, options), "tracks outside crop 2");
   EXPECT_EQ(TrackVeto(rare, options), "tracks not seen in image 2");  // 3 % co-visible
+  // The model's geometry: the same observations' points projected into image 2 (in view, inside
+  // crop 2). A crop its few co-visible tracks cannot judge is dropped when its points project
+  // mostly elsewhere; too few points in view say nothing; --no-projected-veto turns it off.
+  CropTrackScore thin{100, 3, 3};
+  const CropTrackScore projected_off{100, 40, 12}, projected_in{100, 40, 30},
+      projected_few{100, 3, 0};
+  EXPECT_EQ(TrackVeto(CropTrackScore{100, 6, 6}, options, &projected_off),
+            "points project outside crop 2");
+  EXPECT_EQ(TrackVeto(CropTrackScore{100, 6, 6}, options, &projected_in), "");
+  EXPECT_EQ(TrackVeto(CropTrackScore{100, 6, 6}, options, &projected_few), "");
+  EXPECT_EQ(TrackVeto(CropTrackScore{100, 6, 6}, options), "");
+  EXPECT_EQ(TrackVeto(off, options, &projected_in), "tracks outside crop 2");  // tracks first
+  thin.covisible = 10;
+  thin.inside_crop2 = 10;
+  options.projected = false;
+  EXPECT_EQ(TrackVeto(thin, options, &projected_off), "");
+  options.projected = true;
+  options.min_projected_inside_share = 0.2;
+  EXPECT_EQ(TrackVeto(thin, options, &projected_off), "");  // 30 % inside
   options.enabled = false;
   EXPECT_EQ(TrackVeto(unseen, options), "");
   options.min_inside_share = 2;
   EXPECT_NE(options.Check().find("min_inside_share"), std::string::npos);
+  options.min_inside_share = 0.5;
+  options.min_projected_inside_share = -1;
+  EXPECT_NE(options.Check().find("min_projected_inside_share"), std::string::npos);
 }
 
 // Flat cells: a sky-like smooth gradient is flat, sensor-like noise of a few grey levels on it is

@@ -15,8 +15,10 @@
 #include <tuple>
 
 #include "cropping/extract.h"
+#include "cropping/tracks.h"
 #include "geometry/file_util.h"
 #include "stages/catalogue/catalogue.h"
+#include "stages/mining/scene_tracks.h"
 #include "tests/stages/pipeline_util.h"
 #include "tests/test_util.h"
 
@@ -24,6 +26,42 @@ namespace xvc {
 namespace {
 namespace fs = std::filesystem;
 using test::RunStage;
+
+// The projected judge's input on a known camera: image 2 is a 100x80 pinhole (f 100, centre (50,
+// 40)) at the world origin, so a point (x, y, z) lands at (50 + 100 x / z, 40 + 100 y / z). Points
+// behind the camera, outside the image or missing from the model give no correspondence; the
+// image-1 pixel is kept as observed.
+TEST(ProjectedJudge, ProjectsEvaluationPointsIntoImage2) {
+  ImageRecord image2;
+  image2.camera_model = "PINHOLE";
+  image2.width = 100;
+  image2.height = 80;
+  image2.params = {100, 100, 50, 40};
+  const std::unordered_map<int64_t, Eigen::Vector3d> points = {
+      {1, {0.1, -0.2, 2.0}},   // (55, 30)
+      {2, {0.0, 0.0, -1.0}},   // behind
+      {3, {2.0, 0.0, 1.0}},    // (250, 40): outside
+      {5, {-0.4, 0.3, 1.0}}};  // (10, 70)
+  const std::vector<Observation> evaluation1 = {
+      {{5.5f, 6.5f}, 1}, {{7.5f, 8.5f}, 2}, {{9.5f, 1.5f}, 3}, {{3.5f, 3.5f}, 4}, {{20, 21}, 5}};
+  const std::vector<Correspondence> projected = ProjectIntoImage(evaluation1, points, image2);
+  ASSERT_EQ(projected.size(), 2u);
+  EXPECT_EQ(projected[0].pixel1, Eigen::Vector2f(5.5f, 6.5f));
+  EXPECT_NEAR(projected[0].pixel2.x(), 55, 1e-4);
+  EXPECT_NEAR(projected[0].pixel2.y(), 30, 1e-4);
+  EXPECT_NEAR(projected[1].pixel2.x(), 10, 1e-4);
+  EXPECT_NEAR(projected[1].pixel2.y(), 70, 1e-4);
+  // Scored as the held-out tracks are: of crop 1's points in view of image 2, the share in crop 2.
+  const CropRect rect1{0, 0, 30, 30};
+  const CropTrackScore both =
+      ScoreCropWithTracks(evaluation1, projected, rect1, CropRect{0, 0, 100, 80});
+  EXPECT_EQ(both.in_crop1, 5);
+  EXPECT_EQ(both.covisible, 2);
+  EXPECT_EQ(both.precision(), 1.0);
+  const CropTrackScore one =
+      ScoreCropWithTracks(evaluation1, projected, rect1, CropRect{40, 20, 70, 50});
+  EXPECT_EQ(one.precision(), 0.5);
+}
 
 class CropStages : public ::testing::Test {
  protected:

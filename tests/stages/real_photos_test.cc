@@ -65,10 +65,12 @@ void CheckEvaluation(const std::string& label, const SceneCropEvaluation& e,
   std::printf(
       "[figures] %s: source %s, %d pairs with score >= 0.05, %d with crops, %d crops (%.2f per "
       "pair), %zu scored crops: median precision %.3f, below 0.5 %.1f %%, median co-visible %.3f; "
-      "decode %.2f s, match %.2f s, fit %.2f s, wall %.2f s\n",
+      "projected judge (%zu crops): median %.3f, below 0.5 %.1f %%; decode %.2f s, match %.2f s, "
+      "fit %.2f s, wall %.2f s\n",
       label.c_str(), e.source.c_str(), e.pairs, e.pairs_with_crops, e.crops, per_pair,
       e.precisions.size(), Median(e.precisions), 100 * ShareBelow(e.precisions, 0.5),
-      Median(e.covisible), e.decode_s, e.match_s, e.fit_s, e.wall_s);
+      Median(e.covisible), e.projected.size(), Median(e.projected),
+      100 * ShareBelow(e.projected, 0.5), e.decode_s, e.match_s, e.fit_s, e.wall_s);
   for (const auto& [reason, count] : e.skips)
     std::printf("  skipped x%d: %s\n", count, reason.c_str());
   ASSERT_GT(e.pairs, 0) << label;
@@ -138,12 +140,20 @@ TEST(RealPhotos, SacreCoeurYieldsPreciseCropsOnEveryCandidatePair) {
     ASSERT_TRUE(selected_pairs.count(c.pair_id));
     ++selected_crops;
     std::printf(
-        "[figures] sacre-coeur selected pair %lld crop %dx%d: held-out precision %s on %d\n",
+        "[figures] sacre-coeur selected pair %lld crop %dx%d: held-out precision %s on %d, "
+        "projected %s on %d\n",
         static_cast<long long>(c.pair_id), c.rect1.width(), c.rect1.height(),
-        c.track_precision ? std::to_string(*c.track_precision).c_str() : "none", c.track_count);
+        c.track_precision ? std::to_string(*c.track_precision).c_str() : "none", c.track_count,
+        c.projected_precision ? std::to_string(*c.projected_precision).c_str() : "none",
+        c.projected_count);
     if (c.track_precision) {
       EXPECT_GE(*c.track_precision, 0.5) << "pair " << c.pair_id;
     }
+    // The model's geometry judges the same held-out points, co-visible or not: more of them, and
+    // no kept crop is wrong by it either.
+    ASSERT_TRUE(c.projected_precision.has_value());
+    EXPECT_GE(c.projected_count, c.track_count);
+    EXPECT_GE(*c.projected_precision, 0.5) << "pair " << c.pair_id;
   }
   // The two-dome crop: with neither the vetoes nor the twin weights, the best-scoring selected
   // pair keeps a crop whose image-1 region holds SfM observations none of which image 2 observes

@@ -561,11 +561,12 @@ TEST(Sfm, KilledRunLeavesNoColmapRunningAndARerunStopsALeftover) {
 TEST(Sfm, OneCommandFromRealPhotosToCropsReportAndTraining) {
   test::TempDir dir;
   const std::string photos = test::FixturesDir() + "/real-photos/megadepth-layout/0001/images";
+  // The workflow's folder is where bench/photo-folders puts a folder named 0001/images (below).
   const test::CommandResult r = test::RunCommand(
-      "PHOTOS='" + photos + "' XVC_WORK='" + dir.path().string() + "' '" + test::BinDir() +
+      "PHOTOS='" + photos + "' XVC_WORK='" + dir.File("0001") + "' '" + test::BinDir() +
       "/xvc-run' '" + test::SourceDir() + "/workflows/photos.yaml' 2>&1");
   ASSERT_EQ(r.exit_code, 0) << r.output;
-  const std::string work = dir.File("photos");
+  const std::string work = dir.File("0001/photos");
   Catalogue c(work + "/catalogue.sqlite");
   int images = 0, selected = 0, crops = 0;
   for (const SceneRecord& scene : c.Scenes()) {
@@ -606,6 +607,30 @@ TEST(Sfm, OneCommandFromRealPhotosToCropsReportAndTraining) {
   EXPECT_NE(page.find(": sfm ("), std::string::npos);
   EXPECT_TRUE(fs::exists(work + "/crops/listing.txt"));
   EXPECT_TRUE(fs::exists(work + "/train/losses.csv"));
+
+  // bench/photo-folders on the same folder resumes that workflow (its steps are done) and reports
+  // the selected pairs' crops under both judges, as the catalogue holds them.
+  const test::CommandResult bench =
+      test::RunCommand("'" + test::SourceDir() + "/bench/photo-folders' --work '" +
+                       dir.path().string() + "' --bin-dir '" + test::BinDir() + "' --out '" +
+                       dir.File("folders.json") + "' '" + photos + "' 2>&1");
+  ASSERT_EQ(bench.exit_code, 0) << bench.output;
+  EXPECT_NE(bench.output.find("| 0001 | " + std::to_string(selected) + " | "), std::string::npos)
+      << bench.output;
+  const nlohmann::json folders = nlohmann::json::parse(ReadFileToString(dir.File("folders.json")));
+  int projected = 0;
+  for (const SceneRecord& scene : c.Scenes()) {
+    for (const CropRecord& crop : c.Crops(scene.scene_id)) {
+      projected += crop.projected_precision.has_value();
+      if (crop.projected_precision) {
+        EXPECT_GE(crop.projected_count, 1);
+      }
+    }
+  }
+  EXPECT_EQ(folders["0001"]["crop_pairs"], crops);
+  EXPECT_EQ(folders["all"]["selected_pairs"], selected);
+  EXPECT_EQ(folders["0001"]["projected"]["scored"], projected);
+  EXPECT_GE(projected, 1) << "crops of an SfM scene are judged by the projection";
 }
 
 }  // namespace

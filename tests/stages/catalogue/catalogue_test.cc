@@ -114,6 +114,8 @@ void AddSceneWithExtractedCrop(Catalogue* catalogue, const std::string& crops) {
   crop.pair_id = crop_pair.pair_id;
   crop.rect1 = crop.rect2 = {0, 0, 64, 64};
   crop.quality = 1;
+  crop.projected_precision = 0.75;
+  crop.projected_count = 8;
   crop.path1 = crops + "/x_1.jpg";
   crop.path2 = crops + "/x_2.jpg";
   catalogue->ReplaceCrops(scene, {crop_pair}, {crop});
@@ -173,15 +175,43 @@ TEST(Catalogue, CropPathsAreRelativeSoTheCatalogueCanMove) {
     AddSceneWithExtractedCrop(&old, dir.File("crops"));
     old.db().Execute(
         "UPDATE crops SET path1 = xvc_resolve(path1), path2 = xvc_resolve(path2); UPDATE "
-        "written_files SET path = xvc_resolve(path); UPDATE meta SET value = '4' WHERE key = "
-        "'schema_version'");
+        "written_files SET path = xvc_resolve(path); ALTER TABLE crops DROP COLUMN "
+        "projected_precision; ALTER TABLE crops DROP COLUMN projected_count; UPDATE meta SET "
+        "value = '4' WHERE key = 'schema_version'");
     EXPECT_EQ(StoredColumn(&old, "SELECT path1 FROM crops"), dir.File("crops/x_1.jpg"));
   }
   Catalogue migrated(dir.File("old.sqlite"));
-  EXPECT_EQ(migrated.SchemaVersion(), 5);
+  EXPECT_EQ(migrated.SchemaVersion(), Catalogue::kSchemaVersion);
   EXPECT_EQ(StoredColumn(&migrated, "SELECT path2 FROM crops"), "crops/x_2.jpg");
   EXPECT_EQ(StoredColumn(&migrated, "SELECT path FROM written_files ORDER BY path"),
             "crops/x_1.jpg");
+  // Schema 4 had no projected judge: the migrated crop has none; written since, it round-trips,
+  // and merging keeps it.
+  EXPECT_FALSE(migrated.Crops(migrated.Scenes()[0].scene_id)[0].projected_precision.has_value());
+  {
+    Catalogue merged(dir.File("all/deep/m.sqlite"));
+    const CropRecord m = merged.Crops(merged.Scenes()[0].scene_id)[0];
+    EXPECT_EQ(m.projected_count, 8);
+    EXPECT_EQ(m.projected_precision, 0.75);
+  }
+}
+
+// A schema-5 catalogue (before the projected judge) opens with the new columns empty.
+TEST(Catalogue, SchemaFiveGainsTheProjectedJudgeEmpty) {
+  test::TempDir dir;
+  {
+    Catalogue old(dir.File("c.sqlite"));
+    AddSceneWithExtractedCrop(&old, dir.File("crops"));
+    old.db().Execute(
+        "ALTER TABLE crops DROP COLUMN projected_precision; ALTER TABLE crops DROP COLUMN "
+        "projected_count; UPDATE meta SET value = '5' WHERE key = 'schema_version'");
+  }
+  Catalogue migrated(dir.File("c.sqlite"));
+  EXPECT_EQ(migrated.SchemaVersion(), 6);
+  const CropRecord crop = migrated.Crops(migrated.Scenes()[0].scene_id)[0];
+  EXPECT_FALSE(crop.projected_precision.has_value());
+  EXPECT_EQ(crop.projected_count, 0);
+  EXPECT_EQ(crop.rect2.right, 64);
 }
 
 // Every reader of an image's params checks them against its camera model: a tampered row is an
