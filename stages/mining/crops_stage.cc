@@ -213,14 +213,16 @@ PairCropOutcome CutPairCrops(const CropsStageOptions& options, const std::string
         if (!IsHeldOutTrack(o.point_id, options.holdout_share)) fit1.push_back(o);
     }
     // Their 3D points projected into image 2 (the model's geometry, co-visible or not).
+    const bool projected_veto =
+        points_world && options.track_veto.enabled && options.track_veto.projected;
     const std::vector<Correspondence> fit_projected =
-        !fit1.empty() && points_world ? ProjectIntoImage(fit1, *points_world, image2)
-                                      : std::vector<Correspondence>();
+        !fit1.empty() && projected_veto ? ProjectIntoImage(fit1, *points_world, image2)
+                                        : std::vector<Correspondence>();
     auto diagnose = [&](const CropPair& c) {
       CropDiagnostics d;
       if (!grey1.empty()) d.flat_share = FlatCellShare(grey1, c.rect1, options.content);
       if (!fit1.empty()) d.fit_tracks = ScoreCropWithTracks(fit1, shared.fit, c.rect1, c.rect2);
-      if (points_world && !fit1.empty())
+      if (projected_veto && !fit1.empty())
         d.fit_projected = ScoreCropWithTracks(fit1, fit_projected, c.rect1, c.rect2);
       return d;
     };
@@ -228,7 +230,7 @@ PairCropOutcome CutPairCrops(const CropsStageOptions& options, const std::string
       const CropDiagnostics d = diagnose(c);
       if (!fit1.empty()) {
         if (std::string reason = TrackVeto(d.fit_tracks, options.track_veto,
-                                           points_world ? &d.fit_projected : nullptr);
+                                           projected_veto ? &d.fit_projected : nullptr);
             !reason.empty())
           return reason;
       }

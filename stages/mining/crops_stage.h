@@ -63,7 +63,7 @@ std::string ResolveCropSource(const std::string& requested, const std::string& d
 struct CropDiagnostics {
   double flat_share = -1;        // < 0: not measured (images not decoded)
   CropTrackScore fit_tracks;     // over the fit tracks (empty without tracks as a fit source)
-  CropTrackScore fit_projected;  // the fit observations' points projected into image 2
+  CropTrackScore fit_projected;  // their points projected into image 2 (projected veto on)
 };
 
 struct PairCropOutcome {

@@ -511,7 +511,7 @@ TEST(Tracks, VetoDropsCropsTheFitTracksContradict) {
   // The model's geometry: the same observations' points projected into image 2 (in view, inside
   // crop 2). A crop its few co-visible tracks cannot judge is dropped when its points project
   // mostly elsewhere; too few points in view say nothing; --no-projected-veto turns it off.
-  CropTrackScore thin{100, 3, 3};
+  const CropTrackScore thin{100, 10, 10};
   const CropTrackScore projected_off{100, 40, 12}, projected_in{100, 40, 30},
       projected_few{100, 3, 0};
   EXPECT_EQ(TrackVeto(CropTrackScore{100, 6, 6}, options, &projected_off),
@@ -520,8 +520,6 @@ TEST(Tracks, VetoDropsCropsTheFitTracksContradict) {
   EXPECT_EQ(TrackVeto(CropTrackScore{100, 6, 6}, options, &projected_few), "");
   EXPECT_EQ(TrackVeto(CropTrackScore{100, 6, 6}, options), "");
   EXPECT_EQ(TrackVeto(off, options, &projected_in), "tracks outside crop 2");  // tracks first
-  thin.covisible = 10;
-  thin.inside_crop2 = 10;
   options.projected = false;
   EXPECT_EQ(TrackVeto(thin, options, &projected_off), "");
   options.projected = true;
