@@ -53,6 +53,13 @@ int main(int argc, char** argv) {
                  "smallest-unscaled or larger (as xvc-crops)")
       ->check(CLI::IsMember({"smallest-unscaled", "larger"}))
       ->capture_default_str();
+  app.add_option("--packing", options.crop.packing,
+                 "fewest-conflicts or consistency (as xvc-crops)")
+      ->check(CLI::IsMember({"fewest-conflicts", "consistency"}))
+      ->capture_default_str();
+  app.add_option("--match-affine-tilt", options.matching.affine_max_tilt,
+                 "Affine simulations, 0 = plain SIFT (as xvc-crops)")
+      ->capture_default_str();
   app.add_option("--keypoints-per-cell", options.matching.max_keypoints_per_cell)
       ->capture_default_str();
   app.add_option("--match-ratio", options.matching.ratio)->capture_default_str();

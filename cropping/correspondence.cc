@@ -14,24 +14,85 @@
 namespace xvc {
 namespace {
 
-// Keeps the strongest keypoints of each grid cell.
-std::vector<cv::KeyPoint> SpreadOverGrid(std::vector<cv::KeyPoint> keypoints, int width, int height,
-                                         const ImageMatchingOptions& options) {
-  std::vector<std::vector<cv::KeyPoint>> cells(options.grid_cols * options.grid_rows);
-  for (const cv::KeyPoint& k : keypoints) {
+// Keypoints at one spot (within kSameSpotPx of the strongest, matched pixels) are one point seen
+// in several of the affine simulations: they share a spot id. Without simulations every keypoint is
+// its own spot.
+constexpr double kSameSpotPx = 1.5;
+
+std::vector<int> SpotsOf(const std::vector<cv::KeyPoint>& keypoints, bool cluster) {
+  std::vector<int> spot(keypoints.size());
+  if (!cluster) {
+    for (size_t k = 0; k < spot.size(); ++k) spot[k] = static_cast<int>(k);
+    return spot;
+  }
+  std::vector<int> order(keypoints.size());
+  for (size_t k = 0; k < order.size(); ++k) order[k] = static_cast<int>(k);
+  std::stable_sort(order.begin(), order.end(),
+                   [&](int a, int b) { return keypoints[a].response > keypoints[b].response; });
+  auto key = [](int cx, int cy) {
+    return (static_cast<int64_t>(cy) << 32) ^ static_cast<int64_t>(static_cast<uint32_t>(cx));
+  };
+  std::unordered_map<int64_t, std::vector<int>> centres;  // spot representatives by cell
+  int spots = 0;
+  for (int k : order) {
+    const cv::Point2f p = keypoints[k].pt;
+    const int cx = static_cast<int>(std::floor(p.x / kSameSpotPx));
+    const int cy = static_cast<int>(std::floor(p.y / kSameSpotPx));
+    int found = -1;
+    for (int dy = -1; dy <= 1 && found < 0; ++dy) {
+      for (int dx = -1; dx <= 1 && found < 0; ++dx) {
+        const auto cell = centres.find(key(cx + dx, cy + dy));
+        if (cell == centres.end()) continue;
+        for (int r : cell->second) {
+          const cv::Point2f q = keypoints[r].pt;
+          if (std::hypot(p.x - q.x, p.y - q.y) <= kSameSpotPx) {
+            found = spot[r];
+            break;
+          }
+        }
+      }
+    }
+    if (found >= 0) {
+      spot[k] = found;
+    } else {
+      spot[k] = spots++;
+      centres[key(cx, cy)].push_back(k);
+    }
+  }
+  return spot;
+}
+
+// The keypoints (indices) of the strongest spots of each grid cell, cell by cell, strongest spot
+// first; a spot's strength is its strongest keypoint's response, and a kept spot keeps all its
+// keypoints (without simulations: the strongest keypoints of each cell).
+std::vector<int> SpreadOverGrid(const std::vector<cv::KeyPoint>& keypoints,
+                                const std::vector<int>& spot, int width, int height,
+                                const ImageMatchingOptions& options) {
+  const int num_spots = spot.empty() ? 0 : *std::max_element(spot.begin(), spot.end()) + 1;
+  std::vector<std::vector<int>> members(num_spots);
+  for (size_t k = 0; k < keypoints.size(); ++k) members[spot[k]].push_back(static_cast<int>(k));
+  std::vector<int> strongest(num_spots);
+  for (int s = 0; s < num_spots; ++s)
+    strongest[s] = *std::max_element(members[s].begin(), members[s].end(), [&](int a, int b) {
+      return keypoints[a].response < keypoints[b].response;
+    });
+  std::vector<std::vector<int>> cells(options.grid_cols * options.grid_rows);
+  for (int s = 0; s < num_spots; ++s) {
+    const cv::KeyPoint& k = keypoints[strongest[s]];
     const int cx =
         std::clamp(static_cast<int>(k.pt.x * options.grid_cols / width), 0, options.grid_cols - 1);
     const int cy =
         std::clamp(static_cast<int>(k.pt.y * options.grid_rows / height), 0, options.grid_rows - 1);
-    cells[cy * options.grid_cols + cx].push_back(k);
+    cells[cy * options.grid_cols + cx].push_back(s);
   }
-  std::vector<cv::KeyPoint> kept;
+  std::vector<int> kept;
   for (auto& cell : cells) {
-    std::sort(cell.begin(), cell.end(),
-              [](const cv::KeyPoint& a, const cv::KeyPoint& b) { return a.response > b.response; });
+    std::sort(cell.begin(), cell.end(), [&](int a, int b) {
+      return keypoints[strongest[a]].response > keypoints[strongest[b]].response;
+    });
     if (static_cast<int>(cell.size()) > options.max_keypoints_per_cell)
       cell.resize(options.max_keypoints_per_cell);
-    kept.insert(kept.end(), cell.begin(), cell.end());
+    for (int s : cell) kept.insert(kept.end(), members[s].begin(), members[s].end());
   }
   return kept;
 }
@@ -111,7 +172,8 @@ void Densify(const std::vector<cv::KeyPoint>& keypoints1, const cv::Mat& descrip
              const std::vector<cv::KeyPoint>& keypoints2, const cv::Mat& descriptors2,
              const Eigen::Matrix3d& fundamental, const std::vector<Correspondence>* anchors,
              double scale1, double scale2, int max_side2, const ImageMatchingOptions& options,
-             std::vector<int>* match_of1, std::vector<char>* used2,
+             const std::vector<int>& spot1, const std::vector<int>& spot2,
+             std::vector<char>* used_spot1, std::vector<char>* used_spot2,
              std::vector<Correspondence>* result, std::vector<MatchIndex>* indices,
              ImageMatchingStats* stats) {
   std::vector<Eigen::Vector2d> anchor1, anchor2;
@@ -140,8 +202,9 @@ void Densify(const std::vector<cv::KeyPoint>& keypoints1, const cv::Mat& descrip
   const int k_neighbours = options.local_neighbours;
   std::vector<std::pair<double, int>> nearest;
   std::vector<Eigen::Vector2d> from, to;
+  std::vector<std::pair<float, int>> candidates;  // descriptor distance, image-2 keypoint
   for (size_t i = 0; i < keypoints1.size(); ++i) {
-    if ((*match_of1)[i] >= 0) continue;
+    if ((*used_spot1)[spot1[i]]) continue;
     const Eigen::Vector2d p1(keypoints1[i].pt.x, keypoints1[i].pt.y);
     nearest.clear();
     for (size_t a = 0; a < anchor1.size(); ++a)
@@ -164,8 +227,7 @@ void Densify(const std::vector<cv::KeyPoint>& keypoints1, const cv::Mat& descrip
     const Eigen::Vector3d line = fundamental * Eigen::Vector3d(p1.x(), p1.y(), 1.0);
     const double norm = std::hypot(line.x(), line.y());
     if (!(norm > 0)) continue;
-    float best = std::numeric_limits<float>::max(), second = best;
-    int best_j = -1;
+    candidates.clear();
     const cv::Mat d1 = descriptors1.row(static_cast<int>(i));
     for (int dy = -1; dy <= 1; ++dy) {
       for (int dx = -1; dx <= 1; ++dx) {
@@ -173,28 +235,34 @@ void Densify(const std::vector<cv::KeyPoint>& keypoints1, const cv::Mat& descrip
             cells2.find(cell_key(predicted.x() + dx * search_px, predicted.y() + dy * search_px));
         if (bucket == cells2.end()) continue;
         for (int j : bucket->second) {
-          if ((*used2)[j]) continue;
+          if ((*used_spot2)[spot2[j]]) continue;
           const Eigen::Vector2d p2(keypoints2[j].pt.x, keypoints2[j].pt.y);
           if ((p2 - predicted).norm() > search_px) continue;
           if (std::abs(line.dot(Eigen::Vector3d(p2.x(), p2.y(), 1.0))) / norm >
               options.guided_epipolar_px)
             continue;
-          const float d = static_cast<float>(cv::norm(d1, descriptors2.row(j), cv::NORM_L2));
-          if (d < best) {
-            second = best;
-            best = d;
-            best_j = j;
-          } else if (d < second) {
-            second = d;
-          }
+          candidates.emplace_back(
+              static_cast<float>(cv::norm(d1, descriptors2.row(j), cv::NORM_L2)), j);
         }
       }
     }
-    if (best_j < 0 || best > options.guided_max_descriptor_distance) continue;
+    // The best candidate, and for the ratio the best at another spot (not the same point seen in
+    // another affine simulation).
+    size_t best_k = candidates.size();
+    for (size_t k = 0; k < candidates.size(); ++k)
+      if (best_k == candidates.size() || candidates[k].first < candidates[best_k].first) best_k = k;
+    if (best_k == candidates.size()) continue;
+    const float best = candidates[best_k].first;
+    const int best_j = candidates[best_k].second;
+    float second = std::numeric_limits<float>::max();
+    for (size_t k = 0; k < candidates.size(); ++k)
+      if (k != best_k && spot2[candidates[k].second] != spot2[best_j])
+        second = std::min(second, candidates[k].first);
+    if (best > options.guided_max_descriptor_distance) continue;
     if (second != std::numeric_limits<float>::max() && best >= options.guided_ratio * second)
       continue;
-    (*used2)[best_j] = 1;
-    (*match_of1)[i] = best_j;
+    (*used_spot2)[spot2[best_j]] = 1;
+    (*used_spot1)[spot1[i]] = 1;
     result->push_back({Eigen::Vector2f(keypoints1[i].pt.x, keypoints1[i].pt.y),
                        Eigen::Vector2f(keypoints2[best_j].pt.x, keypoints2[best_j].pt.y),
                        MatchKind::kDensified});
@@ -299,6 +367,8 @@ std::string ImageMatchingOptions::Check() const {
     problem << "guided_max_descriptor_distance must be > 0; ";
   if (!(twin_ratio >= 0 && twin_ratio <= 1)) problem << "twin_ratio must be in [0, 1] (0 = off); ";
   if (twin_neighbours < 0) problem << "twin_neighbours must be >= 0; ";
+  if (affine_max_tilt < 0 || affine_max_tilt > 5)
+    problem << "affine_max_tilt must be in [0, 5] (0 = no affine simulations); ";
   return JoinedProblems(problem);
 }
 
@@ -312,12 +382,20 @@ std::vector<Correspondence> MatchImages(const cv::Mat& image1, const cv::Mat& im
   cv::setNumThreads(1);  // callers parallelise over pairs
   cv::setRNGSeed(7);
   const cv::Ptr<cv::SIFT> sift = cv::SIFT::create(0, 3, 0.02, 10, 1.6);
+  // Affine simulations (ASIFT): SIFT on the image tilted by sqrt(2)^k, k = 1..affine_max_tilt, at
+  // several rolls each, keypoints mapped back; a point found in several views keeps each
+  // descriptor (that is what matches a view seen obliquely) and they share a spot.
+  const bool simulate = options.affine_max_tilt > 0;
+  const cv::Ptr<cv::AffineFeature> affine =
+      simulate ? cv::AffineFeature::create(sift, options.affine_max_tilt, 0) : nullptr;
 
   struct View {
     cv::Mat grey;
     double scale = 1;  // original pixels per matched pixel
     std::vector<cv::KeyPoint> keypoints;
     cv::Mat descriptors;
+    std::vector<int> spot;  // per keypoint (see SpotsOf)
+    int num_spots = 0;
   };
   auto prepare = [&](const cv::Mat& image) {
     View view;
@@ -328,9 +406,34 @@ std::vector<Correspondence> MatchImages(const cv::Mat& image1, const cv::Mat& im
       cv::resize(view.grey, view.grey, cv::Size(), 1 / view.scale, 1 / view.scale, cv::INTER_AREA);
     }
     std::vector<cv::KeyPoint> all;
-    sift->detect(view.grey, all);
-    view.keypoints = SpreadOverGrid(std::move(all), view.grey.cols, view.grey.rows, options);
-    if (!view.keypoints.empty()) sift->compute(view.grey, view.keypoints, view.descriptors);
+    cv::Mat all_descriptors;
+    if (simulate)
+      affine->detectAndCompute(view.grey, cv::noArray(), all, all_descriptors);
+    else
+      sift->detect(view.grey, all);
+    const std::vector<int> all_spots = SpotsOf(all, simulate);
+    const std::vector<int> kept =
+        SpreadOverGrid(all, all_spots, view.grey.cols, view.grey.rows, options);
+    std::unordered_map<int, int> renumbered;
+    for (int k : kept) {
+      view.keypoints.push_back(all[k]);
+      const auto [at, added] =
+          renumbered.emplace(all_spots[k], static_cast<int>(renumbered.size()));
+      view.spot.push_back(at->second);
+    }
+    view.num_spots = static_cast<int>(renumbered.size());
+    if (simulate) {
+      view.descriptors.create(static_cast<int>(kept.size()), all_descriptors.cols,
+                              all_descriptors.type());
+      for (size_t r = 0; r < kept.size(); ++r)
+        all_descriptors.row(kept[r]).copyTo(view.descriptors.row(static_cast<int>(r)));
+    } else if (!view.keypoints.empty()) {
+      sift->compute(view.grey, view.keypoints, view.descriptors);
+      if (view.keypoints.size() != view.spot.size()) {  // SIFT dropped some: one spot each
+        view.spot = SpotsOf(view.keypoints, false);
+        view.num_spots = static_cast<int>(view.spot.size());
+      }
+    }
     return view;
   };
   View v1 = prepare(image1), v2 = prepare(image2);
@@ -345,17 +448,38 @@ std::vector<Correspondence> MatchImages(const cv::Mat& image1, const cv::Mat& im
   matcher.knnMatch(v1.descriptors, v2.descriptors, forward,
                    std::max(2, weigh_twins ? options.twin_neighbours + 1 : 2));
   matcher.knnMatch(v2.descriptors, v1.descriptors, backward, 1);
-  std::vector<int> match_of1(v1.keypoints.size(), -1);
+  std::vector<MatchIndex> mutual;
+  for (const auto& m : forward) {
+    if (m.size() < 2) continue;
+    const int i = m[0].queryIdx, j = m[0].trainIdx;
+    // Lowe's ratio against the nearest descriptor at another spot of image 2 (without simulations,
+    // the second nearest); a point whose nearest all lie at one spot passes.
+    const cv::DMatch* second = nullptr;
+    for (size_t k = 1; k < m.size() && !second; ++k)
+      if (v2.spot[m[k].trainIdx] != v2.spot[j]) second = &m[k];
+    if (second && m[0].distance >= options.ratio * second->distance) continue;
+    if (backward[j].empty() || v1.spot[backward[j][0].trainIdx] != v1.spot[i]) continue;  // mutual
+    mutual.push_back({i, j, m[0].distance});
+  }
+  // One match per spot pair: with simulations a point may match in several views (the closest
+  // descriptors first); without, mutual matches are already one per keypoint.
+  if (simulate)
+    std::stable_sort(mutual.begin(), mutual.end(), [](const MatchIndex& a, const MatchIndex& b) {
+      return a.distance < b.distance;
+    });
+  std::vector<char> used_spot1(v1.num_spots, 0), used_spot2(v2.num_spots, 0);
   std::vector<cv::Point2f> pts1, pts2;
   std::vector<int> idx1, idx2;
-  for (const auto& m : forward) {
-    if (m.size() < 2 || m[0].distance >= options.ratio * m[1].distance) continue;
-    const int i = m[0].queryIdx, j = m[0].trainIdx;
-    if (backward[j].empty() || backward[j][0].trainIdx != i) continue;  // mutual
-    pts1.push_back(v1.keypoints[i].pt);
-    pts2.push_back(v2.keypoints[j].pt);
-    idx1.push_back(i);
-    idx2.push_back(j);
+  {
+    std::vector<char> taken1(v1.num_spots, 0), taken2(v2.num_spots, 0);
+    for (const MatchIndex& m : mutual) {
+      if (taken1[v1.spot[m.i]] || taken2[v2.spot[m.j]]) continue;
+      taken1[v1.spot[m.i]] = taken2[v2.spot[m.j]] = 1;
+      pts1.push_back(v1.keypoints[m.i].pt);
+      pts2.push_back(v2.keypoints[m.j].pt);
+      idx1.push_back(m.i);
+      idx2.push_back(m.j);
+    }
   }
   stats->ratio_matches = static_cast<int>(pts1.size());
   if (pts1.size() < 8) return {};
@@ -372,11 +496,10 @@ std::vector<Correspondence> MatchImages(const cv::Mat& image1, const cv::Mat& im
 
   std::vector<Correspondence> result;
   std::vector<MatchIndex> indices;
-  std::vector<char> used2(v2.keypoints.size(), 0);
   for (size_t k = 0; k < pts1.size(); ++k) {
     if (!inlier_mask[k]) continue;
-    match_of1[idx1[k]] = idx2[k];
-    used2[idx2[k]] = 1;
+    used_spot1[v1.spot[idx1[k]]] = 1;
+    used_spot2[v2.spot[idx2[k]]] = 1;
     result.push_back({Eigen::Vector2f(pts1[k].x, pts1[k].y), Eigen::Vector2f(pts2[k].x, pts2[k].y),
                       MatchKind::kVerified});
     indices.push_back({idx1[k], idx2[k], forward[idx1[k]][0].distance});
@@ -385,7 +508,8 @@ std::vector<Correspondence> MatchImages(const cv::Mat& image1, const cv::Mat& im
   const int max_side2 = std::max(v2.grey.cols, v2.grey.rows);
   if (options.densify)
     Densify(v1.keypoints, v1.descriptors, v2.keypoints, v2.descriptors, fundamental, anchors,
-            v1.scale, v2.scale, max_side2, options, &match_of1, &used2, &result, &indices, stats);
+            v1.scale, v2.scale, max_side2, options, v1.spot, v2.spot, &used_spot1, &used_spot2,
+            &result, &indices, stats);
   if (weigh_twins) {
     // Twins outside the window the densification searched (those inside it it has ranked).
     const double window_px = std::max(4.0, options.guided_radius_share * max_side2);

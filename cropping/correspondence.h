@@ -71,6 +71,10 @@ struct ImageMatchingOptions {
   double twin_ratio = 0.8;
   int twin_neighbours = 4;
   int max_image_side_px = 1600;  // larger images are matched at reduced size
+  // Affine simulations (ASIFT, Morel and Yu 2009): keypoints also detected on the image tilted by
+  // sqrt(2)^k for k = 1..affine_max_tilt (k = 1: 5 views, 2: 10, 3: 18, the original included),
+  // for wide viewpoint changes; the cost grows with the views. 0 = plain SIFT.
+  int affine_max_tilt = 0;
   std::string Check() const;
 };
 

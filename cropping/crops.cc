@@ -76,6 +76,8 @@ std::string CropOptions::Check() const {
   if (!(grid_stride_share > 0 && grid_stride_share <= 1))
     problem << "grid_stride_share must be in (0, 1]; ";
   if (smallest_crop_px < 0) problem << "smallest_crop_px must be >= 0 (0 = the shares only); ";
+  if (packing != "fewest-conflicts" && packing != "consistency")
+    problem << "packing must be fewest-conflicts or consistency (got '" << packing << "'); ";
   if (size_preference != "larger" && size_preference != "smallest-unscaled")
     problem << "size_preference must be smallest-unscaled or larger (got '" << size_preference
             << "'); ";
@@ -382,35 +384,74 @@ PairCrops GenerateCrops(const std::vector<Correspondence>& correspondences, int 
     }
   }
   // Most consistent first, in bands of 0.1 of inlier share (small crops with a handful of
-  // matches would otherwise beat large ones on noise); then the side by `size_preference`, the
-  // better support, the grid position (deterministic).
+  // matches would otherwise beat large ones on noise); then the side by `size_preference`, then
+  // `packing`, the better support, the grid position (deterministic).
   const bool unscaled_first = options.size_preference == "smallest-unscaled";
   auto size_rank = [&](int side) {  // lower wins
     if (!unscaled_first) return -side;
     return side >= options.smallest_crop_px ? side : (1 << 20) - side;
   };
-  std::sort(accepted.begin(), accepted.end(), [&](const CropPair& a, const CropPair& b) {
-    const int band_a = static_cast<int>(std::floor(a.quality * 10 + 1e-9));
-    const int band_b = static_cast<int>(std::floor(b.quality * 10 + 1e-9));
-    if (band_a != band_b) return band_a > band_b;
+  auto band = [](const CropPair& c) { return static_cast<int>(std::floor(c.quality * 10 + 1e-9)); };
+  // Ties in band and side: `packing` "fewest-conflicts" takes first the candidate that overlaps the
+  // fewest candidates still open (a greedy maximum independent set: crops at the edge of the
+  // overlap leave room for more), "consistency" the more consistent one.
+  const bool pack = options.packing == "fewest-conflicts";
+  auto before = [&](const CropPair& a, const CropPair& b, int conflicts_a, int conflicts_b) {
+    if (band(a) != band(b)) return band(a) > band(b);
     if (a.rect1.width() != b.rect1.width())
       return size_rank(a.rect1.width()) < size_rank(b.rect1.width());
+    if (pack && conflicts_a != conflicts_b) return conflicts_a < conflicts_b;
     if (a.quality != b.quality) return a.quality > b.quality;
     if (a.weighted_support != b.weighted_support) return a.weighted_support > b.weighted_support;
     if (a.support != b.support) return a.support > b.support;
     if (a.rect1.top != b.rect1.top) return a.rect1.top < b.rect1.top;
     return a.rect1.left < b.rect1.left;
-  });
-  for (const CropPair& crop : accepted) {
+  };
+  const size_t n = accepted.size();
+  std::vector<std::vector<int>> conflicting(n);  // candidates overlapping in image 1
+  if (pack) {
+    for (size_t i = 0; i < n; ++i)
+      for (size_t j = i + 1; j < n; ++j)
+        if (accepted[i].rect1.Overlaps(accepted[j].rect1)) {
+          conflicting[i].push_back(static_cast<int>(j));
+          conflicting[j].push_back(static_cast<int>(i));
+        }
+  }
+  std::vector<int> conflicts(n, 0);
+  for (size_t i = 0; i < n; ++i) conflicts[i] = static_cast<int>(conflicting[i].size());
+  std::vector<char> open(n, 1);  // neither kept, vetoed nor overlapping a kept crop
+  auto close = [&](size_t i) {
+    open[i] = 0;
+    for (int j : conflicting[i]) --conflicts[j];
+  };
+  // Without packing the order is fixed: sorted once, then walked (n log n on large photos).
+  std::vector<int> order(n);
+  for (size_t i = 0; i < n; ++i) order[i] = static_cast<int>(i);
+  if (!pack)
+    std::sort(order.begin(), order.end(),
+              [&](int a, int b) { return before(accepted[a], accepted[b], 0, 0); });
+  for (size_t step = 0; step < n; ++step) {
+    size_t next = n;
+    if (pack) {
+      for (size_t i = 0; i < n; ++i)
+        if (open[i] &&
+            (next == n || before(accepted[i], accepted[next], conflicts[i], conflicts[next])))
+          next = i;
+      if (next == n) break;
+    } else {
+      next = static_cast<size_t>(order[step]);
+    }
+    const CropPair& crop = accepted[next];
     if (options.max_crops_per_pair > 0 &&
         static_cast<int>(result.crops.size()) >= options.max_crops_per_pair) {
       ++result.overlapping;
+      if (pack) close(next);
       continue;
     }
     const bool overlaps =
         std::any_of(result.crops.begin(), result.crops.end(),
                     [&](const CropPair& kept) { return kept.rect1.Overlaps(crop.rect1); });
-    if (overlaps) {
+    if (overlaps) {  // (with packing, closed when the crop it overlaps was kept)
       ++result.overlapping;
       continue;
     }
@@ -418,10 +459,19 @@ PairCrops GenerateCrops(const std::vector<Correspondence>& correspondences, int 
       const std::string reason = veto(crop);
       if (!reason.empty()) {
         ++result.vetoed[reason];
+        if (pack) close(next);
         continue;
       }
     }
     result.crops.push_back(crop);
+    if (pack) {
+      close(next);
+      for (int j : conflicting[next])
+        if (open[j]) {
+          close(static_cast<size_t>(j));
+          ++result.overlapping;
+        }
+    }
   }
   std::map<int, int> turns;
   for (const CropPair& crop : result.crops) ++turns[crop.rotation_deg];

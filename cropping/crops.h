@@ -72,6 +72,10 @@ struct CropOptions {
   // per image pair), then larger ones, then the sides under smallest_crop_px, largest first (so
   // on images too small for it, the largest crops win, as with "larger"). "larger": the larger.
   std::string size_preference = "smallest-unscaled";
+  // Which of two overlapping crops of one band and side wins. "fewest-conflicts": the one
+  // overlapping the fewest candidates still open (crops at the edges of the overlap first, so more
+  // fit: a greedy maximum independent set). "consistency": the larger inlier share.
+  std::string packing = "consistency";
   // Grid stride as a share of the crop side: 0.25 tries 4 positions per crop width.
   double grid_stride_share = 0.25;
   // Robust fit: Cauchy loss scale and inlier threshold, as shares of the crop-2 side.

@@ -41,6 +41,12 @@ int main(int argc, char** argv) {
          "images the largest) or larger (fewer, wider crops)")
       ->check(CLI::IsMember({"smallest-unscaled", "larger"}))
       ->capture_default_str();
+  app.add_option("--packing", options.crop.packing,
+                 "Of two overlapping crops of one consistency band and size: fewest-conflicts "
+                 "(the one overlapping the fewest open candidates, so more fit) or consistency "
+                 "(the larger inlier share)")
+      ->check(CLI::IsMember({"fewest-conflicts", "consistency"}))
+      ->capture_default_str();
   app.add_option("--grid-stride-share", options.crop.grid_stride_share,
                  "Grid stride as a share of the crop side");
   app.add_option("--min-support", options.crop.min_support,
@@ -74,6 +80,10 @@ int main(int argc, char** argv) {
                  "Matching: fundamental-matrix inlier distance");
   app.add_option("--match-max-side-px", options.matching.max_image_side_px,
                  "Matching: larger images are matched at reduced size");
+  app.add_option("--match-affine-tilt", options.matching.affine_max_tilt,
+                 "Matching, wide viewpoint changes: also detect SIFT on the image tilted by "
+                 "sqrt(2)^k, k = 1..this (1: 5 views, 2: 10, 3: 18; ASIFT), 0 = plain SIFT")
+      ->capture_default_str();
   app.add_flag("--densify,!--no-densify", options.matching.densify,
                "Matching: add guided matches predicted by verified neighbours");
   app.add_option("--twin-ratio", options.matching.twin_ratio,

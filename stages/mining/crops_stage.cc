@@ -58,6 +58,7 @@ nlohmann::json CropsStageOptions::ToJson() const {
         {"crop_shares", crop.crop_shares},
         {"smallest_crop_px", crop.smallest_crop_px},
         {"size_preference", crop.size_preference},
+        {"packing", crop.packing},
         {"grid_stride_share", crop.grid_stride_share},
         {"loss_scale_share", crop.loss_scale_share},
         {"inlier_threshold_share", crop.inlier_threshold_share},
@@ -86,7 +87,8 @@ nlohmann::json CropsStageOptions::ToJson() const {
         {"guided_max_descriptor_distance", matching.guided_max_descriptor_distance},
         {"twin_ratio", matching.twin_ratio},
         {"twin_neighbours", matching.twin_neighbours},
-        {"max_image_side_px", matching.max_image_side_px}}},
+        {"max_image_side_px", matching.max_image_side_px},
+        {"affine_max_tilt", matching.affine_max_tilt}}},
       {"ground_truth", ground_truth},
       {"ground_truth_stride", ground_truth_stride},
       {"track_veto",
@@ -413,6 +415,7 @@ StageSummary RunCrops(const CropsStageOptions& options, const CommonStageOptions
         tbb::parallel_for(size_t{0}, pairs.size(), [&](size_t k) {
           progress.Tick();
           results[k] = prepared.Cut(options, dataset.root, pairs[k]);
+          spdlog::debug("{}: pair {}: {}", unit.name, pairs[k].pair_id, results[k].detail);
           if (results[k].record.status != "ok")
             skips.Add(unit.name, {results[k].record.reason, results[k].detail});
         });

@@ -267,6 +267,55 @@ TEST(MatchImages, MatchesWithATwinElsewhereInImage2AreWeightedDown) {
   for (const Correspondence& c : MatchImages(image1, image2, off)) EXPECT_EQ(c.weight, 1.0f);
 }
 
+// A view seen obliquely (image 2 = image 1 squeezed to 0.3 of its width and turned by 30 degrees, a
+// tilt of about 73 degrees): affine simulations (ASIFT) find more right matches than plain SIFT,
+// and a point seen in several simulated views still gives one correspondence.
+TEST(MatchImages, AffineSimulationsMatchAnObliqueView) {
+  const cv::Mat image1 = RandomDiscs(480, 640, cv::Scalar(100, 120, 140), 900, 2, 10, 21);
+  const double angle = 30 * M_PI / 180, squeeze = 0.3;
+  Eigen::Matrix2d a;  // pixel2 = a * pixel1 + t (continuous coordinates)
+  a << std::cos(angle) * squeeze, -std::sin(angle), std::sin(angle) * squeeze, std::cos(angle);
+  const Eigen::Vector2d t(360, 20);
+  cv::Mat warp =
+      (cv::Mat_<double>(2, 3) << a(0, 0), a(0, 1), t.x() + 0.5 * (a(0, 0) + a(0, 1)) - 0.5, a(1, 0),
+       a(1, 1), t.y() + 0.5 * (a(1, 0) + a(1, 1)) - 0.5);
+  cv::Mat image2;
+  cv::warpAffine(image1, image2, warp, cv::Size(640, 600), cv::INTER_AREA, cv::BORDER_CONSTANT,
+                 cv::Scalar(100, 120, 140));
+  auto count = [&](int max_tilt, int* right, int* distinct_spots) {
+    ImageMatchingOptions options;
+    options.affine_max_tilt = max_tilt;
+    const auto matches = MatchImages(image1, image2, options);
+    *right = 0;
+    std::vector<Eigen::Vector2f> seen;
+    *distinct_spots = 0;
+    for (const Correspondence& c : matches) {
+      const Eigen::Vector2d predicted = a * c.pixel1.cast<double>() + t;
+      *right += (predicted - c.pixel2.cast<double>()).norm() < 3.0;
+      bool near = false;
+      for (const Eigen::Vector2f& s : seen) near = near || (s - c.pixel1).norm() < 1.0f;
+      *distinct_spots += !near;
+      seen.push_back(c.pixel1);
+    }
+    return static_cast<int>(matches.size());
+  };
+  int right0 = 0, spots0 = 0, right2 = 0, spots2 = 0;
+  const int all0 = count(0, &right0, &spots0);
+  const int all2 = count(2, &right2, &spots2);
+  std::printf(
+      "[figures] oblique view: plain SIFT %d matches (%d right), ASIFT (10 views) %d (%d right, %d "
+      "distinct spots)\n",
+      all0, right0, all2, right2, spots2);
+  EXPECT_GT(right2, 2 * right0 + 20);
+  EXPECT_GT(right2, 0.9 * all2);
+  // (Spots are clusters around the strongest keypoint: two neighbouring clusters may leave a
+  // pair of keypoints closer than a pixel, rarely.)
+  EXPECT_GT(spots2, 0.98 * all2) << "about one correspondence per point";
+  ImageMatchingOptions bad;
+  bad.affine_max_tilt = 6;
+  EXPECT_NE(bad.Check().find("affine_max_tilt"), std::string::npos);
+}
+
 // A pure translation by (-60, 40) between two 640x480 images, sampled every 4 px: every crop of
 // image 1 whose image lies inside image 2 matches.
 std::vector<Correspondence> TranslatedMatches(int width = 640, int height = 480, int step = 4) {
@@ -326,6 +375,41 @@ TEST(GenerateCrops, SeveralSizesRaiseTheYieldAndCountEveryCandidate) {
     for (size_t j = 0; j < i; ++j) EXPECT_FALSE(b.crops[i].rect1.Overlaps(b.crops[j].rect1));
   }
   EXPECT_EQ(b.crops[0].rect1.width(), 240) << "the largest crops come first";
+}
+
+// Packing: taking first, among equally consistent crops of one size, the one that overlaps the
+// fewest open candidates fits more disjoint crops into the same overlap, each still right.
+TEST(GenerateCrops, FewestConflictsPackingFitsMoreCrops) {
+  const std::vector<Correspondence> matches = TranslatedMatches();
+  CropOptions consistency;
+  consistency.crop_shares = {0.3};
+  CropOptions packed = consistency;
+  packed.packing = "fewest-conflicts";
+  const PairCrops a = GenerateCrops(matches, 640, 480, 640, 480, consistency);
+  const PairCrops b = GenerateCrops(matches, 640, 480, 640, 480, packed);
+  std::printf("[figures] translated pair, 144 px crops: %zu by consistency, %zu packed\n",
+              a.crops.size(), b.crops.size());
+  EXPECT_GT(b.crops.size(), a.crops.size());
+  EXPECT_EQ(b.candidates, b.rejected_support + b.rejected_inliers + b.rejected_scale +
+                              b.rejected_outside + b.overlapping + static_cast<int>(b.crops.size()))
+      << b.CandidateCounts();
+  // Crops at the edge of the overlap: a crop 2 leaving image 2 by at most max_shift_share of its
+  // side is moved inside (so packed crops are right, at worst, to that share).
+  int shifted = 0;
+  for (size_t i = 0; i < b.crops.size(); ++i) {
+    const CropPair& c = b.crops[i];
+    const double shift =
+        std::hypot(c.rect2.left - (c.rect1.left - 60), c.rect2.top - (c.rect1.top + 40));
+    EXPECT_LE(shift, packed.max_shift_share * c.rect1.width() + 1);
+    shifted += shift > 1;
+    for (size_t j = 0; j < i; ++j) EXPECT_FALSE(c.rect1.Overlaps(b.crops[j].rect1));
+  }
+  std::printf("[figures] packed: %d of %zu crops 2 moved inside image 2\n", shifted,
+              b.crops.size());
+  packed.max_crops_per_pair = 2;
+  EXPECT_EQ(GenerateCrops(matches, 640, 480, 640, 480, packed).crops.size(), 2u);
+  packed.packing = "densest";
+  EXPECT_NE(packed.Check().find("packing"), std::string::npos);
 }
 
 // Large photos get grids below the smallest share, log-spaced down to smallest_crop_px, each side
