@@ -60,6 +60,9 @@ int main(int argc, char** argv) {
   app.add_option("--match-affine-tilt", options.matching.affine_max_tilt,
                  "Affine simulations, 0 = plain SIFT (as xvc-crops)")
       ->capture_default_str();
+  app.add_option("--quasi-dense-stride-px", options.matching.quasi_dense_stride_px,
+                 "Quasi-dense propagation, 0 = off (as xvc-crops)")
+      ->capture_default_str();
   app.add_option("--keypoints-per-cell", options.matching.max_keypoints_per_cell)
       ->capture_default_str();
   app.add_option("--match-ratio", options.matching.ratio)->capture_default_str();

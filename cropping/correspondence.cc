@@ -1,5 +1,6 @@
 #include "cropping/correspondence.h"
 
+#include <Eigen/LU>
 #include <algorithm>
 #include <cmath>
 #include <opencv2/calib3d.hpp>
@@ -271,6 +272,138 @@ void Densify(const std::vector<cv::KeyPoint>& keypoints1, const cv::Mat& descrip
   }
 }
 
+// Quasi-dense propagation (matched-image pixels): on a grid of image-1 points (every
+// `quasi_dense_stride_px`, textured, with no match in their cell yet), the local affine map fitted
+// to the nearest verified neighbours (verified matches and SfM tracks, which must agree among
+// themselves) predicts the point in image 2; the match is searched along its epipolar line around
+// that prediction by normalised cross-correlation of a patch warped by the local map, and kept
+// when the best correlation is high and unique along the line.
+void PropagateByCorrelation(const cv::Mat& grey1, const cv::Mat& grey2,
+                            const Eigen::Matrix3d& fundamental,
+                            const std::vector<Eigen::Vector2d>& anchor1,
+                            const std::vector<Eigen::Vector2d>& anchor2,
+                            const ImageMatchingOptions& options,
+                            std::vector<Correspondence>* result, ImageMatchingStats* stats) {
+  const int k_neighbours = options.local_neighbours;
+  if (static_cast<int>(anchor1.size()) < k_neighbours) return;
+  const int stride = options.quasi_dense_stride_px;
+  const int half = options.quasi_dense_half_window_px;
+  const int max_side2 = std::max(grey2.cols, grey2.rows);
+  const double search_px = std::max(4.0, options.guided_radius_share * max_side2);
+  const double radius = options.local_radius_share * max_side2;
+  // Cells that already hold a match in image 1.
+  std::vector<char> occupied(
+      static_cast<size_t>((grey1.cols / stride + 1) * (grey1.rows / stride + 1)), 0);
+  const int cells_x = grey1.cols / stride + 1;
+  for (const Correspondence& c : *result) {
+    const int cx = static_cast<int>(c.pixel1.x()) / stride,
+              cy = static_cast<int>(c.pixel1.y()) / stride;
+    if (cx >= 0 && cy >= 0 && cx < cells_x && cy <= grey1.rows / stride)
+      occupied[cy * cells_x + cx] = 1;
+  }
+  auto sample2 = [&](double x, double y, float* value) {
+    if (!(x >= 0 && y >= 0 && x < grey2.cols - 1 && y < grey2.rows - 1)) return false;
+    const int x0 = static_cast<int>(x), y0 = static_cast<int>(y);
+    const double fx = x - x0, fy = y - y0;
+    const uchar* r0 = grey2.ptr<uchar>(y0);
+    const uchar* r1 = grey2.ptr<uchar>(y0 + 1);
+    *value = static_cast<float>((1 - fy) * ((1 - fx) * r0[x0] + fx * r0[x0 + 1]) +
+                                fy * ((1 - fx) * r1[x0] + fx * r1[x0 + 1]));
+    return true;
+  };
+  const int n = (2 * half + 1) * (2 * half + 1);
+  std::vector<float> patch1(n), patch2(n);
+  std::vector<std::pair<double, int>> nearest;
+  std::vector<double> scores;
+  for (int y = half + stride / 2; y < grey1.rows - half; y += stride) {
+    for (int x = half + stride / 2; x < grey1.cols - half; x += stride) {
+      if (occupied[(y / stride) * cells_x + x / stride]) continue;
+      // Textured enough for a correlation to mean something.
+      double sum = 0, sum2 = 0;
+      for (int v = -half, k = 0; v <= half; ++v)
+        for (int u = -half; u <= half; ++u, ++k) {
+          patch1[k] = grey1.at<uchar>(y + v, x + u);
+          sum += patch1[k];
+          sum2 += patch1[k] * patch1[k];
+        }
+      const double mean1 = sum / n, var1 = sum2 / n - mean1 * mean1;
+      if (var1 < options.quasi_dense_min_std * options.quasi_dense_min_std) continue;
+      const Eigen::Vector2d p1(x, y);
+      nearest.clear();
+      for (size_t a = 0; a < anchor1.size(); ++a)
+        nearest.emplace_back((anchor1[a] - p1).squaredNorm(), static_cast<int>(a));
+      std::partial_sort(nearest.begin(), nearest.begin() + k_neighbours, nearest.end());
+      if (nearest[k_neighbours - 1].first > radius * radius) continue;
+      // Least squares: anchor2 = linear * (anchor1 - p1) + predicted, by the normal equations.
+      Eigen::Matrix3d normal = Eigen::Matrix3d::Zero();
+      Eigen::Matrix<double, 3, 2> right = Eigen::Matrix<double, 3, 2>::Zero();
+      for (int k = 0; k < k_neighbours; ++k) {
+        const Eigen::Vector2d d = anchor1[nearest[k].second] - p1;
+        const Eigen::Vector3d row(d.x(), d.y(), 1.0);
+        normal += row * row.transpose();
+        right += row * anchor2[nearest[k].second].transpose();
+      }
+      if (!(std::abs(normal.determinant()) > 1e-9)) continue;
+      const Eigen::Matrix<double, 3, 2> map = normal.inverse() * right;
+      if (!map.allFinite()) continue;
+      const Eigen::Matrix2d linear = map.topRows(2).transpose();
+      const Eigen::Vector2d predicted = map.row(2).transpose();
+      double worst = 0;
+      for (int k = 0; k < k_neighbours; ++k) {
+        const Eigen::Vector2d d = anchor1[nearest[k].second] - p1;
+        worst = std::max(worst, (linear * d + predicted - anchor2[nearest[k].second]).norm());
+      }
+      if (worst > search_px) continue;  // the neighbours disagree
+      const double det = linear.determinant();
+      if (!(det > 0.1 && det < 10)) continue;
+      const Eigen::Vector3d line = fundamental * Eigen::Vector3d(x, y, 1.0);
+      const double norm = std::hypot(line.x(), line.y());
+      if (!(norm > 0)) continue;
+      // The prediction's foot on the epipolar line, and the line's direction.
+      const double offset = line.dot(Eigen::Vector3d(predicted.x(), predicted.y(), 1.0)) / norm;
+      const Eigen::Vector2d foot = predicted - offset * Eigen::Vector2d(line.x(), line.y()) / norm;
+      if (std::abs(offset) > search_px) continue;
+      const Eigen::Vector2d along(-line.y() / norm, line.x() / norm);
+      const int steps = static_cast<int>(std::ceil(search_px));
+      scores.assign(2 * steps + 1, -2.0);
+      int best = -1;
+      for (int t = -steps; t <= steps; ++t) {
+        const Eigen::Vector2d q = foot + t * along;
+        double s2 = 0, s22 = 0, s12 = 0;
+        bool inside = true;
+        for (int v = -half, k = 0; v <= half && inside; ++v)
+          for (int u = -half; u <= half; ++u, ++k) {
+            const Eigen::Vector2d at = q + linear * Eigen::Vector2d(u, v);
+            if (!sample2(at.x(), at.y(), &patch2[k])) {
+              inside = false;
+              break;
+            }
+            s2 += patch2[k];
+            s22 += patch2[k] * patch2[k];
+            s12 += patch1[k] * patch2[k];
+          }
+        if (!inside) continue;
+        const double mean2 = s2 / n, var2 = s22 / n - mean2 * mean2;
+        if (var2 <= 1e-6) continue;
+        const double zncc = (s12 / n - mean1 * mean2) / std::sqrt(var1 * var2);
+        scores[t + steps] = zncc;
+        if (best < 0 || zncc > scores[best]) best = t + steps;
+      }
+      if (best < 0 || scores[best] < options.quasi_dense_min_zncc) continue;
+      // Unique along the line: nothing else as good a few pixels away.
+      double second = -2;
+      for (int k = 0; k < static_cast<int>(scores.size()); ++k)
+        if (std::abs(k - best) >= 3) second = std::max(second, scores[k]);
+      if (second > scores[best] - options.quasi_dense_min_margin) continue;
+      const Eigen::Vector2d q = foot + (best - steps) * along;
+      result->push_back({Eigen::Vector2f(static_cast<float>(x), static_cast<float>(y)),
+                         Eigen::Vector2f(static_cast<float>(q.x()), static_cast<float>(q.y())),
+                         MatchKind::kDensified});
+      ++stats->propagated;
+    }
+  }
+}
+
 }  // namespace
 
 cv::Mat RenderDepthMap(const EmbreeScene& scene, const PinholeCamera& camera,
@@ -367,6 +500,12 @@ std::string ImageMatchingOptions::Check() const {
     problem << "guided_max_descriptor_distance must be > 0; ";
   if (!(twin_ratio >= 0 && twin_ratio <= 1)) problem << "twin_ratio must be in [0, 1] (0 = off); ";
   if (twin_neighbours < 0) problem << "twin_neighbours must be >= 0; ";
+  if (quasi_dense_stride_px < 0) problem << "quasi_dense_stride_px must be >= 0 (0 = off); ";
+  if (quasi_dense_half_window_px < 1) problem << "quasi_dense_half_window_px must be >= 1; ";
+  if (!(quasi_dense_min_std >= 0)) problem << "quasi_dense_min_std must be >= 0; ";
+  if (!(quasi_dense_min_zncc > 0 && quasi_dense_min_zncc <= 1))
+    problem << "quasi_dense_min_zncc must be in (0, 1]; ";
+  if (!(quasi_dense_min_margin >= 0)) problem << "quasi_dense_min_margin must be >= 0; ";
   if (affine_max_tilt < 0 || affine_max_tilt > 5)
     problem << "affine_max_tilt must be in [0, 5] (0 = no affine simulations); ";
   return JoinedProblems(problem);
@@ -519,6 +658,21 @@ std::vector<Correspondence> MatchImages(const cv::Mat& image1, const cv::Mat& im
       result[k].weight = 1.0f / static_cast<float>(1 + twins);
       stats->with_twins += twins > 0;
     }
+  }
+  if (options.quasi_dense_stride_px > 0) {
+    std::vector<Eigen::Vector2d> anchor1, anchor2;  // verified matches and SfM tracks
+    for (const Correspondence& c : result)
+      if (c.kind == MatchKind::kVerified) {
+        anchor1.push_back(c.pixel1.cast<double>());
+        anchor2.push_back(c.pixel2.cast<double>());
+      }
+    if (anchors)
+      for (const Correspondence& c : *anchors) {
+        anchor1.push_back(c.pixel1.cast<double>() / v1.scale - Eigen::Vector2d(0.5, 0.5));
+        anchor2.push_back(c.pixel2.cast<double>() / v2.scale - Eigen::Vector2d(0.5, 0.5));
+      }
+    PropagateByCorrelation(v1.grey, v2.grey, fundamental, anchor1, anchor2, options, &result,
+                           stats);
   }
   // Back to original pixels (OpenCV keypoint coordinates put pixel centres at integers: +0.5).
   for (Correspondence& c : result) {

@@ -75,12 +75,25 @@ struct ImageMatchingOptions {
   // sqrt(2)^k for k = 1..affine_max_tilt (k = 1: 5 views, 2: 10, 3: 18, the original included),
   // for wide viewpoint changes; the cost grows with the views. 0 = plain SIFT.
   int affine_max_tilt = 0;
+  // Quasi-dense propagation: image-1 points every `quasi_dense_stride_px` (matched pixels; 0 = off)
+  // with a grey-level standard deviation of at least quasi_dense_min_std in their patch, predicted
+  // by the local affine map of their nearest verified neighbours (as the densification's, which
+  // must agree), matched along the epipolar line within guided_radius_share of the prediction by
+  // normalised cross-correlation of a (2 half + 1)^2 patch warped by that map: kept at a
+  // correlation of at least quasi_dense_min_zncc that beats every position 3 px or more away by
+  // quasi_dense_min_margin. Kind kDensified.
+  int quasi_dense_stride_px = 0;
+  int quasi_dense_half_window_px = 5;
+  double quasi_dense_min_std = 4;
+  double quasi_dense_min_zncc = 0.9;
+  double quasi_dense_min_margin = 0.2;
   std::string Check() const;
 };
 
 struct ImageMatchingStats {
   int keypoints1 = 0, keypoints2 = 0, ratio_matches = 0, verified = 0, densified = 0;
   int with_twins = 0;  // matches weighted down for twins (ImageMatchingOptions::twin_ratio)
+  int propagated = 0;  // matches added by quasi-dense propagation
 };
 
 // Correspondences between two images (8-bit, grey or BGR) by image matching; `anchors` (original

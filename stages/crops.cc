@@ -84,6 +84,19 @@ int main(int argc, char** argv) {
                  "Matching, wide viewpoint changes: also detect SIFT on the image tilted by "
                  "sqrt(2)^k, k = 1..this (1: 5 views, 2: 10, 3: 18; ASIFT), 0 = plain SIFT")
       ->capture_default_str();
+  app.add_option(
+         "--quasi-dense-stride-px", options.matching.quasi_dense_stride_px,
+         "Matching, quasi-dense propagation: image-1 points this far apart (matched pixels) "
+         "predicted by their verified neighbours and matched along the epipolar line by "
+         "patch correlation (0 = off)")
+      ->capture_default_str();
+  app.add_option("--quasi-dense-min-zncc", options.matching.quasi_dense_min_zncc,
+                 "Matching, quasi-dense propagation: least normalised cross-correlation")
+      ->capture_default_str();
+  app.add_option("--quasi-dense-min-margin", options.matching.quasi_dense_min_margin,
+                 "Matching, quasi-dense propagation: the best correlation beats any other position "
+                 "3 px or more away along the line by this much")
+      ->capture_default_str();
   app.add_flag("--densify,!--no-densify", options.matching.densify,
                "Matching: add guided matches predicted by verified neighbours");
   app.add_option("--twin-ratio", options.matching.twin_ratio,

@@ -267,21 +267,32 @@ TEST(MatchImages, MatchesWithATwinElsewhereInImage2AreWeightedDown) {
   for (const Correspondence& c : MatchImages(image1, image2, off)) EXPECT_EQ(c.weight, 1.0f);
 }
 
+// Image 2 = image 1 squeezed horizontally to `squeeze` and turned by `angle_deg`, then moved by t:
+// pixel2 = a * pixel1 + t in continuous coordinates (pixel centres at +0.5); `a` is returned.
+cv::Mat SqueezeAndTurn(const cv::Mat& image1, double squeeze, double angle_deg,
+                       const Eigen::Vector2d& t, cv::Size size, int interpolation,
+                       Eigen::Matrix2d* a) {
+  const double angle = angle_deg * M_PI / 180;
+  *a << std::cos(angle) * squeeze, -std::sin(angle), std::sin(angle) * squeeze, std::cos(angle);
+  const Eigen::Matrix2d& m = *a;
+  // OpenCV's warp works on integer pixel centres: shift by half a pixel on both sides.
+  const cv::Mat warp =
+      (cv::Mat_<double>(2, 3) << m(0, 0), m(0, 1), t.x() + 0.5 * (m(0, 0) + m(0, 1)) - 0.5, m(1, 0),
+       m(1, 1), t.y() + 0.5 * (m(1, 0) + m(1, 1)) - 0.5);
+  cv::Mat image2;
+  cv::warpAffine(image1, image2, warp, size, interpolation, cv::BORDER_CONSTANT,
+                 cv::Scalar(100, 120, 140));
+  return image2;
+}
+
 // A view seen obliquely (image 2 = image 1 squeezed to 0.3 of its width and turned by 30 degrees, a
 // tilt of about 73 degrees): affine simulations (ASIFT) find more right matches than plain SIFT,
 // and a point seen in several simulated views still gives one correspondence.
 TEST(MatchImages, AffineSimulationsMatchAnObliqueView) {
   const cv::Mat image1 = RandomDiscs(480, 640, cv::Scalar(100, 120, 140), 900, 2, 10, 21);
-  const double angle = 30 * M_PI / 180, squeeze = 0.3;
-  Eigen::Matrix2d a;  // pixel2 = a * pixel1 + t (continuous coordinates)
-  a << std::cos(angle) * squeeze, -std::sin(angle), std::sin(angle) * squeeze, std::cos(angle);
   const Eigen::Vector2d t(360, 20);
-  cv::Mat warp =
-      (cv::Mat_<double>(2, 3) << a(0, 0), a(0, 1), t.x() + 0.5 * (a(0, 0) + a(0, 1)) - 0.5, a(1, 0),
-       a(1, 1), t.y() + 0.5 * (a(1, 0) + a(1, 1)) - 0.5);
-  cv::Mat image2;
-  cv::warpAffine(image1, image2, warp, cv::Size(640, 600), cv::INTER_AREA, cv::BORDER_CONSTANT,
-                 cv::Scalar(100, 120, 140));
+  Eigen::Matrix2d a;  // pixel2 = a * pixel1 + t (continuous coordinates)
+  const cv::Mat image2 = SqueezeAndTurn(image1, 0.3, 30, t, cv::Size(640, 600), cv::INTER_AREA, &a);
   auto count = [&](int max_tilt, int* right, int* distinct_spots) {
     ImageMatchingOptions options;
     options.affine_max_tilt = max_tilt;
@@ -314,6 +325,44 @@ TEST(MatchImages, AffineSimulationsMatchAnObliqueView) {
   ImageMatchingOptions bad;
   bad.affine_max_tilt = 6;
   EXPECT_NE(bad.Check().find("affine_max_tilt"), std::string::npos);
+}
+
+// Quasi-dense propagation on a known affine pair: points between the SIFT matches are predicted by
+// their verified neighbours and placed by patch correlation along the epipolar line; nearly all of
+// them land where the true map puts them, and none lies in a cell that already had a match.
+TEST(MatchImages, QuasiDensePropagationAddsRightMatchesBetweenKeypoints) {
+  const cv::Mat image1 = RandomDiscs(480, 640, cv::Scalar(100, 120, 140), 500, 2, 14, 33);
+  const Eigen::Vector2d t(120, 10);
+  Eigen::Matrix2d a;
+  const cv::Mat image2 =
+      SqueezeAndTurn(image1, 0.75, 12, t, cv::Size(640, 560), cv::INTER_LINEAR, &a);
+  ImageMatchingOptions options;
+  ImageMatchingStats plain_stats, stats;
+  const auto plain = MatchImages(image1, image2, options, &plain_stats);
+  options.quasi_dense_stride_px = 8;
+  const auto matches = MatchImages(image1, image2, options, &stats);
+  EXPECT_EQ(plain_stats.propagated, 0);
+  ASSERT_GT(stats.propagated, 200) << stats.verified << " verified";
+  EXPECT_EQ(matches.size(), plain.size() + stats.propagated);
+  std::set<std::pair<int, int>> cells_with_matches;  // 8-px cells of image 1
+  for (const Correspondence& c : plain)
+    cells_with_matches.insert(
+        {static_cast<int>(c.pixel1.x() - 0.5f) / 8, static_cast<int>(c.pixel1.y() - 0.5f) / 8});
+  int right = 0;
+  for (size_t k = plain.size(); k < matches.size(); ++k) {
+    const Correspondence& c = matches[k];
+    EXPECT_EQ(c.kind, MatchKind::kDensified);
+    EXPECT_FALSE(cells_with_matches.count(
+        {static_cast<int>(c.pixel1.x() - 0.5f) / 8, static_cast<int>(c.pixel1.y() - 0.5f) / 8}));
+    right += (a * c.pixel1.cast<double>() + t - c.pixel2.cast<double>()).norm() < 2.0;
+  }
+  std::printf(
+      "[figures] quasi-dense: %d SIFT matches (%d verified), %d propagated, %d of them right "
+      "(within 2 px)\n",
+      static_cast<int>(plain.size()), plain_stats.verified, stats.propagated, right);
+  EXPECT_GT(right, 0.95 * stats.propagated);
+  options.quasi_dense_min_zncc = 1.5;
+  EXPECT_NE(options.Check().find("quasi_dense_min_zncc"), std::string::npos);
 }
 
 // A pure translation by (-60, 40) between two 640x480 images, sampled every 4 px: every crop of
