@@ -163,6 +163,24 @@ int CountTwins(const std::vector<cv::DMatch>& neighbours, const MatchIndex& matc
   return std::min(twins, max_twins);
 }
 
+// The verified matches and the SfM tracks (matched-image pixels) that predict where the other
+// points of image 1 go, for the densification and the quasi-dense propagation.
+struct VerifiedNeighbours {
+  std::vector<Eigen::Vector2d> in1, in2;
+
+  // The k nearest to p1 in image 1 (squared distance, index), nearest first; false when there
+  // are fewer than k or the k-th lies farther than radius_px.
+  bool Nearest(const Eigen::Vector2d& p1, int k, double radius_px,
+               std::vector<std::pair<double, int>>* nearest) const {
+    if (static_cast<int>(in1.size()) < k) return false;
+    nearest->clear();
+    for (size_t a = 0; a < in1.size(); ++a)
+      nearest->emplace_back((in1[a] - p1).squaredNorm(), static_cast<int>(a));
+    std::partial_sort(nearest->begin(), nearest->begin() + k, nearest->end());
+    return (*nearest)[k - 1].first <= radius_px * radius_px;
+  }
+};
+
 // Guided densification (matched-image pixels, OpenCV convention): each unmatched keypoint of image
 // 1 is predicted in image 2 by a similarity fitted to its nearest verified neighbours (verified
 // matches and SfM tracks), and matched only among the unused keypoints of image 2 that lie both
@@ -171,24 +189,12 @@ int CountTwins(const std::vector<cv::DMatch>& neighbours, const MatchIndex& matc
 // themselves (a discontinuity, a repeated structure) predict nothing, and nothing is added there.
 void Densify(const std::vector<cv::KeyPoint>& keypoints1, const cv::Mat& descriptors1,
              const std::vector<cv::KeyPoint>& keypoints2, const cv::Mat& descriptors2,
-             const Eigen::Matrix3d& fundamental, const std::vector<Correspondence>* anchors,
-             double scale1, double scale2, int max_side2, const ImageMatchingOptions& options,
-             const std::vector<int>& spot1, const std::vector<int>& spot2,
-             std::vector<char>* used_spot1, std::vector<char>* used_spot2,
-             std::vector<Correspondence>* result, std::vector<MatchIndex>* indices,
-             ImageMatchingStats* stats) {
-  std::vector<Eigen::Vector2d> anchor1, anchor2;
-  for (const Correspondence& c : *result) {
-    anchor1.push_back(c.pixel1.cast<double>());
-    anchor2.push_back(c.pixel2.cast<double>());
-  }
-  if (anchors) {
-    for (const Correspondence& c : *anchors) {
-      anchor1.push_back(c.pixel1.cast<double>() / scale1 - Eigen::Vector2d(0.5, 0.5));
-      anchor2.push_back(c.pixel2.cast<double>() / scale2 - Eigen::Vector2d(0.5, 0.5));
-    }
-  }
-  if (static_cast<int>(anchor1.size()) < options.local_neighbours) return;
+             const Eigen::Matrix3d& fundamental, const VerifiedNeighbours& neighbours,
+             int max_side2, const ImageMatchingOptions& options, const std::vector<int>& spot1,
+             const std::vector<int>& spot2, std::vector<char>* used_spot1,
+             std::vector<char>* used_spot2, std::vector<Correspondence>* result,
+             std::vector<MatchIndex>* indices, ImageMatchingStats* stats) {
+  if (static_cast<int>(neighbours.in1.size()) < options.local_neighbours) return;
   const double search_px = std::max(4.0, options.guided_radius_share * max_side2);
   // Image-2 keypoints bucketed on a grid of search-radius cells.
   std::unordered_map<int64_t, std::vector<int>> cells2;
@@ -207,17 +213,13 @@ void Densify(const std::vector<cv::KeyPoint>& keypoints1, const cv::Mat& descrip
   for (size_t i = 0; i < keypoints1.size(); ++i) {
     if ((*used_spot1)[spot1[i]]) continue;
     const Eigen::Vector2d p1(keypoints1[i].pt.x, keypoints1[i].pt.y);
-    nearest.clear();
-    for (size_t a = 0; a < anchor1.size(); ++a)
-      nearest.emplace_back((anchor1[a] - p1).squaredNorm(), static_cast<int>(a));
-    std::partial_sort(nearest.begin(), nearest.begin() + k_neighbours, nearest.end());
-    const double radius = options.local_radius_share * max_side2;
-    if (nearest[k_neighbours - 1].first > radius * radius) continue;
+    if (!neighbours.Nearest(p1, k_neighbours, options.local_radius_share * max_side2, &nearest))
+      continue;
     from.clear();
     to.clear();
     for (int k = 0; k < k_neighbours; ++k) {
-      from.push_back(anchor1[nearest[k].second]);
-      to.push_back(anchor2[nearest[k].second]);
+      from.push_back(neighbours.in1[nearest[k].second]);
+      to.push_back(neighbours.in2[nearest[k].second]);
     }
     Similarity2d local;
     if (!FitSimilarity(from, to, &local)) continue;
@@ -280,12 +282,11 @@ void Densify(const std::vector<cv::KeyPoint>& keypoints1, const cv::Mat& descrip
 // when the best correlation is high and unique along the line.
 void PropagateByCorrelation(const cv::Mat& grey1, const cv::Mat& grey2,
                             const Eigen::Matrix3d& fundamental,
-                            const std::vector<Eigen::Vector2d>& anchor1,
-                            const std::vector<Eigen::Vector2d>& anchor2,
+                            const VerifiedNeighbours& neighbours,
                             const ImageMatchingOptions& options,
                             std::vector<Correspondence>* result, ImageMatchingStats* stats) {
   const int k_neighbours = options.local_neighbours;
-  if (static_cast<int>(anchor1.size()) < k_neighbours) return;
+  if (static_cast<int>(neighbours.in1.size()) < k_neighbours) return;
   const int stride = options.quasi_dense_stride_px;
   const int half = options.quasi_dense_half_window_px;
   const int max_side2 = std::max(grey2.cols, grey2.rows);
@@ -329,19 +330,15 @@ void PropagateByCorrelation(const cv::Mat& grey1, const cv::Mat& grey2,
       const double mean1 = sum / n, var1 = sum2 / n - mean1 * mean1;
       if (var1 < options.quasi_dense_min_std * options.quasi_dense_min_std) continue;
       const Eigen::Vector2d p1(x, y);
-      nearest.clear();
-      for (size_t a = 0; a < anchor1.size(); ++a)
-        nearest.emplace_back((anchor1[a] - p1).squaredNorm(), static_cast<int>(a));
-      std::partial_sort(nearest.begin(), nearest.begin() + k_neighbours, nearest.end());
-      if (nearest[k_neighbours - 1].first > radius * radius) continue;
-      // Least squares: anchor2 = linear * (anchor1 - p1) + predicted, by the normal equations.
+      if (!neighbours.Nearest(p1, k_neighbours, radius, &nearest)) continue;
+      // Least squares: in2 = linear * (in1 - p1) + predicted, by the normal equations.
       Eigen::Matrix3d normal = Eigen::Matrix3d::Zero();
       Eigen::Matrix<double, 3, 2> right = Eigen::Matrix<double, 3, 2>::Zero();
       for (int k = 0; k < k_neighbours; ++k) {
-        const Eigen::Vector2d d = anchor1[nearest[k].second] - p1;
+        const Eigen::Vector2d d = neighbours.in1[nearest[k].second] - p1;
         const Eigen::Vector3d row(d.x(), d.y(), 1.0);
         normal += row * row.transpose();
-        right += row * anchor2[nearest[k].second].transpose();
+        right += row * neighbours.in2[nearest[k].second].transpose();
       }
       if (!(std::abs(normal.determinant()) > 1e-9)) continue;
       const Eigen::Matrix<double, 3, 2> map = normal.inverse() * right;
@@ -350,8 +347,9 @@ void PropagateByCorrelation(const cv::Mat& grey1, const cv::Mat& grey2,
       const Eigen::Vector2d predicted = map.row(2).transpose();
       double worst = 0;
       for (int k = 0; k < k_neighbours; ++k) {
-        const Eigen::Vector2d d = anchor1[nearest[k].second] - p1;
-        worst = std::max(worst, (linear * d + predicted - anchor2[nearest[k].second]).norm());
+        const Eigen::Vector2d d = neighbours.in1[nearest[k].second] - p1;
+        worst =
+            std::max(worst, (linear * d + predicted - neighbours.in2[nearest[k].second]).norm());
       }
       if (worst > search_px) continue;  // the neighbours disagree
       const double det = linear.determinant();
@@ -644,11 +642,22 @@ std::vector<Correspondence> MatchImages(const cv::Mat& image1, const cv::Mat& im
     indices.push_back({idx1[k], idx2[k], forward[idx1[k]][0].distance});
   }
   stats->verified = static_cast<int>(result.size());
+  VerifiedNeighbours neighbours;
+  for (const Correspondence& c : result) {
+    neighbours.in1.push_back(c.pixel1.cast<double>());
+    neighbours.in2.push_back(c.pixel2.cast<double>());
+  }
+  if (anchors) {
+    for (const Correspondence& c : *anchors) {
+      neighbours.in1.push_back(c.pixel1.cast<double>() / v1.scale - Eigen::Vector2d(0.5, 0.5));
+      neighbours.in2.push_back(c.pixel2.cast<double>() / v2.scale - Eigen::Vector2d(0.5, 0.5));
+    }
+  }
   const int max_side2 = std::max(v2.grey.cols, v2.grey.rows);
   if (options.densify)
-    Densify(v1.keypoints, v1.descriptors, v2.keypoints, v2.descriptors, fundamental, anchors,
-            v1.scale, v2.scale, max_side2, options, v1.spot, v2.spot, &used_spot1, &used_spot2,
-            &result, &indices, stats);
+    Densify(v1.keypoints, v1.descriptors, v2.keypoints, v2.descriptors, fundamental, neighbours,
+            max_side2, options, v1.spot, v2.spot, &used_spot1, &used_spot2, &result, &indices,
+            stats);
   if (weigh_twins) {
     // Twins outside the window the densification searched (those inside it it has ranked).
     const double window_px = std::max(4.0, options.guided_radius_share * max_side2);
@@ -659,21 +668,8 @@ std::vector<Correspondence> MatchImages(const cv::Mat& image1, const cv::Mat& im
       stats->with_twins += twins > 0;
     }
   }
-  if (options.quasi_dense_stride_px > 0) {
-    std::vector<Eigen::Vector2d> anchor1, anchor2;  // verified matches and SfM tracks
-    for (const Correspondence& c : result)
-      if (c.kind == MatchKind::kVerified) {
-        anchor1.push_back(c.pixel1.cast<double>());
-        anchor2.push_back(c.pixel2.cast<double>());
-      }
-    if (anchors)
-      for (const Correspondence& c : *anchors) {
-        anchor1.push_back(c.pixel1.cast<double>() / v1.scale - Eigen::Vector2d(0.5, 0.5));
-        anchor2.push_back(c.pixel2.cast<double>() / v2.scale - Eigen::Vector2d(0.5, 0.5));
-      }
-    PropagateByCorrelation(v1.grey, v2.grey, fundamental, anchor1, anchor2, options, &result,
-                           stats);
-  }
+  if (options.quasi_dense_stride_px > 0)
+    PropagateByCorrelation(v1.grey, v2.grey, fundamental, neighbours, options, &result, stats);
   // Back to original pixels (OpenCV keypoint coordinates put pixel centres at integers: +0.5).
   for (Correspondence& c : result) {
     c.pixel1 = (c.pixel1.array() + 0.5f) * static_cast<float>(v1.scale);
