@@ -79,6 +79,10 @@ int main(int argc, char** argv) {
   std::string csv_path;
   app.add_flag("--deep-matching", options.matching.deep_matching, "DeepMatching (as xvc-crops)");
   app.add_option("--deep-max-side-px", options.matching.deep.max_side_px)->capture_default_str();
+  app.add_flag("--deep-align", options.matching.deep_align,
+               "DeepMatching alignment (as xvc-crops)");
+  app.add_flag("--deep-model-epipolar", options.matching.deep_model_epipolar,
+               "DeepMatching checked against the model's epipolar geometry (as xvc-crops)");
   app.add_flag("--verbose", verbose, "One line per pair");
   app.add_flag("--no-veto", no_veto, "Keep crops the SfM-track and content vetoes would drop");
   app.add_option("--csv", csv_path,

@@ -11,6 +11,7 @@
 #include <sstream>
 #include <unordered_map>
 
+#include "geometry/epipolar.h"
 #include "geometry/error.h"
 #include "geometry/render.h"
 
@@ -510,6 +511,9 @@ std::string ImageMatchingOptions::Check() const {
     if (const std::string p = deep.Check(); !p.empty()) problem << "deep: " << p << "; ";
   }
   if (!(deep_epipolar_share > 0)) problem << "deep_epipolar_share must be > 0; ";
+  if (!(deep_align_min_rotation_deg >= 0 && deep_align_min_rotation_deg <= 180))
+    problem << "deep_align_min_rotation_deg must be in [0, 180]; ";
+  if (!(deep_align_min_scale_change >= 1)) problem << "deep_align_min_scale_change must be >= 1; ";
   if (affine_max_tilt < 0 || affine_max_tilt > 5)
     problem << "affine_max_tilt must be in [0, 5] (0 = no affine simulations); ";
   return JoinedProblems(problem);
@@ -518,7 +522,8 @@ std::string ImageMatchingOptions::Check() const {
 std::vector<Correspondence> MatchImages(const cv::Mat& image1, const cv::Mat& image2,
                                         const ImageMatchingOptions& options,
                                         ImageMatchingStats* stats,
-                                        const std::vector<Correspondence>* anchors) {
+                                        const std::vector<Correspondence>* anchors,
+                                        const Eigen::Matrix3d* model_fundamental) {
   ImageMatchingStats local;
   if (!stats) stats = &local;
   *stats = {};
@@ -678,11 +683,44 @@ std::vector<Correspondence> MatchImages(const cv::Mat& image1, const cv::Mat& im
   // do not use; the propagation skips the cells they fill).
   if (options.deep_matching) {
     const double tolerance = options.deep_epipolar_share * max_side2;
-    for (const DenseMatch& m : DeepMatch(v1.grey, v2.grey, options.deep)) {
-      const Eigen::Vector3d line = fundamental * Eigen::Vector3d(m.pixel1.x(), m.pixel1.y(), 1.0);
-      const double norm = std::hypot(line.x(), line.y());
-      if (!(norm > 0)) continue;
-      if (std::abs(line.dot(Eigen::Vector3d(m.pixel2.x(), m.pixel2.y(), 1.0))) / norm > tolerance)
+    std::vector<Eigen::Matrix<double, 2, 3>> warps = {Eigen::Matrix<double, 2, 3>::Identity()};
+    if (options.deep_align && neighbours.in1.size() >= 8) {
+      // The verified matches and the anchors (matching pixels).
+      std::vector<cv::Point2f> from1, to2;
+      for (size_t k = 0; k < neighbours.in1.size(); ++k) {
+        from1.emplace_back(neighbours.in1[k].x(), neighbours.in1[k].y());
+        to2.emplace_back(neighbours.in2[k].x(), neighbours.in2[k].y());
+      }
+      const cv::Mat similarity = cv::estimateAffinePartial2D(from1, to2, cv::noArray(), cv::RANSAC,
+                                                             0.03 * max_side2, 2000, 0.99);
+      if (similarity.rows == 2 && similarity.cols == 3) {
+        Eigen::Matrix<double, 2, 3> warp;
+        for (int r = 0; r < 2; ++r)
+          for (int c = 0; c < 3; ++c) warp(r, c) = similarity.at<double>(r, c);
+        // A similarity's first column is scale (cos, sin) of its angle.
+        const double scale = std::hypot(warp(0, 0), warp(1, 0));
+        const double angle_deg = std::atan2(warp(1, 0), warp(0, 0)) * 180.0 / M_PI;
+        const bool far = std::abs(angle_deg) >= options.deep_align_min_rotation_deg ||
+                         std::max(scale, 1 / scale) >= options.deep_align_min_scale_change;
+        if (warp.allFinite() && scale > 1e-3 && far) warps.push_back(warp);
+      }
+    }
+    const std::vector<DenseMatch> deep =
+        warps.size() == 1 ? DeepMatch(v1.grey, v2.grey, options.deep)
+                          : DeepMatchWarped(v1.grey, v2.grey, warps, options.deep);
+    // The model's matrix in matching pixels: x_original = S x_matching, S = scale (x + 0.5).
+    Eigen::Matrix3d epipolar = fundamental;
+    if (model_fundamental && options.deep_model_epipolar) {
+      auto to_original = [](double scale) {
+        Eigen::Matrix3d m;
+        m << scale, 0, 0.5 * scale, 0, scale, 0.5 * scale, 0, 0, 1;
+        return m;
+      };
+      epipolar = to_original(v2.scale).transpose() * *model_fundamental * to_original(v1.scale);
+    }
+    for (const DenseMatch& m : deep) {
+      if (!(EpipolarDistancePx(epipolar, m.pixel1.cast<double>(), m.pixel2.cast<double>()) <=
+            tolerance))
         continue;
       result.push_back({m.pixel1, m.pixel2, MatchKind::kDensified});
       ++stats->deep;

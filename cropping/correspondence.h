@@ -94,6 +94,19 @@ struct ImageMatchingOptions {
   bool deep_matching = false;
   DeepMatchingOptions deep;
   double deep_epipolar_share = 0.01;
+  // DeepMatching follows neither an in-plane rotation nor a scale change of the whole view. With
+  // deep_align, the similarity the verified matches and anchors fit (RANSAC, inliers within 3 % of
+  // image 2's longer side, at least 8 of them) is measured; where it turns by at least
+  // deep_align_min_rotation_deg or scales by at least deep_align_min_scale_change either way,
+  // DeepMatching also runs on image 2 warped into image 1's frame by it, and each image-1 position
+  // keeps its best-scoring match of the two runs (DeepMatchWarped). 0 and 1 = always.
+  bool deep_align = false;
+  double deep_align_min_rotation_deg = 20;
+  double deep_align_min_scale_change = 1.5;
+  // DeepMatching's epipolar check uses the fundamental matrix the caller passes (MatchImages'
+  // model_fundamental: the crop stage gives the SfM model's cameras' where tracks are used)
+  // instead of the verified SIFT matches'.
+  bool deep_model_epipolar = false;
   std::string Check() const;
 };
 
@@ -105,12 +118,16 @@ struct ImageMatchingStats {
 };
 
 // Correspondences between two images (8-bit, grey or BGR) by image matching; `anchors` (original
-// pixels, e.g. SfM tracks) join the verified matches as neighbours for the densification and are
-// not returned.
+// pixels, e.g. SfM tracks) join the verified matches as neighbours for the densification (and the
+// DeepMatching alignment) and are not returned. `model_fundamental` (original pixels, x2^T F x1 =
+// 0, e.g. FundamentalFromPoses of an SfM model's cameras) replaces the verified SIFT matches'
+// fundamental matrix in DeepMatching's epipolar check with options.deep_model_epipolar: on wide
+// baselines a dozen SIFT inliers leave that matrix loose.
 std::vector<Correspondence> MatchImages(const cv::Mat& image1, const cv::Mat& image2,
                                         const ImageMatchingOptions& options,
                                         ImageMatchingStats* stats = nullptr,
-                                        const std::vector<Correspondence>* anchors = nullptr);
+                                        const std::vector<Correspondence>* anchors = nullptr,
+                                        const Eigen::Matrix3d* model_fundamental = nullptr);
 
 // Ground truth for a crop pair (rendered scenes, ARKitScenes with a mesh): the share of crop-1
 // pixels whose true match lies inside crop 2 and is not occluded, over every `stride`-th pixel.

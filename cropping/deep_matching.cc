@@ -1,5 +1,6 @@
 #include "cropping/deep_matching.h"
 
+#include <Eigen/LU>
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
@@ -169,8 +170,7 @@ std::vector<DenseMatch> MatchOneWay(const cv::Mat& grey1, const cv::Mat& grey2,
       PatchDescriptor(bins2, u * kStep2, v * kStep2, d2.ptr<float>(v * level0.mw + u));
   cv::Mat correlation;
   cv::gemm(d1, d2, 1.0, cv::noArray(), 0.0, correlation, cv::GEMM_2_T);
-  d1.release();
-  d2.release();
+  // The descriptors stay for the final refinement (a few MB; the maps are what is large).
   // Level 0's maps pooled (level 1 keeps their resolution), then dropped.
   const int w0 = level0.mw, h0 = level0.mh;
   std::vector<float> pooled(static_cast<size_t>(correlation.rows) * w0 * h0);
@@ -233,7 +233,23 @@ std::vector<DenseMatch> MatchOneWay(const cv::Mat& grey1, const cv::Mat& grey2,
       const size_t at = std::max_element(map, map + cells) - map;
       const float score = map[at];
       if (!(score > 0) || score < options.min_score) continue;
-      stack.push_back({top, i, j, static_cast<int>(at % lt.mw), static_cast<int>(at / lt.mw)});
+      // Max pooling spreads a peak over 3x3 cells, so where the quadrants agree exactly (a view
+      // warped onto the other) the top map has a plateau of equal maxima: take its centre (the
+      // tied cells within 2 of the first), not its upper-left cell.
+      int top_u = static_cast<int>(at % lt.mw), top_v = static_cast<int>(at / lt.mw);
+      {
+        int sum_u = 0, sum_v = 0, tied = 0;
+        for (int v = std::max(0, top_v - 2); v <= std::min(lt.mh - 1, top_v + 2); ++v)
+          for (int u = std::max(0, top_u - 2); u <= std::min(lt.mw - 1, top_u + 2); ++u)
+            if (map[v * lt.mw + u] == score) {
+              sum_u += u;
+              sum_v += v;
+              ++tied;
+            }
+        top_u = static_cast<int>(std::lround(static_cast<double>(sum_u) / tied));
+        top_v = static_cast<int>(std::lround(static_cast<double>(sum_v) / tied));
+      }
+      stack.push_back({top, i, j, top_u, top_v});
       while (!stack.empty()) {
         const Node n = stack.back();
         stack.pop_back();
@@ -254,31 +270,65 @@ std::vector<DenseMatch> MatchOneWay(const cv::Mat& grey1, const cv::Mat& grey2,
             const int ci = n.i + a * l.child_step, cj = n.j + b * l.child_step;
             const int wu = l.subsampled ? 2 * pu : pu, wv = l.subsampled ? 2 * pv : pv;
             const float* map = c.Map(ci, cj);
+            // The window's centre first, so that it wins ties (plateaus of the pooling).
             int bu = -1, bv = -1;
             float bs = -1;
-            for (int dv = -1; dv <= 1; ++dv)
-              for (int du = -1; du <= 1; ++du) {
-                const int x = wu + du, y = wv + dv;
-                if (x < 0 || y < 0 || x >= c.mw || y >= c.mh) continue;
-                if (map[y * c.mw + x] > bs) {
-                  bs = map[y * c.mw + x];
-                  bu = x;
-                  bv = y;
-                }
+            static constexpr int kOrder[9][2] = {{0, 0}, {-1, -1}, {0, -1}, {1, -1}, {-1, 0},
+                                                 {1, 0}, {-1, 1},  {0, 1},  {1, 1}};
+            for (const auto& [du, dv] : kOrder) {
+              const int x = wu + du, y = wv + dv;
+              if (x < 0 || y < 0 || x >= c.mw || y >= c.mh) continue;
+              if (map[y * c.mw + x] > bs) {
+                bs = map[y * c.mw + x];
+                bu = x;
+                bv = y;
               }
+            }
             if (bu >= 0) stack.push_back({n.level - 1, ci, cj, bu, bv});
           }
       }
     }
 
+  // Refinement: the level-1 maps are pooled, so a match is only known to a plateau of cells (where
+  // the quadrants agree exactly, as on a view warped onto the other, to one cell of 2 px); within
+  // 3x3 cells of it, the position where the four atomic patches' own (unpooled) correlations add
+  // up the most (the centre on ties).
+  auto unpooled = [&](int i, int j, int u, int v) {
+    float sum = 0;
+    for (int b = 0; b < 2; ++b)
+      for (int a = 0; a < 2; ++a) {
+        const int x = u + 2 * a - 1, y = v + 2 * b - 1;
+        if (x < 0 || y < 0 || x >= level0.mw || y >= level0.mh) continue;
+        const float* f1 = d1.ptr<float>((j + b) * level0.nx + i + a);
+        const float* f2 = d2.ptr<float>(y * level0.mw + x);
+        for (int k = 0; k < kDims; ++k) sum += f1[k] * f2[k];
+      }
+    return sum;
+  };
   std::vector<DenseMatch> matches;
   for (int j = 0; j < l1.ny; ++j)
     for (int i = 0; i < l1.nx; ++i) {
       const size_t p = static_cast<size_t>(j) * l1.nx + i;
       if (best_cell[p] < 0) continue;
+      int bu = best_cell[p] % l1.mw, bv = best_cell[p] / l1.mw;
+      {
+        static constexpr int kOrder[9][2] = {{0, 0}, {-1, -1}, {0, -1}, {1, -1}, {-1, 0},
+                                             {1, 0}, {-1, 1},  {0, 1},  {1, 1}};
+        const int cu = bu, cv_ = bv;
+        float best = -1;
+        for (const auto& [du, dv] : kOrder) {
+          const int u = cu + du, v = cv_ + dv;
+          if (u < 0 || v < 0 || u >= l1.mw || v >= l1.mh) continue;
+          const float score = unpooled(i, j, u, v);
+          if (score > best) {
+            best = score;
+            bu = u;
+            bv = v;
+          }
+        }
+      }
       const Eigen::Vector2d m1 = l1.origin1 + Eigen::Vector2d(4.0 * i, 4.0 * j);
-      const Eigen::Vector2d m2(1.5 + kStep2 * (best_cell[p] % l1.mw),
-                               1.5 + kStep2 * (best_cell[p] / l1.mw));
+      const Eigen::Vector2d m2(1.5 + kStep2 * bu, 1.5 + kStep2 * bv);
       DenseMatch m;
       m.pixel1 = ((m1.array() + 0.5) / scale1 - 0.5).cast<float>();
       m.pixel2 = ((m2.array() + 0.5) / scale2 - 0.5).cast<float>();
@@ -335,6 +385,53 @@ std::vector<DenseMatch> DeepMatch(const cv::Mat& grey1, const cv::Mat& grey2,
     if ((nearest->pixel2 - m.pixel1).norm() <= options.reciprocal_cells * cell1) kept.push_back(m);
   }
   return kept;
+}
+
+std::vector<DenseMatch> DeepMatchWarped(
+    const cv::Mat& grey1, const cv::Mat& grey2,
+    const std::vector<Eigen::Matrix<double, 2, 3>>& image2_from_image1,
+    const DeepMatchingOptions& options) {
+  if (image2_from_image1.empty()) throw std::invalid_argument("DeepMatchWarped needs a warp");
+  for (const Eigen::Matrix<double, 2, 3>& warp : image2_from_image1)
+    if (!warp.allFinite() || !(std::abs(warp.leftCols<2>().determinant()) > 1e-6))
+      throw std::invalid_argument("DeepMatchWarped: a warp is not finite or not invertible");
+  for (const cv::Mat* grey : {&grey1, &grey2})
+    if (grey->type() != CV_8UC1)
+      throw std::invalid_argument("DeepMatch needs 8-bit grey images (got OpenCV type " +
+                                  std::to_string(grey->type()) + ")");
+  // Best match per image-1 position (the image-1 grid is the same for every warp).
+  std::unordered_map<int64_t, DenseMatch> best;
+  std::vector<int64_t> order;
+  for (const Eigen::Matrix<double, 2, 3>& warp : image2_from_image1) {
+    const bool identity = warp == Eigen::Matrix<double, 2, 3>::Identity();
+    cv::Mat warped = grey2;
+    if (!identity) {
+      cv::Mat map(2, 3, CV_64F);
+      for (int r = 0; r < 2; ++r)
+        for (int c = 0; c < 3; ++c) map.at<double>(r, c) = warp(r, c);
+      cv::warpAffine(grey2, warped, map, grey1.size(), cv::INTER_LINEAR | cv::WARP_INVERSE_MAP,
+                     cv::BORDER_CONSTANT, cv::Scalar(0));
+    }
+    for (DenseMatch m : DeepMatch(grey1, warped, options)) {
+      const Eigen::Vector2d p2 = warp.leftCols<2>() * m.pixel2.cast<double>() + warp.col(2);
+      if (!(p2.x() >= -0.5 && p2.y() >= -0.5 && p2.x() < grey2.cols - 0.5 &&
+            p2.y() < grey2.rows - 0.5))
+        continue;
+      m.pixel2 = p2.cast<float>();
+      const int64_t key =
+          (static_cast<int64_t>(std::lround(4 * m.pixel1.y())) << 32) ^
+          static_cast<int64_t>(static_cast<uint32_t>(std::lround(4 * m.pixel1.x())));
+      const auto [it, inserted] = best.try_emplace(key, m);
+      if (inserted)
+        order.push_back(key);
+      else if (m.score > it->second.score)
+        it->second = m;
+    }
+  }
+  std::vector<DenseMatch> matches;
+  matches.reserve(order.size());
+  for (const int64_t key : order) matches.push_back(best.at(key));
+  return matches;
 }
 
 }  // namespace xvc

@@ -12,11 +12,15 @@
 //   rectification); from level 2 on the maps are subsampled by 2;
 // - matches: each top-level patch's best position is traced back down through the pooling argmax
 //   to the level-1 patches (side 8); each level-1 patch of image 1 keeps its best-scoring match.
+//   Max pooling makes plateaus of equal maxima where the quadrants agree exactly (a view warped
+//   onto the other), so ties go to the centre, and each match is finally moved, within 3x3 cells,
+//   to where its four atomic patches' unpooled correlations add up the most (not in the paper:
+//   without it, a view matched with itself came out one cell, 2 px, off at most positions).
 // - a reverse pass (image 2 to image 1) keeps the matches both directions agree on.
 // What is not from the paper: the maps are computed on images reduced to a longer side of
-// `max_side_px` (memory grows as the fourth power of the side), and there is no multi-scale or
-// rotation search (the caller verifies the matches with the pair's epipolar geometry and its
-// crop fit).
+// `max_side_px` (memory grows as the fourth power of the side); instead of the paper's search over
+// scales and rotations, DeepMatchWarped also matches image 2 aligned to image 1 by a given
+// similarity (the caller verifies the matches with the pair's epipolar geometry and its crop fit).
 
 #include <Eigen/Core>
 #include <opencv2/core.hpp>
@@ -49,5 +53,17 @@ struct DenseMatch {
 // (pixels of image 2 / 4) at the matching size (~0.45 GB for two 256x192 images, measured).
 std::vector<DenseMatch> DeepMatch(const cv::Mat& grey1, const cv::Mat& grey2,
                                   const DeepMatchingOptions& options);
+
+// DeepMatching follows small deformations only (its pooling), not an in-plane rotation or a scale
+// change of the whole view (the paper searches over rotations and scales of image 2). Here each
+// of `image2_from_image1` (2x3 affine maps of input pixels, e.g. identity and the similarity the
+// pair's verified matches fit) gives one DeepMatch: image 2 warped into image 1's frame (image 1's
+// size; the identity is no warp at all) so that the warped image's pixel x samples image 2 at
+// A x. Matches are mapped back to image 2's pixels, those landing outside it dropped, and each
+// image-1 position keeps its best-scoring match over the warps.
+std::vector<DenseMatch> DeepMatchWarped(
+    const cv::Mat& grey1, const cv::Mat& grey2,
+    const std::vector<Eigen::Matrix<double, 2, 3>>& image2_from_image1,
+    const DeepMatchingOptions& options);
 
 }  // namespace xvc

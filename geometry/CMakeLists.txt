@@ -5,6 +5,7 @@ xvc_add_library(NAME geometry
     camera_models.cc
     colmap.cc
     embree_scene.cc
+    epipolar.cc
     error.cc
     file_util.cc
     frustum.cc

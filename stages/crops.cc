@@ -109,6 +109,21 @@ int main(int argc, char** argv) {
   app.add_option("--deep-levels", options.matching.deep.levels,
                  "DeepMatching: aggregation levels above the 4x4 patches")
       ->capture_default_str();
+  app.add_flag("--deep-align,!--no-deep-align", options.matching.deep_align,
+               "DeepMatching: match image 2 also warped into image 1's frame by the similarity "
+               "(rotation, scale, shift) of the verified matches and tracks; each image-1 "
+               "position keeps its best match");
+  app.add_option("--deep-align-min-rotation-deg", options.matching.deep_align_min_rotation_deg,
+                 "DeepMatching alignment: only where the similarity turns by at least this much "
+                 "(or scales by --deep-align-min-scale-change)")
+      ->capture_default_str();
+  app.add_option("--deep-align-min-scale-change", options.matching.deep_align_min_scale_change,
+                 "DeepMatching alignment: or where it scales by at least this factor either way")
+      ->capture_default_str();
+  app.add_flag("--deep-model-epipolar,!--no-deep-model-epipolar",
+               options.matching.deep_model_epipolar,
+               "DeepMatching: with an SfM model, check matches against the epipolar geometry of "
+               "its cameras instead of the SIFT matches'");
   app.add_option("--deep-epipolar-share", options.matching.deep_epipolar_share,
                  "DeepMatching: keep matches this close to their epipolar line (share of image "
                  "2's longer side)")

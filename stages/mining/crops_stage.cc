@@ -8,10 +8,12 @@
 #include <atomic>
 #include <chrono>
 #include <filesystem>
+#include <optional>
 #include <sstream>
 #include <unordered_map>
 
 #include "cropping/extract.h"
+#include "geometry/epipolar.h"
 #include "geometry/error.h"
 #include "geometry/file_util.h"
 #include "geometry/image_check.h"
@@ -119,6 +121,14 @@ nlohmann::json CropsStageOptions::ToJson() const {
                                 {"reciprocal_cells", matching.deep.reciprocal_cells},
                                 {"min_score", matching.deep.min_score},
                                 {"epipolar_share", matching.deep_epipolar_share}};
+  // The alignment and the model's epipolar geometry only where used (catalogues cut without them
+  // keep theirs).
+  if (matching.deep_matching && (matching.deep_align || matching.deep_model_epipolar)) {
+    json["matching"]["deep"]["align"] = matching.deep_align;
+    json["matching"]["deep"]["align_min_rotation_deg"] = matching.deep_align_min_rotation_deg;
+    json["matching"]["deep"]["align_min_scale_change"] = matching.deep_align_min_scale_change;
+    json["matching"]["deep"]["model_epipolar"] = matching.deep_model_epipolar;
+  }
   return json;
 }
 
@@ -215,8 +225,16 @@ PairCropOutcome CutPairCrops(const CropsStageOptions& options, const std::string
     }
     if (use_tracks) correspondences = shared.fit;
     if (use_matching) {
+      // The SfM model's own epipolar geometry where the poses come from one (tracks).
+      std::optional<Eigen::Matrix3d> model_fundamental;
+      if (use_tracks && have_tracks && options.matching.deep_matching)
+        model_fundamental =
+            FundamentalFromPoses(image1.Intrinsics().PinholePart(), image1.cam_from_world,
+                                 image2.Intrinsics().PinholePart(), image2.cam_from_world);
+      if (model_fundamental && !model_fundamental->allFinite()) model_fundamental.reset();
       const std::vector<Correspondence> matches =
-          MatchImages(grey1, grey2, options.matching, nullptr, use_tracks ? &shared.fit : nullptr);
+          MatchImages(grey1, grey2, options.matching, nullptr, use_tracks ? &shared.fit : nullptr,
+                      model_fundamental ? &*model_fundamental : nullptr);
       correspondences.insert(correspondences.end(), matches.begin(), matches.end());
     }
     outcome.match_s = seconds_since(start);

@@ -16,6 +16,8 @@
 #include <fstream>
 #include <functional>
 #include <map>
+#include <opencv2/calib3d.hpp>
+#include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <random>
@@ -397,8 +399,8 @@ TEST(DeepMatch, MatchesFollowAKnownDeformation) {
       "%.3f %.3f %.3f (10, 50, 90 %%)\n",
       matches.size(), inside, right, scores[scores.size() / 10], scores[scores.size() / 2],
       scores[scores.size() * 9 / 10]);
-  EXPECT_GT(inside, 1000);
-  EXPECT_GT(right, 0.9 * inside);
+  EXPECT_GT(inside, 2000);
+  EXPECT_GT(right, 0.97 * inside);
 
   // In MatchImages: the matches near their epipolar line join the SIFT ones, and are right.
   ImageMatchingOptions matching;
@@ -426,6 +428,100 @@ TEST(DeepMatch, MatchesFollowAKnownDeformation) {
   EXPECT_NE(matching.Check().find("deep: levels"), std::string::npos);
 }
 
+// DeepMatching does not follow a turned view (image 2 = image 1 turned by 100 degrees): warped by
+// the similarity, it does (DeepMatchWarped), and in MatchImages deep_align finds that similarity
+// from the SIFT matches; deep_model_epipolar checks the matches against the caller's matrix.
+TEST(DeepMatch, WarpedByTheSimilarityFollowsATurnedView) {
+  const cv::Mat image1 = RandomDiscs(480, 640, cv::Scalar(100, 120, 140), 900, 2, 14, 43);
+  const double angle = 100 * M_PI / 180;
+  Eigen::Matrix2d a;
+  a << std::cos(angle), -std::sin(angle), std::sin(angle), std::cos(angle);
+  const Eigen::Vector2d t = Eigen::Vector2d(360, 360) - a * Eigen::Vector2d(320, 240);
+  Eigen::Matrix2d unused;
+  const cv::Mat image2 =
+      SqueezeAndTurn(image1, 1.0, 100, t, cv::Size(720, 720), cv::INTER_LINEAR, &unused);
+  cv::Mat grey1, grey2;
+  cv::cvtColor(image1, grey1, cv::COLOR_BGR2GRAY);
+  cv::cvtColor(image2, grey2, cv::COLOR_BGR2GRAY);
+  // DeepMatch's pixels have their centres at integers: pixel2 = a (pixel1 + 0.5) + t - 0.5.
+  Eigen::Matrix<double, 2, 3> warp;
+  warp.leftCols<2>() = a;
+  warp.col(2) = a * Eigen::Vector2d(0.5, 0.5) + t - Eigen::Vector2d(0.5, 0.5);
+  auto right_share = [&](const std::vector<DenseMatch>& matches, int* judged) {
+    int right = 0;
+    *judged = 0;
+    for (const DenseMatch& m : matches) {
+      const Eigen::Vector2d truth = warp.leftCols<2>() * m.pixel1.cast<double>() + warp.col(2);
+      ++*judged;
+      right += (truth - m.pixel2.cast<double>()).norm() < 12;
+    }
+    return *judged ? static_cast<double>(right) / *judged : 0.0;
+  };
+  DeepMatchingOptions options;
+  int plain_judged = 0, warped_judged = 0;
+  const std::vector<DenseMatch> plain = DeepMatch(grey1, grey2, options);
+  const double plain_share = right_share(plain, &plain_judged);
+  const Eigen::Matrix<double, 2, 3> identity = Eigen::Matrix<double, 2, 3>::Identity();
+  const std::vector<DenseMatch> warped = DeepMatchWarped(grey1, grey2, {identity, warp}, options);
+  const double warped_share = right_share(warped, &warped_judged);
+  std::printf(
+      "[figures] DeepMatch on a view turned by 100 degrees: %d matches, %.1f %% right; warped by "
+      "the similarity too: %d, %.1f %% right\n",
+      plain_judged, 100 * plain_share, warped_judged, 100 * warped_share);
+  EXPECT_LT(plain_share, 0.3);
+  EXPECT_GT(warped_judged, 2000);
+  EXPECT_GT(warped_share, 0.98);
+  // The identity alone is DeepMatch itself.
+  const std::vector<DenseMatch> same = DeepMatchWarped(grey1, grey2, {identity}, options);
+  ASSERT_EQ(same.size(), plain.size());
+  for (size_t k = 0; k < same.size(); ++k) {
+    EXPECT_EQ(same[k].pixel1, plain[k].pixel1);
+    EXPECT_EQ(same[k].pixel2, plain[k].pixel2);
+  }
+  EXPECT_THROW(DeepMatchWarped(grey1, grey2, {}, options), std::invalid_argument);
+  EXPECT_THROW(DeepMatchWarped(grey1, grey2, {Eigen::Matrix<double, 2, 3>::Zero()}, options),
+               std::invalid_argument);
+
+  // MatchImages: SIFT follows the turn, so deep_align finds the similarity; more DeepMatching
+  // matches survive the epipolar check, and they are right.
+  ImageMatchingOptions matching;
+  matching.deep_matching = true;
+  ImageMatchingStats unaligned_stats, aligned_stats;
+  const auto unaligned = MatchImages(image1, image2, matching, &unaligned_stats);
+  matching.deep_align = true;
+  const auto aligned = MatchImages(image1, image2, matching, &aligned_stats);
+  int aligned_right = 0, aligned_deep = 0;
+  for (const Correspondence& c : aligned) {
+    if (c.kind != MatchKind::kDensified) continue;
+    ++aligned_deep;
+    aligned_right += (a * c.pixel1.cast<double>() + t - c.pixel2.cast<double>()).norm() < 12;
+  }
+  std::printf(
+      "[figures] MatchImages with DeepMatching on the turned view: %d deep matches; "
+      "aligned %d, %d right\n",
+      unaligned_stats.deep, aligned_stats.deep, aligned_right);
+  EXPECT_GT(aligned_stats.deep, 2 * unaligned_stats.deep + 500);
+  EXPECT_GT(aligned_right, 0.95 * aligned_deep);
+  // Under the rotation and scale thresholds, no second run: the same as without alignment.
+  matching.deep_align_min_rotation_deg = 120;
+  ImageMatchingStats below_stats;
+  MatchImages(image1, image2, matching, &below_stats);
+  EXPECT_EQ(below_stats.deep, unaligned_stats.deep);
+  matching.deep_align_min_rotation_deg = 20;
+  // The caller's matrix replaces the SIFT matches' only with deep_model_epipolar: a wrong one
+  // (horizontal lines, y2 = y1) leaves almost no DeepMatching match standing.
+  Eigen::Matrix3d horizontal;
+  horizontal << 0, 0, 0, 0, 0, -1, 0, 1, 0;
+  ImageMatchingStats ignored_stats, model_stats;
+  MatchImages(image1, image2, matching, &ignored_stats, nullptr, &horizontal);
+  EXPECT_EQ(ignored_stats.deep, aligned_stats.deep);
+  matching.deep_model_epipolar = true;
+  MatchImages(image1, image2, matching, &model_stats, nullptr, &horizontal);
+  EXPECT_LT(model_stats.deep, aligned_stats.deep / 10);
+  matching.deep_align_min_scale_change = 0.5;
+  EXPECT_NE(matching.Check().find("deep_align_min_scale_change"), std::string::npos);
+}
+
 // DeepMatching on real photos (the bundled Sacre-Coeur web photos and the maupertuis photos with
 // their COLMAP models): the 6 pairs of each sharing the most SfM tracks (50 or more); a match is
 // judged where its
@@ -438,6 +534,9 @@ TEST(DeepMatch, RealPhotosAgreeWithTheirSfmTracks) {
       {"tests/fixtures/kapture/samples/maupertuis/colmap/reconstruction",
        "tests/fixtures/kapture/samples/maupertuis/colmap/images"}};
   int pairs = 0, judged = 0, right = 0;
+  // Sacre-Coeur's first 3 pairs again with image 2 turned a quarter: plain and warped by the
+  // similarity of the shared observations (DeepMatchWarped).
+  int turned_pairs = 0, turned_judged = 0, turned_right = 0, warped_judged = 0, warped_right = 0;
   for (const auto& [model_dir, image_dir] : scenes) {
     const ColmapModel model = ReadColmapModel(test::SourceDir() + "/" + model_dir);
     struct Pair {
@@ -468,30 +567,68 @@ TEST(DeepMatch, RealPhotosAgreeWithTheirSfmTracks) {
       ASSERT_FALSE(grey1.empty() || grey2.empty()) << pair.i1->name << " " << pair.i2->name;
       ++pairs;
       const double tolerance = 0.03 * std::max(grey2.cols, grey2.rows);
-      for (const DenseMatch& m : DeepMatch(grey1, grey2, DeepMatchingOptions())) {
-        // COLMAP's pixel centres are at +0.5.
-        const Eigen::Vector2d p1 = m.pixel1.cast<double>() + Eigen::Vector2d(0.5, 0.5);
-        const Eigen::Vector2d p2 = m.pixel2.cast<double>() + Eigen::Vector2d(0.5, 0.5);
-        double nearest = 6;
-        const Eigen::Vector2d* truth = nullptr;
-        for (const auto& [o1, o2] : pair.shared)
-          if ((o1 - p1).norm() < nearest) {
-            nearest = (o1 - p1).norm();
-            truth = &o2;
-          }
-        if (!truth) continue;
-        ++judged;
-        right += (*truth - p2).norm() < tolerance;
+      // Judges DeepMatching's matches by the shared observations (image 2's mapped by `to2`).
+      auto judge = [&](const std::vector<DenseMatch>& matches, auto to2, int* n, int* ok) {
+        for (const DenseMatch& m : matches) {
+          // COLMAP's pixel centres are at +0.5.
+          const Eigen::Vector2d p1 = m.pixel1.cast<double>() + Eigen::Vector2d(0.5, 0.5);
+          const Eigen::Vector2d p2 = m.pixel2.cast<double>() + Eigen::Vector2d(0.5, 0.5);
+          double nearest = 6;
+          const Eigen::Vector2d* truth = nullptr;
+          for (const auto& [o1, o2] : pair.shared)
+            if ((o1 - p1).norm() < nearest) {
+              nearest = (o1 - p1).norm();
+              truth = &o2;
+            }
+          if (!truth) continue;
+          ++*n;
+          *ok += (to2(*truth) - p2).norm() < tolerance;
+        }
+      };
+      const auto as_is = [](const Eigen::Vector2d& p) { return p; };
+      judge(DeepMatch(grey1, grey2, DeepMatchingOptions()), as_is, &judged, &right);
+      if (model_dir.find("real-photos") == std::string::npos || turned_pairs == 3) continue;
+      ++turned_pairs;
+      cv::Mat turned;
+      cv::rotate(grey2, turned, cv::ROTATE_90_CLOCKWISE);  // (x, y) -> (rows - y, x)
+      const auto turn = [&](const Eigen::Vector2d& p) {
+        return Eigen::Vector2d(grey2.rows - p.y(), p.x());
+      };
+      judge(DeepMatch(grey1, turned, DeepMatchingOptions()), turn, &turned_judged, &turned_right);
+      std::vector<cv::Point2f> from1, to2;
+      for (const auto& [o1, o2] : pair.shared) {
+        from1.emplace_back(o1.x() - 0.5, o1.y() - 0.5);
+        const Eigen::Vector2d q = turn(o2);
+        to2.emplace_back(q.x() - 0.5, q.y() - 0.5);
       }
+      const cv::Mat similarity = cv::estimateAffinePartial2D(
+          from1, to2, cv::noArray(), cv::RANSAC, 0.03 * std::max(turned.cols, turned.rows));
+      ASSERT_EQ(similarity.rows, 2);
+      Eigen::Matrix<double, 2, 3> warp;
+      for (int r = 0; r < 2; ++r)
+        for (int c = 0; c < 3; ++c) warp(r, c) = similarity.at<double>(r, c);
+      judge(DeepMatchWarped(grey1, turned, {Eigen::Matrix<double, 2, 3>::Identity(), warp},
+                            DeepMatchingOptions()),
+            turn, &warped_judged, &warped_right);
     }
   }
+  std::printf(
+      "[figures] DeepMatch on %d real pairs with image 2 turned a quarter: %d judged, %d right "
+      "(%.1f %%); warped by the similarity too: %d judged, %d right (%.1f %%)\n",
+      turned_pairs, turned_judged, turned_right,
+      turned_judged ? 100.0 * turned_right / turned_judged : 0.0, warped_judged, warped_right,
+      warped_judged ? 100.0 * warped_right / warped_judged : 0.0);
+  EXPECT_EQ(turned_pairs, 3);
+  EXPECT_LT(turned_right, 0.5 * turned_judged);
+  EXPECT_GT(warped_judged, 300);
+  EXPECT_GT(warped_right, 0.9 * warped_judged);
   std::printf(
       "[figures] DeepMatch on real photos: %d pairs, %d matches judged by SfM tracks, %d "
       "right (%.1f %%)\n",
       pairs, judged, right, judged ? 100.0 * right / judged : 0.0);
   EXPECT_EQ(pairs, 12);
-  EXPECT_GT(judged, 200);
-  EXPECT_GT(right, 0.8 * judged);
+  EXPECT_GT(judged, 500);
+  EXPECT_GT(right, 0.9 * judged);
 }
 
 // A pure translation by (-60, 40) between two 640x480 images, sampled every 4 px: every crop of

@@ -2,9 +2,13 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <filesystem>
+#include <map>
 
+#include "geometry/epipolar.h"
 #include "geometry/error.h"
 #include "geometry/file_util.h"
 #include "geometry/model_check.h"
@@ -240,4 +244,71 @@ TEST(ModelCheck, PointDepthShareOfCameraExtentFindsAModelCollapsedAwayFromTheCam
 }
 
 }  // namespace
+
+// The fundamental matrix of two posed cameras: exact on synthetic points, and on the bundled real
+// models (maupertuis, SIMPLE_PINHOLE; Sacre-Coeur, SIMPLE_RADIAL) every observation shared by two
+// images lies near the epipolar line of the other's (what COLMAP's bundle adjustment left, plus
+// the lens distortion the pinhole part leaves out).
+TEST(Epipolar, FundamentalFromPosesHoldsOnSyntheticPointsAndRealModels) {
+  const Eigen::Vector4d k1(500, 520, 320, 240), k2(800, 800, 400, 300);
+  const Rigid3d cam1_from_world(
+      Eigen::Quaterniond(Eigen::AngleAxisd(0.3, Eigen::Vector3d(1, 2, 3).normalized())),
+      Eigen::Vector3d(0.2, -0.1, 1.5));
+  const Rigid3d cam2_from_world(
+      Eigen::Quaterniond(Eigen::AngleAxisd(-0.5, Eigen::Vector3d(0, 1, 0.2).normalized())),
+      Eigen::Vector3d(-1.0, 0.3, 2.0));
+  const Eigen::Matrix3d f = FundamentalFromPoses(k1, cam1_from_world, k2, cam2_from_world);
+  auto project = [](const Eigen::Vector4d& k, const Rigid3d& pose, const Eigen::Vector3d& x) {
+    const Eigen::Vector3d c = pose * x;
+    return Eigen::Vector2d(k[0] * c.x() / c.z() + k[2], k[1] * c.y() / c.z() + k[3]);
+  };
+  double worst = 0;
+  for (int i = 0; i < 50; ++i) {
+    const Eigen::Vector3d x(std::sin(i) * 2, std::cos(3 * i), 4 + std::sin(7 * i));
+    worst = std::max(worst, EpipolarDistancePx(f, project(k1, cam1_from_world, x),
+                                               project(k2, cam2_from_world, x)));
+  }
+  EXPECT_LT(worst, 1e-9);
+  // A point off the line by 5 px along the line's normal is 5 px away.
+  const Eigen::Vector2d p1 = project(k1, cam1_from_world, Eigen::Vector3d(0.1, 0.2, 4));
+  const Eigen::Vector2d p2 = project(k2, cam2_from_world, Eigen::Vector3d(0.1, 0.2, 4));
+  const Eigen::Vector3d line = f * p1.homogeneous();
+  const Eigen::Vector2d normal = line.head<2>().normalized();
+  EXPECT_NEAR(EpipolarDistancePx(f, p1, p2 + 5 * normal), 5, 1e-6);
+  // Coinciding centres: no epipolar geometry.
+  EXPECT_TRUE(FundamentalFromPoses(k1, cam1_from_world, k2, cam1_from_world).isZero());
+  EXPECT_TRUE(std::isinf(EpipolarDistancePx(Eigen::Matrix3d::Zero(), p1, p2)));
+
+  for (const std::string& dir :
+       {Maupertuis(), test::SourceDir() +
+                          "/tests/fixtures/real-photos/megadepth-layout/0001/sparse/manhattan/0"}) {
+    const ColmapModel model = ReadColmapModel(dir);
+    std::vector<double> distances;
+    for (auto a = model.images.begin(); a != model.images.end(); ++a)
+      for (auto b = std::next(a); b != model.images.end(); ++b) {
+        const ColmapImage &i1 = a->second, &i2 = b->second;
+        const Eigen::Matrix3d pair_f = FundamentalFromPoses(
+            model.cameras.at(i1.camera_id).intrinsics.PinholePart(), i1.cam_from_world,
+            model.cameras.at(i2.camera_id).intrinsics.PinholePart(), i2.cam_from_world);
+        std::map<int64_t, Eigen::Vector2d> seen2;
+        for (size_t k = 0; k < i2.points2d.size(); ++k)
+          if (i2.point3d_ids[k] >= 0) seen2[i2.point3d_ids[k]] = i2.points2d[k];
+        for (size_t k = 0; k < i1.points2d.size(); ++k)
+          if (i1.point3d_ids[k] >= 0 && seen2.count(i1.point3d_ids[k]))
+            distances.push_back(
+                EpipolarDistancePx(pair_f, i1.points2d[k], seen2.at(i1.point3d_ids[k])));
+      }
+    ASSERT_GT(distances.size(), 500u) << dir;
+    std::sort(distances.begin(), distances.end());
+    const double median = distances[distances.size() / 2];
+    const double p95 = distances[distances.size() * 95 / 100];
+    std::printf(
+        "[figures] epipolar distance of shared observations in %s: %zu, median %.2f px, "
+        "95th percentile %.2f px\n",
+        fs::path(dir).filename().c_str(), distances.size(), median, p95);
+    EXPECT_LT(median, 0.6) << dir;
+    EXPECT_LT(p95, 3.0) << dir;
+  }
+}
+
 }  // namespace xvc

@@ -18,6 +18,7 @@
 #include "cropping/tracks.h"
 #include "geometry/file_util.h"
 #include "stages/catalogue/catalogue.h"
+#include "stages/mining/crops_stage.h"
 #include "stages/mining/scene_tracks.h"
 #include "tests/stages/pipeline_util.h"
 #include "tests/test_util.h"
@@ -31,6 +32,28 @@ using test::RunStage;
 // 40)) at the world origin, so a point (x, y, z) lands at (50 + 100 x / z, 40 + 100 y / z). Points
 // behind the camera, outside the image or missing from the model give no correspondence; the
 // image-1 pixel is kept as observed.
+// The crops configuration (what resumability keys on) names the DeepMatching settings only where
+// DeepMatching runs, and its alignment settings only where those are used: catalogues cut without
+// them keep their crops.
+TEST(CropsConfiguration, DeepMatchingKeysOnlyWhereUsed) {
+  CropsStageOptions options;
+  EXPECT_FALSE(options.ToJson()["matching"].contains("deep"));
+  options.matching.deep_matching = true;
+  nlohmann::json json = options.ToJson();
+  ASSERT_TRUE(json["matching"].contains("deep"));
+  EXPECT_FALSE(json["matching"]["deep"].contains("align"));
+  options.matching.deep_model_epipolar = true;
+  json = options.ToJson();
+  EXPECT_EQ(json["matching"]["deep"]["model_epipolar"], true);
+  EXPECT_EQ(json["matching"]["deep"]["align"], false);
+  options.matching.deep_align = true;
+  options.matching.deep_align_min_rotation_deg = 30;
+  json = options.ToJson();
+  EXPECT_EQ(json["matching"]["deep"]["align"], true);
+  EXPECT_EQ(json["matching"]["deep"]["align_min_rotation_deg"], 30.0);
+  EXPECT_NE(options.ToJson().dump(), CropsStageOptions().ToJson().dump());
+}
+
 TEST(ProjectedJudge, ProjectsEvaluationPointsIntoImage2) {
   ImageRecord image2;
   image2.camera_model = "PINHOLE";

@@ -206,11 +206,14 @@ TEST(RealPhotos, SacreCoeurYieldsPreciseCropsOnEveryCandidatePair) {
     }
   }
 
-  // With DeepMatching (xvc-crops --deep-matching) the selected pairs' crops stay right by both
-  // judges.
-  {
+  // With DeepMatching (xvc-crops --deep-matching), and with it aligned and checked against the
+  // model's epipolar geometry (--deep-align --deep-model-epipolar), the selected pairs' crops stay
+  // right by both judges.
+  for (const bool aligned : {false, true}) {
     CropsStageOptions deep = options;
     deep.matching.deep_matching = true;
+    deep.matching.deep_align = aligned;
+    deep.matching.deep_model_epipolar = aligned;
     double lowest = 1;
     for (const auto& [id, p] : selected_pairs) lowest = std::min(lowest, p.score);
     const SceneCropEvaluation evaluation =
@@ -228,10 +231,10 @@ TEST(RealPhotos, SacreCoeurYieldsPreciseCropsOnEveryCandidatePair) {
         EXPECT_GE(*c.projected_precision, 0.5) << "pair " << c.pair_id;
       }
     }
-    std::printf("[figures] sacre-coeur with DeepMatching: %d selected pairs, %d crops kept\n",
-                pairs, kept);
+    std::printf("[figures] sacre-coeur with DeepMatching%s: %d selected pairs, %d crops kept\n",
+                aligned ? " aligned, model's epipolar geometry" : "", pairs, kept);
     EXPECT_EQ(pairs, static_cast<int>(selected_pairs.size()));
-    EXPECT_GE(kept, 1);
+    EXPECT_GE(kept, aligned ? 4 : 1);
   }
 
   const SceneCropEvaluation all = EvaluateSceneCrops(&catalogue, scene, options, 0.05);
