@@ -21,6 +21,9 @@ constexpr int kBins = 9;                        // 8 orientations and the flat b
 constexpr int kPatch = 4;                       // atomic patch side
 constexpr int kDims = kBins * kPatch * kPatch;  // atomic patch descriptor
 constexpr int kStep2 = 2;                       // level-0 positions in image 2
+// A 3x3 window's offsets, its centre first (so that the centre wins ties).
+constexpr int kCentreFirst[9][2] = {{0, 0}, {-1, -1}, {0, -1}, {1, -1}, {-1, 0},
+                                    {1, 0}, {-1, 1},  {0, 1},  {1, 1}};
 
 // The grey image at matching size, as float, and the scale (matching pixels per input pixel).
 cv::Mat Reduced(const cv::Mat& grey, int max_side, double* scale) {
@@ -273,9 +276,7 @@ std::vector<DenseMatch> MatchOneWay(const cv::Mat& grey1, const cv::Mat& grey2,
             // The window's centre first, so that it wins ties (plateaus of the pooling).
             int bu = -1, bv = -1;
             float bs = -1;
-            static constexpr int kOrder[9][2] = {{0, 0}, {-1, -1}, {0, -1}, {1, -1}, {-1, 0},
-                                                 {1, 0}, {-1, 1},  {0, 1},  {1, 1}};
-            for (const auto& [du, dv] : kOrder) {
+            for (const auto& [du, dv] : kCentreFirst) {
               const int x = wu + du, y = wv + dv;
               if (x < 0 || y < 0 || x >= c.mw || y >= c.mh) continue;
               if (map[y * c.mw + x] > bs) {
@@ -312,11 +313,9 @@ std::vector<DenseMatch> MatchOneWay(const cv::Mat& grey1, const cv::Mat& grey2,
       if (best_cell[p] < 0) continue;
       int bu = best_cell[p] % l1.mw, bv = best_cell[p] / l1.mw;
       {
-        static constexpr int kOrder[9][2] = {{0, 0}, {-1, -1}, {0, -1}, {1, -1}, {-1, 0},
-                                             {1, 0}, {-1, 1},  {0, 1},  {1, 1}};
         const int cu = bu, cv_ = bv;
         float best = -1;
-        for (const auto& [du, dv] : kOrder) {
+        for (const auto& [du, dv] : kCentreFirst) {
           const int u = cu + du, v = cv_ + dv;
           if (u < 0 || v < 0 || u >= l1.mw || v >= l1.mh) continue;
           const float score = unpooled(i, j, u, v);
