@@ -231,7 +231,10 @@ PairCropOutcome CutPairCrops(const CropsStageOptions& options, const std::string
         model_fundamental =
             FundamentalFromPoses(image1.Intrinsics().PinholePart(), image1.cam_from_world,
                                  image2.Intrinsics().PinholePart(), image2.cam_from_world);
-      if (model_fundamental && !model_fundamental->allFinite()) model_fundamental.reset();
+      // No epipolar geometry where the poses are not finite or the camera centres coincide (a zero
+      // matrix): the SIFT matches' matrix then stays.
+      if (model_fundamental && (!model_fundamental->allFinite() || model_fundamental->isZero(0)))
+        model_fundamental.reset();
       const std::vector<Correspondence> matches =
           MatchImages(grey1, grey2, options.matching, nullptr, use_tracks ? &shared.fit : nullptr,
                       model_fundamental ? &*model_fundamental : nullptr);
