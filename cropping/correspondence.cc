@@ -514,6 +514,8 @@ std::string ImageMatchingOptions::Check() const {
   if (!(deep_align_min_rotation_deg >= 0 && deep_align_min_rotation_deg <= 180))
     problem << "deep_align_min_rotation_deg must be in [0, 180]; ";
   if (!(deep_align_min_scale_change >= 1)) problem << "deep_align_min_scale_change must be >= 1; ";
+  if (!deep_matching && (deep_align || deep_model_epipolar))
+    problem << "deep_align and deep_model_epipolar refine DeepMatching: they need deep_matching; ";
   if (affine_max_tilt < 0 || affine_max_tilt > 5)
     problem << "affine_max_tilt must be in [0, 5] (0 = no affine simulations); ";
   return JoinedProblems(problem);

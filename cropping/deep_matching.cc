@@ -394,10 +394,7 @@ std::vector<DenseMatch> DeepMatchWarped(
   for (const Eigen::Matrix<double, 2, 3>& warp : image2_from_image1)
     if (!warp.allFinite() || !(std::abs(warp.leftCols<2>().determinant()) > 1e-6))
       throw std::invalid_argument("DeepMatchWarped: a warp is not finite or not invertible");
-  for (const cv::Mat* grey : {&grey1, &grey2})
-    if (grey->type() != CV_8UC1)
-      throw std::invalid_argument("DeepMatch needs 8-bit grey images (got OpenCV type " +
-                                  std::to_string(grey->type()) + ")");
+  // (DeepMatch checks the images: a warped image keeps image 2's type.)
   // Best match per image-1 position (the image-1 grid is the same for every warp).
   std::unordered_map<int64_t, DenseMatch> best;
   std::vector<int64_t> order;

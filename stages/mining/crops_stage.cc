@@ -227,7 +227,8 @@ PairCropOutcome CutPairCrops(const CropsStageOptions& options, const std::string
     if (use_matching) {
       // The SfM model's own epipolar geometry where the poses come from one (tracks).
       std::optional<Eigen::Matrix3d> model_fundamental;
-      if (use_tracks && have_tracks && options.matching.deep_matching)
+      if (use_tracks && have_tracks && options.matching.deep_matching &&
+          options.matching.deep_model_epipolar)
         model_fundamental =
             FundamentalFromPoses(image1.Intrinsics().PinholePart(), image1.cam_from_world,
                                  image2.Intrinsics().PinholePart(), image2.cam_from_world);

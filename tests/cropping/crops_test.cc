@@ -520,6 +520,14 @@ TEST(DeepMatch, WarpedByTheSimilarityFollowsATurnedView) {
   EXPECT_LT(model_stats.deep, aligned_stats.deep / 10);
   matching.deep_align_min_scale_change = 0.5;
   EXPECT_NE(matching.Check().find("deep_align_min_scale_change"), std::string::npos);
+  // Without DeepMatching the two refinements would do nothing: a configuration error, not ignored.
+  ImageMatchingOptions without;
+  EXPECT_EQ(without.Check(), "");
+  without.deep_align = true;
+  EXPECT_NE(without.Check().find("need deep_matching"), std::string::npos);
+  without.deep_align = false;
+  without.deep_model_epipolar = true;
+  EXPECT_NE(without.Check().find("need deep_matching"), std::string::npos);
 }
 
 // DeepMatching on real photos (the bundled Sacre-Coeur web photos and the maupertuis photos with
