@@ -631,6 +631,28 @@ TEST(Sfm, OneCommandFromRealPhotosToCropsReportAndTraining) {
   EXPECT_EQ(folders["all"]["selected_pairs"], selected);
   EXPECT_EQ(folders["0001"]["projected"]["scored"], projected);
   EXPECT_GE(projected, 1) << "crops of an SfM scene are judged by the projection";
+
+  // --crops-args re-cuts a copy of the catalogue with other crop options and reports the copy; the
+  // workflow's catalogue keeps its crops. One crop per selected pair at most, here.
+  const test::CommandResult recut = test::RunCommand(
+      "'" + test::SourceDir() + "/bench/photo-folders' --work '" + dir.path().string() +
+      "' --bin-dir '" + test::BinDir() + "' --out '" + dir.File("recut.json") +
+      "' --tag one --crops-args='--max-crops-per-pair 1' '" + photos + "' 2>&1");
+  ASSERT_EQ(recut.exit_code, 0) << recut.output;
+  const nlohmann::json recut_json = nlohmann::json::parse(ReadFileToString(dir.File("recut.json")));
+  EXPECT_EQ(recut_json["all"]["selected_pairs"], selected);
+  EXPECT_LE(recut_json["all"]["crop_pairs"].get<int>(), selected) << recut.output;
+  EXPECT_GE(recut_json["all"]["crop_pairs"].get<int>(), 1) << recut.output;
+  EXPECT_TRUE(fs::exists(work + "/catalogue-one.sqlite"));
+  int crops_after = 0;
+  for (const SceneRecord& scene : c.Scenes())
+    crops_after += static_cast<int>(c.Crops(scene.scene_id).size());
+  EXPECT_EQ(crops_after, crops) << "the workflow's own catalogue was changed";
+  const test::CommandResult bad = test::RunCommand(
+      "'" + test::SourceDir() + "/bench/photo-folders' --work '" + dir.path().string() +
+      "' --bin-dir '" + test::BinDir() + "' --crops-args=--no-such-option '" + photos + "' 2>&1");
+  EXPECT_NE(bad.exit_code, 0);
+  EXPECT_NE(bad.output.find("xvc-crops failed"), std::string::npos) << bad.output;
 }
 
 }  // namespace
