@@ -643,7 +643,16 @@ TEST(Sfm, OneCommandFromRealPhotosToCropsReportAndTraining) {
   EXPECT_EQ(recut_json["all"]["selected_pairs"], selected);
   EXPECT_LE(recut_json["all"]["crop_pairs"].get<int>(), selected) << recut.output;
   EXPECT_GE(recut_json["all"]["crop_pairs"].get<int>(), 1) << recut.output;
-  EXPECT_TRUE(fs::exists(work + "/catalogue-one.sqlite"));
+  ASSERT_TRUE(fs::exists(work + "/catalogue-one.sqlite"));
+  {
+    // The options reached xvc-crops: the copy's crop runs were configured with them.
+    Catalogue copy(work + "/catalogue-one.sqlite");
+    for (const SceneRecord& scene : copy.Scenes()) {
+      const auto run = copy.FindStageRun("crops", scene.Unit());
+      ASSERT_TRUE(run.has_value()) << scene.Unit();
+      EXPECT_EQ(nlohmann::json::parse(run->config)["crop"]["max_crops_per_pair"], 1) << run->config;
+    }
+  }
   int crops_after = 0;
   for (const SceneRecord& scene : c.Scenes())
     crops_after += static_cast<int>(c.Crops(scene.scene_id).size());
@@ -653,6 +662,11 @@ TEST(Sfm, OneCommandFromRealPhotosToCropsReportAndTraining) {
       "' --bin-dir '" + test::BinDir() + "' --crops-args=--no-such-option '" + photos + "' 2>&1");
   EXPECT_NE(bad.exit_code, 0);
   EXPECT_NE(bad.output.find("xvc-crops failed"), std::string::npos) << bad.output;
+  const test::CommandResult lone_tag = test::RunCommand(
+      "'" + test::SourceDir() + "/bench/photo-folders' --work '" + dir.path().string() +
+      "' --bin-dir '" + test::BinDir() + "' --tag one '" + photos + "' 2>&1");
+  EXPECT_NE(lone_tag.exit_code, 0);
+  EXPECT_NE(lone_tag.output.find("needs --crops-args"), std::string::npos) << lone_tag.output;
 }
 
 }  // namespace
