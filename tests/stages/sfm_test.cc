@@ -618,12 +618,13 @@ TEST(Sfm, OneCommandFromRealPhotosToCropsReportAndTraining) {
   EXPECT_NE(bench.output.find("| 0001 | " + std::to_string(selected) + " | "), std::string::npos)
       << bench.output;
   const nlohmann::json folders = nlohmann::json::parse(ReadFileToString(dir.File("folders.json")));
-  int projected = 0;
+  int projected = 0, projected_below = 0;
   for (const SceneRecord& scene : c.Scenes()) {
     for (const CropRecord& crop : c.Crops(scene.scene_id)) {
       projected += crop.projected_precision.has_value();
       if (crop.projected_precision) {
         EXPECT_GE(crop.projected_count, 1);
+        projected_below += *crop.projected_precision < 0.5;
       }
     }
   }
@@ -631,6 +632,25 @@ TEST(Sfm, OneCommandFromRealPhotosToCropsReportAndTraining) {
   EXPECT_EQ(folders["all"]["selected_pairs"], selected);
   EXPECT_EQ(folders["0001"]["projected"]["scored"], projected);
   EXPECT_GE(projected, 1) << "crops of an SfM scene are judged by the projection";
+  // The share below 0.5 with its 95 % Wilson interval: it holds the share, and with none below
+  // 0.5 it runs from 0 to z^2 / (n + z^2).
+  const nlohmann::json& judged = folders["0001"]["projected"];
+  EXPECT_EQ(judged["below_half_count"], projected_below);
+  ASSERT_TRUE(judged["below_half_interval"].is_array()) << judged.dump();
+  const double low = judged["below_half_interval"][0], high = judged["below_half_interval"][1];
+  const double share = static_cast<double>(projected_below) / projected;
+  EXPECT_LE(low, share);
+  EXPECT_GE(high, share);
+  EXPECT_GT(high, low);
+  if (projected_below == 0) {
+    const double z2 = 1.959964 * 1.959964;
+    EXPECT_DOUBLE_EQ(low, 0.0);
+    EXPECT_NEAR(high, z2 / (projected + z2), 1e-9);
+  }
+  EXPECT_NE(bench.output.find(std::to_string(projected_below) + " of " + std::to_string(projected) +
+                              " ("),
+            std::string::npos)
+      << bench.output;
 
   // --crops-args re-cuts a copy of the catalogue with other crop options and reports the copy; the
   // workflow's catalogue keeps its crops. One crop per selected pair at most, here.
