@@ -441,6 +441,36 @@ nlohmann::json SfmStageOptions::ToJson() const {
           {"colmap_version", program == XVC_COLMAP_PROGRAM ? XVC_COLMAP_VERSION : "unknown"}};
 }
 
+ColmapStepMarkers ComputeColmapStepMarkers(const std::string& listing,
+                                           const std::vector<std::vector<std::string>>& arguments,
+                                           const std::vector<std::string>& extras) {
+  auto is_thread_count = [](const std::string& a) {
+    const std::string suffix = ".num_threads";
+    return a.size() > suffix.size() && a.rfind("--", 0) == 0 &&
+           a.compare(a.size() - suffix.size(), suffix.size(), suffix) == 0;
+  };
+  ColmapStepMarkers markers;
+  std::string current = HashHex(listing), legacy = current;
+  for (size_t k = 0; k < arguments.size(); ++k) {
+    std::string with_threads = legacy, without_threads = current;
+    for (size_t i = 0; i < arguments[k].size(); ++i) {
+      with_threads += " " + arguments[k][i];
+      if (is_thread_count(arguments[k][i])) {
+        // Its value goes too (the legacy text keeps both).
+        if (i + 1 < arguments[k].size()) with_threads += " " + arguments[k][++i];
+        continue;
+      }
+      without_threads += " " + arguments[k][i];
+    }
+    const std::string extra = k < extras.size() ? extras[k] : std::string();
+    legacy = HashHex(with_threads + extra);
+    current = HashHex(without_threads + extra);
+    markers.legacy.push_back(legacy);
+    markers.current.push_back(current);
+  }
+  return markers;
+}
+
 SfmStageSummary RunSfm(const SfmStageOptions& options) {
   if (const std::string problem = options.Check(); !problem.empty())
     throw std::invalid_argument(problem);
@@ -597,23 +627,30 @@ SfmStageSummary RunSfm(const SfmStageOptions& options) {
       }
     }
   }
-  std::string chain = HashHex(listing), matcher_chain;
+  std::vector<std::vector<std::string>> step_arguments;
+  std::vector<std::string> step_extras;
+  for (const Step& step : steps) {
+    step_arguments.push_back(step.arguments);
+    step_extras.push_back(step.name != "mapper"
+                              ? std::string()
+                              : " attempts=" + std::to_string(options.mapper_attempts) +
+                                    " share=" + std::to_string(options.good_model_share) +
+                                    " trials=" + std::to_string(options.retry_init_trials) +
+                                    " rounds=" + std::to_string(options.matching_rounds));
+  }
+  const ColmapStepMarkers markers = ComputeColmapStepMarkers(listing, step_arguments, step_extras);
+  const std::string matcher_chain = markers.current[1];
   for (size_t k = 0; k < steps.size(); ++k) {
     const Step& step = steps[k];
-    std::string configuration = chain;
-    for (const std::string& a : step.arguments) configuration += " " + a;
-    if (step.name == "mapper") {
-      configuration += " attempts=" + std::to_string(options.mapper_attempts);
-      configuration += " share=" + std::to_string(options.good_model_share);
-      configuration += " trials=" + std::to_string(options.retry_init_trials);
-      configuration += " rounds=" + std::to_string(options.matching_rounds);
-    }
-    chain = HashHex(configuration);
-    if (k == 1) matcher_chain = chain;
+    const std::string& chain = markers.current[k];
     const fs::path marker = work / (step.name + ".done");
-    if (fs::exists(marker) && ReadFileToString(marker.string()) == chain) {
-      summary.steps_skipped.push_back(step.name);
-      continue;
+    if (fs::exists(marker)) {
+      const std::string held = ReadFileToString(marker.string());
+      if (held == markers.legacy[k]) WriteFileAtomically(marker.string(), chain);  // older format
+      if (held == chain || held == markers.legacy[k]) {
+        summary.steps_skipped.push_back(step.name);
+        continue;
+      }
     }
     // Later steps depend on this one: their markers go too.
     for (size_t later = k; later < steps.size(); ++later)

@@ -79,4 +79,17 @@ struct SfmStageSummary {
 // Throws DataError / std::runtime_error naming the folder, the step and the tail of its log.
 SfmStageSummary RunSfm(const SfmStageOptions& options);
 
+// What each COLMAP step's marker (.xvc-sfm/<step>.done) holds: a hash chained over the photo
+// listing and each step's arguments (`extras[k]`: settings of step k that are not COLMAP
+// arguments), so that a change redoes that step and the ones after it. `current`: without the
+// thread counts (any argument named *.num_threads and its value), which change no result, so a
+// finished step is not redone for another --threads; `legacy`: with them, as markers were written
+// before (still accepted, and rewritten as `current`).
+struct ColmapStepMarkers {
+  std::vector<std::string> current, legacy;
+};
+ColmapStepMarkers ComputeColmapStepMarkers(const std::string& listing,
+                                           const std::vector<std::vector<std::string>>& arguments,
+                                           const std::vector<std::string>& extras);
+
 }  // namespace xvc

@@ -19,6 +19,7 @@
 #include "geometry/file_util.h"
 #include "stages/catalogue/catalogue.h"
 #include "stages/catalogue/sqlite.h"
+#include "stages/mining/sfm_stage.h"
 #include "tests/stages/pipeline_util.h"
 #include "tests/test_util.h"
 
@@ -51,6 +52,11 @@ TEST(Sfm, ColmapOnRenderedFramesMatchesGroundTruthAndFeedsTheMegaDepthPath) {
   const nlohmann::json first_run =
       nlohmann::json::parse(ReadFileToString(dir.File("mega/0001/.xvc-sfm/summary.json")))["run"];
   r = RunStage("sfm", sfm);
+  EXPECT_NE(r.output.find("0 steps run, 3 skipped"), std::string::npos) << r.output;
+  // Another thread count changes no result: the finished steps stay done.
+  std::vector<std::string> one_thread = sfm;
+  one_thread.insert(one_thread.end(), {"--threads", "1"});
+  r = RunStage("sfm", one_thread);
   EXPECT_NE(r.output.find("0 steps run, 3 skipped"), std::string::npos) << r.output;
   // A rerun that skips every step keeps the times of the run that did them.
   const nlohmann::json rerun =
@@ -128,6 +134,49 @@ TEST(Sfm, ColmapOnRenderedFramesMatchesGroundTruthAndFeedsTheMegaDepthPath) {
   EXPECT_GT(pairs, 0) << "the MegaDepth path mines pairs from the new model";
   std::printf("sfm: %zu scenes (sub-models), %d relative rotations checked, %d candidate pairs\n",
               c.Scenes().size(), compared, pairs);
+}
+
+// The COLMAP steps' markers: chained (a change of a step's arguments changes its marker and every
+// later one), blind to the thread counts (any *.num_threads value gives the same markers), and
+// the legacy markers are the earlier format, the hash of the previous marker and every argument,
+// thread counts included, which a finished run of an earlier version holds.
+TEST(Sfm, ColmapStepMarkersIgnoreThreadCountsAndAcceptTheEarlierFormat) {
+  auto steps = [](const std::string& threads, const std::string& model) {
+    return std::vector<std::vector<std::string>>{
+        {"feature_extractor", "--ImageReader.camera_model", model, "--SiftExtraction.num_threads",
+         threads},
+        {"exhaustive_matcher", "--SiftMatching.num_threads", threads},
+        {"mapper", "--Mapper.num_threads", threads, "--Mapper.num_threads", "3"}};
+  };
+  const std::vector<std::string> extras = {"", "", " attempts=3"};
+  const ColmapStepMarkers two =
+      ComputeColmapStepMarkers("a.jpg\nb.jpg\n", steps("2", "SIMPLE_RADIAL"), extras);
+  const ColmapStepMarkers eight =
+      ComputeColmapStepMarkers("a.jpg\nb.jpg\n", steps("8", "SIMPLE_RADIAL"), extras);
+  ASSERT_EQ(two.current.size(), 3u);
+  EXPECT_EQ(two.current, eight.current);
+  EXPECT_NE(two.legacy, eight.legacy);
+  // Another camera model changes every marker; another listing too.
+  const ColmapStepMarkers pinhole =
+      ComputeColmapStepMarkers("a.jpg\nb.jpg\n", steps("2", "PINHOLE"), extras);
+  for (size_t k = 0; k < 3; ++k) EXPECT_NE(pinhole.current[k], two.current[k]) << k;
+  EXPECT_NE(ComputeColmapStepMarkers("a.jpg\n", steps("2", "SIMPLE_RADIAL"), extras).current[0],
+            two.current[0]);
+  // Only the mapper's extras changed: the first two markers stay.
+  const ColmapStepMarkers more_attempts = ComputeColmapStepMarkers(
+      "a.jpg\nb.jpg\n", steps("2", "SIMPLE_RADIAL"), {"", "", " attempts=4"});
+  EXPECT_EQ(more_attempts.current[1], two.current[1]);
+  EXPECT_NE(more_attempts.current[2], two.current[2]);
+  // The earlier format, spelled out.
+  std::string chain = HashHex("a.jpg\nb.jpg\n");
+  const std::vector<std::vector<std::string>> arguments = steps("2", "SIMPLE_RADIAL");
+  for (size_t k = 0; k < 3; ++k) {
+    std::string text = chain;
+    for (const std::string& a : arguments[k]) text += " " + a;
+    chain = HashHex(text + extras[k]);
+    EXPECT_EQ(two.legacy[k], chain) << k;
+  }
+  EXPECT_NE(two.current[0], two.legacy[0]);
 }
 
 TEST(Sfm, FolderWithoutPhotosFailsClearly) {
