@@ -83,6 +83,10 @@ int main(int argc, char** argv) {
                "DeepMatching alignment (as xvc-crops)");
   app.add_flag("--deep-model-epipolar", options.matching.deep_model_epipolar,
                "DeepMatching checked against the model's epipolar geometry (as xvc-crops)");
+  app.add_option("--max-coherence", options.content.max_coherence,
+                 "Content veto: orientation coherence above which a crop is dropped (1 = off; as "
+                 "xvc-crops)")
+      ->capture_default_str();
   app.add_flag("--verbose", verbose, "One line per pair");
   app.add_flag("--no-veto", no_veto, "Keep crops the SfM-track and content vetoes would drop");
   app.add_option("--csv", csv_path,
@@ -94,11 +98,11 @@ int main(int argc, char** argv) {
   }
   FILE* csv = csv_path.empty() ? nullptr : std::fopen(csv_path.c_str(), "w");
   if (csv)
-    std::fprintf(
-        csv,
-        "scene,pair_id,selected,score,side1,quality,support,precision,track_count,"
-        "covisible,flat_share,fit_in_crop1,fit_covisible,fit_inside_crop2,left1,top1,left2,top2,"
-        "side2,projected_precision,projected_count\n");
+    std::fprintf(csv,
+                 "scene,pair_id,selected,score,side1,quality,support,precision,track_count,"
+                 "covisible,flat_share,coherence,fit_in_crop1,fit_covisible,fit_inside_crop2,left1,"
+                 "top1,left2,top2,"
+                 "side2,projected_precision,projected_count\n");
   std::unique_ptr<tbb::global_control> limit;
   if (threads > 0)
     limit = std::make_unique<tbb::global_control>(tbb::global_control::max_allowed_parallelism,
@@ -151,13 +155,13 @@ int main(int argc, char** argv) {
         const CropRecord& c = o.crops[k];
         const CropDiagnostics& d = o.diagnostics[k];
         std::fprintf(
-            csv, "%s,%lld,%d,%.4f,%d,%.3f,%d,%s,%d,%s,%.3f,%d,%d,%d,%d,%d,%d,%d,%d,%s,%d\n",
+            csv, "%s,%lld,%d,%.4f,%d,%.3f,%d,%s,%d,%s,%.3f,%.3f,%d,%d,%d,%d,%d,%d,%d,%d,%s,%d\n",
             scene.Unit().c_str(), static_cast<long long>(o.record.pair_id), pair.selected ? 1 : 0,
             pair.score, c.rect1.width(), c.quality, c.support,
             c.track_precision ? std::to_string(*c.track_precision).c_str() : "", c.track_count,
             c.track_covisible ? std::to_string(*c.track_covisible).c_str() : "", d.flat_share,
-            d.fit_tracks.in_crop1, d.fit_tracks.covisible, d.fit_tracks.inside_crop2, c.rect1.left,
-            c.rect1.top, c.rect2.left, c.rect2.top, c.rect2.width(),
+            d.coherence, d.fit_tracks.in_crop1, d.fit_tracks.covisible, d.fit_tracks.inside_crop2,
+            c.rect1.left, c.rect1.top, c.rect2.left, c.rect2.top, c.rect2.width(),
             c.projected_precision ? std::to_string(*c.projected_precision).c_str() : "",
             c.projected_count);
       }

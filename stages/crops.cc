@@ -160,10 +160,16 @@ int main(int argc, char** argv) {
                  "projecting inside crop 2 (of those in view of image 2)")
       ->capture_default_str();
   app.add_flag("--content-veto,!--no-content-veto", options.content.enabled,
-               "Drop a crop that is mostly sky or another featureless region (matching sources)")
+               "Drop a crop that is mostly sky or another featureless region, or whose structure "
+               "runs in one direction (matching sources)")
       ->capture_default_str();
   app.add_option("--max-flat-share", options.content.max_flat_share,
                  "Content veto: drop a crop with more of its 8x8 cells flat")
+      ->capture_default_str();
+  app.add_option("--max-coherence", options.content.max_coherence,
+                 "Content veto: drop a crop whose gradients' orientation coherence (structure "
+                 "tensor, 0 = every direction, 1 = all parallel: stripes, one edge) exceeds this "
+                 "(1 = off)")
       ->capture_default_str();
   app.add_option("--flat-std", options.content.flat_std,
                  "Content veto: a cell is flat under this grey-level standard deviation (0-255, "

@@ -111,7 +111,8 @@ nlohmann::json CropsStageOptions::ToJson() const {
         {"measure_side_px", content.measure_side_px},
         {"grid", content.grid},
         {"flat_std", content.flat_std},
-        {"max_flat_share", content.max_flat_share}}}};
+        {"max_flat_share", content.max_flat_share},
+        {"max_coherence", content.max_coherence}}}};
   // DeepMatching's settings only where it runs (so that catalogues cut without it keep theirs).
   if (matching.deep_matching)
     json["matching"]["deep"] = {{"max_side_px", matching.deep.max_side_px},
@@ -259,7 +260,11 @@ PairCropOutcome CutPairCrops(const CropsStageOptions& options, const std::string
                                         : std::vector<Correspondence>();
     auto diagnose = [&](const CropPair& c) {
       CropDiagnostics d;
-      if (!grey1.empty()) d.flat_share = FlatCellShare(grey1, c.rect1, options.content);
+      if (!grey1.empty()) {
+        const ContentMeasure content = MeasureContent(grey1, c.rect1, options.content);
+        d.flat_share = content.flat_share;
+        d.coherence = content.coherence;
+      }
       if (!fit1.empty()) d.fit_tracks = ScoreCropWithTracks(fit1, shared.fit, c.rect1, c.rect2);
       if (projected_veto && !fit1.empty())
         d.fit_projected = ScoreCropWithTracks(fit1, fit_projected, c.rect1, c.rect2);
@@ -273,8 +278,7 @@ PairCropOutcome CutPairCrops(const CropsStageOptions& options, const std::string
             !reason.empty())
           return reason;
       }
-      if (options.content.enabled && d.flat_share > options.content.max_flat_share)
-        return "featureless";
+      if (d.flat_share >= 0) return ContentVeto({d.flat_share, d.coherence}, options.content);
       return "";
     };
     const PairCrops crops = GenerateCrops(correspondences, image1.width, image1.height,

@@ -62,6 +62,7 @@ std::string ResolveCropSource(const std::string& requested, const std::string& d
 // What the vetoes measured on a kept crop (for calibration and benchmarks; not catalogued).
 struct CropDiagnostics {
   double flat_share = -1;        // < 0: not measured (images not decoded)
+  double coherence = -1;         // orientation coherence of crop 1, < 0: not measured
   CropTrackScore fit_tracks;     // over the fit tracks (empty without tracks as a fit source)
   CropTrackScore fit_projected;  // their points projected into image 2 (projected veto on)
 };

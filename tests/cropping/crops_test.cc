@@ -8,6 +8,7 @@
 #include <unistd.h>
 
 #include <Eigen/Geometry>
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -961,6 +962,65 @@ TEST(Content, FlatCellShareMeasuresSkyAgainstTexture) {
   EXPECT_DOUBLE_EQ(FlatCellShare(cv::Mat(), CropRect{0, 0, 10, 10}, options), 0.0);
   options.grid = 0;
   EXPECT_NE(options.Check().find("grid"), std::string::npos);
+}
+
+// Orientation coherence: stripes of any direction (a ribbed mat) and a single straight edge are
+// near 1 and vetoed as "one orientation"; a checkerboard, rings and noise, whose gradients run
+// every way, are near 0 and kept; flat crops are "featureless" first, whatever their coherence.
+TEST(Content, OrientationCoherenceFindsStripesAndSingleEdges) {
+  const int side = 512;
+  auto image = [&](auto&& grey_at) {
+    cv::Mat grey(side, side, CV_8UC1);
+    for (int y = 0; y < side; ++y)
+      for (int x = 0; x < side; ++x)
+        grey.at<uint8_t>(y, x) = static_cast<uint8_t>(std::clamp(grey_at(x, y), 0.0, 255.0));
+    return grey;
+  };
+  const double kPi = 3.14159265358979;
+  const CropRect whole{0, 0, side, side}, quarter{64, 96, 320, 352};
+  ContentOptions options;
+  ASSERT_EQ(options.Check(), "");
+  for (const double angle_deg : {0.0, 30.0, 90.0, 135.0}) {
+    SCOPED_TRACE(angle_deg);
+    const double c = std::cos(angle_deg * kPi / 180), s = std::sin(angle_deg * kPi / 180);
+    const cv::Mat ribs =
+        image([&](int x, int y) { return 128 + 60 * std::sin(2 * kPi * (c * x + s * y) / 14); });
+    EXPECT_GT(MeasureContent(ribs, whole, options).coherence, 0.95);
+    EXPECT_GT(MeasureContent(ribs, quarter, options).coherence, 0.95);
+    EXPECT_EQ(ContentVeto(MeasureContent(ribs, quarter, options), options), "one orientation");
+  }
+  // One straight edge across shading that runs the same way (not flat, one orientation).
+  const cv::Mat edge = image([&](int x, int y) {
+    const double u = x + 0.4 * y;
+    return 40 + 0.25 * u + (u < 300 ? 0.0 : 80.0);
+  });
+  EXPECT_GT(MeasureContent(edge, whole, options).coherence, 0.9);
+  EXPECT_EQ(ContentVeto(MeasureContent(edge, whole, options), options), "one orientation");
+  const cv::Mat checker =
+      image([&](int x, int y) { return ((x / 32 + y / 32) % 2) ? 200.0 : 50.0; });
+  EXPECT_LT(MeasureContent(checker, quarter, options).coherence, 0.1);
+  const cv::Mat rings = image(
+      [&](int x, int y) { return 128 + 60 * std::sin(std::hypot(x - 200.0, y - 230.0) / 6); });
+  EXPECT_LT(MeasureContent(rings, whole, options).coherence, 0.2);
+  std::mt19937 random(5);
+  std::uniform_int_distribution<int> texture(0, 255);
+  const cv::Mat noise = image([&](int, int) { return static_cast<double>(texture(random)); });
+  EXPECT_LT(MeasureContent(noise, whole, options).coherence, 0.1);
+  EXPECT_EQ(ContentVeto(MeasureContent(noise, whole, options), options), "");
+  // A flat crop: featureless, reported as such before its (noise-driven) coherence.
+  const cv::Mat flat = image([&](int, int y) { return 120.0 + (y % 2); });
+  EXPECT_EQ(ContentVeto(MeasureContent(flat, whole, options), options), "featureless");
+  // Off: 1 keeps every crop, a disabled veto keeps everything; bounds are checked.
+  options.max_coherence = 1;
+  EXPECT_EQ(ContentVeto(MeasureContent(edge, whole, options), options), "");
+  options.max_coherence = 0.8;
+  options.enabled = false;
+  EXPECT_EQ(ContentVeto(MeasureContent(flat, whole, options), options), "");
+  options.max_coherence = 1.5;
+  EXPECT_NE(options.Check().find("max_coherence"), std::string::npos);
+  // Nothing measured outside the image or on an empty one.
+  EXPECT_DOUBLE_EQ(MeasureContent(edge, CropRect{400, 0, 600, 200}, options).coherence, 0.0);
+  EXPECT_DOUBLE_EQ(MeasureContent(cv::Mat(), whole, options).coherence, 0.0);
 }
 
 // A veto is asked about each crop before it is kept; a vetoed crop is counted by reason and frees

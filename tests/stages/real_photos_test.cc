@@ -406,12 +406,11 @@ TEST(RealPhotos, MatchedCropsAgreeWithStereoGroundTruth) {
     ASSERT_FALSE(truth.nonoccluded.empty());
     ImageMatchingStats stats;
     const std::vector<Correspondence> matches = MatchImages(grey1, grey2, matching, &stats);
-    const PairCrops result = GenerateCrops(
-        matches, grey1.cols, grey1.rows, grey2.cols, grey2.rows, crop_options,
-        [&](const CropPair& c) -> std::string {
-          return FlatCellShare(grey1, c.rect1, content) > content.max_flat_share ? "featureless"
-                                                                                 : "";
-        });
+    const PairCrops result =
+        GenerateCrops(matches, grey1.cols, grey1.rows, grey2.cols, grey2.rows, crop_options,
+                      [&](const CropPair& c) {
+                        return ContentVeto(MeasureContent(grey1, c.rect1, content), content);
+                      });
     std::vector<double> pair_shares, pair_efficiencies;
     for (const CropPair& c : result.crops) {
       EXPECT_EQ(c.rotation_deg, 0);
