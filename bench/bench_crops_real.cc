@@ -100,9 +100,8 @@ int main(int argc, char** argv) {
   if (csv)
     std::fprintf(csv,
                  "scene,pair_id,selected,score,side1,quality,support,precision,track_count,"
-                 "covisible,flat_share,coherence,fit_in_crop1,fit_covisible,fit_inside_crop2,left1,"
-                 "top1,left2,top2,"
-                 "side2,projected_precision,projected_count\n");
+                 "covisible,flat_share,coherence,fit_in_crop1,fit_covisible,fit_inside_crop2,"
+                 "left1,top1,left2,top2,side2,projected_precision,projected_count\n");
   std::unique_ptr<tbb::global_control> limit;
   if (threads > 0)
     limit = std::make_unique<tbb::global_control>(tbb::global_control::max_allowed_parallelism,
