@@ -154,13 +154,15 @@ int main(int argc, char** argv) {
         const CropRecord& c = o.crops[k];
         const CropDiagnostics& d = o.diagnostics[k];
         std::fprintf(
-            csv, "%s,%lld,%d,%.4f,%d,%.3f,%d,%s,%d,%s,%.3f,%.3f,%d,%d,%d,%d,%d,%d,%d,%d,%s,%d\n",
+            csv, "%s,%lld,%d,%.4f,%d,%.3f,%d,%s,%d,%s,%s,%s,%d,%d,%d,%d,%d,%d,%d,%d,%s,%d\n",
             scene.Unit().c_str(), static_cast<long long>(o.record.pair_id), pair.selected ? 1 : 0,
             pair.score, c.rect1.width(), c.quality, c.support,
             c.track_precision ? std::to_string(*c.track_precision).c_str() : "", c.track_count,
-            c.track_covisible ? std::to_string(*c.track_covisible).c_str() : "", d.flat_share,
-            d.coherence, d.fit_tracks.in_crop1, d.fit_tracks.covisible, d.fit_tracks.inside_crop2,
-            c.rect1.left, c.rect1.top, c.rect2.left, c.rect2.top, c.rect2.width(),
+            c.track_covisible ? std::to_string(*c.track_covisible).c_str() : "",
+            d.content ? std::to_string(d.content->flat_share).c_str() : "",
+            d.content ? std::to_string(d.content->coherence).c_str() : "", d.fit_tracks.in_crop1,
+            d.fit_tracks.covisible, d.fit_tracks.inside_crop2, c.rect1.left, c.rect1.top,
+            c.rect2.left, c.rect2.top, c.rect2.width(),
             c.projected_precision ? std::to_string(*c.projected_precision).c_str() : "",
             c.projected_count);
       }

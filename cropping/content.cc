@@ -63,10 +63,6 @@ ContentMeasure MeasureContent(const cv::Mat& grey, const CropRect& rect,
   return measure;
 }
 
-double FlatCellShare(const cv::Mat& grey, const CropRect& rect, const ContentOptions& options) {
-  return MeasureContent(grey, rect, options).flat_share;
-}
-
 std::string ContentVeto(const ContentMeasure& measure, const ContentOptions& options) {
   if (!options.enabled) return "";
   if (measure.flat_share > options.max_flat_share) return "featureless";

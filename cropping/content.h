@@ -45,9 +45,6 @@ struct ContentMeasure {
 ContentMeasure MeasureContent(const cv::Mat& grey, const CropRect& rect,
                               const ContentOptions& options);
 
-// The share of flat cells of `rect` (MeasureContent's flat_share).
-double FlatCellShare(const cv::Mat& grey, const CropRect& rect, const ContentOptions& options);
-
 // Why a crop with these measures is not kept ("featureless", "one orientation"), "" to keep it
 // (also when the veto is disabled).
 std::string ContentVeto(const ContentMeasure& measure, const ContentOptions& options);

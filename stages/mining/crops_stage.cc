@@ -260,11 +260,7 @@ PairCropOutcome CutPairCrops(const CropsStageOptions& options, const std::string
                                         : std::vector<Correspondence>();
     auto diagnose = [&](const CropPair& c) {
       CropDiagnostics d;
-      if (!grey1.empty()) {
-        const ContentMeasure content = MeasureContent(grey1, c.rect1, options.content);
-        d.flat_share = content.flat_share;
-        d.coherence = content.coherence;
-      }
+      if (!grey1.empty()) d.content = MeasureContent(grey1, c.rect1, options.content);
       if (!fit1.empty()) d.fit_tracks = ScoreCropWithTracks(fit1, shared.fit, c.rect1, c.rect2);
       if (projected_veto && !fit1.empty())
         d.fit_projected = ScoreCropWithTracks(fit1, fit_projected, c.rect1, c.rect2);
@@ -278,8 +274,7 @@ PairCropOutcome CutPairCrops(const CropsStageOptions& options, const std::string
             !reason.empty())
           return reason;
       }
-      if (d.flat_share >= 0) return ContentVeto({d.flat_share, d.coherence}, options.content);
-      return "";
+      return d.content ? ContentVeto(*d.content, options.content) : std::string();
     };
     const PairCrops crops = GenerateCrops(correspondences, image1.width, image1.height,
                                           image2.width, image2.height, options.crop, veto);

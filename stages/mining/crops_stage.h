@@ -6,6 +6,7 @@
 #include <cstdint>
 #include <map>
 #include <nlohmann/json.hpp>
+#include <optional>
 #include <string>
 #include <unordered_map>
 #include <vector>
@@ -61,8 +62,7 @@ std::string ResolveCropSource(const std::string& requested, const std::string& d
 // Everything one pair's crop generation produced, with where its time went.
 // What the vetoes measured on a kept crop (for calibration and benchmarks; not catalogued).
 struct CropDiagnostics {
-  double flat_share = -1;        // < 0: not measured (images not decoded)
-  double coherence = -1;         // orientation coherence of crop 1, < 0: not measured
+  std::optional<ContentMeasure> content;  // crop 1's content; none where images are not decoded
   CropTrackScore fit_tracks;     // over the fit tracks (empty without tracks as a fit source)
   CropTrackScore fit_projected;  // their points projected into image 2 (projected veto on)
 };

@@ -944,7 +944,7 @@ TEST(Tracks, VetoDropsCropsTheFitTracksContradict) {
 
 // Flat cells: a sky-like smooth gradient is flat, sensor-like noise of a few grey levels on it is
 // still flat, texture is not; the share follows the part of the crop each covers.
-TEST(Content, FlatCellShareMeasuresSkyAgainstTexture) {
+TEST(Content, FlatShareMeasuresSkyAgainstTexture) {
   cv::Mat grey(600, 800, CV_8UC1);
   std::mt19937 random(3);
   std::uniform_int_distribution<int> noise(-2, 2), texture(0, 255);
@@ -954,12 +954,12 @@ TEST(Content, FlatCellShareMeasuresSkyAgainstTexture) {
                                        : static_cast<uint8_t>(texture(random));
   ContentOptions options;
   ASSERT_EQ(options.Check(), "");
-  EXPECT_DOUBLE_EQ(FlatCellShare(grey, CropRect{0, 0, 400, 400}, options), 1.0);
-  EXPECT_DOUBLE_EQ(FlatCellShare(grey, CropRect{400, 0, 800, 400}, options), 0.0);
-  EXPECT_DOUBLE_EQ(FlatCellShare(grey, CropRect{200, 100, 600, 500}, options), 0.5);
+  EXPECT_DOUBLE_EQ(MeasureContent(grey, CropRect{0, 0, 400, 400}, options).flat_share, 1.0);
+  EXPECT_DOUBLE_EQ(MeasureContent(grey, CropRect{400, 0, 800, 400}, options).flat_share, 0.0);
+  EXPECT_DOUBLE_EQ(MeasureContent(grey, CropRect{200, 100, 600, 500}, options).flat_share, 0.5);
   // Outside the image or an empty image: nothing measured.
-  EXPECT_DOUBLE_EQ(FlatCellShare(grey, CropRect{700, 0, 900, 200}, options), 0.0);
-  EXPECT_DOUBLE_EQ(FlatCellShare(cv::Mat(), CropRect{0, 0, 10, 10}, options), 0.0);
+  EXPECT_DOUBLE_EQ(MeasureContent(grey, CropRect{700, 0, 900, 200}, options).flat_share, 0.0);
+  EXPECT_DOUBLE_EQ(MeasureContent(cv::Mat(), CropRect{0, 0, 10, 10}, options).flat_share, 0.0);
   options.grid = 0;
   EXPECT_NE(options.Check().find("grid"), std::string::npos);
 }
